@@ -7,11 +7,11 @@ import pytest
 from conftest import BAR
 
 from twin import model as m
-from twin.catalogue import from_catalogue
+from twin.catalogue import from_catalogue, list_valves
 from twin.circuits import Circuit
 from twin.params import CircuitParams
 from twin.solver import Twin, reference
-from twin.verify import scenarios, verify
+from twin.verify import run_scenario, scenarios, verify
 
 
 @pytest.fixture(scope="module")
@@ -86,3 +86,44 @@ def test_state_carries_over_circuit_and_parameter_changes(servo):
 def test_step_size_is_validated(servo):
     with pytest.raises(ValueError, match="step_s"):
         Twin(servo, step_s=0.5)
+
+
+@pytest.mark.parametrize("valve_id", [p.stem for p in list_valves()])
+def test_every_catalogue_valve_verifies_within_half_a_percent(valve_id):
+    """Lapped, underlapped, inflected, two-stage, direct-operated: the fixed-step solver
+    within 0.5 % FS of the reference in every scenario at 100 µs (the issue's bound)."""
+    result = verify(from_catalogue(valve_id), step_s=100e-6)
+    worst = max(result["scenarios"], key=lambda s: s["max_error_pct_fs"])
+    assert worst["max_error_pct_fs"] < 0.5, worst
+
+
+def test_a_spool_resting_on_its_stop_does_not_stall_the_reference(servo):
+    """Reset at −100 %: spool on the stop, v = 0, no force. Every switching function is
+    exactly zero there; the reference must still advance (it once looped on enter/exit at
+    t = 0 forever) and agree with the fixed-step run."""
+    tw = Twin(servo.replace(hysteresis_pct=0.0, threshold_pct=0.0), Circuit.FLOW)
+    tw.reset(-1.0, 70 * BAR)
+    t = (np.arange(2000) + 1) * tw.step_s
+    u = np.full_like(t, -1.0)
+    u[1000:] = -1.0 + (t[1000:] - t[999]) * 4.0  # rest on the stop, then ramp off it
+    ref = reference(tw, t, u, 70 * BAR)
+    fixed = tw.simulate(t, u, 70 * BAR)
+    assert np.max(np.abs(ref["y"] - fixed["y"])) < 5e-3
+
+
+EXTREMES = {
+    # the fastest spool the twin accepts: sub-stepped RK4 (ω·h <= 0.1) keeps it accurate
+    "f_n 1 kHz": dict(natural_frequency_hz=1000.0, stroke_time_ms=1.0, damping=0.5),
+    "f_n 2 Hz": dict(natural_frequency_hz=2.0, stroke_time_ms=1000.0),
+    "lap 20 %": dict(overlap_pct=20.0),
+    "underlap 10 %": dict(overlap_pct=-10.0),
+    "loop 20 %": dict(hysteresis_pct=20.0, threshold_pct=10.0),
+}
+
+
+@pytest.mark.parametrize("name", list(EXTREMES))
+def test_valves_at_the_ends_of_the_parameter_ranges_verify(servo, name):
+    valve = servo.replace(**EXTREMES[name])
+    for sc in scenarios(valve):
+        r, _ = run_scenario(valve, sc)
+        assert r.max_error_pct_fs < 0.5, (sc.name, r)

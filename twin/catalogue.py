@@ -58,8 +58,8 @@ STEP_KEYS = {
 }
 BODE_KEYS = {
     "amplitude_pct": Key(NUMBER, True, (number(0, 100, low_open=True),)),
-    "f_minus3db_hz": Key(NUMBER, False, (number(0, 5000, low_open=True),)),
-    "f_minus90deg_hz": Key(NUMBER, False, (number(0, 5000, low_open=True),)),
+    "f_minus3db_hz": Key(NUMBER, False, (number(0, 1000, low_open=True),)),
+    "f_minus90deg_hz": Key(NUMBER, False, (number(0, 1000, low_open=True),)),
 }
 FIGURE_KEYS = {
     "rated_flow_lpm": Key(NUMBER, False, (number(0, 10000, low_open=True),)),
@@ -423,7 +423,7 @@ def fit_dynamics(vf: ValveFile, base: ValveParams) -> FitResult:
         return x
 
     lo = np.log([1.0, 0.05, 0.05])[idx]
-    hi = np.log([3000.0, 5.0, 1000.0])[idx]
+    hi = np.log([1000.0, 5.0, 1000.0])[idx]
     sol = least_squares(
         lambda xs: residuals(sub(xs)),
         np.clip(x0[idx], lo, hi),

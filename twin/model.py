@@ -250,24 +250,43 @@ def input_chain(u, S, P):
     return z - S[E]
 
 
+#: the spool's RK4 takes sub-steps of at most this many radians of its natural frequency
+#: (ω·h ≤ 0.1): one sub-step for f_n ≤ 160 Hz at 100 µs, more only for faster spools
+SPOOL_WH_MAX = 0.1
+
+
+@njit(cache=True, inline="always")
+def spool_substeps(P, dt):
+    """Number of RK4 sub-steps of the spool in a step of ``dt``."""
+    return max(1, int(math.ceil(P[OMEGA] * dt / SPOOL_WH_MAX)))
+
+
 @njit(cache=True, inline="always")
 def spool_step(u, S, P, dt):
-    """One RK4 step of the spool for the command u at the step's end (first-order hold
-    from the previous effective command); returns the new (y, v, u_e), state clamped."""
+    """One step of the spool for the command u at the step's end (first-order hold from
+    the previous effective command): RK4 in :func:`spool_substeps` sub-steps, state
+    clamped after each; returns the new (y, v, u_e)."""
     ue0 = S[UE]
     ue1 = input_chain(u, S, P)
     S[UC] = u
-    uem = 0.5 * (ue0 + ue1)
+    n = spool_substeps(P, dt)
+    h = dt / n
+    vmax = P[VMAX]
     y = S[Y]
     v = S[V]
-    k1y, k1v = spool_deriv(y, v, ue0, P)
-    k2y, k2v = spool_deriv(y + 0.5 * dt * k1y, v + 0.5 * dt * k1v, uem, P)
-    k3y, k3v = spool_deriv(y + 0.5 * dt * k2y, v + 0.5 * dt * k2v, uem, P)
-    k4y, k4v = spool_deriv(y + dt * k3y, v + dt * k3v, ue1, P)
-    y += dt / 6.0 * (k1y + 2.0 * k2y + 2.0 * k3y + k4y)
-    v += dt / 6.0 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
-    vmax = P[VMAX]
-    return min(max(y, -1.0), 1.0), min(max(v, -vmax), vmax), ue1
+    for i in range(n):
+        a0 = ue0 + (ue1 - ue0) * (i / n)
+        a1 = ue0 + (ue1 - ue0) * ((i + 1) / n)
+        am = 0.5 * (a0 + a1)
+        k1y, k1v = spool_deriv(y, v, a0, P)
+        k2y, k2v = spool_deriv(y + 0.5 * h * k1y, v + 0.5 * h * k1v, am, P)
+        k3y, k3v = spool_deriv(y + 0.5 * h * k2y, v + 0.5 * h * k2v, am, P)
+        k4y, k4v = spool_deriv(y + h * k3y, v + h * k3v, a1, P)
+        y += h / 6.0 * (k1y + 2.0 * k2y + 2.0 * k3y + k4y)
+        v += h / 6.0 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+        y = min(max(y, -1.0), 1.0)
+        v = min(max(v, -vmax), vmax)
+    return y, v, ue1
 
 
 @njit(cache=True)
@@ -281,6 +300,36 @@ def rhs(x, ue, ps, pt, P, dx):
     dx[PB] = P[C_B] * n_b
     dx[QM] = (qm - x[QM]) / P[TAU_M]
     dx[QT] = (q_tank - x[QT]) / P[TAU_T]
+
+
+@njit(cache=True)
+def uniform_interp(t, dt, values):
+    """``values`` sampled every ``dt`` from t = 0, joined by cubic Catmull-Rom segments
+    (continuous slope, exact for quadratics; held past the ends). A linear join would put
+    a kink at every grid point, and a variable-step solver at tight tolerance steps on
+    each of them."""
+    n = values.shape[0]
+    pos = t / dt
+    if pos <= 0.0:
+        return values[0]
+    i = int(pos)
+    if i >= n - 1:
+        return values[n - 1]
+    s = pos - i
+    p1 = values[i]
+    p2 = values[i + 1]
+    p0 = values[i - 1] if i > 0 else 2.0 * p1 - p2
+    p3 = values[i + 2] if i + 2 < n else 2.0 * p2 - p1
+    return p1 + 0.5 * s * (
+        p2 - p0 + s * (2.0 * p0 - 5.0 * p1 + 4.0 * p2 - p3 + s * (3.0 * (p1 - p2) + p3 - p0))
+    )
+
+
+@njit(cache=True)
+def rhs_on_grid(time, x, dt, ue_grid, ps, pt, P, dx):
+    """:func:`rhs` with the effective command read off a uniform grid at ``time`` — the
+    reference solver's right-hand side in one compiled call."""
+    rhs(x, uniform_interp(time, dt, ue_grid), ps, pt, P, dx)
 
 
 @njit(cache=True)

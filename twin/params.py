@@ -90,7 +90,8 @@ class ValveParams:
     gain B set by ``rated_flow_lpm`` at ``rated_dp_bar`` (valve drop, two edges).
     """
 
-    natural_frequency_hz: float = _num(100.0, Range(0, 2000, low_open=True), "f_n")
+    # above 1 kHz the 100 µs real-time step no longer samples a spool cycle finely
+    natural_frequency_hz: float = _num(100.0, Range(0, 1000, low_open=True), "f_n")
     damping: float = _num(0.7, Range(0, 5, low_open=True), "ξ")
     stroke_time_ms: float = _num(10.0, Range(0, 1000, low_open=True), "0→100 % at v_max")
     rated_flow_lpm: float = _num(40.0, Range(0, 10000, low_open=True), "at rated_dp_bar")

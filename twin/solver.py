@@ -4,6 +4,7 @@ reference :func:`reference` (scipy ``solve_ivp``), both on the equations of
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -147,6 +148,15 @@ def effective_command(twin: Twin, u: np.ndarray) -> np.ndarray:
     return out
 
 
+#: the command grid of the reference: the fixed-step samples joined linearly, through the
+#: input chain every microsecond
+REFERENCE_GRID_S = 1e-6
+#: a run of this many switching events without simulated time advancing is a defect in
+#: the switching logic, reported rather than looped on
+MAX_EVENTS_WITHOUT_PROGRESS = 50
+MAX_GRID_POINTS = 2_000_000
+
+
 def reference(
     twin: Twin,
     t: np.ndarray,
@@ -155,32 +165,49 @@ def reference(
     tank_pa: float = 0.0,
     rtol: float = 1e-9,
     method: str = "Radau",
+    command: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> Trace:
     """Variable-step reference run from the twin's present state (left unchanged).
 
-    The command is the same signal the fixed-step solver sees: the samples ``u`` at the
-    step ends ``t`` (after the present), joined linearly from the present command. It is
-    passed through the same input chain on a 1 µs grid. The right-hand side is
-    :func:`model.rhs`, integrated by ``solve_ivp`` (Radau, rtol 1e-9) with absolute
-    tolerances scaled per state; outputs at ``t``.
+    The command is what the fixed-step solver sees: the samples ``u`` at the step ends
+    ``t`` (after the present), joined linearly from the present command. Given the
+    continuous ``command(t)`` the samples came from, the reference follows it instead
+    from the first step on (the first step still ramps from the present command, as a
+    sampled output plays a step): the fixed-step error then includes its first-order
+    hold, and the reference is free of a kink at every sample, which would otherwise set
+    its step size. The command passes through the same input chain on a grid of 1 µs
+    (coarser only beyond 2·10⁶ points). The right-hand side is
+    :func:`model.rhs_on_grid` (compiled, the grid read by index), integrated by
+    ``solve_ivp`` (Radau, rtol 1e-9, at most 1/8 of a natural period a step) with
+    absolute tolerances scaled per state; outputs at ``t``.
     """
     t = np.asarray(t, dtype=float)
     t_end = float(t[-1])
-    fine = np.linspace(0.0, t_end, max(2, round(t_end / 1e-6)) + 1)
-    command = np.interp(fine, np.concatenate([[0.0], t]), np.concatenate([[twin.S[m.UC]], u]))
-    ue_fine = effective_command(twin, command)
+    n_fine = min(max(2, round(t_end / REFERENCE_GRID_S)), MAX_GRID_POINTS) + 1
+    fine = np.linspace(0.0, t_end, n_fine)
+    dt_fine = t_end / (n_fine - 1)
+    u_now = twin.S[m.UC]
+    if command is None:
+        cmd = np.interp(fine, np.concatenate([[0.0], t]), np.concatenate([[u_now], u]))
+    else:
+        cmd = np.asarray(command(np.maximum(fine, t[0])), dtype=float)
+        first = fine < t[0]
+        cmd[first] = u_now + (u[0] - u_now) * fine[first] / t[0]
+    ue_fine = effective_command(twin, cmd)
     P = twin.P
     dx = np.empty(m.NX)
 
     def fun(time: float, x: np.ndarray) -> np.ndarray:
-        m.rhs(x, np.interp(time, fine, ue_fine), supply_pa, tank_pa, P, dx)
+        m.rhs_on_grid(time, x, dt_fine, ue_fine, supply_pa, tank_pa, P, dx)
         return dx.copy()
+
+    def ue(time: float) -> float:
+        return m.uniform_interp(time, dt_fine, ue_fine)
 
     x0 = twin.S[: m.NX].copy()
     q_scale = max(P[m.B_A] * 1e3, 1e-6)
     atol = np.array([1e-10, 1e-7, 1e-3, 1e-3, q_scale * 1e-9, q_scale * 1e-9])
-    ts, xs = _integrate_hybrid(fun, x0, t, P, fine, ue_fine, rtol, atol, method)
-    x = xs
+    ts, x = _integrate_hybrid(fun, ue, x0, t, P, rtol, atol, method)
     cols = {
         "y": x[m.Y],
         "v": x[m.V],
@@ -192,21 +219,31 @@ def reference(
     return Trace(ts, cols)
 
 
-def _integrate_hybrid(fun, x0, t_eval, P, fine, ue_fine, rtol, atol, method):
+def _integrate_hybrid(fun, ue, x0, t_eval, P, rtol, atol, method):
     """solve_ivp across the spool's switching surfaces.
 
-    The velocity limit and the stops make the right-hand side discontinuous where the
-    spool enters them (dv/dt jumps from a to 0). A step across such a switch would be
-    integrated with the wrong law, so entering (v = ±v_max, y = ±1) is a terminal event:
-    the state is put exactly on the surface and the integration restarts, with that entry
-    disabled until the matching exit (the unclamped acceleration changing sign, or the
-    velocity leaving the stop), which is itself smooth.
+    The velocity limit and the stops make the right-hand side non-smooth where the spool
+    enters them (dv/dt jumps from a to 0). A step across such a switch would be integrated
+    with the wrong law, so entering (v = ±v_max, y = ±1) is a terminal event: the state is
+    put exactly on the surface and the integration restarts, with that entry disabled
+    until the matching exit (the unclamped acceleration changing sign, or the velocity
+    leaving the stop), which is itself continuous.
+
+    An exit fires only once its quantity has moved a hair (``1e-9`` of its scale) past
+    zero. A spool resting on a surface (at the stop with v = 0 and no force) would
+    otherwise meet an event function that is exactly 0 at the restart, which solve_ivp
+    counts as a crossing at that very instant: enter, exit, enter… without time
+    advancing. The offset moves the switch by a negligible amount; the right-hand side
+    itself is not changed by the modes, only which events are armed.
     """
     vmax = P[m.VMAX]
     w, z = P[m.OMEGA], P[m.ZETA]
+    eps_v = 1e-9 * max(vmax, 1.0)
+    eps_a = 1e-9 * max(w * w, 1.0)
+    max_step = 0.125 * 2 * np.pi / w  # 1/8 of a natural period: no switch is stepped over
 
     def accel(t, x):
-        return w * w * (np.interp(t, fine, ue_fine) - x[m.Y]) - 2 * z * w * x[m.V]
+        return w * w * (ue(t) - x[m.Y]) - 2 * z * w * x[m.V]
 
     def event(fn, direction):
         fn.terminal = True
@@ -218,19 +255,22 @@ def _integrate_hybrid(fun, x0, t_eval, P, fine, ue_fine, rtol, atol, method):
     v_mode = 1 if x[m.V] >= vmax else (-1 if x[m.V] <= -vmax else 0)
     y_mode = 1 if x[m.Y] >= 1.0 else (-1 if x[m.Y] <= -1.0 else 0)
     out_t, out_x = [], []
+    stalled = 0
     while t0 < t_end:
         events, kinds = [], []
         if v_mode == 0:
             events += [event(lambda t, x: x[m.V] - vmax, 1), event(lambda t, x: x[m.V] + vmax, -1)]
             kinds += ["v+", "v-"]
         else:
-            events.append(event(accel, -v_mode))
+            s = v_mode
+            events.append(event(lambda t, x, s=s: s * accel(t, x) + eps_a, -1))
             kinds.append("v0")
         if y_mode == 0:
             events += [event(lambda t, x: x[m.Y] - 1.0, 1), event(lambda t, x: x[m.Y] + 1.0, -1)]
             kinds += ["y+", "y-"]
         else:
-            events.append(event(lambda t, x: x[m.V], -y_mode))
+            s = y_mode
+            events.append(event(lambda t, x, s=s: s * x[m.V] + eps_v, -1))
             kinds.append("y0")
         sel = t_eval[(t_eval > t0) & (t_eval <= t_end)]
         sol = solve_ivp(
@@ -241,7 +281,7 @@ def _integrate_hybrid(fun, x0, t_eval, P, fine, ue_fine, rtol, atol, method):
             t_eval=sel,
             rtol=rtol,
             atol=atol,
-            max_step=1e-3,
+            max_step=max_step,
             events=events,
         )
         if sol.status < 0:
@@ -252,7 +292,14 @@ def _integrate_hybrid(fun, x0, t_eval, P, fine, ue_fine, rtol, atol, method):
         if sol.status == 0:
             break
         hit = next(i for i, te in enumerate(sol.t_events) if te.size)
-        t0 = float(sol.t_events[hit][0])
+        t_hit = float(sol.t_events[hit][0])
+        stalled = stalled + 1 if t_hit <= t0 else 0
+        if stalled > MAX_EVENTS_WITHOUT_PROGRESS:
+            raise RuntimeError(
+                f"reference solver: {stalled} switching events at t = {t0:.9g} s without "
+                "time advancing"
+            )
+        t0 = t_hit
         x = sol.y_events[hit][0].copy()
         kind = kinds[hit]
         if kind == "v+":

@@ -46,11 +46,11 @@ class ScenarioResult:
 
 
 def scenarios(valve: ValveParams) -> list[Scenario]:
-    """The fixed verify set: steps 0→100 % and 0→5 %, sines at 5 % and 90 % near f_n
-    (integer periods), a slow ±100 % ramp in the flow circuit and a slow ±10 % ramp with
-    blocked ports."""
+    """The fixed verify set: steps 0→100 % and 0→5 %, sines at 5 % and 90 % at f_n
+    (4 to 12 whole periods, about 50 ms), a slow ±100 % ramp in the flow circuit and a
+    slow ±10 % ramp with blocked ports."""
     fn = valve.natural_frequency_hz
-    periods = max(4, math.ceil(0.05 * fn))
+    periods = min(max(4, math.ceil(0.05 * fn)), 12)
     t_sine = periods / fn
     t_step = max(0.03, 4 * valve.stroke_time_ms * 1e-3, 8 / fn)
 
@@ -84,7 +84,7 @@ def run_scenario(
     n = max(1, round(sc.duration_s / step_s))
     t = (np.arange(n) + 1) * step_s
     u = sc.command(t)
-    ref = reference(twin, t, u, ps)
+    ref = reference(twin, t, u, ps, command=sc.command)
     t0 = time.perf_counter()
     fixed = twin.simulate(t, u, ps)
     wall = time.perf_counter() - t0
