@@ -258,7 +258,7 @@ SPOOL_WH_MAX = 0.1
 @njit(cache=True, inline="always")
 def spool_substeps(P, dt):
     """Number of RK4 sub-steps of the spool in a step of ``dt``."""
-    return max(1, int(math.ceil(P[OMEGA] * dt / SPOOL_WH_MAX)))
+    return max(1, math.ceil(P[OMEGA] * dt / SPOOL_WH_MAX))
 
 
 @njit(cache=True, inline="always")
