@@ -38,9 +38,13 @@ def yaml_number_hint(value: Any) -> str:
         return ""
     if math.isfinite(x) and "e" in value.lower():
         return (
-            f" (YAML reads {value} as text; write the exponent with a dot and a sign, "
-            f"e.g. {x:.1e})"
-        ).replace("e+0", "e+").replace("e-0", "e-")
+            (
+                f" (YAML reads {value} as text; write the exponent with a dot and a sign, "
+                f"e.g. {x:.1e})"
+            )
+            .replace("e+0", "e+")
+            .replace("e-0", "e-")
+        )
     return " (quoted numbers are text; remove the quotes)"
 
 
