@@ -18,20 +18,19 @@ steps:
 
 from __future__ import annotations
 
-import difflib
 import hashlib
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from devices.faults import KINDS as FAULT_KINDS
-from devices.faults import Fault
-from devices.rig import RigProfile
+from devices.faults import Fault, fault_problems
+from devices.rig import RigProfile, rig_problems
 from procedures import PROCEDURES
 from procedures.base import Param, ValveInfo, with_defaults
-from twin.catalogue import ValveFile, load_valve
-from twin.params import ParameterError, ValveParams
+from twin.catalogue import ValveFile, load_valve, static_params
+from twin.params import ParameterError
+from twin.validate import Range, did_you_mean
 from twin.yamlspec import (
     NUMBER,
     Document,
@@ -39,10 +38,9 @@ from twin.yamlspec import (
     Problem,
     SpecError,
     check_mapping,
-    is_type,
     load,
     number,
-    type_name,
+    value_problem,
 )
 
 from .limits import Limit
@@ -68,17 +66,6 @@ TOP = {
     "twin": Key(dict, False),
     "steps": Key(list, True),
 }
-RIG = {
-    "supply_pressure_bar": Key(NUMBER, False, (number(0, 1000, low_open=True),)),
-    "tank_pressure_bar": Key(NUMBER, False, (number(0, 50),)),
-    "oil_temp_c": Key(NUMBER, False, (number(-20, 120),)),
-    "oil_temp_range_c": Key(list, False),
-    "noise": Key(bool, False),
-    "seed": Key(int, False),
-    "sensors": Key(dict, False),
-    "hydraulics": Key(dict, False),
-    "can": Key(dict, False),
-}
 LIMIT = {
     "min": Key((int, float, str), False),
     "max": Key((int, float, str), False),
@@ -86,14 +73,8 @@ LIMIT = {
     "tolerance": Key(NUMBER, False, (number(0),)),
     "tolerance_pct": Key(NUMBER, False, (number(0),)),
 }
-FAULT = {
-    "kind": Key(str, True),
-    "at_s": Key(NUMBER, True, (number(0),)),
-    "channel": Key(str, False),
-    "value_bar": Key(NUMBER, False, (number(0, 2000),)),
-}
+SUPPLY_RANGE = Range(0, 1000, low_open=True, unit="bar")
 STEP_COMMON = {"procedure", "limits", "supply_pressure_bar", "name"}
-CAN = {"interface": Key(str, False), "channel": Key(str, False), "options": Key(dict, False)}
 
 
 @dataclass
@@ -237,18 +218,11 @@ def _valve(
 
 def _rig(doc: Document, problems: list[Problem]) -> RigProfile | None:
     raw = doc.data.get("rig", {})
-    found = check_mapping(doc, ("rig",), raw, RIG)
-    if not found and "can" in raw:
-        found = check_mapping(doc, ("rig", "can"), raw["can"], CAN)
+    found = rig_problems(doc, ("rig",), raw)
     problems += found
     if found:
         return None
-    try:
-        return RigProfile().with_overrides(raw)
-    except (ParameterError, TypeError, ValueError, KeyError) as e:
-        key = e.key.split(".") if isinstance(e, ParameterError) else ["rig"]
-        problems.append(doc.problem(tuple(key), str(e).split(": ", 1)[-1]))
-        return None
+    return RigProfile().with_overrides(raw)
 
 
 def _twin(
@@ -264,33 +238,14 @@ def _twin(
         problems.append(doc.problem(("twin", "faults"), "must be a list"))
         faults_raw = []
     for i, fr in enumerate(faults_raw):
-        found = check_mapping(doc, ("twin", "faults", i), fr, FAULT)
+        found = fault_problems(doc, ("twin", "faults", i), fr)
         if not found:
-            kind = fr["kind"]
-            if kind not in FAULT_KINDS:
-                hint = difflib.get_close_matches(kind, FAULT_KINDS, n=1)
-                found.append(
-                    doc.problem(
-                        ("twin", "faults", i, "kind"),
-                        f"{kind!r} is not a "
-                        f"fault kind"
-                        + (
-                            f" (did you mean {hint[0]!r}?)"
-                            if hint
-                            else f"; kinds: {', '.join(FAULT_KINDS)}"
-                        ),
-                    )
-                )
-            else:
-                try:
-                    faults.append(Fault.from_dict(fr))
-                except ValueError as e:
-                    found.append(doc.problem(("twin", "faults", i), str(e)))
+            faults.append(Fault.from_dict(fr))
         problems += found
     overrides = {**raw, **sets}
-    if overrides:
-        try:
-            ValveParams().replace(**overrides)
+    if overrides and valve is not None:
+        try:  # against the valve's own static figures (hysteresis bounds the threshold...)
+            static_params(valve).replace(**overrides)
         except ParameterError as e:
             in_recipe = e.key.split(".")[0] in raw or e.key.startswith("overlap")
             where = ("twin", e.key.split(".")[0]) if in_recipe else ()
@@ -300,9 +255,7 @@ def _twin(
 
 
 def _check_param(doc: Document, path: tuple, value: Any, spec: Param) -> list[Problem]:
-    if not is_type(value, spec.types):
-        return [doc.problem(path, f"must be a {type_name(spec.types)}, got {value!r}")]
-    msg = spec.check(value) if spec.check else None
+    msg = value_problem(value, spec.types, spec.check, str(path[-1]))
     return [doc.problem(path, msg)] if msg else []
 
 
@@ -325,16 +278,10 @@ def _step(
         )
         return None
     if name not in PROCEDURES:
-        hint = difflib.get_close_matches(str(name), list(PROCEDURES), n=1)
         problems.append(
             doc.problem(
                 (*path, "procedure"),
-                f"unknown procedure {name!r}"
-                + (
-                    f" (did you mean {hint[0]!r}?)"
-                    if hint
-                    else f"; procedures: {', '.join(PROCEDURES)}"
-                ),
+                f"unknown procedure {name!r}" + did_you_mean(name, PROCEDURES, "procedures"),
             )
         )
         return None
@@ -346,28 +293,20 @@ def _step(
             continue
         if key not in proc.PARAMS:
             allowed = [*proc.PARAMS, *sorted(STEP_COMMON)]
-            hint = difflib.get_close_matches(str(key), allowed, n=1)
             problems.append(
                 doc.problem(
-                    (*path, key),
-                    f"unknown key for procedure {name}"
-                    + (
-                        f" (did you mean {hint[0]!r}?)"
-                        if hint
-                        else f"; allowed: {', '.join(allowed)}"
-                    ),
+                    (*path, key), f"unknown key for procedure {name}" + did_you_mean(key, allowed)
                 )
             )
             continue
-        problems += _check_param(doc, (*path, key), value, proc.PARAMS[key])
-        params[key] = value
+        found = _check_param(doc, (*path, key), value, proc.PARAMS[key])
+        problems += found
+        if not found:  # a bad value is reported; its default stands in to check the limits
+            params[key] = value
     supply = raw.get("supply_pressure_bar", supply_default)
-    if not is_type(supply, NUMBER) or supply <= 0:
-        problems.append(
-            doc.problem(
-                (*path, "supply_pressure_bar"), f"must be a positive number, got {supply!r}"
-            )
-        )
+    bad = value_problem(supply, NUMBER, SUPPLY_RANGE, "supply_pressure_bar")
+    if bad:
+        problems.append(doc.problem((*path, "supply_pressure_bar"), bad))
         supply = supply_default
     if valve is not None and supply > valve.max_pressure_bar:
         where = (
@@ -382,13 +321,14 @@ def _step(
                 f"max_pressure_bar {valve.max_pressure_bar:g}",
             )
         )
-    if len(problems) > start:
-        return None
     full = with_defaults(params, proc.PARAMS)
-    problems += _rates(doc, path, name, full, raw, valve)
+    if len(problems) == start:
+        problems += _rates(doc, path, name, full, raw, valve)
     limits = _limits(
         doc, path, raw.get("limits", {}), proc.characteristics(full), valve, supply, problems
     )
+    if len(problems) > start:
+        return None
     return Step(name, full, limits, float(supply), str(raw.get("name", name)))
 
 
@@ -450,17 +390,11 @@ def _limits(
     for name, spec in raw.items():
         kpath = (*lpath, name)
         if name not in produced:
-            hint = difflib.get_close_matches(str(name), produced, n=1)
             problems.append(
                 doc.problem(
                     kpath,
-                    "the procedure does not produce this "
-                    "characteristic"
-                    + (
-                        f" (did you mean {hint[0]!r}?)"
-                        if hint
-                        else f"; it produces {', '.join(produced)}"
-                    ),
+                    "the procedure does not produce this characteristic"
+                    + did_you_mean(name, produced, "it produces"),
                 )
             )
             continue

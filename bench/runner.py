@@ -13,6 +13,7 @@ from typing import Any
 
 from twin.yamlspec import Problem, SpecError
 
+from .budget import DEFAULT_MAX_DURATION_S, budget_problems
 from .events import Listener
 from .recipe import Recipe
 from .rigs import make_device
@@ -47,13 +48,22 @@ def prepare(
     operator: str = "",
     listeners: list[Listener] = (),
     device_options: dict[str, Any] | None = None,
+    max_duration_s: float = DEFAULT_MAX_DURATION_S,
 ) -> RunHandle:
-    """Device, run store and sequencer for one run of ``recipe`` (nothing moves yet)."""
+    """Device, run store and sequencer for one run of ``recipe`` (nothing moves yet).
+
+    Raises SpecError for a plan the device or the limits refuse (sample rates, duration
+    over ``max_duration_s``, a record that does not fit the runs folder), StoreError if
+    the record cannot be created."""
     meta = {"serial": serial, "operator": operator}
     store = RunStore(out, recipe, meta)
     dev = make_device(recipe, device, realtime, device_options)
     check_rates(recipe, dev.describe().get("max_sample_rate_hz"))
+    problems = budget_problems(recipe, store.root, max_duration_s)
+    if problems:
+        raise SpecError(problems)
     seq = Sequencer(recipe, dev, [store, *listeners], meta=meta)
+    store.open(seq.run_id)
     seq.result.record_dir = str(store.root / seq.run_id)
     return RunHandle(seq, dev)
 
@@ -122,10 +132,15 @@ def _nothing():
     yield
 
 
+#: signals that end a run the way Ctrl-C does: a service manager's stop, a closed terminal
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
 @contextmanager
 def _sigint(seq: Sequencer):
-    """Ctrl-C once: graceful abort. Twice: safe state at once from the handler, and the
-    run ends within a chunk (exit 3). A third press gives up waiting for the run."""
+    """Ctrl-C (or SIGTERM, SIGHUP) once: graceful abort to safe, record closed as
+    aborted. Twice: safe state at once from the handler, and the run ends within a chunk
+    (exit 3). A third gives up waiting for the run."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -133,17 +148,21 @@ def _sigint(seq: Sequencer):
 
     def handler(signum: int, frame: Any) -> None:
         presses["n"] += 1
+        name = signal.Signals(signum).name
         if presses["n"] == 1:
-            log.warning("Ctrl-C: aborting gracefully (press again for an immediate stop)")
-            seq.request_abort("operator pressed Ctrl-C")
+            log.warning("%s: aborting gracefully (again for an immediate stop)", name)
+            seq.request_abort(
+                "operator pressed Ctrl-C" if signum == signal.SIGINT else f"stopped by {name}"
+            )
         elif presses["n"] == 2:
-            log.warning("Ctrl-C twice: emergency stop")
-            seq.emergency_stop("Ctrl-C twice: emergency stop")
+            log.warning("%s twice: emergency stop", name)
+            seq.emergency_stop(f"{name} twice: emergency stop")
         else:
             raise KeyboardInterrupt
 
-    previous = signal.signal(signal.SIGINT, handler)
+    previous = {s: signal.signal(s, handler) for s in STOP_SIGNALS}
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for s, h in previous.items():
+            signal.signal(s, h)

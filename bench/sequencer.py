@@ -64,6 +64,9 @@ STATUS = {"done": "passed", "failed": "failed", "aborted": "aborted", "fault": "
 HEARTBEAT_LIMIT_S = 0.1
 #: a reading this far beyond a sensor's range (fraction of span) means a broken sensor
 RANGE_MARGIN = 0.005
+#: a chunk whose median supply is below this share of the setpoint: the supply is lost
+#: (a rig's supply droops a few % under full flow; a pump trip takes it to zero)
+SUPPLY_LOW_FRACTION = 0.8
 #: channels a DAQ may sample slower than the chunks (a CAN DAQ sends oil temperature in
 #: its 20 Hz status): exempt from the stuck-sensor check
 SLOW_CHANNELS = {"oil_temp"}
@@ -200,17 +203,17 @@ class Sequencer:
     # ---- the run -----------------------------------------------------------------------
     def run(self) -> RunResult:
         """Run every step; returns with the device safe and the record closed."""
-        self._emit(
-            "run_started",
-            {
-                "recipe": self.recipe.name,
-                "meta": self.meta,
-                "plans": [self._plan_info(p) for p in self.plans],
-                "device": self.device.describe(),
-            },
-        )
         final = "close_fault"
         try:
+            self._emit(
+                "run_started",
+                {
+                    "recipe": self.recipe.name,
+                    "meta": self.meta,
+                    "plans": [self._plan_info(p) for p in self.plans],
+                    "device": self.device.describe(),
+                },
+            )
             self.start()
             self._precheck()
             self.go()
@@ -345,9 +348,10 @@ class Sequencer:
         start = time.time()
         chunks: list[Chunk] = []
         for chunk in self.device.acquire(action.waveform, action.sample_rate_hz):
-            self._interlocks(chunk)
             chunks.append(chunk)
+            # recorded first: the chunk in which an interlock trips shows what tripped it
             self._emit("chunk", {"step": step, "index": index, "chunk": chunk})
+            self._interlocks(chunk, action)
             if self._pause.is_set() or self._abort.is_set():
                 self.device.stop()
         rec = join(
@@ -379,16 +383,28 @@ class Sequencer:
         raise DeviceFault(f"acquisition ended after {len(rec)} samples without a stop")
 
     # ---- interlocks --------------------------------------------------------------------
-    def _interlocks(self, chunk: Chunk) -> None:
+    def _interlocks(self, chunk: Chunk, action: Action) -> None:
+        """Trip on device faults, a stale heartbeat, overpressure, a supply that has
+        collapsed, oil temperature and broken or stuck sensors. Every comparison is
+        written so that a NaN reading trips it (``not x <= limit``)."""
         h = self.device.health()
         if h.faults:
             raise DeviceFault(f"device reports {', '.join(h.faults)}")
         if h.heartbeat_age_s > HEARTBEAT_LIMIT_S:
             raise DeviceFault(f"device heartbeat stale ({h.heartbeat_age_s * 1e3:.0f} ms)")
+        if not len(chunk):
+            return
         p_max = float(np.max(chunk["p_p"]))
         limit = self.recipe.valve.max_pressure_bar
-        if p_max > limit:
+        if not p_max <= limit:
             raise Interlock(f"supply {p_max:.1f} bar above the valve's maximum {limit:g} bar")
+        p_med = float(np.median(chunk["p_p"]))
+        setpoint = action.supply_pressure_bar
+        if not p_med >= SUPPLY_LOW_FRACTION * setpoint:
+            raise Interlock(
+                f"supply lost: {p_med:.1f} bar, below {SUPPLY_LOW_FRACTION:.0%} of the "
+                f"{setpoint:g} bar setpoint (pump or supply valve)"
+            )
         lo, hi = self.recipe.rig.oil_temp_range_c
         t = float(np.mean(chunk["oil_temp"]))
         if not lo <= t <= hi:
@@ -396,8 +412,9 @@ class Sequencer:
         for name, sensor in self.recipe.rig.sensors.items():
             x = chunk[name]
             span = sensor.high - sensor.low
-            if np.min(x) < sensor.low - RANGE_MARGIN * span or (
-                np.max(x) > sensor.high + RANGE_MARGIN * span
+            if not (
+                np.min(x) >= sensor.low - RANGE_MARGIN * span
+                and np.max(x) <= sensor.high + RANGE_MARGIN * span
             ):
                 bad = float(np.min(x) if np.min(x) < sensor.low else np.max(x))
                 raise Interlock(

@@ -1,4 +1,5 @@
-"""Run records (DESIGN §9): a directory per run and an SQLite index of runs.
+"""Run records (docs/architecture.md, "Run records"): a directory per run and an SQLite
+index of runs.
 
 ```
 runs/
@@ -7,26 +8,34 @@ runs/
     recipe.yaml                     # the recipe as run
     run.json                        # metadata: valve, serial, operator, device, versions
     events.jsonl                    # appended and flushed as events happen
-    data/NN-<procedure>-MMM.h5      # one HDF5 file per acquisition, written as acquired
+    data/NN-<procedure>-MMM.h5      # one HDF5 file per acquisition
+    data/NN-<procedure>-MMM.partial # the acquisition in progress, streamed as acquired
     results.json  curves.json       # rewritten (atomically) after every step
     report.html                     # at the end
 ```
 
-Data is written while it is acquired (at least every 0.25 s), to ``….h5.partial``; a
-completed acquisition is closed and renamed to ``….h5``, so after a crash (even
-``kill -9``) every completed acquisition is a whole, readable file. HDF5 (h5py) because
-MATLAB, DIAdem and Python read it directly and it appends cheaply.
+Data is written while it is acquired (at least every 0.25 s) to a ``.partial`` file: a
+JSON header line, then rows of little-endian float64 (``t`` and every channel), appended
+with plain file I/O (:func:`read_partial` reads it back). A completed acquisition becomes
+a whole HDF5 file: built in memory, written to a temporary file, synced and renamed. So
+after a crash (even ``kill -9``) every completed acquisition is a whole, readable file;
+and the HDF5 library never writes to the disk itself, so a full or failing disk is an
+ordinary ``OSError`` (the run faults to safe, :class:`StoreError`) — never a broken
+HDF5 file or a crash of the library. HDF5 (h5py) because MATLAB, DIAdem, pandas and
+xarray read it directly: every dataset carries its unit, ``t`` is a dimension scale, and
+the file's attributes say which run, valve, serial, procedure and acquisition it holds.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import logging
 import os
+import shutil
 import socket
 import sqlite3
 import time
-from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
@@ -34,7 +43,9 @@ from typing import Any
 import h5py
 import numpy as np
 
-from .events import Event
+from devices.base import UNITS
+
+from .events import Event, StoreError
 
 log = logging.getLogger(__name__)
 
@@ -88,41 +99,52 @@ def _clean(obj: Any) -> Any:
 
 
 def write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    tmp.replace(path)
+    """``text`` (UTF-8) to ``path``, whole or not at all (:func:`write_bytes_atomic`)."""
+    write_bytes_atomic(path, text.encode("utf-8"))
 
 
 class Index:
-    """The SQLite index of runs (WAL, so a reader never blocks a running bench)."""
+    """The SQLite index of runs (WAL, so a reader never blocks a running bench).
+
+    Raises :class:`StoreError` naming the file when it cannot be created, opened or read
+    (a read-only folder, a file that is not an SQLite database)."""
 
     def __init__(self, root: Path) -> None:
-        root.mkdir(parents=True, exist_ok=True)
         self.path = root / "index.sqlite"
-        self.db = sqlite3.connect(self.path, timeout=10, isolation_level=None)
-        self.db.execute("PRAGMA journal_mode=WAL")
-        self.db.execute(SCHEMA)
+        try:
+            root.mkdir(parents=True, exist_ok=True)
+            # opened where a run is prepared, used by its run thread (one at a time)
+            self.db = sqlite3.connect(
+                self.path, timeout=10, isolation_level=None, check_same_thread=False
+            )
+            self.db.execute("PRAGMA journal_mode=WAL")
+            self.db.execute(SCHEMA)
+        except (OSError, sqlite3.Error) as e:
+            raise StoreError(f"cannot use the run index {self.path}: {_why(e)}") from e
+
+    def _execute(self, sql: str, values: list[Any] | tuple = ()) -> sqlite3.Cursor:
+        try:
+            return self.db.execute(sql, values)
+        except sqlite3.Error as e:
+            raise StoreError(f"cannot use the run index {self.path}: {_why(e)}") from e
 
     def insert(self, **row: Any) -> None:
         cols = ", ".join(row)
-        self.db.execute(
+        self._execute(
             f"INSERT OR REPLACE INTO runs ({cols}) VALUES ({', '.join('?' * len(row))})",
             list(row.values()),
         )
 
     def update(self, run_id: str, **row: Any) -> None:
         sets = ", ".join(f"{k} = ?" for k in row)
-        self.db.execute(f"UPDATE runs SET {sets} WHERE id = ?", [*row.values(), run_id])
+        self._execute(f"UPDATE runs SET {sets} WHERE id = ?", [*row.values(), run_id])
 
     def rows(self) -> list[dict[str, Any]]:
-        cur = self.db.execute("SELECT * FROM runs ORDER BY started DESC")
+        cur = self._execute("SELECT * FROM runs ORDER BY started DESC")
         names = [d[0] for d in cur.description]
         out = [dict(zip(names, r, strict=True)) for r in cur.fetchall()]
         for r in out:
-            if r["status"] == "running" and not _alive(r["pid"], r["host"]):
+            if r["status"] == "running" and not alive(r["pid"], r["host"]):
                 r["status"] = "interrupted"
                 r["reason"] = r["reason"] or "the bench process ended without closing the run"
         return out
@@ -137,7 +159,11 @@ class Index:
         self.db.close()
 
 
-def _alive(pid: int | None, host: str | None) -> bool:
+def _why(e: BaseException) -> str:
+    return getattr(e, "strerror", None) or str(e) or type(e).__name__
+
+
+def alive(pid: int | None, host: str | None) -> bool:
     """Whether the process that wrote a 'running' row still runs (another host's run
     cannot be told, and counts as alive)."""
     if host != socket.gethostname():
@@ -155,39 +181,128 @@ def _alive(pid: int | None, host: str | None) -> bool:
 
 #: buffered chunks are written out at least this often [s wall time]
 FLUSH_S = 0.25
+#: space set aside at the start of a run and given back when the disk fills, so the
+#: record can still be closed (results, events, the index row)
+RESERVE_BYTES = 2 * 1024 * 1024
 
 
-@dataclass
-class _Open:
-    path: Path
-    file: h5py.File
-    n: int = 0
-    buf: list = field(default_factory=list)
-    flushed: float = field(default_factory=time.monotonic)
+def write_bytes_atomic(path: Path, data: bytes) -> None:
+    """``data`` to ``path`` through a synced temporary file and a rename: the file is
+    either whole or absent. OSError (a full disk) leaves no temporary file behind."""
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        tmp.replace(path)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def read_partial(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """(header, columns) of a ``.partial`` acquisition stream: the rows written so far
+    (a row cut short by a crash is dropped)."""
+    with open(path, "rb") as f:
+        header = json.loads(f.readline())
+        raw = f.read()
+    names = header["columns"]
+    width = 8 * len(names)
+    rows = np.frombuffer(raw[: len(raw) // width * width], dtype="<f8").reshape(-1, len(names))
+    return header, {n: rows[:, i] for i, n in enumerate(names)}
+
+
+def hdf5_image(
+    columns: dict[str, np.ndarray], units: dict[str, str], attrs: dict[str, Any]
+) -> bytes:
+    """One acquisition as the bytes of an HDF5 file, built in memory.
+
+    ``t`` [s] is a dimension scale and every channel is attached to it; each dataset
+    has a ``units`` attribute; ``attrs`` go on the file (run id, serial, valve,
+    procedure, acquisition, sample rate, recipe hash...)."""
+    buf = io.BytesIO()
+    with h5py.File(buf, "w") as f:
+        for key, value in attrs.items():
+            if value is not None:
+                f.attrs[key] = value if not isinstance(value, dict | list) else dumps(value)
+        t = f.create_dataset("t", data=columns["t"], dtype="f8")
+        t.attrs["units"] = "s"
+        t.attrs["long_name"] = "time since the start of the acquisition"
+        t.make_scale("t")
+        for name, values in columns.items():
+            if name == "t":
+                continue
+            ds = f.create_dataset(name, data=values, dtype="f8")
+            ds.attrs["units"] = units.get(name, "")
+            ds.dims[0].attach_scale(t)
+    return buf.getvalue()
+
+
+class _Acquisition:
+    """One acquisition being recorded: chunks streamed to its ``.partial`` file as they
+    come (at least every FLUSH_S), then turned into a whole HDF5 file."""
+
+    def __init__(self, partial: Path, attrs: dict[str, Any]) -> None:
+        self.partial = partial
+        self.attrs = attrs
+        self.columns: list[str] = []
+        self.units: dict[str, str] = {}
+        self.n = 0
+        self.buf: list[Any] = []
+        self.flushed = time.monotonic()
+        self.file = open(partial, "wb")
+
+    def add(self, chunk: Any) -> None:
+        self.buf.append(chunk)
+        if time.monotonic() - self.flushed >= FLUSH_S:
+            self.write()
 
     def write(self) -> None:
-        """Append the buffered chunks (one resize per channel) and flush the file."""
+        """Append the buffered chunks to the partial file (plain I/O, flushed)."""
+        self.flushed = time.monotonic()
         if not self.buf:
             return
-        names = ["t", *self.buf[0].data]
-        m = sum(len(c) for c in self.buf)
-        for name in names:
-            arr = np.concatenate([c.t if name == "t" else c.data[name] for c in self.buf])
-            if name not in self.file:
-                self.file.create_dataset(
-                    name, shape=(0,), maxshape=(None,), dtype="f8", chunks=(4096,)
-                )
-            ds = self.file[name]
-            ds.resize((self.n + m,))
-            ds[self.n :] = arr
-        self.n += m
-        self.buf.clear()
+        if not self.columns:
+            self.columns = ["t", *self.buf[0].data]
+            header = {"columns": self.columns, **self.attrs}
+            self.file.write((dumps(_clean(header)) + "\n").encode())
+        rows = np.column_stack(
+            [
+                np.concatenate([c.t if n == "t" else c.data[n] for c in self.buf])
+                for n in self.columns
+            ]
+        )
+        self.file.write(rows.astype("<f8").tobytes())
         self.file.flush()
-        self.flushed = time.monotonic()
+        self.n += rows.shape[0]
+        self.buf.clear()
+
+    def finish(self, target: Path, complete: bool) -> None:
+        """Write the whole acquisition to ``target`` as HDF5; the partial file goes."""
+        self.write()
+        self.close()
+        if self.columns:
+            _, cols = read_partial(self.partial)
+        else:
+            cols = {"t": np.empty(0)}
+        attrs = {**self.attrs, "complete": complete, "samples": int(cols["t"].size)}
+        write_bytes_atomic(target, hdf5_image(cols, self.units, _clean(attrs)))
+        self.partial.unlink(missing_ok=True)
+
+    def close(self) -> None:
+        if not self.file.closed:
+            self.file.close()
 
 
 class RunStore:
-    """The run record, as a critical listener: if it cannot write, the run faults."""
+    """The run record, as a critical listener: if it cannot write, the run faults.
+
+    :meth:`open` (before anything moves) creates the run folder and the index row
+    check; a failure there is a :class:`StoreError` the caller reports as invalid
+    setup. After that, every write failure raises StoreError (the sequencer faults to
+    safe); closing the record afterwards does what the disk still allows, using the
+    space reserved at the start."""
 
     critical = True
 
@@ -198,23 +313,55 @@ class RunStore:
         self.dir: Path | None = None
         self.index: Index | None = None
         self._events = None
-        self._open: _Open | None = None
+        self._open: _Acquisition | None = None
         self._results: list[dict[str, Any]] = []
         self._curves: dict[str, Any] = {}
+        self._reserve: Path | None = None
+        self._units: dict[str, str] = dict(UNITS)
         self.run_id = ""
+
+    def open(self, run_id: str) -> None:
+        """Create the run folder and open the index; StoreError (naming the path) if the
+        runs folder cannot be written or the index is unusable."""
+        self.run_id = run_id
+        self.dir = self.root / run_id
+        try:
+            (self.dir / "data").mkdir(parents=True, exist_ok=False)
+        except OSError as e:
+            raise StoreError(f"cannot create the run folder {self.dir}: {_why(e)}") from e
+        self.index = Index(self.root)
+        try:
+            reserve = self.dir / ".reserve"
+            with open(reserve, "wb") as f:
+                f.write(b"\0" * RESERVE_BYTES)
+            self._reserve = reserve
+        except OSError as e:
+            raise StoreError(
+                f"no room for a run record in {self.root}: {_why(e)} "
+                f"({shutil.disk_usage(self.root).free:,} bytes free)"
+            ) from e
+
+    def _release_reserve(self) -> None:
+        if self._reserve is not None:
+            self._reserve.unlink(missing_ok=True)
+            self._reserve = None
 
     # ---- listener ----------------------------------------------------------------------
     def on_event(self, event: Event) -> None:
-        handler = getattr(self, f"_on_{event.kind}", None)
-        if event.kind != "chunk":
-            self._log_event(event)
-        if handler:
-            handler(event)
+        try:
+            if event.kind != "chunk":
+                self._log_event(event)
+            handler = getattr(self, f"_on_{event.kind}", None)
+            if handler:
+                handler(event)
+        except OSError as e:
+            self._release_reserve()  # room to close the record
+            where = getattr(e, "filename", None) or self.dir
+            raise StoreError(f"cannot write the run record ({where}): {_why(e)}") from e
 
     def _on_run_started(self, e: Event) -> None:
-        self.run_id = e.run_id
-        self.dir = self.root / e.run_id
-        (self.dir / "data").mkdir(parents=True, exist_ok=False)
+        if self.dir is None:
+            self.open(e.run_id)
         (self.dir / "recipe.yaml").write_text(self.recipe.text, encoding="utf-8")
         meta = {
             "run_id": e.run_id,
@@ -224,6 +371,8 @@ class RunStore:
             "valve": self.recipe.valve.id,
             "software": software_version(),
             "started": e.time,
+            "pid": os.getpid(),
+            "host": socket.gethostname(),
             "device": e.data["device"],
             "valve_model": f"{self.recipe.valve.manufacturer} {self.recipe.valve.model}",
             "valve_figures": self.recipe.valve.figures,
@@ -231,9 +380,9 @@ class RunStore:
             **self.meta,
         }
         write_atomic(self.dir / "run.json", dumps(_clean(meta)))
+        self._units = {**UNITS, **e.data["device"].get("units", {})}
         self._events = open(self.dir / "events.jsonl", "a", encoding="utf-8")
         self._log_event(e)
-        self.index = Index(self.root)
         self.index.insert(
             id=e.run_id,
             started=e.time,
@@ -256,39 +405,43 @@ class RunStore:
     def _on_acquisition_started(self, e: Event) -> None:
         d = e.data
         proc = self.recipe.steps[d["step"]].procedure
-        name = f"{d['step']:02d}-{proc}-{d['index']:03d}.h5"
-        path = self.dir / "data" / (name + ".partial")
-        k = 1
-        while path.exists() or path.with_suffix("").exists():
-            path = self.dir / "data" / f"{name[:-3]}-repeat{k}.h5.partial"
-            k += 1
-        f = h5py.File(path, "w")
-        for key in ("label", "circuit", "sample_rate_hz", "supply_pressure_bar", "duration_s"):
-            f.attrs[key] = d[key]
-        f.attrs["waveform"] = dumps(d["waveform"])
-        f.attrs["start_time"] = e.time
-        f.attrs["complete"] = False
-        self._open = _Open(path, f)
+        stem = f"{d['step']:02d}-{proc}-{d['index']:03d}"
+        name, k = stem, 1
+        data = self.dir / "data"
+        while any((data / f"{name}{sfx}").exists() for sfx in (".h5", ".partial")):
+            name, k = f"{stem}-repeat{k}", k + 1
+        attrs = {
+            "run_id": self.run_id,
+            "serial": self.meta.get("serial", ""),
+            "operator": self.meta.get("operator", ""),
+            "valve": self.recipe.valve.id,
+            "recipe": self.recipe.name,
+            "recipe_sha256": self.recipe.sha256,
+            "procedure": proc,
+            "step": d["step"],
+            "acquisition": d["index"],
+            "start_time": e.time,
+            "waveform": d["waveform"],
+            **{k: d[k] for k in ("label", "circuit", "sample_rate_hz", "supply_pressure_bar")},
+            "duration_s": d["duration_s"],
+        }
+        self._open = _Acquisition(data / f"{name}.partial", attrs)
+        self._open.units = self._units
 
     def _on_chunk(self, e: Event) -> None:
-        o = self._open
-        if o is None:
-            return
-        o.buf.append(e.data["chunk"])
-        if time.monotonic() - o.flushed >= FLUSH_S:
-            o.write()
+        if self._open is not None:
+            self._open.add(e.data["chunk"])
 
     def _close_open(self, final_suffix: str, complete: bool) -> None:
         o = self._open
         if o is None:
             return
         self._open = None
-        o.write()
-        o.file.attrs["complete"] = complete
-        o.file.attrs["samples"] = o.n
-        o.file.close()
-        target = o.path.with_name(o.path.name.removesuffix(".h5.partial") + final_suffix)
-        o.path.replace(target)
+        target = o.partial.with_name(o.partial.name.removesuffix(".partial") + final_suffix)
+        try:
+            o.finish(target, complete)
+        finally:
+            o.close()
 
     def _on_acquisition_done(self, e: Event) -> None:
         self._close_open(".h5", True)
@@ -302,31 +455,50 @@ class RunStore:
         self._write_results(status="running")
 
     def _on_run_finished(self, e: Event) -> None:
-        self._close_open(".incomplete.h5", False)
+        """Close what is open, as far as the disk allows: each part on its own, so a
+        failure of one (logged, then raised as the first) does not keep the others."""
         result = e.data["result"]
-        self._write_results(status=result["status"], result=result)
+        failures: list[BaseException] = []
+
+        def attempt(what: str, fn: Any, *args: Any) -> None:
+            try:
+                fn(*args)
+            except (OSError, StoreError, sqlite3.Error) as x:
+                self._release_reserve()
+                log.error("run %s: could not %s: %s", self.run_id, what, _why(x))
+                failures.append(x)
+
+        attempt("save the acquisition in progress", self._close_open, ".incomplete.h5", False)
+        attempt("write results.json", self._write_results, result["status"], result)
         if self.index:
             failed = sum(1 for s in result["procedures"] for c in s["checks"] if not c["passed"])
             total = sum(len(s["checks"]) for s in result["procedures"])
-            summary = f"{total - failed}/{total} checks passed"
-            self.index.update(
-                self.run_id,
-                ended=e.time,
-                status=result["status"],
-                reason=result["reason"],
-                summary=summary,
+            attempt(
+                "update the run index",
+                lambda: self.index.update(
+                    self.run_id,
+                    ended=e.time,
+                    status=result["status"],
+                    reason=result["reason"],
+                    summary=f"{total - failed}/{total} checks passed",
+                ),
             )
-        try:
-            from .report import write_report
+        if not failures:
+            try:
+                from .report import write_report
 
-            write_report(self.dir)
-        except Exception:  # the report is derived; the record itself is complete
-            log.exception("could not write the report for %s", self.run_id)
+                write_report(self.dir)
+            except Exception:  # the report is derived; the record itself is complete
+                log.exception("could not write the report for %s", self.run_id)
         if self._events:
-            self._events.close()
+            attempt("close events.jsonl", self._events.close)
             self._events = None
+        self._release_reserve()
         if self.index:
             self.index.close()
+        if failures:
+            x = failures[0]
+            raise StoreError(f"the run record in {self.dir} is incomplete: {_why(x)}") from x
 
     # ---- files -------------------------------------------------------------------------
     def _log_event(self, e: Event) -> None:

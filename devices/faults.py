@@ -16,9 +16,13 @@ device was opened) and surfaces the way a real rig would show it: bad readings, 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
+
+from twin.validate import Range, did_you_mean, non_negative
+from twin.yamlspec import NUMBER, Document, Key, KeyPath, Problem, check_mapping
 
 KINDS = (
     "sensor_dropout",
@@ -29,6 +33,54 @@ KINDS = (
     "no_answer",
 )
 NEEDS_CHANNEL = ("sensor_dropout", "sensor_stuck")
+#: the sensors a sensor fault can hit (the rig profile's sensors)
+SENSOR_CHANNELS = ("spool", "flow", "p_a", "p_b", "p_p", "p_t", "tank_flow", "oil_temp")
+#: a fault in a recipe's ``twin: faults:`` list or a campaign's ``faults:``
+FAULT_KEYS = {
+    "kind": Key(str, True),
+    "at_s": Key(NUMBER, True, (non_negative("s"),)),
+    "channel": Key(str, False),
+    "value_bar": Key(NUMBER, False, (Range(0, 2000, low_open=True, unit="bar"),)),
+}
+
+
+def fault_problems(
+    doc: Document, path: KeyPath, raw: Any, extra: Mapping[str, Key] | None = None
+) -> list[Problem]:
+    """Every problem of one fault spec at its file, line and key: keys and finite
+    numbers, a known kind, a known sensor channel where the kind needs one (and none
+    where it does not), ``value_bar`` for an overpressure. ``extra``: further keys the
+    caller allows (a campaign's ``share``)."""
+    found = check_mapping(doc, path, raw, {**FAULT_KEYS, **(extra or {})})
+    if not isinstance(raw, dict) or not isinstance(raw.get("kind"), str):
+        return found
+    kind = raw["kind"]
+    if kind not in KINDS:
+        return [
+            doc.problem(
+                (*path, "kind"),
+                f"{kind!r} is not a fault kind" + did_you_mean(kind, KINDS, "kinds"),
+            )
+        ]
+    channel = raw.get("channel")
+    if not (channel is None or isinstance(channel, str)):
+        return found  # its type is reported already
+    if kind in NEEDS_CHANNEL:
+        if channel is None:
+            found.append(doc.problem(path, f"a {kind} fault needs a channel"))
+        elif channel not in SENSOR_CHANNELS:
+            found.append(
+                doc.problem(
+                    (*path, "channel"),
+                    f"{channel!r} is not a sensor"
+                    + did_you_mean(channel, SENSOR_CHANNELS, "sensors"),
+                )
+            )
+    elif channel is not None:
+        found.append(doc.problem((*path, "channel"), f"a {kind} fault has no channel"))
+    if kind == "overpressure" and "value_bar" not in raw:
+        found.append(doc.problem(path, "an overpressure fault needs value_bar"))
+    return found
 
 
 @dataclass(frozen=True)
@@ -44,12 +96,19 @@ class Fault:
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
             raise ValueError(f"fault kind {self.kind!r} is not one of {', '.join(KINDS)}")
-        if self.at_s < 0:
-            raise ValueError("fault at_s must be >= 0")
-        if self.kind in NEEDS_CHANNEL and not self.channel:
-            raise ValueError(f"fault {self.kind} needs a channel")
-        if self.kind == "overpressure" and self.value_bar is None:
-            raise ValueError("fault overpressure needs value_bar")
+        if not (math.isfinite(self.at_s) and self.at_s >= 0):
+            raise ValueError(f"fault at_s must be a finite number >= 0, got {self.at_s!r}")
+        if self.kind in NEEDS_CHANNEL and self.channel not in SENSOR_CHANNELS:
+            raise ValueError(
+                f"fault {self.kind} needs a sensor channel ({', '.join(SENSOR_CHANNELS)}), "
+                f"got {self.channel!r}"
+            )
+        if self.kind == "overpressure" and not (
+            self.value_bar is not None and math.isfinite(self.value_bar) and self.value_bar > 0
+        ):
+            raise ValueError(
+                f"fault overpressure needs a finite value_bar > 0, got {self.value_bar!r}"
+            )
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Fault:

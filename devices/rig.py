@@ -11,8 +11,10 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from twin.io import Sensor, SignalRange
+from twin.io import Sensor, SignalRange, signal_problems
 from twin.params import CircuitParams, ParameterError
+from twin.validate import Range, did_you_mean, non_negative
+from twin.yamlspec import NUMBER, Document, Key, KeyPath, Problem, check_mapping, value_problem
 
 MA_4_20 = SignalRange("current", 4.0, 20.0)
 V_10 = SignalRange("voltage", -10.0, 10.0)
@@ -34,7 +36,75 @@ def default_sensors() -> dict[str, Sensor]:
     }
 
 
-SENSOR_KEYS = {"low", "high", "noise_rms", "adc_bits", "signal"}
+#: what a recipe's ``rig: sensors: <name>:`` may change
+SENSOR_KEYS = {
+    "low": Key(NUMBER),
+    "high": Key(NUMBER),
+    "noise_rms": Key(NUMBER, checks=(non_negative(),)),
+    "adc_bits": Key(int, checks=(Range(1, 32, integer=True),)),
+    "signal": Key(dict),
+}
+#: a recipe's ``rig:`` block
+RIG_KEYS = {
+    "supply_pressure_bar": Key(NUMBER, checks=(Range(0, 1000, low_open=True),)),
+    "tank_pressure_bar": Key(NUMBER, checks=(Range(0, 50),)),
+    "oil_temp_c": Key(NUMBER, checks=(Range(-20, 120),)),
+    "oil_temp_range_c": Key(list),
+    "noise": Key(bool),
+    "seed": Key(int, checks=(Range(0, 2**63 - 1, integer=True),)),
+    "sensors": Key(dict),
+    "hydraulics": Key(dict),
+    "can": Key(dict),
+}
+CAN_KEYS = {"interface": Key(str), "channel": Key(str), "options": Key(dict)}
+
+
+def rig_problems(doc: Document, path: KeyPath, raw: Any) -> list[Problem]:
+    """Every problem of a recipe's ``rig:`` block, nested specs included (sensor ranges
+    and signals, the oil temperature window, hydraulics, CAN), each at its file, line
+    and key — so that :meth:`RigProfile.with_overrides` only meets valid values."""
+    found = check_mapping(doc, path, raw, RIG_KEYS)
+    if not isinstance(raw, dict):
+        return found
+    typed = {k for k, v in raw.items() if k in RIG_KEYS and isinstance(v, list | dict)}
+    window = raw.get("oil_temp_range_c") if "oil_temp_range_c" in typed else None
+    if window is not None:
+        wpath = (*path, "oil_temp_range_c")
+        if len(window) != 2:
+            found.append(doc.problem(wpath, f"must be [low, high], got {window!r}"))
+        else:
+            ends = [value_problem(x, NUMBER, Range(-20, 120, unit="°C")) for x in window]
+            found += [doc.problem((*wpath, i), bad) for i, bad in enumerate(ends) if bad]
+            if not any(ends) and not window[0] < window[1]:
+                found.append(
+                    doc.problem(wpath, f"low {window[0]:g} °C must be below high {window[1]:g} °C")
+                )
+    known = default_sensors()
+    sensors = raw.get("sensors") if "sensors" in typed else {}
+    for name, over in (sensors or {}).items():
+        spath = (*path, "sensors", name)
+        if name not in known:
+            found.append(
+                doc.problem(spath, "unknown sensor" + did_you_mean(name, known, "sensors"))
+            )
+            continue
+        bad = check_mapping(doc, spath, over, SENSOR_KEYS)
+        if not bad and "signal" in over:
+            bad = signal_problems(doc, (*spath, "signal"), over["signal"])
+        if not bad:
+            low = over.get("low", known[name].low)
+            high = over.get("high", known[name].high)
+            if not low < high:
+                bad.append(doc.problem(spath, f"low {low:g} must be below high {high:g}"))
+        found += bad
+    if "hydraulics" in typed:
+        try:
+            CircuitParams().replace(**raw["hydraulics"])
+        except ParameterError as e:
+            found.append(doc.problem((*path, "hydraulics", e.key), str(e).split(": ", 1)[1]))
+    if "can" in typed:
+        found += check_mapping(doc, (*path, "can"), raw["can"], CAN_KEYS)
+    return found
 
 
 @dataclass(frozen=True)
@@ -54,8 +124,8 @@ class RigProfile:
     can: dict[str, Any] = field(default_factory=dict)
 
     def with_overrides(self, values: Mapping[str, Any]) -> RigProfile:
-        """A copy with a recipe's ``rig:`` block applied; unknown keys raise
-        ParameterError naming the key (``rig.<key>``)."""
+        """A copy with a recipe's ``rig:`` block applied (checked first by
+        :func:`rig_problems`); unknown keys raise ParameterError naming the key."""
         values = dict(values)
         kw: dict[str, Any] = {}
         if "sensors" in values:
@@ -63,13 +133,7 @@ class RigProfile:
             for name, over in dict(values.pop("sensors")).items():
                 if name not in sensors:
                     raise ParameterError(
-                        f"rig.sensors.{name}", f"unknown sensor; sensors are {', '.join(sensors)}"
-                    )
-                bad = set(over) - SENSOR_KEYS
-                if bad:
-                    raise ParameterError(
-                        f"rig.sensors.{name}.{sorted(bad)[0]}",
-                        f"unknown key; allowed: {', '.join(sorted(SENSOR_KEYS))}",
+                        f"rig.sensors.{name}", "unknown sensor" + did_you_mean(name, sensors)
                     )
                 over = dict(over)
                 if "signal" in over:

@@ -24,6 +24,13 @@ log = logging.getLogger(__name__)
 
 DEFAULT_PORT = 29536
 STREAM_AFTER_S = 0.05
+#: the bus this server serves (``< open can0 >``); another name is answered ``< error >``
+CHANNEL = "can0"
+#: a command longer than this without its closing ``>`` ends the connection: the
+#: longest valid command (``< send 12345678 8 ... >``) is about 40 characters
+MAX_LINE = 4096
+#: clients served at once; one more is told ``< error >`` and disconnected
+MAX_CLIENTS = 8
 
 
 def frame_text(msg: can.Message) -> str:
@@ -86,47 +93,65 @@ class _Client:
             except OSError:
                 return
 
+    def _commands(self, buf: str) -> tuple[list[str], str]:
+        """Complete ``< … >`` commands in ``buf`` and what remains; ValueError when the
+        remainder grows past MAX_LINE without a ``>`` (a client flooding the server)."""
+        cmds = []
+        while True:
+            a, b = buf.find("<"), buf.find(">")
+            if a < 0 or b < 0:
+                break
+            if b < a:  # a stray '>' before the next command
+                buf = buf[a:]
+                continue
+            cmds.append(buf[a : b + 1])
+            buf = buf[b + 1 :]
+        if len(buf) > MAX_LINE:
+            raise ValueError(f"a command of more than {MAX_LINE} characters")
+        return cmds, buf
+
+    def _recv(self) -> str:
+        data = self.conn.recv(4096)
+        if not data:
+            raise ConnectionError("closed by the client")
+        return data.decode("ascii", "replace")
+
     def serve(self) -> None:
         c = self.conn
         try:
             c.sendall(b"< hi >")
-            buf = ""
-            while "< rawmode >" not in buf:
-                data = c.recv(1024)
-                if not data:
-                    return
-                buf += data.decode("ascii", "replace")
-                while True:
-                    a, b = buf.find("<"), buf.find(">")
-                    if a < 0 or b < 0:
-                        break
-                    cmd, buf = buf[a : b + 1], buf[b + 1 :]
-                    if cmd.startswith("< open "):
+            buf, raw = "", False
+            while not raw:
+                cmds, buf = self._commands(buf + self._recv())
+                for i, cmd in enumerate(cmds):
+                    words = cmd.strip("<> ").split()
+                    if words[:1] == ["open"]:
+                        if words[1:] == [self.server.channel]:
+                            c.sendall(b"< ok >")
+                        else:
+                            c.sendall(b"< error >")
+                            log.info("client %s asked for bus %s", self.addr, " ".join(words[1:]))
+                    elif words == ["rawmode"]:
                         c.sendall(b"< ok >")
-                    elif cmd == "< rawmode >":
-                        c.sendall(b"< ok >")
-                        buf = "< rawmode >" + buf
+                        buf = "".join(cmds[i + 1 :]) + buf
+                        raw = True
                         break
-            buf = buf.replace("< rawmode >", "", 1)
             threading.Timer(STREAM_AFTER_S, self.streaming.set).start()
             threading.Thread(target=self.writer, daemon=True).start()
             while True:
-                while True:
-                    a, b = buf.find("<"), buf.find(">")
-                    if a < 0 or b < 0:
-                        break
-                    cmd, buf = buf[a : b + 1], buf[b + 1 :]
+                cmds, buf = self._commands(buf)
+                for cmd in cmds:
                     msg = parse_send(cmd)
                     if msg is not None:
                         self.streaming.set()
                         self.server.from_client(self, msg)
                     else:
                         self.server.counters["bad_commands"] += 1
-                data = c.recv(4096)
-                if not data:
-                    return
-                buf += data.decode("ascii", "replace")
-        except OSError as e:
+                buf += self._recv()
+        except ValueError as e:
+            self.server.counters["dropped_clients"] += 1
+            log.warning("client %s disconnected: %s", self.addr, e)
+        except (OSError, ConnectionError) as e:
             log.debug("client %s: %s", self.addr, e)
         finally:
             self.out.put(None)
@@ -147,6 +172,7 @@ class SocketcandServer:
         host: str = "127.0.0.1",
         port: int = DEFAULT_PORT,
         allow_remote: bool = False,
+        channel: str = CHANNEL,
     ) -> None:
         if not allow_remote and not _is_loopback(host):
             raise ValueError(
@@ -154,17 +180,37 @@ class SocketcandServer:
                 "rig's bus; pass --allow-remote to do so on purpose"
             )
         self.node = node
+        self.channel = channel
         self.host, self.port = host, port
         self.clients: list[_Client] = []
         self.lock = threading.Lock()
-        self.counters: dict[str, int] = {"bad_commands": 0, "frames_in": 0, "frames_out": 0}
+        self.counters: dict[str, int] = {
+            "bad_commands": 0,
+            "frames_in": 0,
+            "frames_out": 0,
+            "refused_clients": 0,
+            "dropped_clients": 0,
+        }
         self.sock: socket.socket | None = None
 
     def start(self) -> int:
-        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        s.bind((self.host, self.port))
-        s.listen(8)
+        """Bind and listen (IPv4 or IPv6, as ``host`` resolves); returns the port.
+        OSError names the address when it cannot be bound (in use, not local)."""
+        try:
+            infos = socket.getaddrinfo(self.host, self.port, type=socket.SOCK_STREAM)
+        except socket.gaierror as e:
+            raise OSError(f"cannot resolve {self.host!r}: {e.strerror}") from None
+        family, _, _, _, address = infos[0]
+        s = socket.socket(family, socket.SOCK_STREAM)
+        try:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            s.bind(address)
+            s.listen(MAX_CLIENTS)
+        except OSError as e:
+            s.close()
+            raise OSError(
+                f"cannot listen on {self.host} port {self.port}: {e.strerror or e}"
+            ) from None
         self.sock = s
         self.port = s.getsockname()[1]
         threading.Thread(target=self._accept, daemon=True, name="socketcand-accept").start()
@@ -177,6 +223,17 @@ class SocketcandServer:
                 conn, addr = self.sock.accept()
             except OSError:
                 return
+            with self.lock:
+                full = len(self.clients) >= MAX_CLIENTS
+            if full:
+                self.counters["refused_clients"] += 1
+                log.warning("refusing client %s: %d clients already", addr, MAX_CLIENTS)
+                try:
+                    conn.sendall(b"< error >")
+                    conn.close()
+                except OSError:
+                    pass
+                continue
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             cl = _Client(self, conn, addr)
             with self.lock:

@@ -9,10 +9,8 @@ and the socketcand server of ``bench twin serve``.
 
 from __future__ import annotations
 
-import gc
 import logging
 import queue
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -67,10 +65,6 @@ class TwinDaq:
 
     # ---- lifecycle ---------------------------------------------------------------------
     def start(self) -> None:
-        # a real-time process: hand the GIL over every 0.5 ms instead of 5 ms, so the
-        # status thread is never held up behind the measurement stream for long
-        sys.setswitchinterval(5e-4)
-        gc.freeze()  # what exists now is never scanned again: shorter collector pauses
         self.device.open()
         for target in (self._worker, self._heartbeat):
             t = threading.Thread(target=target, daemon=True, name=f"twin-daq-{target.__name__}")

@@ -52,4 +52,13 @@ def spool_phasor(tw: Twin, amplitude: float, f: float, supply_bar: float = 70.0)
     return harmonic(t[k:], tr["y"][k:], f) / harmonic(t[k:], u[k:], f), f
 
 
+@pytest.fixture
+def realtime_process():
+    """Both ends of a CAN bus in this process, as ``bench twin serve`` sets its own."""
+    from devices.hil import realtime_process as settings
+
+    with settings():
+        yield
+
+
 __all__ = ["BAR", "LPM", "settle_flow", "spool_phasor"]

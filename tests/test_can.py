@@ -110,7 +110,7 @@ def servo():
 
 
 @pytest.fixture
-def hil(servo, request):
+def hil(servo, request, realtime_process):
     channel = f"vt-{request.node.name}"
     bus = can.Bus(interface="virtual", channel=channel)
     faults = getattr(request, "param", ())
@@ -419,7 +419,7 @@ def _serve(tmp_path, valve="example-servo-40", seconds=60):
 
 
 @pytest.mark.slow
-def test_same_recipe_on_twin_virtual_bus_and_hil_agrees(tmp_path):
+def test_same_recipe_on_twin_virtual_bus_and_hil_agrees(tmp_path, realtime_process):
     """(a) embedded twin, (b) CanDaq over the virtual bus, (c) CanDaq over socketcand to a
     `bench twin serve` process: rated flow within 1 %, f_−90 within 3 %, hysteresis
     within 0.1 % absolute (noise and real-time jitter differ between the three)."""

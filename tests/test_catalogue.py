@@ -106,7 +106,12 @@ def test_good_file_loads(tmp_path):
             "did you mean 'hysteresis_pct'",
         ),
         (("kind: direct-operated", "kind: direct"), 5, "kind", "not one of"),
-        (("rated_dp_bar: 70", "rated_dp_bar: -70"), 7, "rated_dp_bar", "out of range"),
+        (
+            ("rated_dp_bar: 70", "rated_dp_bar: -70"),
+            7,
+            "rated_dp_bar",
+            "-70 bar is outside the valid range 0 < x ≤ 1000 bar",
+        ),
         (("overlap_pct: 0", "overlap_pct: 120"), 15, "overlap_pct", "outside the valid range"),
         (("threshold_pct: 0.1", "threshold_pct: 0.5"), 11, "threshold_pct", "exceeds"),
         (

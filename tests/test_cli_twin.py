@@ -33,11 +33,14 @@ def test_twin_verify_json_contract():
         assert s["max_error_pct_fs"] < 0.5
 
 
-def test_unknown_valve_exits_2_with_message():
+def test_unknown_valve_exits_2_with_the_json_error_object():
     r = bench("twin", "verify", "nope", "--json")
     assert r.returncode == 2
-    assert r.stdout == ""
-    assert "no catalogue file for 'nope'" in r.stderr
+    doc = json.loads(r.stdout)  # --json: the error is one JSON object on stdout too
+    assert doc["status"] == "invalid" and doc["exit_code"] == 2
+    assert "no catalogue file for 'nope'" in doc["problems"][0]["message"]
+    assert doc["problems"][0]["key"] == "valve"
+    assert bench("twin", "verify", "nope").stdout == ""  # without --json: stderr only
 
 
 def test_bad_twin_set_exits_2():

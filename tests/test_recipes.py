@@ -190,9 +190,15 @@ def test_cli_bad_recipe_exits_2_before_anything_moves(tmp_path):
     p = write(tmp_path, GOOD.replace("    ramp_time_s: 10", "    ramp_tme_s: 10"))
     r = bench("run", str(p), "--out", str(tmp_path / "runs"), "--json")
     assert r.returncode == 2
-    assert r.stdout == ""
-    assert "r.yaml:8: steps[0].ramp_tme_s" in r.stderr
+    doc = json.loads(r.stdout)  # the JSON error object: file, line, key, message
+    assert doc["status"] == "invalid" and doc["exit_code"] == 2
+    (problem,) = doc["problems"]
+    assert problem["file"].endswith("r.yaml") and problem["line"] == 8
+    assert problem["key"] == "steps[0].ramp_tme_s" and "did you mean" in problem["message"]
     assert not (tmp_path / "runs").exists()  # no record: nothing ran
+    r = bench("run", str(p), "--out", str(tmp_path / "runs"))
+    assert r.returncode == 2 and r.stdout == ""
+    assert "r.yaml:8: steps[0].ramp_tme_s" in r.stderr
 
 
 def test_validate_prints_plan_and_graph():

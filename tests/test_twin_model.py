@@ -228,9 +228,11 @@ def test_threshold_is_a_reversal_dead_band(ideal_valve):
 @pytest.mark.parametrize(
     "key, value, words",
     [
-        ("natural_frequency_hz", -5, ["natural_frequency_hz", "0 < x <= 2000"]),
+        ("natural_frequency_hz", -5, ["natural_frequency_hz", "-5 Hz", "0 < x ≤ 1000 Hz"]),
+        ("natural_frequency_hz", float("nan"), ["natural_frequency_hz", "finite"]),
+        ("stroke_time_ms", float("inf"), ["stroke_time_ms", "finite"]),
         ("damping", 0.0, ["damping", "0 < x"]),
-        ("overlap_pa_pct", 100.0, ["overlap_pa_pct", "x < 100"]),
+        ("overlap_pa_pct", 100.0, ["overlap_pa_pct", "x < 100%"]),
         ("hysteresis_pct", "big", ["hysteresis_pct", "must be a number"]),
         ("threshold_pct", 0.5, ["threshold_pct", "exceeds hysteresis_pct"]),
     ],

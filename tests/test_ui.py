@@ -169,7 +169,7 @@ def test_a_whole_run_in_the_ui_fills_the_checks(tmp_path):
     assert app.result.status == "passed"
 
 
-def test_twin_console_changes_parameters_and_injects_faults_live():
+def test_twin_console_changes_parameters_and_injects_faults_live(realtime_process):
     import can
 
     from bench.ui.twin_console import TwinConsole

@@ -23,6 +23,7 @@ from scipy.optimize import least_squares
 
 from . import model as m
 from .circuits import Circuit
+from .io import signal_problems
 from .params import ParameterError, ValveParams
 from .response import MINUS_3DB, bode_figures, step_time
 from .yamlspec import (
@@ -46,11 +47,6 @@ VALVES_DIR = Path(
 )
 FIT_VERSION = 3  # bump when the fit or the model changes what a fit yields
 
-SIGNAL_KEYS = {
-    "kind": Key(str, True, (one_of("voltage", "current"),)),
-    "min": Key(NUMBER, True),
-    "max": Key(NUMBER, True),
-}
 STEP_KEYS = {
     "amplitude_pct": Key(NUMBER, True, (number(0, 100, low_open=True),)),
     "time_ms": Key(NUMBER, True, (number(0, 10000, low_open=True),)),
@@ -226,14 +222,9 @@ def _problems(doc: Document, path: Path) -> list[Problem]:
         return problems
     if d["id"] != path.stem:
         problems.append(doc.problem(("id",), f"{d['id']!r} must equal the file name {path.stem!r}"))
-    problems += check_mapping(doc, ("signal",), d["signal"], SIGNAL_KEYS)
-    if "spool_signal" in d:
-        problems += check_mapping(doc, ("spool_signal",), d["spool_signal"], SIGNAL_KEYS)
     for key in ("signal", "spool_signal"):
-        s = d.get(key)
-        if isinstance(s, dict) and all(isinstance(s.get(k), int | float) for k in ("min", "max")):
-            if not s["min"] < s["max"]:
-                problems.append(doc.problem((key, "min"), "min must be below max"))
+        if key in d:
+            problems += signal_problems(doc, (key,), d[key])
     assumed = d.get("assumed", {})
     problems += check_mapping(doc, ("assumed",), assumed, FIGURE_KEYS)
     for src, base in ((d, ()), (assumed, ("assumed",))):
@@ -271,6 +262,12 @@ def _problems(doc: Document, path: Path) -> list[Problem]:
         where = ("assumed", key) if key in assumed else (key,)
         problems.append(doc.problem(where, str(e).split(": ", 1)[1]))
     return problems
+
+
+def static_params(vf: ValveFile) -> ValveParams:
+    """The twin parameters a loaded catalogue file fixes without fitting (all but the
+    spool dynamics, which keep their defaults): cheap, for validating overrides."""
+    return _static_params(vf.figures, vf.kind)
 
 
 def _static_params(f: dict[str, Any], kind: str) -> ValveParams:

@@ -10,8 +10,23 @@ from typing import Any
 import numpy as np
 
 from .params import ParameterError
+from .yamlspec import NUMBER, Document, Key, KeyPath, Problem, check_mapping, one_of
 
 UNITS = {"voltage": "V", "current": "mA"}
+#: the file schema of a signal range (``{kind: voltage, min: -10, max: 10}``)
+SIGNAL_KEYS = {
+    "kind": Key(str, True, (one_of("voltage", "current"),)),
+    "min": Key(NUMBER, True),
+    "max": Key(NUMBER, True),
+}
+
+
+def signal_problems(doc: Document, path: KeyPath, value: Any) -> list[Problem]:
+    """Problems of a signal-range mapping: keys, finite numbers, min below max."""
+    found = check_mapping(doc, path, value, SIGNAL_KEYS)
+    if not found and not value["min"] < value["max"]:
+        found.append(doc.problem((*path, "min"), "min must be below max"))
+    return found
 
 
 @dataclass(frozen=True)

@@ -9,10 +9,11 @@ parameter is validated on construction: an impossible value raises
 from __future__ import annotations
 
 import dataclasses
-import difflib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
+
+from .validate import Range, did_you_mean, unit_of
 
 EDGES = ("pa", "at", "pb", "bt")
 
@@ -25,38 +26,14 @@ class ParameterError(ValueError):
         self.key = key
 
 
-@dataclass(frozen=True)
-class Range:
-    """A closed/open interval that prints as a readable limit, e.g. ``0 < x <= 2000``."""
-
-    low: float | None = None
-    high: float | None = None
-    low_open: bool = False
-    high_open: bool = False
-
-    def contains(self, x: float) -> bool:
-        if self.low is not None and (x <= self.low if self.low_open else x < self.low):
-            return False
-        return not (self.high is not None and (x >= self.high if self.high_open else x > self.high))
-
-    def __str__(self) -> str:
-        parts = []
-        if self.low is not None:
-            parts.append(f"{self.low:g} {'<' if self.low_open else '<='} ")
-        parts.append("x")
-        if self.high is not None:
-            parts.append(f" {'<' if self.high_open else '<='} {self.high:g}")
-        return "".join(parts)
-
-
 def check(key: str, value: Any, valid: Range) -> float:
-    """Return ``value`` as float, or raise ParameterError naming ``key`` and ``valid``."""
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ParameterError(key, f"must be a number, got {value!r}")
-    x = float(value)
-    if x != x or not valid.contains(x):
-        raise ParameterError(key, f"{x:g} is outside the valid range {valid}")
-    return x
+    """Return ``value`` as float, or raise ParameterError naming ``key`` and what is wrong
+    (not a number, not finite, outside ``valid``, with the unit the key names)."""
+    unit = valid.unit or unit_of(key)
+    bad = dataclasses.replace(valid, unit=unit).problem(value)
+    if bad:
+        raise ParameterError(key, bad)
+    return float(value)
 
 
 def _fields_ranges(cls: type) -> dict[str, Range]:
@@ -71,10 +48,7 @@ def _overrides(obj: Any, values: Mapping[str, Any]) -> dict[str, Any]:
     names = {f.name for f in dataclasses.fields(obj)}
     for key in values:
         if key not in names:
-            hint = difflib.get_close_matches(key, sorted(names), n=1)
-            raise ParameterError(
-                key, "unknown parameter" + (f" (did you mean {hint[0]!r}?)" if hint else "")
-            )
+            raise ParameterError(key, "unknown parameter" + did_you_mean(key, sorted(names)))
     return dict(values)
 
 

@@ -7,13 +7,14 @@ the line it was written on so that an error can point at it.
 
 from __future__ import annotations
 
-import difflib
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import yaml
+
+from .validate import FINITE, Range, did_you_mean, is_number, unit_of, yaml_number_hint
 
 KeyPath = tuple[Any, ...]
 
@@ -65,32 +66,44 @@ class Document:
         return Problem(self.file, self.line(path), dotted(path), message)
 
 
+#: files larger than this are refused before parsing: a recipe or valve file is a few kB
+MAX_FILE_BYTES = 1_000_000
+#: nodes built from one document, every expansion of an alias counted: bounds what a
+#: "billion laughs" alias bomb can make of a small file
+MAX_NODES = 100_000
+CORE = "tag:yaml.org,2002:"
+#: the tags of YAML's core schema; any other (``!!python/...``, ``!!binary``, custom
+#: ``!tags``) is refused wherever it appears
+SCALAR_TAGS = {CORE + t for t in ("str", "int", "float", "bool", "null", "timestamp")}
+
+
 def load(path: str | Path, text: str | None = None) -> Document:
     """Load one YAML document from ``path`` (or ``text``), keeping key lines.
 
-    Raises SpecError for a missing file, text that is not YAML, duplicate keys and
-    documents that are not a mapping.
+    Raises SpecError for a missing, oversized (> 1 MB) or non-UTF-8 file, text that is
+    not YAML (with the line where the broken construct began and where the parser
+    stopped), duplicate keys, keys that are not plain scalars, tags outside YAML's core
+    schema, alias expansion beyond :data:`MAX_NODES` nodes, and documents that are not a
+    mapping. Dates stay text.
     """
     name = str(path)
     if text is None:
-        try:
-            text = Path(path).read_text(encoding="utf-8")
-        except FileNotFoundError:
-            raise SpecError([Problem(name, None, "", "file not found")]) from None
-        except (OSError, UnicodeDecodeError) as e:
-            raise SpecError([Problem(name, None, "", f"cannot read: {e}")]) from None
+        text = _read_text(Path(path), name)
+    elif len(text) > MAX_FILE_BYTES:
+        raise SpecError([Problem(name, None, "", _too_big(len(text)))])
     loader = yaml.SafeLoader(text)
     try:
         node = loader.get_single_node()
         if node is None:
             raise SpecError([Problem(name, 1, "", "empty document; expected a mapping")])
         doc = Document(name, None)
-        doc.data = _build(node, (), doc, loader)
+        doc.data = _build(node, (), doc, loader, [MAX_NODES])
     except yaml.MarkedYAMLError as e:
-        line = e.problem_mark.line + 1 if e.problem_mark else None
-        raise SpecError([Problem(name, line, "", f"not valid YAML: {e.problem}")]) from None
+        raise SpecError([_parse_problem(name, e)]) from None
     except yaml.YAMLError as e:
         raise SpecError([Problem(name, None, "", f"not valid YAML: {e}")]) from None
+    except RecursionError:
+        raise SpecError([Problem(name, None, "", "not valid YAML: nested too deeply")]) from None
     finally:
         loader.dispose()
     if not isinstance(doc.data, dict):
@@ -108,12 +121,125 @@ def load(path: str | Path, text: str | None = None) -> Document:
     return doc
 
 
-def _build(node: yaml.Node, path: KeyPath, doc: Document, loader: yaml.SafeLoader) -> Any:
+def parse_value(text: str, name: str = "<value>") -> Any:
+    """One YAML value (a command-line ``KEY=VALUE``'s value) with the protections of
+    :func:`load`: size, core-schema tags only, bounded alias expansion."""
+    if len(text) > MAX_FILE_BYTES:
+        raise SpecError([Problem(name, None, "", _too_big(len(text)))])
+    loader = yaml.SafeLoader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        return _build(node, (), Document(name, None), loader, [MAX_NODES])
+    except yaml.MarkedYAMLError as e:
+        raise SpecError([_parse_problem(name, e)]) from None
+    except yaml.YAMLError as e:
+        raise SpecError([Problem(name, None, "", f"not valid YAML: {e}")]) from None
+    except RecursionError:
+        raise SpecError([Problem(name, None, "", "not valid YAML: nested too deeply")]) from None
+    finally:
+        loader.dispose()
+
+
+def _too_big(size: int) -> str:
+    return (
+        f"the file is {size:,} bytes; files over {MAX_FILE_BYTES:,} bytes are refused "
+        "(a recipe or valve file is a few kB)"
+    )
+
+
+def _read_text(path: Path, name: str) -> str:
+    try:
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise SpecError([Problem(name, None, "", _too_big(size))])
+        with open(path, "rb") as f:
+            raw = f.read(MAX_FILE_BYTES + 1)
+    except FileNotFoundError:
+        raise SpecError([Problem(name, None, "", "file not found")]) from None
+    except IsADirectoryError:
+        raise SpecError([Problem(name, None, "", "is a folder, not a file")]) from None
+    except OSError as e:
+        raise SpecError([Problem(name, None, "", f"cannot read: {e.strerror or e}")]) from None
+    if len(raw) > MAX_FILE_BYTES:  # grew while we looked
+        raise SpecError([Problem(name, None, "", _too_big(len(raw)))])
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = raw.count(b"\n", 0, e.start) + 1
+        column = e.start - (raw.rfind(b"\n", 0, e.start) + 1) + 1
+        raise SpecError(
+            [
+                Problem(
+                    name,
+                    line,
+                    "",
+                    f"not UTF-8 text: byte 0x{raw[e.start]:02x} at column {column} "
+                    "(save the file as UTF-8)",
+                )
+            ]
+        ) from None
+
+
+def _parse_problem(name: str, e: yaml.MarkedYAMLError) -> Problem:
+    """The parser's complaint, at the line where it stopped, naming where the broken
+    construct began when that is elsewhere."""
+    line = e.problem_mark.line + 1 if e.problem_mark else None
+    text = e.problem or "syntax error"
+    if e.context:
+        began = e.context_mark.line + 1 if e.context_mark else None
+        where = f" on line {began}" if began and began != line else ""
+        text = f"{text} ({e.context}{where})"
+    return Problem(name, line, "", f"not valid YAML: {text}")
+
+
+def _tag_problem(node: yaml.Node, allowed: set[str] | str) -> str | None:
+    ok = node.tag in allowed if isinstance(allowed, set) else node.tag == allowed
+    if ok:
+        return None
+    tag = node.tag.replace(CORE, "!!")
+    return (
+        f"the tag {tag} is not allowed: only plain YAML (mappings, lists, text, numbers, "
+        "true/false)"
+    )
+
+
+def _build(
+    node: yaml.Node, path: KeyPath, doc: Document, loader: yaml.SafeLoader, budget: list[int]
+) -> Any:
+    budget[0] -= 1
+    if budget[0] < 0:
+        raise SpecError(
+            [
+                Problem(
+                    doc.file,
+                    node.start_mark.line + 1,
+                    dotted(path),
+                    f"more than {MAX_NODES:,} values once aliases are expanded (an alias "
+                    "bomb?); write the values out",
+                )
+            ]
+        )
     doc.lines.setdefault(path, node.start_mark.line + 1)
     if isinstance(node, yaml.MappingNode):
+        bad = _tag_problem(node, CORE + "map")
+        if bad:
+            raise SpecError([Problem(doc.file, node.start_mark.line + 1, dotted(path), bad)])
         out: dict[Any, Any] = {}
         for knode, vnode in node.value:
-            key = loader.construct_object(knode, deep=True)
+            if not isinstance(knode, yaml.ScalarNode) or _tag_problem(knode, SCALAR_TAGS):
+                raise SpecError(
+                    [
+                        Problem(
+                            doc.file,
+                            knode.start_mark.line + 1,
+                            dotted(path),
+                            "a key must be plain text or a number",
+                        )
+                    ]
+                )
+            key = _scalar(knode, loader)
             kpath = (*path, key)
             if key in out:
                 raise SpecError(
@@ -127,11 +253,23 @@ def _build(node: yaml.Node, path: KeyPath, doc: Document, loader: yaml.SafeLoade
                     ]
                 )
             doc.lines[kpath] = knode.start_mark.line + 1
-            out[key] = _build(vnode, kpath, doc, loader)
+            out[key] = _build(vnode, kpath, doc, loader, budget)
         return out
     if isinstance(node, yaml.SequenceNode):
-        return [_build(v, (*path, i), doc, loader) for i, v in enumerate(node.value)]
-    return loader.construct_object(node, deep=True)
+        bad = _tag_problem(node, CORE + "seq")
+        if bad:
+            raise SpecError([Problem(doc.file, node.start_mark.line + 1, dotted(path), bad)])
+        return [_build(v, (*path, i), doc, loader, budget) for i, v in enumerate(node.value)]
+    bad = _tag_problem(node, SCALAR_TAGS)
+    if bad:
+        raise SpecError([Problem(doc.file, node.start_mark.line + 1, dotted(path), bad)])
+    return _scalar(node, loader)
+
+
+def _scalar(node: yaml.ScalarNode, loader: yaml.SafeLoader) -> Any:
+    if node.tag == CORE + "timestamp":
+        return node.value  # a date is text here (a recipe name, a note)
+    return loader.construct_object(node)
 
 
 # ---- declarative checks -----------------------------------------------------------------
@@ -140,7 +278,8 @@ Check = Callable[[Any], str | None]
 
 @dataclass(frozen=True)
 class Key:
-    """One allowed key: its type(s), whether required, and extra value checks."""
+    """One allowed key: its type(s), whether required, and extra value checks (a
+    :class:`~twin.validate.Range` is one)."""
 
     types: tuple[type, ...] | type
     required: bool = False
@@ -154,27 +293,18 @@ def number(
     *,
     low_open: bool = False,
     high_open: bool = False,
-) -> Check:
-    """A check that the value lies in a range; its message prints the range."""
-
-    def _check(x: Any) -> str | None:
-        bad_low = low is not None and (x <= low if low_open else x < low)
-        bad_high = high is not None and (x >= high if high_open else x > high)
-        if bad_low or bad_high:
-            lo = "" if low is None else f"{low:g} {'<' if low_open else '<='} "
-            hi = "" if high is None else f" {'<' if high_open else '<='} {high:g}"
-            return f"{x!r} is out of range; valid: {lo}value{hi}"
-        return None
-
-    return _check
+    unit: str = "",
+) -> Range:
+    """The range check of a number key (prints as its limit, e.g. ``0 < x ≤ 2000 bar``)."""
+    return Range(low, high, low_open, high_open, unit)
 
 
 def one_of(*choices: Any) -> Check:
     def _check(x: Any) -> str | None:
         if x not in choices:
-            hint = difflib.get_close_matches(str(x), [str(c) for c in choices], n=1)
-            extra = f" (did you mean {hint[0]!r}?)" if hint else ""
-            return f"{x!r} is not one of {', '.join(map(str, choices))}{extra}"
+            return f"{x!r} is not one of {', '.join(map(str, choices))}" + (
+                did_you_mean(x, choices).split(";")[0] if isinstance(x, str) else ""
+            )
         return None
 
     return _check
@@ -203,11 +333,43 @@ def is_type(value: Any, types: tuple[type, ...] | type) -> bool:
     return isinstance(value, types)
 
 
+def value_problem(
+    value: Any,
+    types: tuple[type, ...] | type,
+    checks: tuple[Check, ...] | Check | None = (),
+    key: str = "",
+) -> str | None:
+    """What is wrong with one value: its type (text that reads as a number says how to
+    write it), a number that is not finite, or the first failed check; None if fine. A
+    range without a unit takes the one ``key`` names (``_bar``, ``_pct``, ``_s``...)."""
+    if not is_type(value, types):
+        hint = yaml_number_hint(value) if float in _tuple(types) or int in _tuple(types) else ""
+        return f"must be a {type_name(types)}, got {value!r}{hint}"
+    if is_number(value):
+        bad = FINITE.problem(value)
+        if bad:
+            return bad
+    for c in _tuple(checks):
+        if isinstance(c, Range) and not c.unit and key:
+            c = replace(c, unit=unit_of(key))
+        msg = c(value)
+        if msg:
+            return msg
+    return None
+
+
+def _tuple(x: Any) -> tuple:
+    if x is None:
+        return ()
+    return x if isinstance(x, tuple) else (x,)
+
+
 def check_mapping(
     doc: Document, path: KeyPath, value: Any, schema: Mapping[str, Key], what: str = ""
 ) -> list[Problem]:
     """Problems with the mapping at ``path``: not a mapping, unknown keys (with a
-    suggestion), missing required keys, wrong types, failed value checks."""
+    suggestion), missing required keys, wrong types, numbers that are not finite, failed
+    value checks."""
     if not isinstance(value, dict):
         return [
             doc.problem(
@@ -217,18 +379,7 @@ def check_mapping(
     problems = []
     for key in value:
         if key not in schema:
-            hint = difflib.get_close_matches(str(key), list(schema), n=1)
-            problems.append(
-                doc.problem(
-                    (*path, key),
-                    "unknown key"
-                    + (
-                        f" (did you mean {hint[0]!r}?)"
-                        if hint
-                        else f"; allowed: {', '.join(schema)}"
-                    ),
-                )
-            )
+            problems.append(doc.problem((*path, key), "unknown key" + did_you_mean(key, schema)))
     for key, spec in schema.items():
         kpath = (*path, key)
         if key not in value:
@@ -237,14 +388,9 @@ def check_mapping(
                     Problem(doc.file, doc.line(path), dotted(kpath), "missing required key")
                 )
             continue
-        v = value[key]
-        if not is_type(v, spec.types):
-            problems.append(doc.problem(kpath, f"must be a {type_name(spec.types)}, got {v!r}"))
-            continue
-        for c in spec.checks:
-            msg = c(v)
-            if msg:
-                problems.append(doc.problem(kpath, msg))
+        msg = value_problem(value[key], spec.types, spec.checks, str(key))
+        if msg:
+            problems.append(doc.problem(kpath, msg))
     return problems
 
 

@@ -41,9 +41,12 @@ class TwinConsole(App):
     """
     BINDINGS: ClassVar = [Binding("ctrl+q", "quit", "quit", priority=True)]
 
-    def __init__(self, daq: Any, server: Any = None, title: str = "") -> None:
+    def __init__(
+        self, daq: Any, server: Any = None, title: str = "", seconds: float | None = None
+    ) -> None:
         super().__init__()
         self.daq, self.server, self.console_title = daq, server, title
+        self.seconds = seconds
         self._frames = (time.monotonic(), daq.frames_sent)
         self.changes: list[str] = []
 
@@ -76,6 +79,8 @@ class TwinConsole(App):
         ):
             h.add_row(k, "", key=k)
         self.set_interval(0.1, self.refresh_view)
+        if self.seconds is not None:
+            self.set_timer(self.seconds, self.exit)
         self.query_one("#command", Input).focus()
 
     def refresh_view(self) -> None:

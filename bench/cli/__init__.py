@@ -1,0 +1,74 @@
+"""The ``bench`` command line (docs/cli.md). One module per command group; this one
+builds the parser and turns every outcome into an exit code — and, with ``--json``, into
+one strict JSON object on stdout, errors included.
+
+Exit codes: 0 all checks passed; 1 a check failed; 2 bad usage, invalid recipe or valve,
+or a record that cannot be created; 3 aborted, fault or device error.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import warnings
+from collections.abc import Sequence
+
+from devices.base import DeviceFault
+from twin.params import ParameterError
+from twin.yamlspec import SpecError
+
+from ..events import StoreError
+from . import can, records, runs, twin, ui
+from .common import EXIT_ABORTED, EXIT_USAGE, Parser, UsageError, fail
+
+GROUPS = (runs, records, twin, ui, can)
+
+
+def build_parser() -> Parser:
+    p = Parser(
+        prog="bench", description="ValveBench: valve test bench with a real-time digital twin"
+    )
+    p.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
+    sub = p.add_subparsers(dest="command", required=True)
+    for group in GROUPS:
+        group.register(sub)
+    return p
+
+
+class _Args:
+    """What the error path knows of the command line when parsing itself failed."""
+
+    def __init__(self, argv: Sequence[str]) -> None:
+        self.json = "--json" in argv
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except UsageError as e:
+        return fail(_Args(argv), "invalid", EXIT_USAGE, str(e))
+    except SystemExit as e:  # --help, --version
+        return int(e.code or 0)
+    logging.basicConfig(
+        level=logging.WARNING - 10 * min(args.verbose, 2),
+        format="%(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+    logging.captureWarnings(True)
+    warnings.simplefilter("default")
+    warnings.filterwarnings("ignore", category=ResourceWarning)  # third-party sockets at exit
+    try:
+        return int(args.func(args))
+    except SpecError as e:
+        what = "invalid input" if len(e.problems) != 1 else str(e.problems[0])
+        return fail(args, "invalid", EXIT_USAGE, what, e.problems)
+    except (ParameterError, UsageError) as e:
+        return fail(args, "invalid", EXIT_USAGE, str(e))
+    except StoreError as e:  # found before anything moved: the record cannot be made
+        return fail(args, "error", EXIT_USAGE, str(e))
+    except DeviceFault as e:
+        return fail(args, "error", EXIT_ABORTED, f"device: {e.reason}")
+    except KeyboardInterrupt:
+        return fail(args, "error", EXIT_ABORTED, "interrupted")

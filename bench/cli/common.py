@@ -1,0 +1,151 @@
+"""What every command shares: the consoles, exit codes, errors, strict JSON output, and
+the ``KEY=VALUE`` and CAN options. Library code logs; the CLI prints."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from typing import Any, NoReturn
+
+from rich.console import Console
+
+from twin.yamlspec import Problem, SpecError, parse_value
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_ABORTED = 0, 1, 2, 3
+
+out = Console(highlight=False)
+err = Console(stderr=True, highlight=False)
+
+
+class UsageError(Exception):
+    """Bad usage: printed as one line (or the JSON error object), exit 2."""
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse that raises UsageError instead of printing and exiting, so that bad
+    usage gets the same one-line (or JSON) answer as every other error."""
+
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(f"{self.prog}: {message}")
+
+
+def clean(obj: Any) -> Any:
+    """NaN and infinity → None, numpy → Python, recursively: strict JSON."""
+    if hasattr(obj, "tolist") and not isinstance(obj, str):
+        obj = obj.tolist()
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {str(k): clean(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple | set | frozenset):
+        return [clean(v) for v in obj]
+    if hasattr(obj, "value") and not isinstance(obj, int | str | bool):  # enums
+        return obj.value
+    return obj
+
+
+def emit_json(doc: Any) -> None:
+    """One strict JSON document on stdout (no NaN, no Infinity)."""
+    sys.stdout.write(json.dumps(clean(doc), indent=1, allow_nan=False, default=str) + "\n")
+    sys.stdout.flush()
+
+
+def error_doc(status: str, code: int, reason: str, problems: Sequence[Problem] = ()) -> dict:
+    """The JSON object of an outcome that is not a result (the CLI contract)."""
+    return {
+        "status": status,
+        "exit_code": code,
+        "reason": reason,
+        "problems": [
+            {"file": p.file, "line": p.line, "key": p.key, "message": p.message} for p in problems
+        ],
+    }
+
+
+def fail(args: Any, status: str, code: int, reason: str, problems: Sequence[Problem] = ()) -> int:
+    """Report an error: the JSON error object with ``--json``, else one line on stderr
+    (or one line per problem)."""
+    if getattr(args, "json", False):
+        emit_json(error_doc(status, code, reason, problems))
+    elif problems:
+        for p in problems:
+            err.print(f"[bold red]error:[/] {p}", markup=True, soft_wrap=True, highlight=False)
+    else:
+        err.print(f"[bold red]error:[/] {reason}", markup=True, soft_wrap=True, highlight=False)
+    return code
+
+
+def parse_sets(items: Sequence[str], option: str = "--twin-set") -> dict[str, Any]:
+    """``KEY=VALUE`` pairs; values are read as YAML (numbers, mappings, lists), with the
+    same protections as files."""
+    values: dict[str, Any] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key.strip():
+            raise UsageError(f"{option} {item!r}: expected KEY=VALUE")
+        try:
+            values[key.strip()] = parse_value(raw, f"{option} {key.strip()}")
+        except SpecError as e:
+            raise UsageError(f"{option} {item!r}: {e.problems[0].message}") from None
+    return values
+
+
+def add_json(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--json", action="store_true", help="one JSON document on stdout, errors included"
+    )
+
+
+def add_twin_set(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--twin-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a twin parameter (e.g. hysteresis_pct=0.8); repeatable",
+    )
+
+
+def add_out(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", help="runs folder (default ./runs or $BENCH_RUNS)")
+
+
+def add_can_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--can-interface",
+        help="python-can interface (socketcan, pcan, kvaser, "
+        "socketcand, virtual, ...); default: python-can's configuration",
+    )
+    p.add_argument("--can-channel", help="python-can channel")
+    p.add_argument(
+        "--can-option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="further python-can bus options, e.g. host=127.0.0.1 port=29536",
+    )
+
+
+def can_options(args: argparse.Namespace) -> dict[str, Any]:
+    """``--can-interface``, ``--can-channel``, ``--can-option KEY=VALUE`` (YAML values)."""
+    return {
+        "interface": getattr(args, "can_interface", None),
+        "channel": getattr(args, "can_channel", None),
+        "options": parse_sets(getattr(args, "can_option", []) or [], "--can-option"),
+    }
+
+
+def exit_code(status: str) -> int:
+    return {"passed": EXIT_OK, "failed": EXIT_FAILED}.get(str(status), EXIT_ABORTED)
+
+
+def load_twin_params(valve: str, sets: Sequence[str] = ()) -> Any:
+    """The catalogue twin of ``valve`` with ``--twin-set`` overrides."""
+    from twin.catalogue import from_catalogue
+
+    params = from_catalogue(valve)
+    overrides = parse_sets(sets)
+    return params.replace(**overrides) if overrides else params

@@ -1,0 +1,234 @@
+"""``bench run`` and ``bench validate``: a recipe checked, then run."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+from rich.table import Table
+
+from .common import (
+    EXIT_ABORTED,
+    EXIT_OK,
+    UsageError,
+    add_can_args,
+    add_json,
+    add_out,
+    add_twin_set,
+    can_options,
+    emit_json,
+    err,
+    exit_code,
+    out,
+    parse_sets,
+)
+
+
+def load(args: argparse.Namespace) -> Any:
+    from ..recipe import load_recipe
+
+    return load_recipe(
+        args.recipe, getattr(args, "valve", None), parse_sets(getattr(args, "twin_set", []) or [])
+    )
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    from twin.yamlspec import SpecError
+
+    from ..budget import budget_problems, cost, human_bytes, human_duration
+    from ..runner import check_rates
+    from ..sequencer import graph
+
+    if args.graph and not args.recipe:
+        out.print(graph())
+        return EXIT_OK
+    if not args.recipe:
+        raise UsageError("bench validate: give a recipe (or --graph alone)")
+    recipe = load(args)
+    if args.device == "can":
+        from devices.can_protocol import MAX_SAMPLE_RATE_HZ
+
+        check_rates(recipe, MAX_SAMPLE_RATE_HZ)
+    problems = budget_problems(recipe, None, args.max_duration_s)
+    if problems:
+        raise SpecError(problems)
+    plans = recipe.plans()
+    c = cost(recipe)
+    if args.json:
+        emit_json(
+            {
+                "valid": True,
+                "recipe": recipe.name,
+                "valve": recipe.valve.id,
+                "device": args.device,
+                "duration_s": c.duration_s,
+                "record_bytes": c.record_bytes,
+                "steps": [
+                    {
+                        "procedure": p.procedure,
+                        "duration_s": p.duration_s,
+                        "actions": len(p.actions),
+                        "record_bytes": sc.record_bytes,
+                        "params": p.params,
+                    }
+                    for p, sc in zip(plans, c.steps, strict=True)
+                ],
+            }
+        )
+        return EXIT_OK
+    t = Table(title=f"{recipe.name} — {recipe.valve.manufacturer} {recipe.valve.model}")
+    for col in (
+        "#",
+        "procedure",
+        "circuit",
+        "supply",
+        "acquisitions",
+        "duration",
+        "record",
+        "limits",
+    ):
+        t.add_column(col)
+    for i, (st, p, sc) in enumerate(zip(recipe.steps, plans, c.steps, strict=True)):
+        circuits = sorted({str(a.circuit) for a in p.actions})
+        t.add_row(
+            str(i + 1),
+            st.procedure,
+            ", ".join(circuits),
+            f"{st.supply_pressure_bar:g} bar",
+            str(len(p.actions)),
+            human_duration(p.duration_s),
+            human_bytes(sc.record_bytes),
+            ", ".join(f"{k} {v}" for k, v in st.limits.items()),
+        )
+    out.print(t)
+    out.print(
+        f"total acquisition time: {human_duration(c.duration_s)} (plus configuring and "
+        f"settling); record about {human_bytes(c.record_bytes)}"
+    )
+    if args.graph:
+        out.print(graph())
+    out.print("[green]recipe is valid[/]")
+    return EXIT_OK
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from ..console import ConsoleView, checks_table
+    from ..runner import execute
+
+    recipe = load(args)
+    use_ui = args.ui if args.ui is not None else (sys.stdout.isatty() and not args.json)
+    if use_ui:
+        if args.json:
+            raise UsageError("--ui and --json exclude each other")
+        return run_with_ui(args, recipe)
+    view = ConsoleView(err if args.json else out)
+    result = execute(
+        recipe,
+        args.device,
+        realtime=args.realtime,
+        out=args.out,
+        serial=args.serial or "",
+        operator=args.operator or "",
+        listeners=[view],
+        handle_sigint=True,
+        device_options=can_options(args),
+        max_duration_s=args.max_duration_s,
+    )
+    doc = result.as_dict()
+    if args.json:
+        emit_json(doc)
+    elif result.failed_checks:
+        out.print(checks_table(doc, failed_only=True))
+    return exit_code(result.status)
+
+
+def device_label(args: argparse.Namespace) -> str:
+    """twin, HiL (the twin's server over socketcand on this machine) or CAN."""
+    if args.device == "twin":
+        return "twin"
+    opts = can_options(args)
+    host = str(opts["options"].get("host", ""))
+    if opts["interface"] == "socketcand" and host in ("127.0.0.1", "localhost", "::1"):
+        return "hil"
+    return "can"
+
+
+def run_with_ui(args: argparse.Namespace, recipe: Any) -> int:
+    from ..runner import starter
+    from ..ui.app import RunApp
+
+    app = RunApp(
+        starter(
+            recipe,
+            args.device,
+            realtime=args.realtime,
+            out=args.out,
+            device_options=can_options(args),
+            max_duration_s=args.max_duration_s,
+        ),
+        title=recipe.name,
+        valve=f"{recipe.valve.manufacturer} {recipe.valve.model}",
+        serial=args.serial or "",
+        operator=args.operator or "",
+        device=device_label(args),
+        confirm_pressure=args.device != "twin" and not args.yes,
+    )
+    result = app.run() or app.result
+    if result is None:
+        err.print("no run: cancelled before the start")
+        return EXIT_ABORTED
+    out.print(f"{result.status.upper()} {result.reason}  record: {result.record_dir}")
+    return exit_code(result.status)
+
+
+def _max_duration(p: argparse.ArgumentParser) -> None:
+    from ..budget import DEFAULT_MAX_DURATION_S
+
+    p.add_argument(
+        "--max-duration-s",
+        type=float,
+        default=DEFAULT_MAX_DURATION_S,
+        metavar="S",
+        help=f"refuse a plan longer than this (default {DEFAULT_MAX_DURATION_S:g} s)",
+    )
+
+
+def register(sub: Any) -> None:
+    r = sub.add_parser("run", help="run a recipe")
+    r.add_argument("recipe")
+    r.add_argument("--device", choices=("twin", "can"), default="twin")
+    r.add_argument("--valve", help="catalogue id or valve file (overrides the recipe's)")
+    add_twin_set(r)
+    r.add_argument("--realtime", action="store_true", help="pace the twin to the wall clock")
+    add_out(r)
+    r.add_argument("--serial")
+    r.add_argument("--operator")
+    add_json(r)
+    _max_duration(r)
+    ui = r.add_mutually_exclusive_group()
+    ui.add_argument(
+        "--ui",
+        action="store_true",
+        default=None,
+        help="operator terminal UI (default when stdout is a terminal)",
+    )
+    ui.add_argument("--no-ui", dest="ui", action="store_false")
+    r.add_argument("--yes", action="store_true", help="skip operator confirmations (twin)")
+    add_can_args(r)
+    r.set_defaults(func=cmd_run)
+
+    va = sub.add_parser("validate", help="check a recipe and print its plan")
+    va.add_argument("recipe", nargs="?")
+    va.add_argument("--valve")
+    add_twin_set(va)
+    va.add_argument(
+        "--device",
+        choices=("twin", "can"),
+        default="twin",
+        help="check sample rates against this device (can: the CAN DAQ's limits)",
+    )
+    _max_duration(va)
+    va.add_argument("--graph", action="store_true", help="print the sequencer's states")
+    add_json(va)
+    va.set_defaults(func=cmd_validate)

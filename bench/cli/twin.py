@@ -1,0 +1,229 @@
+"""``bench twin verify | characterize | serve`` and ``bench valves``: the digital twin."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from rich.table import Table
+
+from .common import (
+    EXIT_OK,
+    UsageError,
+    add_json,
+    add_twin_set,
+    emit_json,
+    err,
+    load_twin_params,
+    out,
+)
+
+
+def cmd_valves(args: argparse.Namespace) -> int:
+    """Every catalogue file that loads, and each one that does not with its problems."""
+    from twin.catalogue import list_valves, load_valve
+    from twin.yamlspec import SpecError
+
+    rows, bad = [], []
+    for p in list_valves():
+        try:
+            vf = load_valve(p)
+        except SpecError as e:
+            bad.append({"file": str(p), "problems": [str(x) for x in e.problems]})
+            continue
+        rows.append(
+            {
+                "id": vf.id,
+                "manufacturer": vf.manufacturer,
+                "model": vf.model,
+                "kind": vf.kind,
+                "rated_flow_lpm": vf.rated_flow_lpm,
+                "rated_dp_bar": vf.figures["rated_dp_bar"],
+                "assumed": sorted(vf.assumed_keys),
+                "source": vf.source,
+            }
+        )
+    if args.json:
+        emit_json({"valves": rows, "invalid": bad})
+        return EXIT_OK
+    t = Table(title="Catalogue valves")
+    for c in ("id", "model", "kind", "rated flow", "source"):
+        t.add_column(c, overflow="fold")
+    for r in rows:
+        flow = f"{r['rated_flow_lpm']:g} l/min @ {r['rated_dp_bar']:g} bar"
+        if "rated_flow_lpm" in r["assumed"]:
+            flow += " (assumed)"
+        t.add_row(r["id"], f"{r['manufacturer']} {r['model']}", r["kind"], flow, r["source"])
+    out.print(t)
+    for b in bad:
+        for problem in b["problems"]:
+            err.print(f"[bold red]invalid valve file:[/] {problem}", soft_wrap=True)
+    return EXIT_OK
+
+
+def cmd_twin_verify(args: argparse.Namespace) -> int:
+    from twin.verify import verify
+
+    if not 1 <= args.step_us <= 10000:  # NaN fails too
+        raise UsageError(f"--step-us {args.step_us:g}: must be within 1 .. 10000")
+    params = load_twin_params(args.valve, args.twin_set)
+    t0 = time.monotonic()
+    result = {"valve": args.valve, **verify(params, step_s=args.step_us * 1e-6)}
+    result["wall_s"] = time.monotonic() - t0
+    if args.json:
+        emit_json(result)
+        return EXIT_OK
+    t = Table(title=f"Fixed-step ({args.step_us:g} µs) vs variable-step reference — {args.valve}")
+    for c in ("scenario", "circuit", "max error % FS", "RMS error % FS", "worst channel"):
+        t.add_column(c, justify="right" if "%" in c else "left")
+    for s in result["scenarios"]:
+        t.add_row(
+            s["name"],
+            s["circuit"],
+            f"{s['max_error_pct_fs']:.4f}",
+            f"{s['rms_error_pct_fs']:.4f}",
+            s["worst_channel"],
+        )
+    out.print(t)
+    out.print(
+        f"real-time factor of the fixed-step solver: {result['realtime_factor']:.0f}× "
+        f"(verified in {result['wall_s']:.1f} s)"
+    )
+    return EXIT_OK
+
+
+def cmd_twin_characterize(args: argparse.Namespace) -> int:
+    from twin.catalogue import load_valve
+
+    from ..characterize import characterize, worst_error_pct
+
+    vf = load_valve(args.valve)
+    params = load_twin_params(args.valve, args.twin_set)
+    plot_dir = None if args.no_plots else Path(args.plots)
+    result = characterize(vf, params, plot_dir)
+    if args.json:
+        emit_json(result)
+        return EXIT_OK
+    t = Table(title=f"Catalogue vs twin — {vf.manufacturer} {vf.model}")
+    for c in ("quantity", "amplitude %", "catalogue", "twin", "error %"):
+        t.add_column(c, justify="left" if c == "quantity" else "right")
+    for r in result["rows"]:
+        twin = "not reached" if r["twin"] is None else f"{r['twin']:.4g}"
+        e = r["error_pct"]
+        text = "—" if e is None else (f"[green]{e:+.2f}[/]" if abs(e) <= 5 else f"[red]{e:+.2f}[/]")
+        t.add_row(r["quantity"], f"{r['amplitude_pct']:g}", f"{r['catalogue']:g}", twin, text)
+    out.print(t)
+    for p in result["plots"]:
+        out.print(f"plot: {p}")
+    out.print(f"worst error: {worst_error_pct(result):.2f} %")
+    return EXIT_OK
+
+
+def cmd_twin_serve(args: argparse.Namespace) -> int:
+    """The HiL server in the foreground, or under the twin console with ``--ui``."""
+    from devices.hil import HilServer, realtime_process
+    from twin.catalogue import load_valve
+    from twin.io import SignalRange
+
+    if not 0 <= args.port <= 65535:
+        raise UsageError(f"--port {args.port}: must be within 0 .. 65535")
+    vf = load_valve(args.valve)
+    params = load_twin_params(args.valve, args.twin_set)
+    try:
+        hil = HilServer(
+            params,
+            SignalRange.from_dict(vf.signal),
+            host=args.host,
+            port=args.port,
+            allow_remote=args.allow_remote,
+            identity={"valve_id": vf.id},
+        )
+    except ValueError as e:  # a non-loopback address without --allow-remote
+        raise UsageError(str(e)) from None
+    with realtime_process():
+        try:
+            port = hil.start()
+        except OSError as e:
+            raise UsageError(str(e)) from None
+        where = {"listening": True, "valve": vf.id, "host": args.host, "port": port}
+        if args.json:
+            sys.stdout.write(json.dumps({**where, "channel": "can0"}) + "\n")
+            sys.stdout.flush()
+        else:
+            err.print(
+                f"twin of {vf.id} serving the rig's CAN protocol (socketcand) on "
+                f"{args.host}:{port}, channel can0 — "
+                f"{'ctrl+q' if args.ui else 'Ctrl-C'} to stop",
+                soft_wrap=True,
+            )
+        try:
+            if args.ui:
+                from ..ui.twin_console import TwinConsole
+
+                TwinConsole(
+                    hil.daq,
+                    hil.server,
+                    title=f"twin console — {vf.id} on {args.host}:{port}",
+                    seconds=args.seconds,
+                ).run()
+            else:
+                t0 = time.monotonic()
+                while args.seconds is None or time.monotonic() - t0 < args.seconds:
+                    time.sleep(0.1)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            hil.close()
+    if args.stats:
+        Path(args.stats).write_text(json.dumps(hil.stats(), indent=1))
+    return EXIT_OK
+
+
+def register(sub: Any) -> None:
+    v = sub.add_parser("valves", help="list the catalogue valves")
+    add_json(v)
+    v.set_defaults(func=cmd_valves)
+
+    tw = sub.add_parser("twin", help="the digital twin: verify, characterize, serve")
+    tsub = tw.add_subparsers(dest="twin_command", required=True)
+    ver = tsub.add_parser("verify", help="fixed-step solver against the reference")
+    ver.add_argument("valve")
+    ver.add_argument("--step-us", type=float, default=100.0)
+    add_twin_set(ver)
+    add_json(ver)
+    ver.set_defaults(func=cmd_twin_verify)
+
+    ch = tsub.add_parser("characterize", help="catalogue figures vs the twin's, side by side")
+    ch.add_argument("valve")
+    add_twin_set(ch)
+    ch.add_argument(
+        "--plots",
+        default="characterize",
+        metavar="DIR",
+        help="folder for the Bode and step plots (SVG)",
+    )
+    ch.add_argument("--no-plots", action="store_true")
+    add_json(ch)
+    ch.set_defaults(func=cmd_twin_characterize)
+
+    sv = tsub.add_parser("serve", help="the twin as the rig's CAN DAQ (socketcand, real time)")
+    sv.add_argument("valve")
+    sv.add_argument("--host", default="127.0.0.1")
+    sv.add_argument("--port", type=int, default=29536)
+    sv.add_argument(
+        "--allow-remote", action="store_true", help="allow binding a non-loopback address"
+    )
+    add_twin_set(sv)
+    sv.add_argument("--seconds", type=float, help="stop after this long (default: Ctrl-C)")
+    sv.add_argument("--stats", metavar="FILE", help="write loop and frame statistics at exit")
+    sv.add_argument(
+        "--ui",
+        action="store_true",
+        help="the twin console: live states, loop health, parameter changes and fault injection",
+    )
+    add_json(sv)
+    sv.set_defaults(func=cmd_twin_serve)

@@ -1,0 +1,112 @@
+"""Hardware in the loop: the twin served as the rig's CAN DAQ over socketcand.
+
+:class:`HilServer` puts a real-time :class:`~devices.twin.TwinDevice` behind a
+:class:`~devices.twin_daq.TwinDaq` and a :class:`~devices.socketcand.SocketcandServer`,
+so that the bench's own CAN driver (:class:`~devices.can_daq.CanDaq`), in another
+process, runs any recipe against the twin unchanged. ``bench twin serve`` is its
+command line; the twin console (``--ui``) drives its ``daq``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import gc
+import logging
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+from twin.io import SignalRange
+from twin.params import ValveParams
+
+from .rig import RigProfile
+from .socketcand import DEFAULT_PORT, SocketcandServer
+from .twin import TwinDevice
+from .twin_daq import TwinDaq
+
+log = logging.getLogger(__name__)
+
+#: the DAQ's acquisition chunks while served: 2 ms, so frames leave in small bursts
+SERVE_CHUNK_S = 0.002
+
+
+@contextmanager
+def realtime_process() -> Iterator[None]:
+    """Process-wide settings for serving the twin in real time, for entry points (``bench
+    twin serve``, tests that put both ends of a bus in one process); library code never
+    changes process state. The GIL is handed over every 0.5 ms instead of 5 ms, so the
+    status thread is never held up behind the measurement stream for long, and what
+    exists now is never scanned by the collector again (shorter pauses)."""
+    previous = sys.getswitchinterval()
+    sys.setswitchinterval(5e-4)
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+        sys.setswitchinterval(previous)
+
+
+class HilServer:
+    """The twin of ``valve`` (parameters, command ``signal``) as a CAN DAQ on
+    ``host:port``. :meth:`start` binds and returns the port; :meth:`close` stops it."""
+
+    def __init__(
+        self,
+        valve: ValveParams,
+        signal: SignalRange,
+        *,
+        host: str = "127.0.0.1",
+        port: int = DEFAULT_PORT,
+        allow_remote: bool = False,
+        rig: RigProfile | None = None,
+        identity: dict[str, Any] | None = None,
+    ) -> None:
+        self.device = TwinDevice(
+            valve,
+            rig or RigProfile(),
+            signal=signal,
+            pacing="realtime",
+            chunk_s=SERVE_CHUNK_S,
+            identity=identity or {},
+        )
+        self.server = SocketcandServer(
+            lambda msg: self.daq.handle(msg), host, port, allow_remote=allow_remote
+        )
+        self.daq = TwinDaq(self.device, self.server.send)
+        self.host = host
+
+    @property
+    def port(self) -> int:
+        return self.server.port
+
+    def start(self) -> int:
+        """Start the twin DAQ, then listen; OSError if the address cannot be bound (the
+        twin is stopped again then)."""
+        self.daq.start()
+        try:
+            return self.server.start()
+        except OSError:
+            self.daq.close()
+            raise
+
+    def close(self) -> None:
+        self.server.close()
+        self.daq.close()
+
+    def stats(self) -> dict[str, Any]:
+        """Frames and the real-time loop's health of every acquisition served."""
+        return {
+            "frames_sent": self.daq.frames_sent,
+            "server": dict(self.server.counters),
+            "clients": len(self.server.clients),
+            "acquisitions": [dataclasses.asdict(p) for p in self.daq.pacing],
+        }
+
+    def __enter__(self) -> HilServer:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
