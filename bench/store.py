@@ -35,6 +35,7 @@ import os
 import shutil
 import socket
 import sqlite3
+import tempfile
 import time
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -109,10 +110,18 @@ class Index:
     Raises :class:`StoreError` naming the file when it cannot be created, opened or read
     (a read-only folder, a file that is not an SQLite database)."""
 
-    def __init__(self, root: Path) -> None:
+    def __init__(self, root: Path, readonly: bool = False) -> None:
         self.path = root / "index.sqlite"
+        if readonly:
+            self.db = self._open_readonly()
+            return
         try:
             root.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryFile(dir=root):  # SQLite says "unable to open" only
+                pass
+        except OSError as e:
+            raise StoreError(f"the runs folder {root} is not writable: {_why(e)}") from e
+        try:
             # opened where a run is prepared, used by its run thread (one at a time)
             self.db = sqlite3.connect(
                 self.path, timeout=10, isolation_level=None, check_same_thread=False
@@ -121,6 +130,20 @@ class Index:
             self.db.execute(SCHEMA)
         except (OSError, sqlite3.Error) as e:
             raise StoreError(f"cannot use the run index {self.path}: {_why(e)}") from e
+
+    def _open_readonly(self) -> sqlite3.Connection:
+        """For reading only (history, show): also on read-only media."""
+        last: Exception | None = None
+        for query in ("mode=ro", "immutable=1"):
+            try:
+                db = sqlite3.connect(
+                    f"{self.path.resolve().as_uri()}?{query}", uri=True, timeout=10
+                )
+                db.execute("SELECT count(*) FROM runs")
+                return db
+            except sqlite3.Error as e:
+                last = e
+        raise StoreError(f"cannot read the run index {self.path}: {_why(last)}")
 
     def _execute(self, sql: str, values: list[Any] | tuple = ()) -> sqlite3.Cursor:
         try:
@@ -273,8 +296,11 @@ class _Acquisition:
                 for n in self.columns
             ]
         )
-        self.file.write(rows.astype("<f8").tobytes())
-        self.file.flush()
+        try:
+            self.file.write(rows.astype("<f8").tobytes())
+            self.file.flush()
+        except OSError as e:
+            raise OSError(e.errno, e.strerror, str(self.partial)) from e
         self.n += rows.shape[0]
         self.buf.clear()
 
@@ -325,17 +351,20 @@ class RunStore:
         runs folder cannot be written or the index is unusable."""
         self.run_id = run_id
         self.dir = self.root / run_id
+        self.index = Index(self.root)
         try:
             (self.dir / "data").mkdir(parents=True, exist_ok=False)
         except OSError as e:
+            self.index.close()
             raise StoreError(f"cannot create the run folder {self.dir}: {_why(e)}") from e
-        self.index = Index(self.root)
         try:
             reserve = self.dir / ".reserve"
             with open(reserve, "wb") as f:
                 f.write(b"\0" * RESERVE_BYTES)
             self._reserve = reserve
         except OSError as e:
+            shutil.rmtree(self.dir, ignore_errors=True)  # nothing of this run is left
+            self.index.close()
             raise StoreError(
                 f"no room for a run record in {self.root}: {_why(e)} "
                 f"({shutil.disk_usage(self.root).free:,} bytes free)"

@@ -21,7 +21,7 @@ def index_rows(root: Path) -> list[dict[str, Any]]:
 
     if not (root / "index.sqlite").exists():
         return []
-    index = Index(root)
+    index = Index(root, readonly=True)
     try:
         return index.rows()
     finally:
