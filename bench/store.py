@@ -44,7 +44,7 @@ from typing import Any
 import h5py
 import numpy as np
 
-from devices.base import UNITS
+from devices.base import CHANNELS, UNITS
 
 from .events import Event, StoreError
 
@@ -269,12 +269,18 @@ class _Acquisition:
     def __init__(self, partial: Path, attrs: dict[str, Any]) -> None:
         self.partial = partial
         self.attrs = attrs
-        self.columns: list[str] = []
+        self.columns = ["t", *CHANNELS]
         self.units: dict[str, str] = {}
         self.n = 0
         self.buf: list[Any] = []
         self.flushed = time.monotonic()
         self.file = open(partial, "wb")
+        try:  # the header first, so that even an empty partial says what it is
+            self.file.write((dumps(_clean({"columns": self.columns, **attrs})) + "\n").encode())
+            self.file.flush()
+        except OSError as e:
+            self.file.close()
+            raise OSError(e.errno, e.strerror, str(partial)) from e
 
     def add(self, chunk: Any) -> None:
         self.buf.append(chunk)
@@ -286,10 +292,6 @@ class _Acquisition:
         self.flushed = time.monotonic()
         if not self.buf:
             return
-        if not self.columns:
-            self.columns = ["t", *self.buf[0].data]
-            header = {"columns": self.columns, **self.attrs}
-            self.file.write((dumps(_clean(header)) + "\n").encode())
         rows = np.column_stack(
             [
                 np.concatenate([c.t if n == "t" else c.data[n] for c in self.buf])
@@ -308,10 +310,7 @@ class _Acquisition:
         """Write the whole acquisition to ``target`` as HDF5; the partial file goes."""
         self.write()
         self.close()
-        if self.columns:
-            _, cols = read_partial(self.partial)
-        else:
-            cols = {"t": np.empty(0)}
+        _, cols = read_partial(self.partial)
         attrs = {**self.attrs, "complete": complete, "samples": int(cols["t"].size)}
         write_bytes_atomic(target, hdf5_image(cols, self.units, _clean(attrs)))
         self.partial.unlink(missing_ok=True)

@@ -141,6 +141,21 @@ def test_kill_9_keeps_completed_acquisitions_and_history_shows_interrupted(tmp_p
             assert h["spool"].shape[0] == h.attrs["samples"] > 0
     runs = json.loads(bench("history", "--out", str(tmp_path), "--json").stdout)["runs"]
     assert runs[0]["status"] == "interrupted"
+    # by its folder as by its id, the killed run is interrupted, not running
+    import shutil
+
+    moved = tmp_path / "elsewhere" / runs[0]["id"]  # a copied folder, with no index beside it
+    shutil.copytree(runs[0]["dir"], moved)
+    for ref in (runs[0]["id"], runs[0]["dir"], str(moved)):
+        r = bench("show", ref, "--out", str(tmp_path), "--json")
+        assert r.returncode == 0, (ref, r.stderr)
+        assert json.loads(r.stdout)["status"] == "interrupted", ref
+    partial = next(tmp_path.glob("*/data/*.partial"), None)
+    if partial is not None:  # the acquisition in progress, as far as it was streamed
+        from bench.store import read_partial
+
+        header, cols = read_partial(partial)
+        assert header["columns"][0] == "t" and cols["t"].size == cols["spool"].size
 
 
 def _readme_commands():
@@ -205,17 +220,25 @@ def test_pytest_plugin_runs_recipes_as_tests(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("presses", [1, 2])
-def test_ctrl_c_aborts_to_safe_and_exits_3(tmp_path, presses):
+@pytest.mark.parametrize(
+    "sig, presses, words",
+    [
+        (signal.SIGINT, 1, "Ctrl-C"),
+        (signal.SIGINT, 2, "Ctrl-C"),
+        (signal.SIGTERM, 1, "SIGTERM"),  # a service manager's stop
+        (signal.SIGHUP, 1, "SIGHUP"),  # the terminal closed
+    ],
+)
+def test_stop_signals_abort_to_safe_and_exit_3(tmp_path, sig, presses, words):
     proc = _start_slow_run(tmp_path)
     for _ in range(presses):
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         time.sleep(0.1)
     out, err = proc.communicate(timeout=30)
     assert proc.returncode == 3, err
     doc = json.loads(out)
     assert doc["status"] == "aborted"
-    assert ("Ctrl-C" in doc["reason"]) or ("interrupted" in doc["reason"])
+    assert words in doc["reason"]
     events = [
         json.loads(x) for x in (Path(doc["record_dir"]) / "events.jsonl").read_text().splitlines()
     ]
