@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from transitions import Machine, MachineError
 
-from devices.base import Chunk, Device, DeviceFault, join
+from devices.base import Chunk, Collector, Device, DeviceFault
 from procedures import PROCEDURES
 from procedures.base import Action, Plan
 
@@ -345,23 +345,16 @@ class Sequencer:
                 "waveform": action.waveform.describe(),
             },
         )
-        start = time.time()
-        chunks: list[Chunk] = []
+        collect = Collector(action.waveform, action.sample_rate_hz)
         for chunk in self.device.acquire(action.waveform, action.sample_rate_hz):
-            chunks.append(chunk)
+            collect.add(chunk)
             # recorded first: the chunk in which an interlock trips shows what tripped it
             self._emit("chunk", {"step": step, "index": index, "chunk": chunk})
             self._interlocks(chunk, action)
             if self._pause.is_set() or self._abort.is_set():
                 self.device.stop()
-        rec = join(
-            chunks,
-            action.sample_rate_hz,
-            start,
-            self.device.describe(),
-            action.waveform,
-            str(action.circuit),
-            action.supply_pressure_bar,
+        rec = collect.recording(
+            self.device.describe(), str(action.circuit), action.supply_pressure_bar
         )
         if rec.complete:
             self._emit("acquisition_done", {"step": step, "index": index, "samples": len(rec)})

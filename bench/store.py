@@ -209,7 +209,7 @@ FLUSH_S = 0.25
 RESERVE_BYTES = 2 * 1024 * 1024
 
 
-def write_bytes_atomic(path: Path, data: bytes) -> None:
+def write_bytes_atomic(path: Path, data: bytes | memoryview) -> None:
     """``data`` to ``path`` through a synced temporary file and a rename: the file is
     either whole or absent. OSError (a full disk) leaves no temporary file behind."""
     tmp = path.with_name(path.name + ".tmp")
@@ -226,19 +226,22 @@ def write_bytes_atomic(path: Path, data: bytes) -> None:
 
 def read_partial(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """(header, columns) of a ``.partial`` acquisition stream: the rows written so far
-    (a row cut short by a crash is dropped)."""
+    (a row cut short by a crash is dropped), memory-mapped rather than read."""
     with open(path, "rb") as f:
-        header = json.loads(f.readline())
-        raw = f.read()
+        line = f.readline()
+        size = f.seek(0, os.SEEK_END)
+    header = json.loads(line)
     names = header["columns"]
-    width = 8 * len(names)
-    rows = np.frombuffer(raw[: len(raw) // width * width], dtype="<f8").reshape(-1, len(names))
-    return header, {n: rows[:, i] for i, n in enumerate(names)}
+    rows = (size - len(line)) // (8 * len(names))
+    if rows == 0:
+        return header, {n: np.empty(0) for n in names}
+    table = np.memmap(path, dtype="<f8", mode="r", offset=len(line), shape=(rows, len(names)))
+    return header, {n: table[:, i] for i, n in enumerate(names)}
 
 
 def hdf5_image(
     columns: dict[str, np.ndarray], units: dict[str, str], attrs: dict[str, Any]
-) -> bytes:
+) -> memoryview:
     """One acquisition as the bytes of an HDF5 file, built in memory.
 
     ``t`` [s] is a dimension scale and every channel is attached to it; each dataset
@@ -259,7 +262,7 @@ def hdf5_image(
             ds = f.create_dataset(name, data=values, dtype="f8")
             ds.attrs["units"] = units.get(name, "")
             ds.dims[0].attach_scale(t)
-    return buf.getvalue()
+    return buf.getbuffer()
 
 
 class _Acquisition:

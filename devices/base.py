@@ -54,6 +54,7 @@ __all__ = [
     "UNITS",
     "Chunk",
     "Circuit",
+    "Collector",
     "Device",
     "DeviceFault",
     "Health",
@@ -216,41 +217,55 @@ def record(
     circuit: str = "",
     supply_pressure_bar: float = float("nan"),
 ) -> Recording:
-    """Run ``acquire`` to the end and join the chunks into a :class:`Recording`."""
-    start = time.time()
-    chunks = list(device.acquire(waveform, sample_rate_hz))
-    return join(
-        chunks, sample_rate_hz, start, device.describe(), waveform, circuit, supply_pressure_bar
-    )
+    """Run ``acquire`` to the end and collect the chunks into a :class:`Recording`."""
+    c = Collector(waveform, sample_rate_hz)
+    for chunk in device.acquire(waveform, sample_rate_hz):
+        c.add(chunk)
+    return c.recording(device.describe(), circuit, supply_pressure_bar)
 
 
-def join(
-    chunks: list[Chunk],
-    sample_rate_hz: float,
-    start_time: float,
-    device: dict[str, Any],
-    waveform: Waveform,
-    circuit: str = "",
-    supply_pressure_bar: float = float("nan"),
-) -> Recording:
-    """Chunks → Recording; ``complete`` says whether the whole waveform was recorded."""
-    from .waveforms import sample_count
+class Collector:
+    """Chunks of one acquisition → a :class:`Recording`, copied into arrays allocated
+    once for the whole waveform (its sample count is known before it runs), so an
+    acquisition is held in memory once, not as chunks and again joined."""
 
-    names = chunks[0].data.keys() if chunks else CHANNELS
-    t = np.concatenate([c.t for c in chunks]) if chunks else np.empty(0)
-    data = {
-        n: (np.concatenate([c.data[n] for c in chunks]) if chunks else np.empty(0)) for n in names
-    }
-    expected = sample_count(waveform.duration_s, sample_rate_hz)
-    return Recording(
-        t=t,
-        data=data,
-        sample_rate_hz=sample_rate_hz,
-        start_time=start_time,
-        units=dict(UNITS) | device.get("units", {}),
-        device=device,
-        waveform=waveform.describe(),
-        circuit=str(circuit),
-        supply_pressure_bar=supply_pressure_bar,
-        complete=t.size == expected,
-    )
+    def __init__(self, waveform: Waveform, sample_rate_hz: float) -> None:
+        from .waveforms import sample_count
+
+        self.waveform = waveform
+        self.sample_rate_hz = sample_rate_hz
+        self.expected = sample_count(waveform.duration_s, sample_rate_hz)
+        self.start_time = time.time()
+        self.n = 0
+        self.t = np.empty(self.expected)
+        self.data: dict[str, np.ndarray] = {}
+
+    def add(self, chunk: Chunk) -> None:
+        m = min(len(chunk), self.expected - self.n)  # a device never sends more, but
+        if m <= 0:  # the buffer does not grow if one did
+            return
+        if not self.data:
+            self.data = {name: np.empty(self.expected) for name in chunk.data}
+        self.t[self.n : self.n + m] = chunk.t[:m]
+        for name, arr in self.data.items():
+            arr[self.n : self.n + m] = chunk.data[name][:m]
+        self.n += m
+
+    def recording(
+        self, device: dict[str, Any], circuit: str = "", supply_pressure_bar: float = float("nan")
+    ) -> Recording:
+        """The samples so far; ``complete`` says whether the whole waveform was recorded."""
+        n = self.n
+        names = self.data or dict.fromkeys(CHANNELS)
+        return Recording(
+            t=self.t[:n],
+            data={k: (self.data[k][:n] if self.data else np.empty(0)) for k in names},
+            sample_rate_hz=self.sample_rate_hz,
+            start_time=self.start_time,
+            units=dict(UNITS) | device.get("units", {}),
+            device=device,
+            waveform=self.waveform.describe(),
+            circuit=str(circuit),
+            supply_pressure_bar=supply_pressure_bar,
+            complete=n == self.expected,
+        )
