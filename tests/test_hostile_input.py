@@ -420,8 +420,10 @@ def served(tmp_path):
     """``bench twin serve --json`` in its own process: (process, port)."""
     port = _free_port()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "bench.cli", "twin", "serve", "example-servo-40"]
-        + ["--port", str(port), "--seconds", "60", "--json"],
+        [
+            *(sys.executable, "-m", "bench.cli", "twin", "serve", "example-servo-40"),
+            *("--port", str(port), "--seconds", "60", "--json"),
+        ],
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
