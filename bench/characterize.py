@@ -1,6 +1,6 @@
-"""``bench twin characterize``: the seed paper's model test — run the step, frequency and
-flow procedures on the embedded twin at the catalogue's amplitudes and set the twin's
-figures beside the catalogue's."""
+"""``bench twin characterize``: the seed paper's model test — run every procedure that
+has catalogue figures to compare on the embedded twin, at the catalogue's amplitudes, and
+set the twin's figures beside the catalogue's."""
 
 from __future__ import annotations
 
@@ -11,13 +11,11 @@ from typing import Any
 
 from devices.rig import RigProfile
 from devices.twin import TwinDevice
-from procedures import flow, frequency, step
-from procedures.base import ValveInfo, amp_suffix, run
+from procedures import PROCEDURES
+from procedures.base import ValveInfo, run
 from twin.catalogue import ValveFile, from_catalogue
 from twin.io import SignalRange
 from twin.params import ValveParams
-
-from . import plots
 
 log = logging.getLogger(__name__)
 
@@ -38,8 +36,10 @@ def characterize(
 ) -> dict[str, Any]:
     """Catalogue vs twin, as ``{"valve", "rows": [...], "plots": [...]}``.
 
-    Step and Bode figures on the spool position (as catalogues give them), rated flow
-    from the flow procedure at the rated valve drop. Noise is on, as on a rig.
+    Every procedure that has catalogue figures to compare (``catalogue_comparison``)
+    runs on the embedded twin at the catalogue's amplitudes; each of its characteristics
+    in ``compared`` with a catalogue figure becomes a row. Noise is on, as on a rig; the
+    supply is the rated valve drop.
     """
     params = params or from_catalogue(vf)
     info = ValveInfo.from_catalogue(vf)
@@ -53,64 +53,23 @@ def characterize(
     )
     out: dict[str, Any] = {"valve": vf.id, "rows": rows, "plots": []}
     with device:
-        steps_cat = vf.step_figures
-        if steps_cat:
-            amps = sorted({s.amplitude_pct for s in steps_cat})
-            res = run(step, {"amplitudes_pct": amps}, device, info, supply)
-            for s in steps_cat:
-                q = "t90_ms" if s.to_pct == 90 else ("t100_ms" if s.to_pct == 100 else None)
-                if q is None:
-                    log.warning("%s: step figure to %g %% is not evaluated", vf.id, s.to_pct)
+        for proc in PROCEDURES.values():
+            p = proc.catalogue_comparison(info)
+            if p is None:
+                continue
+            full = proc.resolve(p, supply)
+            res = run(proc, full, device, info, supply)
+            for c in proc.characteristics(full):
+                if c.quantity not in proc.compared:
                     continue
-                rows.append(
-                    _row(
-                        q,
-                        s.amplitude_pct,
-                        s.time_ms,
-                        res.characteristics.get(q + amp_suffix(s.amplitude_pct)),
-                    )
-                )
+                cat = proc.catalogue_figure(c.name, info, supply)
+                if cat:
+                    amp = 100.0 if c.amplitude_pct is None else c.amplitude_pct
+                    rows.append(_row(c.quantity, amp, cat, res.characteristics.get(c.name)))
             if plot_dir:
-                out["plots"].append(
-                    _save(
-                        plot_dir / f"{vf.id}-step.svg",
-                        plots.steps(res.curves, f"{vf.model}: step response"),
-                    )
-                )
-        bodes = vf.bode_figures
-        if bodes:
-            cats = [f for b in bodes for f in (b.f_minus3db_hz, b.f_minus90deg_hz) if f]
-            p = {
-                "amplitudes_pct": [b.amplitude_pct for b in bodes],
-                "f_start_hz": min(cats) / 10,
-                "f_stop_hz": max(cats) * 3,
-            }
-            res = run(frequency, p, device, info, supply)
-            for b in bodes:
-                sfx = amp_suffix(b.amplitude_pct)
-                for q, cat in (
-                    ("f_minus3db_hz", b.f_minus3db_hz),
-                    ("f_minus90deg_hz", b.f_minus90deg_hz),
-                ):
-                    if cat:
-                        rows.append(_row(q, b.amplitude_pct, cat, res.characteristics.get(q + sfx)))
-            if plot_dir:
-                out["plots"].append(
-                    _save(
-                        plot_dir / f"{vf.id}-bode.svg",
-                        plots.bode(res.curves, info.bode(), f"{vf.model}: frequency response"),
-                    )
-                )
-        res = run(flow, {"ramp_time_s": 10}, device, info, supply)
-        for side in ("pos", "neg"):
-            rows.append(
-                _row(
-                    f"rated_flow_{side}_lpm",
-                    100,
-                    vf.rated_flow_lpm,
-                    res.characteristics.get(f"rated_flow_{side}_lpm"),
-                )
-            )
+                for k, svg in enumerate(proc.plots(res.curves, info, [])):
+                    name = f"{vf.id}-{proc.name}{'' if k == 0 else f'-{k}'}.svg"
+                    out["plots"].append(_save(plot_dir / name, svg))
     return out
 
 

@@ -46,7 +46,7 @@ class Limit:
 
 @dataclass(frozen=True)
 class Check:
-    """One characteristic against its limit (DESIGN §8 ``checks`` entries)."""
+    """One characteristic against its limit (docs/architecture.md §8 ``checks`` entries)."""
 
     name: str
     value: float | None

@@ -1,5 +1,6 @@
-"""Recipes (DESIGN §6): loaded with ``yaml.safe_load`` semantics and validated completely
-before anything moves. Every problem names file, line, key and what is wrong.
+"""Recipes (docs/architecture.md §6): loaded with ``yaml.safe_load`` semantics (and the
+limits of :func:`twin.yamlspec.load`) and validated completely before anything moves.
+Every problem names file, line, key and what is wrong.
 
 ```yaml
 recipe: 1
@@ -19,15 +20,15 @@ steps:
 from __future__ import annotations
 
 import hashlib
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from devices.faults import Fault, fault_problems
 from devices.rig import RigProfile, rig_problems
+from devices.twin import MAX_SAMPLE_RATE_HZ as TWIN_MAX_RATE_HZ
 from procedures import PROCEDURES
-from procedures.base import Param, ValveInfo, with_defaults
+from procedures.base import Param, ValveInfo
 from twin.catalogue import ValveFile, load_valve, static_params
 from twin.params import ParameterError
 from twin.validate import Range, did_you_mean
@@ -44,10 +45,6 @@ from twin.yamlspec import (
 )
 
 from .limits import Limit
-
-#: the DAQ's highest sample rate; a sine needs at least 20 samples a period
-MAX_SAMPLE_RATE_HZ = 10000.0
-MIN_SAMPLES_PER_PERIOD = 20
 
 TOP = {
     "recipe": Key(
@@ -116,41 +113,6 @@ class Recipe:
     @property
     def duration_s(self) -> float:
         return sum(p.duration_s for p in self.plans())
-
-
-def catalogue_figure(name: str, valve: ValveFile, supply_bar: float) -> float | None:
-    """The catalogue figure a characteristic is compared with under ``catalogue``."""
-    f = valve.figures
-    direct = {
-        "rated_flow_pos_lpm": "rated_flow_lpm",
-        "rated_flow_neg_lpm": "rated_flow_lpm",
-        "hysteresis_pct": "hysteresis_pct",
-        "threshold_pct": "threshold_pct",
-        "overlap_pct": "overlap_pct",
-    }
-    if name in direct:
-        v = f.get(direct[name])
-        return float(v) if isinstance(v, int | float) else None
-    if name in ("leakage_null_lpm", "leakage_max_lpm"):
-        # catalogue leakage at leakage_at_bar, √ scaling to this supply, plus pilot flow
-        return f["leakage_lpm"] * math.sqrt(supply_bar / f["leakage_at_bar"]) + f.get(
-            "pilot_flow_lpm", 0.0
-        )
-    base, _, amp = name.rpartition("_a")
-    try:
-        amplitude = float(amp)
-    except ValueError:
-        return None
-    if base in ("t90_ms", "t100_ms"):
-        to = 90 if base == "t90_ms" else 100
-        for s in valve.step_figures:
-            if math.isclose(s.amplitude_pct, amplitude) and math.isclose(s.to_pct, to):
-                return s.time_ms
-    if base in ("f_minus3db_hz", "f_minus90deg_hz"):
-        for b in valve.bode_figures:
-            if math.isclose(b.amplitude_pct, amplitude):
-                return getattr(b, base)
-    return None
 
 
 def load_recipe(
@@ -291,15 +253,15 @@ def _step(
     for key, value in raw.items():
         if key in STEP_COMMON:
             continue
-        if key not in proc.PARAMS:
-            allowed = [*proc.PARAMS, *sorted(STEP_COMMON)]
+        if key not in proc.params:
+            allowed = [*proc.params, *sorted(STEP_COMMON)]
             problems.append(
                 doc.problem(
                     (*path, key), f"unknown key for procedure {name}" + did_you_mean(key, allowed)
                 )
             )
             continue
-        found = _check_param(doc, (*path, key), value, proc.PARAMS[key])
+        found = _check_param(doc, (*path, key), value, proc.params[key])
         problems += found
         if not found:  # a bad value is reported; its default stands in to check the limits
             params[key] = value
@@ -321,67 +283,28 @@ def _step(
                 f"max_pressure_bar {valve.max_pressure_bar:g}",
             )
         )
-    full = with_defaults(params, proc.PARAMS)
+    full = proc.resolve(params, float(supply))
+    info = ValveInfo.from_catalogue(valve) if valve is not None else ValveInfo()
     if len(problems) == start:
-        problems += _rates(doc, path, name, full, raw, valve)
-    limits = _limits(
-        doc, path, raw.get("limits", {}), proc.characteristics(full), valve, supply, problems
-    )
+        for key, msg in proc.check(full, info, TWIN_MAX_RATE_HZ):
+            problems.append(doc.problem((*path, key), msg))
+    limits = _limits(doc, path, raw.get("limits", {}), proc, full, info, float(supply), problems)
     if len(problems) > start:
         return None
     return Step(name, full, limits, float(supply), str(raw.get("name", name)))
-
-
-def _rates(
-    doc: Document,
-    path: tuple,
-    name: str,
-    p: dict[str, Any],
-    raw: dict[str, Any],
-    valve: ValveFile | None,
-) -> list[Problem]:
-    out = []
-    rate = p.get("sample_rate_hz")
-    if rate == "auto":
-        rate = None
-    if rate is not None and rate > MAX_SAMPLE_RATE_HZ:
-        out.append(
-            doc.problem(
-                (*path, "sample_rate_hz"),
-                f"{rate:g} Hz exceeds the DAQ's {MAX_SAMPLE_RATE_HZ:g} Hz",
-            )
-        )
-    if name == "frequency":
-        top = (rate or MAX_SAMPLE_RATE_HZ) / MIN_SAMPLES_PER_PERIOD
-        f_stop = p["f_stop_hz"]
-        if f_stop != "auto" and f_stop > top:
-            out.append(
-                doc.problem(
-                    (*path, "f_stop_hz"),
-                    f"{f_stop:g} Hz needs more than the "
-                    f"{rate or MAX_SAMPLE_RATE_HZ:g} Hz sample rate can carry (at most "
-                    f"{top:g} Hz at {MIN_SAMPLES_PER_PERIOD} samples a period)",
-                )
-            )
-        elif f_stop != "auto" and f_stop <= p["f_start_hz"]:
-            out.append(
-                doc.problem(
-                    (*path, "f_stop_hz"),
-                    f"{f_stop:g} Hz must lie above f_start_hz {p['f_start_hz']:g}",
-                )
-            )
-    return out
 
 
 def _limits(
     doc: Document,
     path: tuple,
     raw: Any,
-    produced: list[str],
-    valve: ValveFile | None,
+    proc: Any,
+    params: dict[str, Any],
+    info: ValveInfo,
     supply: float,
     problems: list[Problem],
 ) -> dict[str, Limit]:
+    produced = proc.characteristic_names(params)
     lpath = (*path, "limits")
     if not isinstance(raw, dict):
         problems.append(doc.problem(lpath, "must be a mapping of characteristic: limit"))
@@ -413,14 +336,11 @@ def _limits(
                         doc.problem((*kpath, k), f"{v!r}: give a number or 'catalogue'")
                     )
                     continue
-                v = catalogue_figure(name, valve, supply) if valve else None
+                v = proc.catalogue_figure(name, info, supply) if info.figures else None
                 if v is None:
                     problems.append(
                         doc.problem(
-                            (*kpath, k),
-                            f"the catalogue of "
-                            f"{valve.id if valve else 'the valve'} gives no figure "
-                            f"for {name}",
+                            (*kpath, k), f"the catalogue of the valve gives no figure for {name}"
                         )
                     )
                     continue

@@ -9,9 +9,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from . import plots
+from procedures import PROCEDURES
+from procedures.base import ValveInfo
 
 CSS = """
 body{font-family:system-ui,Segoe UI,Helvetica,Arial,sans-serif;margin:2em auto;max-width:60em;
@@ -36,64 +35,9 @@ def _fmt(v: Any) -> str:
     return html.escape(str(v))
 
 
-def _plots_for(proc: str, curves: dict[str, Any], figures: dict[str, Any]) -> list[str]:
-    out = []
-    if proc == "flow" and "u" in curves:
-        lines = []
-        for side, (g, u0) in (curves.get("gain_lines") or {}).items():
-            uu = np.array([u0, 100.0 if side == "pos" else -100.0])
-            lines.append((uu, g * (uu - u0), f"flow-gain line ({side})"))
-        out.append(
-            plots.xy(
-                [(np.array(curves["u"]), np.array(curves["q"]), "Q(u)")],
-                "command [% of rated signal]",
-                "flow [l/min] at rated Δp",
-                "Flow–signal characteristic",
-                lines,
-            )
-        )
-    elif proc == "pressure" and "u" in curves:
-        u = np.array(curves["u"])
-        pa, pb = np.array(curves["p_a"]), np.array(curves["p_b"])
-        out.append(
-            plots.xy(
-                [(u, pa, "p_A"), (u, pb, "p_B"), (u, pa + pb, "p_A + p_B")],
-                "command [% of rated signal]",
-                "pressure [bar]",
-                "Pressure–signal characteristic (ports blocked)",
-            )
-        )
-    elif proc == "leakage" and "u" in curves:
-        out.append(
-            plots.xy(
-                [(np.array(curves["u"]), np.array(curves["tank_flow"]), "tank return flow")],
-                "command [% of rated signal]",
-                "leakage [l/min]",
-                "Internal leakage",
-            )
-        )
-    elif proc == "step" and curves:
-        out.append(plots.steps(curves, "Step response (0 → A)"))
-    elif proc == "frequency" and curves:
-        out.append(
-            plots.bode(curves, figures.get("frequency_response") or [], "Frequency response")
-        )
-    elif proc == "threshold" and curves:
-        series = [
-            (np.array(c["delta_pct"]), np.array(c["change"]) * 100, f"reversal {k}")
-            for k, c in curves.items()
-            if "delta_pct" in c
-        ]
-        if series:
-            out.append(
-                plots.xy(
-                    series,
-                    "increment after reversal [%]",
-                    "output change [% of stroke]",
-                    "Threshold",
-                )
-            )
-    return out
+def _plots_for(step: dict[str, Any], curves: dict[str, Any], info: ValveInfo) -> list[str]:
+    proc = PROCEDURES.get(step["name"])
+    return proc.plots(curves, info, step.get("checks", [])) if proc and curves else []
 
 
 def _characteristics_table(p: dict[str, Any]) -> str:
@@ -119,6 +63,12 @@ def render(run_dir: Path) -> str:
     )
     status = results.get("status", "interrupted")
     figures = meta.get("valve_figures", {})
+    info = ValveInfo(
+        float(figures.get("rated_flow_lpm") or 40.0),
+        float(figures.get("rated_dp_bar") or 70.0),
+        float(figures.get("max_pressure_bar") or 350.0),
+        figures,
+    )
     rows = [
         ("Valve", meta.get("valve_model", meta.get("valve"))),
         ("Catalogue id", meta.get("valve")),
@@ -165,7 +115,7 @@ def render(run_dir: Path) -> str:
             f"<span class='{'pass' if p['status'] == 'passed' else 'fail'}'>"
             f"{p['status']}</span></h2>"
         )
-        parts += _plots_for(p["name"], curves.get(str(i), {}), figures)
+        parts += _plots_for(p, curves.get(str(i), {}), info)
         parts.append(_characteristics_table(p))
     parts.append("</body></html>")
     return "\n".join(parts)

@@ -11,6 +11,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from procedures import PROCEDURES
 from twin.yamlspec import Problem, SpecError
 
 from .budget import DEFAULT_MAX_DURATION_S, budget_problems
@@ -102,27 +103,22 @@ def execute(
 
 
 def check_rates(recipe: Recipe, max_rate_hz: float | None) -> None:
-    """Every acquisition's sample rate within the device's (before anything moves)."""
+    """Every step's sample rates within the device's (before anything moves), each
+    procedure checking its own (a sweep's top against the rate it can carry) and saying
+    how to make it fit."""
     if not max_rate_hz:
         return
     problems = []
-    for i, plan in enumerate(recipe.plans()):
+    for i, (step, plan) in enumerate(zip(recipe.steps, recipe.plans(), strict=True)):
+        proc = PROCEDURES[step.procedure]
+        found = [m for _, m in proc.check(step.params, recipe.info, max_rate_hz)]
         rates = sorted({a.sample_rate_hz for a in plan.actions if a.sample_rate_hz > max_rate_hz})
         if rates:
-            hint = (
-                "set sample_rate_hz"
-                if plan.procedure != "frequency"
-                else f"keep f_stop_hz <= {max_rate_hz / 20:g}"
+            found.append(
+                f"{plan.procedure} samples at {rates[-1]:g} Hz; this device streams at most "
+                f"{max_rate_hz:g} Hz ({proc.rate_hint(max_rate_hz)})"
             )
-            problems.append(
-                Problem(
-                    str(recipe.path),
-                    None,
-                    f"steps[{i}]",
-                    f"{plan.procedure} samples at {rates[-1]:g} Hz; this device "
-                    f"streams at most {max_rate_hz:g} Hz ({hint})",
-                )
-            )
+        problems += [Problem(str(recipe.path), None, f"steps[{i}]", m) for m in found]
     if problems:
         raise SpecError(problems)
 
@@ -140,7 +136,8 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 def _sigint(seq: Sequencer):
     """Ctrl-C (or SIGTERM, SIGHUP) once: graceful abort to safe, record closed as
     aborted. Twice: safe state at once from the handler, and the run ends within a chunk
-    (exit 3). A third gives up waiting for the run."""
+    (exit 3). A third gives up waiting for the run. For the command line, which exits
+    after the run: the signals stay caught (and ignored) once the run is over."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -160,9 +157,14 @@ def _sigint(seq: Sequencer):
         else:
             raise KeyboardInterrupt
 
-    previous = {s: signal.signal(s, handler) for s in STOP_SIGNALS}
+    for s in STOP_SIGNALS:
+        signal.signal(s, handler)
     try:
         yield
     finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
+        # the run has ended, safe and recorded; the command line only prints its result
+        # and exits: a press that comes late must not cut that short, nor kill the
+        # process while it exits (Python puts its own handlers back to the default then,
+        # but leaves an ignored signal ignored)
+        for s in STOP_SIGNALS:
+            signal.signal(s, signal.SIG_IGN)

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from transitions import Machine, MachineError
 
-from devices.base import Chunk, Collector, Device, DeviceFault
+from devices.base import HEARTBEAT_LIMIT_S, Chunk, Collector, Device, DeviceFault
 from procedures import PROCEDURES
 from procedures.base import Action, Plan
 
@@ -60,8 +60,6 @@ TRANSITIONS = [
     {"trigger": "close_fault", "source": "safe", "dest": "fault"},
 ]
 STATUS = {"done": "passed", "failed": "failed", "aborted": "aborted", "fault": "error"}
-#: heartbeat older than this while acquiring is a fault [s]
-HEARTBEAT_LIMIT_S = 0.1
 #: a reading this far beyond a sensor's range (fraction of span) means a broken sensor
 RANGE_MARGIN = 0.005
 #: a chunk whose median supply is below this share of the setpoint: the supply is lost
@@ -346,7 +344,7 @@ class Sequencer:
             },
         )
         collect = Collector(action.waveform, action.sample_rate_hz)
-        for chunk in self.device.acquire(action.waveform, action.sample_rate_hz):
+        for chunk in self.device.acquire(action.waveform, action.sample_rate_hz, action.load):
             collect.add(chunk)
             # recorded first: the chunk in which an interlock trips shows what tripped it
             self._emit("chunk", {"step": step, "index": index, "chunk": chunk})

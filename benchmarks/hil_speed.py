@@ -27,7 +27,7 @@ import numpy as np
 
 from devices.base import Circuit
 from devices.can_daq import CanDaq
-from devices.can_protocol import MAX_SAMPLE_RATE_HZ, bus_load
+from devices.can_protocol import MAX_STREAM_RATE_HZ, bus_load
 from devices.waveforms import Sine
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -77,11 +77,11 @@ def main() -> None:
             t0 = time.monotonic()
             n = 0
             wave = Sine(0.2, 5.0, periods=round(5.0 * a.seconds))
-            for chunk in dev.acquire(wave, MAX_SAMPLE_RATE_HZ):
+            for chunk in dev.acquire(wave, MAX_STREAM_RATE_HZ):
                 n += len(chunk)
             wall = time.monotonic() - t0
             frames = dev.counters["frames"] - frames0
-            expected = round(a.seconds * MAX_SAMPLE_RATE_HZ) + 1
+            expected = round(a.seconds * MAX_STREAM_RATE_HZ) + 1
             gaps = dev.counters["sequence_gaps"]
     finally:
         server.send_signal(signal.SIGINT)
@@ -101,7 +101,7 @@ def main() -> None:
         "overruns": acq["overruns"],
         "loop_wakes": acq["wakes"],
         "acquisition_wall_s": wall,
-        "bus_load_pct": bus_load(MAX_SAMPLE_RATE_HZ)["load_pct"],
+        "bus_load_pct": bus_load(MAX_STREAM_RATE_HZ)["load_pct"],
     }
     if a.json:
         print(json.dumps(result, indent=1))

@@ -14,9 +14,13 @@ import json
 import time
 
 from devices.twin import TwinDevice
-from procedures import flow, frequency, leakage, pressure, step
+from procedures import PROCEDURES
 from procedures.base import ValveInfo, run
 from twin.catalogue import from_catalogue, load_valve
+
+flow, frequency, leakage, pressure, step = (
+    PROCEDURES[n] for n in ("flow", "frequency", "leakage", "pressure", "step")
+)
 
 SEQUENCE = [
     (flow, {}),

@@ -1,4 +1,4 @@
-"""The ``Device`` protocol and its value types (DESIGN §2).
+"""The ``Device`` protocol and its value types (docs/architecture.md §2).
 
 A device is the rig as the bench sees it: the command output to the valve, the manifold
 (which circuit is connected), the supply, and the sensors. Procedures and the sequencer
@@ -51,6 +51,7 @@ UNITS = {
 
 __all__ = [
     "CHANNELS",
+    "HEARTBEAT_LIMIT_S",
     "UNITS",
     "Chunk",
     "Circuit",
@@ -62,6 +63,7 @@ __all__ = [
     "Recording",
     "Sample",
     "record",
+    "supply_reached",
 ]
 
 
@@ -167,9 +169,12 @@ class Device(Protocol):
         """Switch the manifold to ``circuit``, set the supply; return once the pressures
         have settled (DeviceFault if they never do)."""
 
-    def acquire(self, waveform: Waveform, sample_rate_hz: float) -> Iterator[Chunk]:
+    def acquire(
+        self, waveform: Waveform, sample_rate_hz: float, load: Waveform | None = None
+    ) -> Iterator[Chunk]:
         """Play ``waveform`` hardware-timed and record every channel, yielding chunks of
-        about 50 ms; ends early after :meth:`stop`."""
+        about 50 ms; ends early after :meth:`stop`. ``load``: the opening of the rig's
+        load restriction (0 … 1) over the acquisition, in the load circuit."""
 
     def read(self) -> Sample:
         """One instantaneous sample of every channel (monitoring)."""
@@ -187,9 +192,20 @@ class Device(Protocol):
         """What this device is (twin parameters, DAQ identity), for the record."""
 
 
+#: a device whose newest data is older than this has a stale heartbeat [s]
+HEARTBEAT_LIMIT_S = 0.1
+
+
+def supply_reached(actual_bar: float, setpoint_bar: float) -> bool:
+    """Whether a settled supply is at its setpoint: within 2 % or 0.5 bar."""
+    return abs(actual_bar - setpoint_bar) <= max(0.02 * setpoint_bar, 0.5)
+
+
 class Lifecycle:
-    """The context-manager half of the protocol for implementations: ``with device:``
-    opens it and always closes it (which drives the rig safe first)."""
+    """What every implementation shares: ``with device:`` opens it and always closes it
+    (which drives the rig safe first), and acquisitions only after a configure."""
+
+    _configured: bool = False
 
     def open(self) -> None:  # pragma: no cover - implemented by the device
         raise NotImplementedError
@@ -209,6 +225,13 @@ class Lifecycle:
     ) -> None:
         self.close()
 
+    def require_configured(self) -> None:
+        """DeviceFault unless a configure has connected a circuit since the last safe()."""
+        if not self._configured:
+            raise DeviceFault(
+                "acquire before configure: the manifold is isolated", code="not_configured"
+            )
+
 
 def record(
     device: Device,
@@ -216,10 +239,11 @@ def record(
     sample_rate_hz: float,
     circuit: str = "",
     supply_pressure_bar: float = float("nan"),
+    load: Waveform | None = None,
 ) -> Recording:
     """Run ``acquire`` to the end and collect the chunks into a :class:`Recording`."""
     c = Collector(waveform, sample_rate_hz)
-    for chunk in device.acquire(waveform, sample_rate_hz):
+    for chunk in device.acquire(waveform, sample_rate_hz, load):
         c.add(chunk)
     return c.recording(device.describe(), circuit, supply_pressure_bar)
 

@@ -27,10 +27,19 @@ import numpy as np
 from twin.circuits import Circuit
 from twin.io import SignalRange
 
-from .base import CHANNELS, Chunk, DeviceFault, Health, Lifecycle, Sample
+from .base import (
+    CHANNELS,
+    HEARTBEAT_LIMIT_S,
+    Chunk,
+    DeviceFault,
+    Health,
+    Lifecycle,
+    Sample,
+    supply_reached,
+)
 from .can_protocol import (
     CIRCUIT_CODE,
-    MAX_SAMPLE_RATE_HZ,
+    MAX_STREAM_RATE_HZ,
     MEASURED_CHANNELS,
     MEASUREMENT_SIGNALS,
     MONITOR_SIGNALS,
@@ -49,7 +58,6 @@ log = logging.getLogger(__name__)
 
 #: signals a sample is complete with (all measurement frames of one sequence number)
 SAMPLE_FIELDS = sum(len(signals) for signals in MEASUREMENT_SIGNALS.values())
-HEARTBEAT_TIMEOUT_S = 0.1
 CONNECT_TIMEOUT_S = 2.0
 #: a value within this share of its DBC signal's end is "raw value out of range": the
 #: DAQ saturated it (sensor or ADC over range)
@@ -218,13 +226,13 @@ class CanDaq(Lifecycle):
         if not self._last_status:
             return math.inf
         now = time.monotonic()
-        if now - self._drained > HEARTBEAT_TIMEOUT_S:
+        if now - self._drained > HEARTBEAT_LIMIT_S:
             return now - self._last_status
         return max(0.0, self._drained - self._last_status)
 
     def _check_alive(self) -> None:
         age = self.status_age()
-        if age > HEARTBEAT_TIMEOUT_S:
+        if age > HEARTBEAT_LIMIT_S:
             raise DeviceFault(
                 f"DAQ heartbeat stale: no status for {age * 1e3:.0f} ms", code="no_answer"
             )
@@ -240,6 +248,11 @@ class CanDaq(Lifecycle):
     # ---- protocol ------------------------------------------------------------------------
     def configure(self, circuit: Circuit, supply_pressure_bar: float) -> None:
         circuit = Circuit(circuit)
+        if circuit not in CIRCUIT_CODE:
+            raise DeviceFault(
+                f"the CAN rig has no {circuit} circuit (rig.dbc: flow, blocked, leakage)",
+                code="circuit",
+            )
         self._configured = False
         self._estopped = False  # MANIFOLD clears the DAQ's latched e-stop
         self._send(
@@ -253,8 +266,7 @@ class CanDaq(Lifecycle):
             if (
                 self.status_state == "settled"
                 and int(s["ST_CIRCUIT"]) == CIRCUIT_CODE[circuit]
-                and abs(s["ST_SUPPLY"] - supply_pressure_bar)
-                <= max(0.02 * supply_pressure_bar, 0.5)
+                and supply_reached(s["ST_SUPPLY"], supply_pressure_bar)
             ):
                 break
             if time.monotonic() > deadline:
@@ -267,14 +279,15 @@ class CanDaq(Lifecycle):
             time.sleep(0.01)
         self._configured = True
 
-    def acquire(self, waveform: Waveform, sample_rate_hz: float) -> Iterator[Chunk]:
-        if not self._configured:
+    def acquire(
+        self, waveform: Waveform, sample_rate_hz: float, load: Waveform | None = None
+    ) -> Iterator[Chunk]:
+        self.require_configured()
+        if load is not None:
+            raise DeviceFault("the CAN rig has no load valve (rig.dbc)", code="circuit")
+        if sample_rate_hz > MAX_STREAM_RATE_HZ:
             raise DeviceFault(
-                "acquire before configure: the manifold is isolated", code="not_configured"
-            )
-        if sample_rate_hz > MAX_SAMPLE_RATE_HZ:
-            raise DeviceFault(
-                f"{sample_rate_hz:g} Hz exceeds the CAN DAQ's {MAX_SAMPLE_RATE_HZ:g} Hz",
+                f"{sample_rate_hz:g} Hz exceeds the CAN DAQ's {MAX_STREAM_RATE_HZ:g} Hz",
                 code="rate",
             )
         self._stop.clear()
@@ -403,7 +416,7 @@ class CanDaq(Lifecycle):
         age = self.status_age()
         bits = self._fault_bits()
         state = self.status_state if self.status else "no_status"
-        if age > HEARTBEAT_TIMEOUT_S:
+        if age > HEARTBEAT_LIMIT_S:
             return Health(age, (*bits, "heartbeat_stale"), state)
         return Health(age, bits, state)
 
@@ -422,7 +435,7 @@ class CanDaq(Lifecycle):
             "interface": self.interface,
             "channel": self.channel,
             "options": {k: str(v) for k, v in self.options.items()},
-            "max_sample_rate_hz": MAX_SAMPLE_RATE_HZ,
+            "max_sample_rate_hz": MAX_STREAM_RATE_HZ,
             "counters": dict(self.counters),
             "daq_state": self.status_state if self.status else None,
             "units": {"command_signal": self.signal.unit},

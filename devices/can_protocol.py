@@ -26,8 +26,9 @@ STATES = ("idle", "configuring", "settled", "running", "safe", "fault")
 FAULT_BITS = ("estop", "overpressure", "supply_low", "not_settled", "sensor", "generator")
 GEN_TABLE, GEN_SINE, GEN_CHIRP = 0, 1, 2
 
-#: highest sample rate the DAQ streams (3 measurement frames a sample, see bus_load)
-MAX_SAMPLE_RATE_HZ = 1000.0
+#: highest sample rate the DAQ streams sample by sample (3 measurement frames a sample,
+#: see bus_load)
+MAX_STREAM_RATE_HZ = 1000.0
 BITRATE = 1_000_000
 #: status 50 Hz (a 100 ms heartbeat limit then allows for four lost or late frames),
 #: monitor frames 10 Hz
@@ -229,7 +230,7 @@ def frame_bits(data_bytes: int, extended: bool = False) -> int:
     return stuffed + (stuffed - 1) // 4 + 13
 
 
-def bus_load(sample_rate_hz: float = MAX_SAMPLE_RATE_HZ) -> dict[str, float]:
+def bus_load(sample_rate_hz: float = MAX_STREAM_RATE_HZ) -> dict[str, float]:
     """Worst-case bus load while acquiring at ``sample_rate_hz``: three 8-byte measurement
     frames per sample, status at 50 Hz, two monitor frames at 10 Hz."""
     bits_meas = 3 * frame_bits(8) * sample_rate_hz

@@ -26,7 +26,16 @@ from twin.model import BAR, LPM
 from twin.params import ValveParams
 from twin.solver import DEFAULT_STEP_S, Twin
 
-from .base import CHANNELS, Chunk, DeviceFault, Health, Lifecycle, Sample
+from .base import (
+    CHANNELS,
+    HEARTBEAT_LIMIT_S,
+    Chunk,
+    DeviceFault,
+    Health,
+    Lifecycle,
+    Sample,
+    supply_reached,
+)
 from .faults import Fault, FaultSchedule
 from .rig import RigProfile
 from .waveforms import Waveform, sample_count
@@ -34,10 +43,10 @@ from .waveforms import Waveform, sample_count
 log = logging.getLogger(__name__)
 
 PACINGS = ("fast", "realtime")
+#: the highest sample rate of the rig's analogue DAQ the twin plays [Hz]
+MAX_SAMPLE_RATE_HZ = 10_000.0
 #: wall-clock period of the real-time loop [s]
 WAKE_S = 1e-3
-#: a device that has produced no data for this long has a stale heartbeat [s]
-HEARTBEAT_TIMEOUT_S = 0.1
 #: pressure settling: checked every 20 ms; settled when both chamber pressures change
 #: slower than this fraction of the supply per second over three successive checks
 SETTLE_CHECK_S = 0.02
@@ -173,7 +182,7 @@ class TwinDevice(Lifecycle):
             steady = steady + 1 if np.max(np.abs(now - prev)) < tol else 0
             prev = now
         supply_bar = self._supply_pa / BAR
-        if abs(supply_bar - supply_pressure_bar) > max(0.02 * supply_pressure_bar, 0.5):
+        if not supply_reached(supply_bar, supply_pressure_bar):
             raise DeviceFault(
                 f"supply pressure {supply_bar:.1f} bar does not reach the "
                 f"setpoint {supply_pressure_bar:g} bar",
@@ -187,16 +196,19 @@ class TwinDevice(Lifecycle):
             (ramp_s + waited) * 1e3,
         )
 
-    def acquire(self, waveform: Waveform, sample_rate_hz: float) -> Iterator[Chunk]:
-        """Play ``waveform`` and yield chunks of about ``chunk_s`` until it ends or
-        :meth:`stop` is called (the chunk in progress is delivered first)."""
+    def acquire(
+        self, waveform: Waveform, sample_rate_hz: float, load: Waveform | None = None
+    ) -> Iterator[Chunk]:
+        """Play ``waveform`` (and move the load valve along ``load``) and yield chunks of
+        about ``chunk_s`` until it ends or :meth:`stop` is called (the chunk in progress
+        is delivered first)."""
         self._check_usable()
-        if not self._configured:
+        self.require_configured()
+        if not 0 < sample_rate_hz <= MAX_SAMPLE_RATE_HZ:
             raise DeviceFault(
-                "acquire before configure: the manifold is isolated", code="not_configured"
+                f"{sample_rate_hz:g} Hz is outside the DAQ's 0 … {MAX_SAMPLE_RATE_HZ:g} Hz",
+                code="rate",
             )
-        if not 0 < sample_rate_hz <= 1.0 / self.base_step_s * 10:
-            raise ValueError(f"sample_rate_hz {sample_rate_hz:g} is out of range")
         self._stop.clear()
         self._is_safe = False
         dt_s = 1.0 / sample_rate_hz
@@ -208,7 +220,9 @@ class TwinDevice(Lifecycle):
         while j < n_total and not self._stop.is_set():
             jb = min(n_total, j + per_chunk)
             t = np.arange(j, jb) * dt_s
-            rows = self._samples(jb - j, dt_s, waveform.render, j, late, wall0)
+            rows = self._samples(
+                jb - j, dt_s, waveform.render, j, late, wall0, load=load.render if load else None
+            )
             data = self._channels(rows, waveform.render(t))
             self._last_data = time.monotonic()
             yield Chunk(j, t[: len(rows)], data)
@@ -279,6 +293,7 @@ class TwinDevice(Lifecycle):
             "kind": self.kind,
             "pacing": self.pacing,
             "step_s": self.base_step_s,
+            "max_sample_rate_hz": MAX_SAMPLE_RATE_HZ,
             "valve": self.valve.as_dict(),
             "signal": {"kind": self.signal.kind, "min": self.signal.min, "max": self.signal.max},
             "rig": {
@@ -327,7 +342,7 @@ class TwinDevice(Lifecycle):
         if not self._answering:
             raise DeviceFault(
                 f"no data from the twin for more than "
-                f"{HEARTBEAT_TIMEOUT_S * 1e3:.0f} ms (heartbeat stale)",
+                f"{HEARTBEAT_LIMIT_S * 1e3:.0f} ms (heartbeat stale)",
                 code="no_answer",
             )
 
@@ -387,6 +402,7 @@ class TwinDevice(Lifecycle):
         late: list[float],
         wall0: float,
         stoppable: bool = True,
+        load: Callable[[np.ndarray], np.ndarray] | None = None,
     ) -> np.ndarray:
         """Rows (twin outputs and the supply) for samples j0 … j0+n−1 of dt_s each; sample
         0 is the present state. Paced in real time if so set: sample j is due at
@@ -422,7 +438,13 @@ class TwinDevice(Lifecycle):
                 self._twin.step_s = step
                 u = np.clip(command(t_fine), -1.0, 1.0)
                 ps = self._supply_profile(count * sub, step)
-                out = self._twin.advance(u, ps, self.rig.tank_pressure_bar * BAR, decim=sub)
+                out = self._twin.advance(
+                    u,
+                    ps,
+                    self.rig.tank_pressure_bar * BAR,
+                    decim=sub,
+                    load=None if load is None else load(t_fine),
+                )
                 self._command = float(u[-1])
                 self._supply_pa = float(ps[-1])
                 self._twin_clock += count * dt_s
@@ -433,10 +455,10 @@ class TwinDevice(Lifecycle):
                 break
         if not self._answering:
             if paced:
-                time.sleep(HEARTBEAT_TIMEOUT_S)
+                time.sleep(HEARTBEAT_LIMIT_S)
             raise DeviceFault(
                 f"no data from the twin for more than "
-                f"{HEARTBEAT_TIMEOUT_S * 1e3:.0f} ms (heartbeat stale)",
+                f"{HEARTBEAT_LIMIT_S * 1e3:.0f} ms (heartbeat stale)",
                 code="no_answer",
             )
         return (

@@ -1,8 +1,13 @@
-"""What a procedure is: a plan (what the rig does, with its exact duration known before it
-runs) and an evaluation (recordings → characteristics, DESIGN §7).
+"""What a procedure is (docs/architecture.md §7): one object that owns everything about
+one measurement — its recipe parameters and their checks, its plan (what the rig does,
+with its exact duration known before it runs), its evaluation (recordings →
+characteristics), each characteristic's readable name, unit and definition, the
+catalogue figure it is compared with, what the operator UI shows live, and its plots.
 
-Procedures see the rig only through :mod:`devices.base` (the protocol); they never import
-a concrete device.
+``bench`` (recipe checks, runner, report, UI, characterize) asks the procedure and names
+none. Procedures see the rig only through :mod:`devices.base` (the protocol); they never
+import a concrete device. A new procedure is one module in this package defining
+``PROCEDURE``, an instance of a :class:`Procedure` subclass; it is found by discovery.
 """
 
 from __future__ import annotations
@@ -10,24 +15,29 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, ClassVar
 
 import numpy as np
 
 from devices.base import Circuit, Device, Recording, record
-from devices.waveforms import Waveform
+from devices.waveforms import Waveform, triangle
+from twin.validate import PERCENT, Range, positive
+
+# ---- plans --------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)
 class Action:
     """One acquisition: connect ``circuit`` at ``supply_pressure_bar`` and play
-    ``waveform`` at ``sample_rate_hz``."""
+    ``waveform`` at ``sample_rate_hz``; ``load``: the opening (0 closed … 1 open) of the
+    rig's load restriction over the acquisition, for the load circuit."""
 
     circuit: Circuit
     supply_pressure_bar: float
     waveform: Waveform
     sample_rate_hz: float
     label: str = ""
+    load: Waveform | None = None
 
     @property
     def duration_s(self) -> float:
@@ -68,11 +78,25 @@ class ValveInfo:
             dict(vf.figures),
         )
 
+    def figure(self, key: str) -> float | None:
+        """A numeric catalogue figure, or None when the catalogue gives none."""
+        v = self.figures.get(key)
+        return float(v) if isinstance(v, int | float) and not isinstance(v, bool) else None
+
     def bode(self, amplitude_pct: float | None = None) -> list[dict[str, Any]]:
         rows = self.figures.get("frequency_response", []) or []
         if amplitude_pct is None:
             return list(rows)
         return [r for r in rows if math.isclose(r["amplitude_pct"], amplitude_pct)]
+
+    def steps(self, amplitude_pct: float | None = None) -> list[dict[str, Any]]:
+        rows = self.figures.get("step_response", []) or []
+        if amplitude_pct is None:
+            return list(rows)
+        return [r for r in rows if math.isclose(r["amplitude_pct"], amplitude_pct)]
+
+
+# ---- results ------------------------------------------------------------------------------
 
 
 @dataclass
@@ -95,32 +119,71 @@ class Result:
         else:
             self.characteristics[name] = float(value)
 
+    def all_missing(self, names: Sequence[str], why: str) -> Result:
+        for n in names:
+            self.missing(n, why)
+        return self
+
+
+@dataclass(frozen=True)
+class Characteristic:
+    """One thing a procedure measures: its flat ``name`` (unit-suffixed, per amplitude
+    ``_a<A>``), a readable ``title``, the ``unit`` it prints with, its ``definition``
+    (the procedure's own wording), the ISO ``clause`` and the ``resolution`` a report
+    shows it to. ``quantity`` and ``amplitude_pct`` split per-amplitude names."""
+
+    name: str
+    title: str
+    unit: str
+    definition: str
+    clause: str = ""
+    resolution: float = 0.01
+    quantity: str = ""
+    amplitude_pct: float | None = None
+
+
+def amp_suffix(amplitude_pct: float) -> str:
+    """Per-amplitude suffix: 5 → ``_a5``, 2.5 → ``_a2.5``, 100 → ``_a100``."""
+    return f"_a{amplitude_pct:g}"
+
+
+@dataclass(frozen=True)
+class Quantity:
+    """A characteristic before it is named for its amplitude (or supply)."""
+
+    key: str
+    title: str
+    unit: str
+    definition: str
+    resolution: float = 0.01
+
+    def at(self, clause: str, amplitude_pct: float | None = None) -> Characteristic:
+        name = self.key if amplitude_pct is None else self.key + amp_suffix(amplitude_pct)
+        title = self.title if amplitude_pct is None else f"{self.title} at ±{amplitude_pct:g} %"
+        return Characteristic(
+            name,
+            title,
+            self.unit,
+            self.definition,
+            clause,
+            self.resolution,
+            self.key,
+            amplitude_pct,
+        )
+
+
+# ---- parameters ---------------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class Param:
     """A recipe parameter of a procedure: type(s), default, and a check that returns an
-    error message or None."""
+    error message or None (a :class:`~twin.validate.Range` is one)."""
 
     types: tuple[type, ...]
     default: Any
     check: Callable[[Any], str | None] | None = None
     doc: str = ""
-
-
-class Procedure(Protocol):
-    """A measurement procedure module: ``NAME``, ``CIRCUIT``, ``PARAMS``,
-    ``characteristics(params)``, ``plan(params, valve, supply_bar)``,
-    ``evaluate(recordings, plan, valve)``."""
-
-    NAME: str
-    CIRCUIT: Circuit
-    PARAMS: Mapping[str, Param]
-
-    def characteristics(self, params: Mapping[str, Any]) -> list[str]: ...
-
-    def plan(self, params: Mapping[str, Any], valve: ValveInfo, supply_bar: float) -> Plan: ...
-
-    def evaluate(self, recordings: Sequence[Recording], plan: Plan, valve: ValveInfo) -> Result: ...
 
 
 def with_defaults(params: Mapping[str, Any], spec: Mapping[str, Param]) -> dict[str, Any]:
@@ -129,53 +192,38 @@ def with_defaults(params: Mapping[str, Any], spec: Mapping[str, Param]) -> dict[
     return out
 
 
-def amp_suffix(amplitude_pct: float) -> str:
-    """Per-amplitude suffix: 5 → ``_a5``, 2.5 → ``_a2.5``, 100 → ``_a100``."""
-    return f"_a{amplitude_pct:g}"
+def positive_or_auto(unit: str) -> Callable[[Any], str | None]:
+    """A positive finite number, or ``"auto"`` (the procedure chooses)."""
+    rng = positive(unit)
+
+    def check(x: Any) -> str | None:
+        if x == "auto":
+            return None
+        bad = rng.problem(x)
+        return None if bad is None else f"{bad} (or 'auto')"
+
+    return check
 
 
-def run(
-    proc: Procedure, params: Mapping[str, Any], device: Device, valve: ValveInfo, supply_bar: float
-) -> Result:
-    """Plan, acquire every action (configuring when the circuit or supply changes) and
-    evaluate. The simple runner behind ``bench twin characterize``; the sequencer
-    (bench) adds states, pause/abort, interlocks and records."""
-    plan = proc.plan(params, valve, supply_bar)
-    recs, current = [], None
-    for a in plan.actions:
-        if current != (a.circuit, a.supply_pressure_bar):
-            device.configure(a.circuit, a.supply_pressure_bar)
-            current = (a.circuit, a.supply_pressure_bar)
-        recs.append(
-            record(device, a.waveform, a.sample_rate_hz, str(a.circuit), a.supply_pressure_bar)
-        )
-    return proc.evaluate(recs, plan, valve)
+def number_list(rng: Range, most: int, what: str = "value") -> Callable[[Any], str | None]:
+    """A list of 1 … ``most`` numbers, each in ``rng``."""
+
+    def check(xs: Any) -> str | None:
+        if not xs:
+            return f"needs at least one {what}"
+        if len(xs) > most:
+            return f"{len(xs)} {what}s; at most {most}"
+        for x in xs:
+            bad = rng.problem(x)
+            if bad:
+                return f"{what} {x!r}: {bad}"
+        return None
+
+    return check
 
 
-def ramp_params(amplitude_pct: float, sample_rate_hz: float) -> dict[str, Param]:
-    """The parameters of a slow-triangle procedure (flow, pressure, leakage)."""
-    return {
-        "amplitude_pct": Param(
-            (int, float), amplitude_pct, percent, "ramp amplitude, % of rated signal"
-        ),
-        "ramp_time_s": Param((int, float), 20, positive, "one sweep from −A to +A"),
-        "sample_rate_hz": Param((int, float), sample_rate_hz, positive, "acquisition rate"),
-    }
-
-
-def ramp_plan(
-    name: str,
-    circuit: Circuit,
-    spec: Mapping[str, Param],
-    params: Mapping[str, Any],
-    supply_bar: float,
-) -> Plan:
-    """One slow triangle 0 → +A → −A → 0 (``cycles`` times) in ``circuit``."""
-    from devices.waveforms import triangle
-
-    p = with_defaults(params, spec)
-    wave = triangle(p["amplitude_pct"] / 100, p["ramp_time_s"], int(p.get("cycles", 1)))
-    return Plan(name, p, [Action(circuit, supply_bar, wave, p["sample_rate_hz"], "ramp")])
+#: a list of 1 … 12 amplitudes, each 0 < A ≤ 100 %
+AMPLITUDES = number_list(PERCENT, 12, "amplitude")
 
 
 def output_param() -> Param:
@@ -188,27 +236,159 @@ def output_param() -> Param:
     )
 
 
-def positive_or_auto(x: Any) -> str | None:
-    """A positive number, or ``"auto"`` (the procedure chooses)."""
-    if x == "auto" or (not isinstance(x, str) and x > 0):
+def rate_param(default: float) -> Param:
+    return Param(
+        (int, float), default, Range(0, 100_000, low_open=True, unit="Hz"), "acquisition rate"
+    )
+
+
+# ---- what the operator UI shows -----------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LiveView:
+    """The live plot of a procedure in the operator UI. ``kind="xy"``: the ``series``
+    channels over ``x`` as samples arrive (``scale`` multiplies, e.g. 100 for relative
+    channels in %); ``kind="bode"``: the amplitude ratio of ``y`` to the command for each
+    sine acquisition, over its frequency."""
+
+    kind: str = "xy"
+    x: str = "command"
+    series: tuple[str, ...] = ("flow",)
+    title: str = ""
+    scale: Mapping[str, float] = field(default_factory=lambda: {"command": 100, "spool": 100})
+
+
+# ---- the procedure ------------------------------------------------------------------------
+
+
+class Procedure:
+    """A measurement procedure. Subclasses set the class attributes and implement
+    :meth:`quantities` (or :meth:`characteristics`), :meth:`plan` and :meth:`evaluate`;
+    the rest has defaults."""
+
+    #: recipe name of the procedure
+    name: ClassVar[str]
+    #: readable name
+    title: ClassVar[str]
+    #: the standard clause it follows (e.g. "ISO 10770-1 §7.2")
+    clause: ClassVar[str] = ""
+    #: the circuit its acquisitions use
+    circuit: ClassVar[Circuit]
+    #: recipe parameters and their checks
+    params: ClassVar[Mapping[str, Param]] = {}
+    #: what the operator UI draws live
+    live: ClassVar[LiveView] = LiveView()
+    #: quantities ``bench twin characterize`` sets beside their catalogue figures
+    compared: ClassVar[tuple[str, ...]] = ()
+
+    # -- description
+    def quantities(self) -> list[Quantity]:
+        """The quantities it measures (characteristics without amplitude)."""
+        raise NotImplementedError
+
+    def characteristics(self, params: Mapping[str, Any]) -> list[Characteristic]:
+        """Every characteristic a step with ``params`` produces, in order."""
+        return [q.at(self.clause) for q in self.quantities()]
+
+    def characteristic_names(self, params: Mapping[str, Any]) -> list[str]:
+        return [c.name for c in self.characteristics(with_defaults(params, self.params))]
+
+    def describe(self, name: str, params: Mapping[str, Any] | None = None) -> Characteristic | None:
+        """The definition of characteristic ``name`` (None if this procedure has none)."""
+        for c in self.characteristics(with_defaults(params or {}, self.params)):
+            if c.name == name:
+                return c
         return None
-    return f"{x!r} must be a positive number or 'auto'"
+
+    def catalogue_figure(self, name: str, valve: ValveInfo, supply_bar: float) -> float | None:
+        """The catalogue figure characteristic ``name`` is compared with under
+        ``nominal: catalogue`` (None: the catalogue gives none)."""
+        return None
+
+    def resolve(self, params: Mapping[str, Any], supply_bar: float) -> dict[str, Any]:
+        """A step's parameters with the defaults filled in and anything ``auto`` that
+        depends on the step's supply decided (its characteristics' names may)."""
+        return with_defaults(params, self.params)
+
+    # -- checks
+    def check(
+        self, params: Mapping[str, Any], valve: ValveInfo, max_rate_hz: float
+    ) -> list[tuple[str, str]]:
+        """Problems of a step's parameters together, as (key, message): what a single
+        parameter's check cannot see (ranges against each other, the device's rate)."""
+        rate = params.get("sample_rate_hz")
+        if isinstance(rate, int | float) and rate > max_rate_hz:
+            return [("sample_rate_hz", f"{rate:g} Hz exceeds the DAQ's {max_rate_hz:g} Hz")]
+        return []
+
+    def rate_hint(self, max_rate_hz: float) -> str:
+        """How to make this procedure fit a device of ``max_rate_hz``."""
+        return f"set sample_rate_hz <= {max_rate_hz:g}"
+
+    # -- the measurement
+    def plan(self, params: Mapping[str, Any], valve: ValveInfo, supply_bar: float) -> Plan:
+        raise NotImplementedError
+
+    def evaluate(self, recordings: Sequence[Recording], plan: Plan, valve: ValveInfo) -> Result:
+        raise NotImplementedError
+
+    # -- reports and the catalogue comparison
+    def plots(
+        self, curves: Mapping[str, Any], valve: ValveInfo, checks: Sequence[Any]
+    ) -> list[str]:
+        """SVG plots of a step's curves, with what was checked drawn (limits, catalogue
+        figures). Default: none."""
+        return []
+
+    def catalogue_comparison(self, valve: ValveInfo) -> dict[str, Any] | None:
+        """Parameters that measure this valve's catalogue figures on the twin (``bench
+        twin characterize``), or None when it has none to compare."""
+        return None
+
+    def __repr__(self) -> str:
+        return f"<procedure {self.name}>"
 
 
-def positive(x: Any) -> str | None:
-    return None if x > 0 else f"{x!r} must be positive"
+def run(
+    proc: Procedure, params: Mapping[str, Any], device: Device, valve: ValveInfo, supply_bar: float
+) -> Result:
+    """Plan, acquire every action (configuring when the circuit or supply changes) and
+    evaluate. The simple runner behind ``bench twin characterize``; the sequencer
+    (bench) adds states, pause/abort, interlocks and records."""
+    plan = proc.plan(with_defaults(params, proc.params), valve, supply_bar)
+    recs, current = [], None
+    for a in plan.actions:
+        if current != (a.circuit, a.supply_pressure_bar):
+            device.configure(a.circuit, a.supply_pressure_bar)
+            current = (a.circuit, a.supply_pressure_bar)
+        recs.append(
+            record(
+                device, a.waveform, a.sample_rate_hz, str(a.circuit), a.supply_pressure_bar, a.load
+            )
+        )
+    return proc.evaluate(recs, plan, valve)
 
 
-def percent(x: Any) -> str | None:
-    return None if 0 < x <= 100 else f"{x!r} is outside 0 < value <= 100 %"
+def ramp_params(amplitude_pct: float, sample_rate_hz: float) -> dict[str, Param]:
+    """The parameters of a slow-triangle procedure (flow, pressure, leakage)."""
+    return {
+        "amplitude_pct": Param(
+            (int, float), amplitude_pct, PERCENT, "ramp amplitude, % of rated signal"
+        ),
+        "ramp_time_s": Param(
+            (int, float), 20, Range(0, None, low_open=True, unit="s"), "one sweep from −A to +A"
+        ),
+        "sample_rate_hz": rate_param(sample_rate_hz),
+    }
 
 
-def percent_list(xs: Any) -> str | None:
-    if not xs:
-        return "needs at least one amplitude"
-    for x in xs:
-        if isinstance(x, bool) or not isinstance(x, int | float):
-            return f"{x!r} is not a number"
-        if not 0 < x <= 100:
-            return f"amplitude {x!r} is outside 0 < value <= 100 %"
-    return None
+class RampProcedure(Procedure):
+    """A slow triangle 0 → +A → −A → 0 (``cycles`` times, ``ramp_time_s`` per sweep from
+    −A to +A) in the procedure's circuit: flow, pressure, leakage."""
+
+    def plan(self, params: Mapping[str, Any], valve: ValveInfo, supply_bar: float) -> Plan:
+        p = with_defaults(params, self.params)
+        wave = triangle(p["amplitude_pct"] / 100, p["ramp_time_s"], int(p.get("cycles", 1)))
+        action = Action(self.circuit, supply_bar, wave, p["sample_rate_hz"], "ramp")
+        return Plan(self.name, p, [action])

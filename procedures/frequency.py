@@ -29,56 +29,186 @@ import numpy as np
 
 from devices.base import Circuit, Recording
 from devices.waveforms import Sine
+from twin.validate import Range
 
+from . import plots
 from .analysis import crossing_log, harmonic
 from .base import (
+    AMPLITUDES,
     Action,
+    Characteristic,
+    LiveView,
     Param,
     Plan,
+    Procedure,
+    Quantity,
     Result,
     ValveInfo,
     amp_suffix,
     output_param,
-    percent_list,
-    positive,
     positive_or_auto,
     with_defaults,
 )
 
-NAME = "frequency"
-CIRCUIT = Circuit.FLOW
 RATES_HZ = (1000.0, 2000.0, 5000.0, 10000.0)
 MAX_RATE_HZ = RATES_HZ[-1]
 MIN_SAMPLES_PER_PERIOD = 20
-PARAMS = {
-    "amplitudes_pct": Param((list,), [5, 25, 90], percent_list, "sine amplitudes, % signal"),
-    "f_start_hz": Param((int, float), 1.0, positive, "lowest frequency"),
-    "f_stop_hz": Param(
-        (int, float, str),
-        "auto",
-        positive_or_auto,
-        "highest frequency (auto: 3× catalogue f_−90)",
+QUANTITY_LIST = [
+    Quantity(
+        "f_minus3db_hz",
+        "Frequency at −3 dB",
+        "Hz",
+        "First frequency where the output/command amplitude ratio (normalised to the lowest "
+        "frequency's) falls below −3 dB, interpolated linearly on log f; phasors by least "
+        "squares at the excitation frequency over whole measured periods.",
+        0.1,
     ),
-    "points": Param(
-        (int,),
-        25,
-        lambda x: None if x >= 3 else "needs at least 3 points",
-        "frequencies per amplitude",
+    Quantity(
+        "f_minus90deg_hz",
+        "Frequency at −90°",
+        "Hz",
+        "First frequency where the phase (unwrapped from the lowest frequency up) passes "
+        "−90°, interpolated linearly on log f.",
+        0.1,
     ),
-    "output": output_param(),
-    "sample_rate_hz": Param(
-        (int, float, str),
-        "auto",
-        positive_or_auto,
-        "one rate for every frequency (auto: ≥ 40 samples a period, 1–10 kHz)",
-    ),
-}
-QUANTITIES = ("f_minus3db_hz", "f_minus90deg_hz")
+]
+QUANTITIES = tuple(q.key for q in QUANTITY_LIST)
 
 
-def characteristics(params: Mapping[str, Any]) -> list[str]:
-    p = with_defaults(params, PARAMS)
-    return [q + amp_suffix(a) for a in p["amplitudes_pct"] for q in QUANTITIES]
+class Frequency(Procedure):
+    name = "frequency"
+    title = "Frequency response"
+    clause = "ISO 10770-1 §8.3"
+    circuit = Circuit.FLOW
+    params: Mapping[str, Param] = {
+        "amplitudes_pct": Param((list,), [5, 25, 90], AMPLITUDES, "sine amplitudes, % signal"),
+        "f_start_hz": Param(
+            (int, float), 1.0, Range(0, 5000, low_open=True, unit="Hz"), "lowest frequency"
+        ),
+        "f_stop_hz": Param(
+            (int, float, str),
+            "auto",
+            positive_or_auto("Hz"),
+            "highest frequency (auto: 3× catalogue f_−90)",
+        ),
+        "points": Param((int,), 25, Range(3, 200, integer=True), "frequencies per amplitude"),
+        "output": output_param(),
+        "sample_rate_hz": Param(
+            (int, float, str),
+            "auto",
+            positive_or_auto("Hz"),
+            "one rate for every frequency (auto: ≥ 40 samples a period, 1–10 kHz)",
+        ),
+    }
+    live = LiveView(kind="bode", series=("spool",), title="amplitude ratio [dB] over f [Hz]")
+    compared = QUANTITIES
+
+    def quantities(self) -> list[Quantity]:
+        return QUANTITY_LIST
+
+    def characteristics(self, params: Mapping[str, Any]) -> list[Characteristic]:
+        p = with_defaults(params, self.params)
+        return [q.at(self.clause, a) for a in p["amplitudes_pct"] for q in QUANTITY_LIST]
+
+    def catalogue_figure(self, name: str, valve: ValveInfo, supply_bar: float) -> float | None:
+        base, _, amp = name.rpartition("_a")
+        if base not in QUANTITIES:
+            return None
+        for b in valve.bode(float(amp)):
+            if b.get(base):
+                return float(b[base])
+        return None
+
+    def check(
+        self, params: Mapping[str, Any], valve: ValveInfo, max_rate_hz: float
+    ) -> list[tuple[str, str]]:
+        """A fixed sample rate within the device's, and the sweep's top within what it
+        carries at 20 samples a period and above its start."""
+        rate = params.get("sample_rate_hz", "auto")
+        if rate != "auto" and rate > max_rate_hz:
+            return [("sample_rate_hz", f"{rate:g} Hz exceeds the DAQ's {max_rate_hz:g} Hz")]
+        top_rate = min(max_rate_hz, MAX_RATE_HZ) if rate == "auto" else rate
+        top = top_rate / MIN_SAMPLES_PER_PERIOD
+        f_stop = params.get("f_stop_hz", "auto")
+        if f_stop == "auto":
+            return []
+        if f_stop > top:
+            return [
+                (
+                    "f_stop_hz",
+                    f"{f_stop:g} Hz needs more than the {top_rate:g} Hz sample rate can carry "
+                    f"(at most {top:g} Hz at {MIN_SAMPLES_PER_PERIOD} samples a period)",
+                )
+            ]
+        if f_stop <= params.get("f_start_hz", 1.0):
+            return [
+                ("f_stop_hz", f"{f_stop:g} Hz must lie above f_start_hz {params['f_start_hz']:g}")
+            ]
+        return []
+
+    def rate_hint(self, max_rate_hz: float) -> str:
+        return f"keep f_stop_hz <= {max_rate_hz / MIN_SAMPLES_PER_PERIOD:g}"
+
+    def catalogue_comparison(self, valve: ValveInfo) -> dict[str, Any] | None:
+        rows = valve.bode()
+        cats = [r[k] for r in rows for k in QUANTITIES if r.get(k)]
+        if not cats:
+            return None
+        return {
+            "amplitudes_pct": sorted({float(r["amplitude_pct"]) for r in rows}),
+            "f_start_hz": min(cats) / 10,
+            "f_stop_hz": max(cats) * 3,
+        }
+
+    def plots(
+        self, curves: Mapping[str, Any], valve: ValveInfo, checks: Sequence[Any]
+    ) -> list[str]:
+        return [plots.bode(curves, valve.bode(), self.title)] if curves else []
+
+    def plan(self, params: Mapping[str, Any], valve: ValveInfo, supply_bar: float) -> Plan:
+        p = with_defaults(params, self.params)
+        p["f_stop_hz"] = stop_frequency(p, valve)
+        actions = []
+        for a in p["amplitudes_pct"]:
+            for f in frequencies(p, valve):
+                settle, measure = periods_for(f)
+                actions.append(
+                    Action(
+                        self.circuit,
+                        supply_bar,
+                        Sine(a / 100, float(f), settle + measure),
+                        rate_for(f)
+                        if p["sample_rate_hz"] == "auto"
+                        else float(p["sample_rate_hz"]),
+                        f"±{a:g} % at {f:.3g} Hz",
+                    )
+                )
+        return Plan(self.name, p, actions)
+
+    def evaluate(self, recordings: Sequence[Recording], plan: Plan, valve: ValveInfo) -> Result:
+        res = Result(self.name)
+        channel = plan.params["output"]
+        n = int(plan.params["points"])
+        for i, amp in enumerate(plan.params["amplitudes_pct"]):
+            recs = recordings[i * n : (i + 1) * n]
+            f = np.array([r.waveform["frequency_hz"] for r in recs])
+            h = np.array([response(r, channel) for r in recs])
+            sfx = amp_suffix(amp)
+            if not np.all(np.isfinite(h)) or abs(h[0]) < 1e-3:
+                for q in QUANTITIES:
+                    res.missing(q + sfx, f"no {channel} response at ±{amp:g} %")
+                continue
+            mag_db = 20 * np.log10(np.abs(h) / abs(h[0]))
+            phase = np.degrees(np.unwrap(np.angle(h)))
+            phase -= 360 * round(phase[0] / 360)
+            res.curves[f"a{amp:g}"] = {"f_hz": f, "magnitude_db": mag_db, "phase_deg": phase}
+            span = f"not reached in {f[0]:.3g}–{f[-1]:.3g} Hz"
+            res.set("f_minus3db_hz" + sfx, crossing_log(f, mag_db, -3.0), span)
+            res.set("f_minus90deg_hz" + sfx, crossing_log(f, phase, -90.0), span)
+        return res
+
+
+PROCEDURE = Frequency()
 
 
 def stop_frequency(params: Mapping[str, Any], valve: ValveInfo) -> float:
@@ -95,7 +225,7 @@ def stop_frequency(params: Mapping[str, Any], valve: ValveInfo) -> float:
 
 
 def frequencies(params: Mapping[str, Any], valve: ValveInfo) -> np.ndarray:
-    p = with_defaults(params, PARAMS)
+    p = with_defaults(params, PROCEDURE.params)
     return np.geomspace(p["f_start_hz"], stop_frequency(p, valve), int(p["points"]))
 
 
@@ -112,25 +242,6 @@ def periods_for(f: float) -> tuple[int, int]:
     return max(2, math.ceil(0.05 * f)), max(4, math.ceil(0.1 * f))
 
 
-def plan(params: Mapping[str, Any], valve: ValveInfo, supply_bar: float) -> Plan:
-    p = with_defaults(params, PARAMS)
-    p["f_stop_hz"] = stop_frequency(p, valve)
-    actions = []
-    for a in p["amplitudes_pct"]:
-        for f in frequencies(p, valve):
-            settle, measure = periods_for(f)
-            actions.append(
-                Action(
-                    CIRCUIT,
-                    supply_bar,
-                    Sine(a / 100, float(f), settle + measure),
-                    rate_for(f) if p["sample_rate_hz"] == "auto" else float(p["sample_rate_hz"]),
-                    f"±{a:g} % at {f:.3g} Hz",
-                )
-            )
-    return Plan(NAME, p, actions)
-
-
 def response(rec: Recording, channel: str) -> complex:
     """Output/command phasor ratio over the measured periods of one sine recording."""
     f = rec.waveform["frequency_hz"]
@@ -138,26 +249,3 @@ def response(rec: Recording, channel: str) -> complex:
     sel = rec.t >= settle / f - 1e-12
     t = rec.t[sel]
     return harmonic(t, rec[channel][sel], f) / harmonic(t, rec["command"][sel], f)
-
-
-def evaluate(recordings: Sequence[Recording], plan: Plan, valve: ValveInfo) -> Result:
-    res = Result(NAME)
-    channel = plan.params["output"]
-    n = int(plan.params["points"])
-    for i, amp in enumerate(plan.params["amplitudes_pct"]):
-        recs = recordings[i * n : (i + 1) * n]
-        f = np.array([r.waveform["frequency_hz"] for r in recs])
-        h = np.array([response(r, channel) for r in recs])
-        sfx = amp_suffix(amp)
-        if not np.all(np.isfinite(h)) or abs(h[0]) < 1e-3:
-            for q in QUANTITIES:
-                res.missing(q + sfx, f"no {channel} response at ±{amp:g} %")
-            continue
-        mag_db = 20 * np.log10(np.abs(h) / abs(h[0]))
-        phase = np.degrees(np.unwrap(np.angle(h)))
-        phase -= 360 * round(phase[0] / 360)
-        res.curves[f"a{amp:g}"] = {"f_hz": f, "magnitude_db": mag_db, "phase_deg": phase}
-        span = f"not reached in {f[0]:.3g}–{f[-1]:.3g} Hz"
-        res.set("f_minus3db_hz" + sfx, crossing_log(f, mag_db, -3.0), span)
-        res.set("f_minus90deg_hz" + sfx, crossing_log(f, phase, -90.0), span)
-    return res

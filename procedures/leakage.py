@@ -13,6 +13,7 @@ flow, as a rig measures it), binned over the command and averaged over both dire
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -20,51 +21,104 @@ import numpy as np
 
 from devices.base import Circuit, Recording
 
+from . import plots
 from .analysis import branch_curves, smooth
 from .base import (
+    LiveView,
+    Param,
     Plan,
+    Quantity,
+    RampProcedure,
     Result,
     ValveInfo,
     ramp_params,
-    ramp_plan,
 )
 
-NAME = "leakage"
-CIRCUIT = Circuit.LEAKAGE
-PARAMS = {
-    **ramp_params(100, 500),
-}
-CHARACTERISTICS = ["leakage_null_lpm", "leakage_max_lpm", "leakage_max_signal_pct"]
+QUANTITIES = [
+    Quantity(
+        "leakage_null_lpm",
+        "Internal leakage at null",
+        "l/min",
+        "Tank-line flow at zero command (internal leakage plus pilot flow), binned over the "
+        "command and averaged over both directions.",
+        0.001,
+    ),
+    Quantity(
+        "leakage_max_lpm",
+        "Largest internal leakage",
+        "l/min",
+        "The largest tank-line flow of the binned curve (medians, smoothed over 0.5 % of signal).",
+        0.001,
+    ),
+    Quantity(
+        "leakage_max_signal_pct",
+        "Signal of the largest leakage",
+        "%",
+        "The command at which the largest leakage lies, % of rated signal.",
+        0.01,
+    ),
+]
+NAMES = [q.key for q in QUANTITIES]
 
 
-def characteristics(params: Mapping[str, Any]) -> list[str]:
-    return list(CHARACTERISTICS)
+class Leakage(RampProcedure):
+    name = "leakage"
+    title = "Internal leakage"
+    clause = "ISO 10770-1 §7.2"
+    circuit = Circuit.LEAKAGE
+    params: Mapping[str, Param] = ramp_params(100, 500)
+    live = LiveView(series=("tank_flow",), title="tank flow [l/min] over u [%]")
 
+    def quantities(self) -> list[Quantity]:
+        return QUANTITIES
 
-def plan(params: Mapping[str, Any], valve: ValveInfo, supply_bar: float) -> Plan:
-    return ramp_plan(NAME, CIRCUIT, PARAMS, params, supply_bar)
+    def catalogue_figure(self, name: str, valve: ValveInfo, supply_bar: float) -> float | None:
+        """Catalogue leakage at ``leakage_at_bar``, √ scaling to this supply, plus the
+        pilot flow (the tank line carries both)."""
+        if name not in ("leakage_null_lpm", "leakage_max_lpm"):
+            return None
+        q, at = valve.figure("leakage_lpm"), valve.figure("leakage_at_bar")
+        if q is None or not at:
+            return None
+        return q * math.sqrt(supply_bar / at) + (valve.figure("pilot_flow_lpm") or 0.0)
 
+    def plots(
+        self, curves: Mapping[str, Any], valve: ValveInfo, checks: Sequence[Any]
+    ) -> list[str]:
+        if "u" not in curves:
+            return []
+        return [
+            plots.xy(
+                [(np.array(curves["u"]), np.array(curves["tank_flow"]), "tank return flow")],
+                "command [% of rated signal]",
+                "leakage [l/min]",
+                self.title,
+            )
+        ]
 
-def evaluate(recordings: Sequence[Recording], plan: Plan, valve: ValveInfo) -> Result:
-    res = Result(NAME)
-    rec = recordings[0]
-    u = rec["command"] * 100
-    q = rec["tank_flow"]
-    if float(np.median(rec["p_p"])) < 1.0:
-        for c in CHARACTERISTICS:
-            res.missing(c, "no supply pressure")
+    def evaluate(self, recordings: Sequence[Recording], plan: Plan, valve: ValveInfo) -> Result:
+        res = Result(self.name)
+        rec = recordings[0]
+        u = rec["command"] * 100
+        q = rec["tank_flow"]
+        if float(np.median(rec["p_p"])) < 1.0:
+            for c in NAMES:
+                res.missing(c, "no supply pressure")
+            return res
+        grid_step = 0.05
+        grid = np.arange(u.min(), u.max() + grid_step, grid_step)
+        (uu, qu), (ud, qd) = branch_curves(u, q, min_width=grid_step)
+        curve = 0.5 * (np.interp(grid, uu, qu) + np.interp(grid, ud, qd))
+        curve = smooth(curve, max(1, round(0.5 / grid_step)))
+        i = int(np.nanargmax(curve))
+        res.set("leakage_max_lpm", float(curve[i]))
+        res.set("leakage_max_signal_pct", float(grid[i]))
+        if grid[0] <= 0.0 <= grid[-1]:
+            res.set("leakage_null_lpm", float(np.interp(0.0, grid, curve)))
+        else:
+            res.missing("leakage_null_lpm", "the ramp does not pass through zero command")
+        res.curves.update(u=grid, tank_flow=curve)
         return res
-    grid_step = 0.05
-    grid = np.arange(u.min(), u.max() + grid_step, grid_step)
-    (uu, qu), (ud, qd) = branch_curves(u, q, min_width=grid_step)
-    curve = 0.5 * (np.interp(grid, uu, qu) + np.interp(grid, ud, qd))
-    curve = smooth(curve, max(1, round(0.5 / grid_step)))
-    i = int(np.nanargmax(curve))
-    res.set("leakage_max_lpm", float(curve[i]))
-    res.set("leakage_max_signal_pct", float(grid[i]))
-    if grid[0] <= 0.0 <= grid[-1]:
-        res.set("leakage_null_lpm", float(np.interp(0.0, grid, curve)))
-    else:
-        res.missing("leakage_null_lpm", "the ramp does not pass through zero command")
-    res.curves.update(u=grid, tank_flow=curve)
-    return res
+
+
+PROCEDURE = Leakage()

@@ -21,36 +21,93 @@ import numpy as np
 
 from devices.base import Circuit, Recording
 
+from . import plots
 from .analysis import branch_curves, invert, loop
 from .base import (
+    LiveView,
+    Param,
     Plan,
+    Quantity,
+    RampProcedure,
     Result,
     ValveInfo,
     ramp_params,
-    ramp_plan,
 )
 
-NAME = "pressure"
-CIRCUIT = Circuit.BLOCKED
-PARAMS = {
-    **ramp_params(10, 1000),
-}
-CHARACTERISTICS = [
-    "pressure_gain_pct_per_pct",
-    "null_bias_pct",
-    "null_pressure_a_bar",
-    "null_pressure_b_bar",
-    "pressure_sum_null_pct",
+QUANTITIES = [
+    Quantity(
+        "pressure_gain_pct_per_pct",
+        "Pressure gain at null",
+        "% p_s per %",
+        "Slope of the straight line fitted to the normal pressure curve (midpoint of the "
+        "loop's branches) where |p_A − p_B| < 40 % of p_s: % of supply per % of rated signal.",
+        0.1,
+    ),
+    Quantity(
+        "null_bias_pct",
+        "Null bias (blocked ports)",
+        "%",
+        "The command of the normal pressure curve at p_A − p_B = 0, % of rated signal.",
+        0.001,
+    ),
+    Quantity(
+        "null_pressure_a_bar",
+        "Null pressure p_A",
+        "bar",
+        "p_A at hydraulic null (mean of both branches).",
+        0.1,
+    ),
+    Quantity(
+        "null_pressure_b_bar",
+        "Null pressure p_B",
+        "bar",
+        "p_B at hydraulic null (mean of both branches).",
+        0.1,
+    ),
+    Quantity(
+        "pressure_sum_null_pct",
+        "Null pressure sum",
+        "% p_s",
+        "(p_A + p_B) at null in % of the supply.",
+        0.1,
+    ),
 ]
+NAMES = [q.key for q in QUANTITIES]
 GAIN_REGION_PCT = 40.0
 
 
-def characteristics(params: Mapping[str, Any]) -> list[str]:
-    return list(CHARACTERISTICS)
+class Pressure(RampProcedure):
+    name = "pressure"
+    title = "Pressure–signal characteristic"
+    clause = "ISO 10770-1 §7.3"
+    circuit = Circuit.BLOCKED
+    params: Mapping[str, Param] = ramp_params(10, 1000)
+    live = LiveView(series=("p_a", "p_b"), title="p_A, p_B [bar] over u [%]")
+
+    def quantities(self) -> list[Quantity]:
+        return QUANTITIES
+
+    def plots(
+        self, curves: Mapping[str, Any], valve: ValveInfo, checks: Sequence[Any]
+    ) -> list[str]:
+        if "u" not in curves:
+            return []
+        u = np.array(curves["u"])
+        pa, pb = np.array(curves["p_a"]), np.array(curves["p_b"])
+        return [
+            plots.xy(
+                [(u, pa, "p_A"), (u, pb, "p_B"), (u, pa + pb, "p_A + p_B")],
+                "command [% of rated signal]",
+                "pressure [bar]",
+                f"{self.title} (ports blocked)",
+            )
+        ]
+
+    def evaluate(self, recordings: Sequence[Recording], plan: Plan, valve: ValveInfo) -> Result:
+        return null_and_gain(recordings[0], Result(self.name))
 
 
-def plan(params: Mapping[str, Any], valve: ValveInfo, supply_bar: float) -> Plan:
-    return ramp_plan(NAME, CIRCUIT, PARAMS, params, supply_bar)
+PROCEDURE = Pressure()
 
 
 def _branch_value(u: np.ndarray, x: np.ndarray, at_up: float, at_down: float) -> float:
@@ -58,18 +115,20 @@ def _branch_value(u: np.ndarray, x: np.ndarray, at_up: float, at_down: float) ->
     return 0.5 * (float(np.interp(at_up, uu, xu)) + float(np.interp(at_down, ud, xd)))
 
 
-def evaluate(recordings: Sequence[Recording], plan: Plan, valve: ValveInfo) -> Result:
-    res = Result(NAME)
-    rec = recordings[0]
+def null_and_gain(rec: Recording, res: Result, suffix: str = "") -> Result:
+    """The pressure characteristics of one blocked-port triangle into ``res`` (names
+    with ``suffix``): the evaluation this procedure and ``null_shift`` share."""
+    names = [n + suffix for n in NAMES]
+    curves = res.curves.setdefault(suffix.lstrip("_"), {}) if suffix else res.curves
     u = rec["command"] * 100
     ps = float(np.median(rec["p_p"]))
     if ps < 1.0:
-        for c in CHARACTERISTICS:
+        for c in names:
             res.missing(c, f"no supply pressure (p_P = {ps:.2f} bar)")
         return res
     dp = (rec["p_a"] - rec["p_b"]) / ps * 100
     if dp.max() < GAIN_REGION_PCT or dp.min() > -GAIN_REGION_PCT:
-        for c in CHARACTERISTICS:
+        for c in names:
             res.missing(
                 c,
                 f"Δp spans {dp.min():.0f} … {dp.max():.0f} % of p_s; the ramp "
@@ -81,27 +140,27 @@ def evaluate(recordings: Sequence[Recording], plan: Plan, valve: ValveInfo) -> R
     u_up, u_down = loop(u, dp, levels)
     mid = 0.5 * (u_up + u_down)
     ok = np.isfinite(mid)
-    res.curves.update(
+    curves.update(
         u=u[:: max(1, u.size // 4000)],
         p_a=rec["p_a"][:: max(1, u.size // 4000)],
         p_b=rec["p_b"][:: max(1, u.size // 4000)],
         supply_bar=ps,
     )
     if ok.sum() < 5:
-        for c in CHARACTERISTICS:
+        for c in names:
             res.missing(c, "the pressure loop could not be inverted")
         return res
     gain = float(np.polyfit(mid[ok], levels[ok], 1)[0])
-    res.set("pressure_gain_pct_per_pct", gain)
+    res.set("pressure_gain_pct_per_pct" + suffix, gain)
     zero = invert(*_sorted(mid[ok], levels[ok]), np.array([0.0]))[0]
     up0 = float(np.interp(0.0, levels[np.isfinite(u_up)], u_up[np.isfinite(u_up)]))
     down0 = float(np.interp(0.0, levels[np.isfinite(u_down)], u_down[np.isfinite(u_down)]))
-    res.set("null_bias_pct", zero)
+    res.set("null_bias_pct" + suffix, zero)
     pa0 = _branch_value(u, rec["p_a"], up0, down0)
     pb0 = _branch_value(u, rec["p_b"], up0, down0)
-    res.set("null_pressure_a_bar", pa0)
-    res.set("null_pressure_b_bar", pb0)
-    res.set("pressure_sum_null_pct", (pa0 + pb0) / ps * 100)
+    res.set("null_pressure_a_bar" + suffix, pa0)
+    res.set("null_pressure_b_bar" + suffix, pb0)
+    res.set("pressure_sum_null_pct" + suffix, (pa0 + pb0) / ps * 100)
     return res
 
 

@@ -19,6 +19,7 @@ The characteristics ``…_a<A>`` are the mean of the two steps out of null (0 �
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -26,51 +27,143 @@ import numpy as np
 
 from devices.base import Circuit, Recording
 from devices.waveforms import Steps
+from twin.validate import Range
 
+from . import plots
 from .analysis import first_crossing
 from .base import (
+    AMPLITUDES,
     Action,
+    Characteristic,
+    LiveView,
     Param,
     Plan,
+    Procedure,
+    Quantity,
     Result,
     ValveInfo,
     amp_suffix,
     output_param,
-    percent_list,
-    positive,
+    rate_param,
     with_defaults,
 )
 
-NAME = "step"
-CIRCUIT = Circuit.FLOW
-PARAMS = {
-    "amplitudes_pct": Param((list,), [25, 100], percent_list, "step amplitudes, % signal"),
-    "hold_s": Param((int, float), 0.1, positive, "time each level is held"),
-    "sample_rate_hz": Param((int, float), 10000, positive, "acquisition rate"),
-    "output": output_param(),
-}
-QUANTITIES = ("t90_ms", "t100_ms", "overshoot_pct", "settling_ms")
+QUANTITY_LIST = [
+    Quantity(
+        "t90_ms",
+        "Step response time to 90 %",
+        "ms",
+        "Time from the command edge to the first crossing of 90 % of the output's change "
+        "(initial value: mean of the last 20 % of the previous hold; final value: mean of "
+        "the last 30 % of this hold); mean of the steps 0 → +A and 0 → −A.",
+        0.01,
+    ),
+    Quantity(
+        "t100_ms",
+        "Step response time to 100 %",
+        "ms",
+        "As t90, at 99 % of the change (a response that does not overshoot reaches 100 % "
+        "only asymptotically).",
+        0.01,
+    ),
+    Quantity(
+        "overshoot_pct",
+        "Overshoot",
+        "%",
+        "The largest excursion beyond the final value, % of the change.",
+        0.1,
+    ),
+    Quantity(
+        "settling_ms",
+        "Settling time (±5 %)",
+        "ms",
+        "Time after the edge from which the output stays within ±5 % of the change.",
+        0.01,
+    ),
+]
+QUANTITIES = tuple(q.key for q in QUANTITY_LIST)
 SETTLE_BAND = 0.05
 
 
-def characteristics(params: Mapping[str, Any]) -> list[str]:
-    p = with_defaults(params, PARAMS)
-    return [q + amp_suffix(a) for a in p["amplitudes_pct"] for q in QUANTITIES]
+class Step(Procedure):
+    name = "step"
+    title = "Step response"
+    clause = "ISO 10770-1 §8.2"
+    circuit = Circuit.FLOW
+    params: Mapping[str, Param] = {
+        "amplitudes_pct": Param((list,), [25, 100], AMPLITUDES, "step amplitudes, % signal"),
+        "hold_s": Param(
+            (int, float), 0.1, Range(0, None, low_open=True, unit="s"), "time each level is held"
+        ),
+        "sample_rate_hz": rate_param(10000),
+        "output": output_param(),
+    }
+    live = LiveView(series=("spool",), title="spool [%] over u [%]")
+    compared = ("t90_ms", "t100_ms")
 
+    def quantities(self) -> list[Quantity]:
+        return QUANTITY_LIST
 
-def plan(params: Mapping[str, Any], valve: ValveInfo, supply_bar: float) -> Plan:
-    p = with_defaults(params, PARAMS)
-    actions = [
-        Action(
-            CIRCUIT,
-            supply_bar,
-            Steps([0.0, a / 100, 0.0, -a / 100, 0.0], p["hold_s"]),
-            p["sample_rate_hz"],
-            f"steps ±{a:g} %",
-        )
-        for a in p["amplitudes_pct"]
-    ]
-    return Plan(NAME, p, actions)
+    def characteristics(self, params: Mapping[str, Any]) -> list[Characteristic]:
+        p = with_defaults(params, self.params)
+        return [q.at(self.clause, a) for a in p["amplitudes_pct"] for q in QUANTITY_LIST]
+
+    def catalogue_figure(self, name: str, valve: ValveInfo, supply_bar: float) -> float | None:
+        base, _, amp = name.rpartition("_a")
+        if base not in ("t90_ms", "t100_ms"):
+            return None
+        to = 90 if base == "t90_ms" else 100
+        for s in valve.steps(float(amp)):
+            if math.isclose(s.get("to_pct", 90), to):
+                return float(s["time_ms"])
+        return None
+
+    def catalogue_comparison(self, valve: ValveInfo) -> dict[str, Any] | None:
+        amps = sorted({float(s["amplitude_pct"]) for s in valve.steps()})
+        return {"amplitudes_pct": amps} if amps else None
+
+    def plots(
+        self, curves: Mapping[str, Any], valve: ValveInfo, checks: Sequence[Any]
+    ) -> list[str]:
+        return [plots.steps(curves, f"{self.title} (0 → A)")] if curves else []
+
+    def plan(self, params: Mapping[str, Any], valve: ValveInfo, supply_bar: float) -> Plan:
+        p = with_defaults(params, self.params)
+        actions = [
+            Action(
+                self.circuit,
+                supply_bar,
+                Steps([0.0, a / 100, 0.0, -a / 100, 0.0], p["hold_s"]),
+                p["sample_rate_hz"],
+                f"steps ±{a:g} %",
+            )
+            for a in p["amplitudes_pct"]
+        ]
+        return Plan(self.name, p, actions)
+
+    def evaluate(self, recordings: Sequence[Recording], plan: Plan, valve: ValveInfo) -> Result:
+        res = Result(self.name)
+        hold = plan.params["hold_s"]
+        channel = plan.params["output"]
+        for amp, rec in zip(plan.params["amplitudes_pct"], recordings, strict=True):
+            y = rec[channel]
+            edges = [edge_figures(rec.t, y, k * hold, hold) for k in (1, 2, 3, 4)]
+            out_of_null = [edges[0], edges[2]]
+            for q in QUANTITIES:
+                vals = [e[q] for e in out_of_null if np.isfinite(e[q])]
+                res.set(
+                    q + amp_suffix(amp),
+                    float(np.mean(vals)) if vals else None,
+                    f"no measurable {channel} response to the ±{amp:g} % step",
+                )
+            stride = max(1, len(rec) // 4000)
+            res.curves[f"a{amp:g}"] = {
+                "t": rec.t[::stride],
+                "command": rec["command"][::stride],
+                "output": y[::stride],
+                "edges": edges,
+            }
+        return res
 
 
 def edge_figures(t: np.ndarray, y: np.ndarray, t_edge: float, hold_s: float) -> dict[str, float]:
@@ -101,26 +194,4 @@ def edge_figures(t: np.ndarray, y: np.ndarray, t_edge: float, hold_s: float) -> 
     return out
 
 
-def evaluate(recordings: Sequence[Recording], plan: Plan, valve: ValveInfo) -> Result:
-    res = Result(NAME)
-    hold = plan.params["hold_s"]
-    channel = plan.params["output"]
-    for amp, rec in zip(plan.params["amplitudes_pct"], recordings, strict=True):
-        y = rec[channel]
-        edges = [edge_figures(rec.t, y, k * hold, hold) for k in (1, 2, 3, 4)]
-        out_of_null = [edges[0], edges[2]]
-        for q in QUANTITIES:
-            vals = [e[q] for e in out_of_null if np.isfinite(e[q])]
-            res.set(
-                q + amp_suffix(amp),
-                float(np.mean(vals)) if vals else None,
-                f"no measurable {channel} response to the ±{amp:g} % step",
-            )
-        stride = max(1, len(rec) // 4000)
-        res.curves[f"a{amp:g}"] = {
-            "t": rec.t[::stride],
-            "command": rec["command"][::stride],
-            "output": y[::stride],
-            "edges": edges,
-        }
-    return res
+PROCEDURE = Step()

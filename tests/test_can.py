@@ -19,7 +19,7 @@ from devices.base import Circuit, Device, DeviceFault, record
 from devices.can_daq import CanDaq
 from devices.can_protocol import (
     DB,
-    MAX_SAMPLE_RATE_HZ,
+    MAX_STREAM_RATE_HZ,
     GeneratorSetup,
     bus_load,
     decode,
@@ -54,11 +54,11 @@ def test_bus_budget_at_the_highest_sample_rate():
     1 Mbit/s at 1 kHz, and 1 kHz within the 60 % budget."""
     assert frame_bits(8) == 135
     assert frame_bits(0) == 34 + 8 + 13
-    load = bus_load(MAX_SAMPLE_RATE_HZ)
+    load = bus_load(MAX_STREAM_RATE_HZ)
     assert load["bits_per_s"] == 3 * 135 * 1000 + 50 * 135 + 2 * 10 * 135
     assert load["load_pct"] == pytest.approx(41.445)
     assert load["load_pct"] <= 60.0
-    assert max_rate_for(60.0) >= MAX_SAMPLE_RATE_HZ
+    assert max_rate_for(60.0) >= MAX_STREAM_RATE_HZ
     text = (ROOT / "devices" / "rig_dbc.md").read_text()
     assert "41.4 %" in text and "135 bits" in text
     assert f"{max_rate_for(60.0):,}".replace(",", " ") in text
@@ -233,7 +233,7 @@ def test_statuses_queued_behind_a_busy_receiver_are_not_a_stale_heartbeat(monkey
         assert max(ages) < 0.045
         assert "heartbeat_stale" not in dev.health().faults
         stall["s"] = 0.15
-        assert max(_ages_while(dev, 0.3)) > cd.HEARTBEAT_TIMEOUT_S
+        assert max(_ages_while(dev, 0.3)) > cd.HEARTBEAT_LIMIT_S
     finally:
         running.clear()
         dev.close()

@@ -9,9 +9,13 @@ import pytest
 from scipy import signal
 
 from devices.base import Recording
-from procedures import flow, frequency, leakage, pressure, step, threshold
+from procedures import PROCEDURES
 from procedures.analysis import harmonic
 from procedures.base import ValveInfo
+
+flow, frequency, leakage, pressure, step, threshold = (
+    PROCEDURES[n] for n in ("flow", "frequency", "leakage", "pressure", "step", "threshold")
+)
 
 INFO = ValveInfo(
     rated_flow_lpm=40.0,

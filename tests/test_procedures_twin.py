@@ -1,4 +1,4 @@
-"""The bench measures what the twin is: twins with known parameters (DESIGN §5
+"""The bench measures what the twin is: twins with known parameters (docs/architecture.md §5
 overrides), sensor noise on, measured back through the device protocol."""
 
 from __future__ import annotations
@@ -9,9 +9,13 @@ import pytest
 
 from devices.rig import RigProfile
 from devices.twin import TwinDevice
-from procedures import PROCEDURES, flow, frequency, leakage, pressure, step, threshold
+from procedures import PROCEDURES
 from procedures.base import ValveInfo, run
 from twin.catalogue import from_catalogue, list_valves, load_valve
+
+flow, frequency, leakage, pressure, step, threshold = (
+    PROCEDURES[n] for n in ("flow", "frequency", "leakage", "pressure", "step", "threshold")
+)
 
 INFO = ValveInfo.from_catalogue(load_valve("example-servo-40"))
 

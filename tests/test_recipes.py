@@ -89,7 +89,7 @@ CASES = [
         ("    amplitudes_pct: [5]", "    amplitudes_pct: [5, 120]"),
         13,
         "steps[1].amplitudes_pct",
-        "outside 0 < value <= 100",
+        "amplitude 120: 120% is outside the valid range 0 < x ≤ 100%",
     ),
     (
         ("    f_stop_hz: 300", "    f_stop_hz: 2000"),

@@ -1,4 +1,4 @@
-"""Valve catalogue files (DESIGN §4) and the twin's parameters derived from them (§5).
+"""Valve catalogue files (docs/architecture.md §4) and the twin's parameters derived from them (§5).
 
 A catalogue file holds only what a manufacturer publishes; a figure the source lacks is
 given under ``assumed:`` with the same key, so it is never presented as catalogue data.

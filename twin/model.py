@@ -3,7 +3,7 @@
 State ``x`` (SI): ``y`` relative spool position, ``v = dy/dt`` [1/s], ``p_A``, ``p_B``
 [Pa], ``q_m`` flow-meter reading [m³/s], ``q_t`` tank-meter reading [m³/s].
 
-Equations (DESIGN §3):
+Equations (docs/architecture.md §3):
 
 - spool: ``dy/dt = v``, ``dv/dt = ω²(u_e − y) − 2ξωv`` with the velocity state held at
   ±v_max (no wind-up) and ``dy/dt = 0`` against the mechanical stops |y| = 1;
@@ -13,6 +13,9 @@ Equations (DESIGN §3):
   ``Q = B·(g(a) + a_leak)·Δp/(Δp²+p_tr²)^¼`` where g is the flow curve and a_leak the
   clearance leakage area, largest when the edge is just covered;
 - chambers: ``dp/dt = E/V · ΣQ``; flow circuit: meter flow ``(p_A−p_B)/R_m`` from A to B;
+  load circuit: ``Q = B_L·λ·f(p_A − p_B)`` through the load restriction of opening λ
+  (0 closed … 1 open, B_L ten times the valve's edge gain: open, it takes about 1 % of
+  the drop);
 - meters: first-order lags of the meter flow and of the total return flow to tank.
 
 Parameters travel as one float64 array ``P`` (see :func:`pack`).
@@ -37,6 +40,10 @@ O_PA, O_AT, O_PB, O_BT = 7, 8, 9, 10
 B_A, B_B, PTR2, LEAK_D0 = 11, 12, 13, 14
 LN_PA, LN_AT, LN_PB, LN_BT = 15, 16, 17, 18
 PILOT, CIRCUIT, C_A, C_B, G_M, TAU_M, TAU_T, NCURVE = 19, 20, 21, 22, 23, 24, 25, 26
+B_L, LOAD_OPEN = 27, 28
+LOAD_CODE = 3.0
+#: load restriction gain over the valve's edge gain B
+LOAD_GAIN_RATIO = 10.0
 CX, CY = 32, 48  # flow-curve breakpoints (relative opening, relative area), 16 each
 NP = 64
 
@@ -51,7 +58,7 @@ OUT_COLUMNS = ("y", "v", "p_a", "p_b", "q_meter", "q_tank", "q_supply_inst", "q_
 NOUT = len(OUT_COLUMNS)
 
 #: clearance-leakage decay length (relative stroke): covering an edge by this much halves
-#: its leakage area. Keeps the leakage maximum at null (DESIGN §3).
+#: its leakage area. Keeps the leakage maximum at null (docs/architecture.md §3).
 LEAK_DECAY = 0.02
 #: smooth-play shape: input travel constant λ = 1.5·w (λ ≥ w keeps the output monotone)
 SOFT_SHAPE = 1.5
@@ -129,7 +136,10 @@ def pack(valve: ValveParams, circuit: Circuit, rig: CircuitParams | None = None)
     P[LN_PA : LN_BT + 1] = [a_leak * (LEAK_DECAY + max(o, 0.0)) for o in laps]
     P[PILOT] = valve.pilot_flow_lpm * LPM
     P[CIRCUIT] = circuit.code
-    volume = rig.line_volume_cm3 if circuit is Circuit.FLOW else rig.manifold_volume_cm3
+    P[B_L] = LOAD_GAIN_RATIO * b
+    P[LOAD_OPEN] = 1.0
+    lines = circuit in (Circuit.FLOW, Circuit.LOAD)
+    volume = rig.line_volume_cm3 if lines else rig.manifold_volume_cm3
     P[C_A] = P[C_B] = rig.bulk_modulus_mpa * 1e6 / (volume * 1e-6)
     P[G_M] = (100 * LPM) / (rig.meter_dp_bar_at_100lpm * BAR)
     P[TAU_M] = rig.meter_lag_ms * 1e-3
@@ -215,8 +225,17 @@ def hydraulics(y, pa, pb, ps, pt, P):
     f, d = _orifice(pb - pt, ptr2)
     q_bt = a_bt * f
     g_bt = a_bt * d
-    gm = P[G_M] if P[CIRCUIT] == 0.0 else 0.0
-    qm = gm * (pa - pb)
+    if P[CIRCUIT] == 0.0:  # flow: the meter's laminar resistance joins A and B
+        gm = P[G_M]
+        qm = gm * (pa - pb)
+    elif P[CIRCUIT] == LOAD_CODE:  # load: the restriction's orifice joins them
+        f, d = _orifice(pa - pb, ptr2)
+        bl = P[B_L] * P[LOAD_OPEN]
+        qm = bl * f
+        gm = bl * d
+    else:
+        gm = 0.0
+        qm = 0.0
     n_a = q_pa - q_at - qm
     n_b = q_pb - q_bt + qm
     j_aa = -(g_pa + g_at) - gm
@@ -341,18 +360,22 @@ def refresh(S, P):
 
 
 @njit(cache=True, nogil=True)  # other threads (bus I/O, the status loop) run meanwhile
-def run(P, S, u, ps, pt, dt, decim, out):
+def run(P, S, u, ps, pt, dt, decim, out, load):
     """Advance the state ``S`` by ``len(u)`` fixed steps of ``dt`` seconds.
 
     ``u[k]``, ``ps[k]``, ``pt[k]`` are the command (relative) and supply/tank pressures
-    [Pa] at the end of step k; every ``decim``-th step one row of OUT_COLUMNS is written
+    [Pa] at the end of step k; ``load[k]`` the load restriction's opening (an empty
+    array: it stays as it is); every ``decim``-th step one row of OUT_COLUMNS is written
     to ``out``. Scheme: input chain at step ends, first-order hold between them; spool
     RK4 (explicit); chamber pressures by linearised backward Euler at the new spool
     position (stable for any E/V); meter lags by the trapezoidal rule.
     """
     n = u.shape[0]
     row = 0
+    varied = load.shape[0] > 0
     for k in range(n):
+        if varied:
+            P[LOAD_OPEN] = load[k]
         y, v, ue1 = spool_step(u[k], S, P, dt)
         p_s = ps[k]
         p_t = pt[k]

@@ -1,4 +1,4 @@
-"""Physical parameters of the twin (DESIGN §5) and of the measurement circuits.
+"""Physical parameters of the twin (docs/architecture.md §5) and of the measurement circuits.
 
 Parameters carry unit-suffixed names at this edge (``natural_frequency_hz``,
 ``overlap_pct``...); :mod:`twin.model` packs them into SI for the kernel. Every
@@ -54,7 +54,7 @@ def _overrides(obj: Any, values: Mapping[str, Any]) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class ValveParams:
-    """The valve's physical parameters (DESIGN §5), unit-suffixed.
+    """The valve's physical parameters (docs/architecture.md §5), unit-suffixed.
 
     Spool: ``y/u = 1/(T²s² + 2ξTs + 1)``, ``T = 1/(2π f_n)``, with |dy/dt| <= 1/stroke_time
     and |y| <= 1. Input side, in % of rated signal: null bias (the command at hydraulic
@@ -102,8 +102,8 @@ class ValveParams:
         return {e: getattr(self, f"overlap_{e}_pct") for e in EDGES}
 
     def replace(self, **values: Any) -> ValveParams:
-        """A copy with DESIGN §5 overrides applied (``overlap_pct`` may be a number or a
-        mapping ``{pa:, at:, pb:, bt:}``)."""
+        """A copy with overrides (docs/architecture.md §5) applied; ``overlap_pct`` may be a
+        number or a mapping ``{pa:, at:, pb:, bt:}``."""
         values = dict(values)
         if "overlap_pct" in values:
             lap = values.pop("overlap_pct")
@@ -148,7 +148,7 @@ def _check_curve(curve: Any) -> tuple[tuple[float, float], ...]:
 
 @dataclass(frozen=True)
 class CircuitParams:
-    """The test rig's hydraulics around the valve (measurement circuits, DESIGN §3).
+    """The test rig's hydraulics around the valve (measurement circuits, docs/architecture.md §3).
 
     ``flow``: A and B joined through the flow meter (laminar resistance, first-order
     meter lag) with a line volume on each side. ``blocked``/``leakage``: A and B closed on

@@ -16,6 +16,7 @@ from .circuits import Circuit
 from .params import CircuitParams, ValveParams
 
 DEFAULT_STEP_S = 100e-6
+_NO_LOAD = np.empty(0)
 
 
 @dataclass
@@ -89,7 +90,9 @@ class Twin:
         self._repack()
 
     def _repack(self) -> None:
+        opening = self.P[m.LOAD_OPEN]
         self.P = m.pack(self.valve, self.circuit, self.rig)
+        self.P[m.LOAD_OPEN] = opening  # the load valve stays where it is
         m.refresh(self.S, self.P)
 
     def advance(
@@ -98,8 +101,10 @@ class Twin:
         supply_pa: float | np.ndarray,
         tank_pa: float | np.ndarray = 0.0,
         decim: int = 1,
+        load: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Run ``len(u)`` steps; returns ``len(u)//decim`` rows of OUT_COLUMNS."""
+        """Run ``len(u)`` steps; returns ``len(u)//decim`` rows of OUT_COLUMNS.
+        ``load``: the load restriction's opening at each step (load circuit)."""
         u = np.ascontiguousarray(u, dtype=float)
         n = u.shape[0]
         out = np.empty((n // decim, m.NOUT))
@@ -112,6 +117,7 @@ class Twin:
             self.step_s,
             int(decim),
             out,
+            _NO_LOAD if load is None else np.clip(_as_array(load, n), 0.0, 1.0),
         )
         return out
 

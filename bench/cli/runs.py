@@ -47,9 +47,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
         raise UsageError("bench validate: give a recipe (or --graph alone)")
     recipe = load(args)
     if args.device == "can":
-        from devices.can_protocol import MAX_SAMPLE_RATE_HZ
+        from devices.can_protocol import MAX_STREAM_RATE_HZ
 
-        check_rates(recipe, MAX_SAMPLE_RATE_HZ)
+        check_rates(recipe, MAX_STREAM_RATE_HZ)
     problems = budget_problems(recipe, None, args.max_duration_s)
     if problems:
         raise SpecError(problems)

@@ -259,6 +259,7 @@ class RunApp(App):
             live = dict(m.live)
             hist = {k: list(v) for k, v in m.history.items()}
             plot = {k: (list(v) if isinstance(v, list) else v) for k, v in m.plot.items()}
+            plot["series"] = {k: list(v) for k, v in m.plot.get("series", {}).items()}
             checks = list(m.checks)
             log = list(m.log)
         badge = self.query_one("#badge", Static)
@@ -310,33 +311,22 @@ class RunApp(App):
     def _plot(self, plot: dict[str, Any]) -> None:
         w = max(20, self.query_one("#plot").size.width - 4)
         h = max(4, self.query_one("#plot").size.height - 4)
-        proc = plot.get("procedure")
-        if proc == "frequency":
+        view = plot.get("view")
+        colours = ("cyan", "magenta", "yellow", "green")
+        if view is not None and view.kind == "bode":
             series = [(np.array(plot.get("f", [])), np.array(plot.get("mag", [])), "cyan")]
-            text = braille(series, w, h, logx=True, title="amplitude ratio [dB] over f [Hz]")
-        elif proc == "pressure":
-            text = braille(
-                [
-                    (np.array(plot["x"]), np.array(plot["y"]), "cyan"),
-                    (np.array(plot["x"][: len(plot["y2"])]), np.array(plot["y2"]), "magenta"),
-                ],
-                w,
-                h,
-                title="p_A (cyan), p_B (magenta) [bar] over u [%]",
+            text = braille(series, w, h, logx=True, title=view.title)
+        elif view is not None:
+            x = np.array(plot["x"])
+            series = [
+                (x[: len(ys)], np.array(ys), colours[i % len(colours)])
+                for i, ys in enumerate(plot["series"].values())
+            ]
+            names = ", ".join(
+                f"{ch} ({colours[i % len(colours)]})" for i, ch in enumerate(plot["series"])
             )
-        elif proc:
-            ylabel = {
-                "flow": "Q [l/min]",
-                "leakage": "tank flow [l/min]",
-                "threshold": "spool [%]",
-                "step": "spool [%]",
-            }.get(proc, "")
-            text = braille(
-                [(np.array(plot["x"]), np.array(plot["y"]), "cyan")],
-                w,
-                h,
-                title=f"{ylabel} over u [%]",
-            )
+            title = view.title + (f" — {names}" if len(series) > 1 else "")
+            text = braille(series, w, h, title=title)
         else:
             text = Text("waiting for the first acquisition", style="dim")
         self.query_one("#plot", Static).update(text)

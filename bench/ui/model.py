@@ -13,6 +13,9 @@ from typing import Any
 
 import numpy as np
 
+from procedures import PROCEDURES
+from procedures.base import LiveView
+
 from ..events import Event
 
 LIVE = ("command", "spool", "flow", "p_a", "p_b", "p_p", "tank_flow")
@@ -76,7 +79,16 @@ class RunModel:
     def _on_step_started(self, e: Event) -> None:
         s = self.steps[e.data["index"]]
         s.status, s.started = "running", time.monotonic()
-        self.plot = {"procedure": s.procedure, "x": [], "y": [], "y2": [], "f": [], "mag": []}
+        proc = PROCEDURES.get(s.procedure)
+        view = proc.live if proc else LiveView()
+        self.plot = {
+            "procedure": s.procedure,
+            "view": view,
+            "x": [],
+            "series": {},
+            "f": [],
+            "mag": [],
+        }
         self.note(f"step {e.data['index'] + 1}: {s.procedure}")
 
     def _on_configured(self, e: Event) -> None:
@@ -100,33 +112,30 @@ class RunModel:
             self.history[ch].append(v)
         s = self.steps[e.data["step"]]
         s.done_s = self._acq.get("base", 0.0) + float(c.t[-1])
-        proc = self.plot.get("procedure")
-        if proc == "frequency":
+        view = self.plot.get("view")
+        if view is None:
+            return
+        if view.kind == "bode":
             buf = self._acq.setdefault("buf", [])
-            buf.append((c.t, c["command"], c["spool"]))
+            buf.append((c.t, c["command"], c[view.series[0]]))
             return
         stride = max(1, len(c) // 20)
-        if proc in ("flow", "leakage", "pressure", "threshold", "step"):
-            self.plot["x"].extend((c["command"][::stride] * 100).tolist())
-            y = {
-                "flow": "flow",
-                "leakage": "tank_flow",
-                "pressure": "p_a",
-                "threshold": "spool",
-                "step": "spool",
-            }[proc]
-            self.plot["y"].extend((c[y][::stride] * (100 if y == "spool" else 1)).tolist())
-            if proc == "pressure":
-                self.plot["y2"].extend(c["p_b"][::stride].tolist())
-            for k in ("x", "y", "y2"):
-                if len(self.plot[k]) > 6000:
-                    del self.plot[k][: len(self.plot[k]) - 6000]
+        xs = self.plot["x"]
+        xs.extend((c[view.x][::stride] * view.scale.get(view.x, 1)).tolist())
+        for ch in view.series:
+            ys = self.plot["series"].setdefault(ch, [])
+            ys.extend((c[ch][::stride] * view.scale.get(ch, 1)).tolist())
+        if len(xs) > 6000:
+            del xs[: len(xs) - 6000]
+            for ys in self.plot["series"].values():
+                del ys[: len(ys) - 6000]
 
     def _on_acquisition_done(self, e: Event) -> None:
         s = self.steps[e.data["step"]]
         s.done_s = self._acq.get("base", 0.0) + self._acq.get("duration", 0.0)
         wf = self._acq.get("waveform", {})
-        if self.plot.get("procedure") == "frequency" and wf.get("kind") == "sine":
+        view = self.plot.get("view")
+        if view is not None and view.kind == "bode" and wf.get("kind") == "sine":
             from procedures.analysis import harmonic
 
             t, u, y = (np.concatenate(a) for a in zip(*self._acq.get("buf", []), strict=True))
@@ -146,8 +155,9 @@ class RunModel:
         s.status, s.done_s = r["status"], s.duration_s
         for c in r["checks"]:
             self.checks.append({"procedure": r["name"], **c})
-        if r["name"] == "frequency":
-            curves = e.data["curves"]
+        view = self.plot.get("view")
+        if view is not None and view.kind == "bode":
+            curves = {k: v for k, v in e.data["curves"].items() if "f_hz" in v}
             self.plot["bode"] = {
                 k: (np.asarray(v["f_hz"]), np.asarray(v["magnitude_db"])) for k, v in curves.items()
             }

@@ -1,6 +1,6 @@
 """The twin console (``bench twin serve --ui``): the HiL server's side of a run — the
 twin's live states, its real-time loop health, and controls to change twin parameters
-(DESIGN §5) and inject faults while the bench is running. Every change is logged with
+(docs/architecture.md §5) and inject faults while the bench is running. Every change is logged with
 its time."""
 
 from __future__ import annotations

@@ -1,5 +1,6 @@
-"""Catalogue-style plots (matplotlib, headless): Bode, step responses, characteristic
-curves. Each function returns an SVG string, for files and for self-contained HTML."""
+"""Catalogue-style plots the procedures draw (matplotlib, headless): Bode, step
+responses, characteristic curves. Each function returns an SVG string, for files and for
+self-contained HTML."""
 
 from __future__ import annotations
 
@@ -82,11 +83,13 @@ def xy(
     ylabel: str,
     title: str,
     lines: Sequence[tuple[np.ndarray, np.ndarray, str]] = (),
+    markers: bool = False,
 ) -> str:
-    """Characteristic curves (Q(u), p(u), leakage(u)) with optional straight lines."""
+    """Characteristic curves (Q(u), p(u), leakage(u)) with optional straight lines;
+    ``markers``: points joined (few measured values) rather than a dense curve."""
     fig, ax = plt.subplots(figsize=(7, 4))
     for x, y, label in series:
-        ax.plot(x, y, lw=0.8, label=label)
+        ax.plot(x, y, "o-" if markers else "-", lw=0.8, label=label)
     for x, y, label in lines:
         ax.plot(x, y, "--", lw=0.9, label=label)
     ax.set_xlabel(xlabel)

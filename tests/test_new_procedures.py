@@ -1,0 +1,165 @@
+"""The two procedures added as one module each: flow against load (the load circuit) and
+null shift against supply pressure. Known answers on synthetic recordings, then measured
+on twins whose answers are known."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from devices.base import Recording
+from devices.rig import RigProfile
+from devices.twin import TwinDevice
+from procedures import PROCEDURES
+from procedures.base import ValveInfo, run
+from twin.catalogue import from_catalogue, load_valve
+from twin.model import BAR, LPM
+
+flow_load, null_shift = PROCEDURES["flow_load"], PROCEDURES["null_shift"]
+INFO = ValveInfo.from_catalogue(load_valve("example-servo-40"))
+RNG = np.random.default_rng(11)
+
+
+def synthetic(action, **channels) -> Recording:
+    t, u = action.waveform.samples(action.sample_rate_hz)
+    n = t.size
+    data = {"command": u, "spool": u, "p_t": np.zeros(n), "oil_temp": np.full(n, 40.0)}
+    for k, v in channels.items():
+        data[k] = v(t, u) if callable(v) else np.broadcast_to(np.asarray(v, float), n).copy()
+    return Recording(t, data, action.sample_rate_hz, 0.0, waveform=action.waveform.describe())
+
+
+# ---- flow_load --------------------------------------------------------------------------
+@pytest.mark.parametrize("n_true, k", [(0.5, 4.78), (0.62, 3.1)])
+def test_flow_load_finds_a_known_power_law(n_true, k):
+    """Q = K·Δp_v^n with 0.3 % noise: the fit returns n and K·70^n. Over Δp_v from ~5 to
+    ~70 bar and ~10⁴ samples, the slope's standard error is ~1e-4: 0.005 is > 10 σ."""
+    plan = flow_load.plan({"amplitudes_pct": [100]}, INFO, 70.0)
+    (action,) = plan.actions
+    t, _ = action.waveform.samples(action.sample_rate_hz)
+    opening = action.load.render(t)
+    p_load = 70.0 * (1 - opening**2 / (opening**2 + 0.01))  # rises to ~70 bar as it closes
+    dp_v = 70.0 - p_load
+    q = k * dp_v**n_true * (1 + RNG.normal(0, 0.003, t.size))
+    rec = synthetic(action, p_p=70.0, p_a=35.0 + p_load / 2, p_b=35.0 - p_load / 2, flow=q)
+    res = flow_load.evaluate([rec], plan, INFO)
+    c = res.characteristics
+    assert c["flow_exponent_a100"] == pytest.approx(n_true, abs=0.005)
+    assert c["flow_at_rated_dp_lpm_a100"] == pytest.approx(k * 70**n_true, rel=0.005)
+
+
+def test_flow_load_says_why_when_the_sweep_covers_too_little():
+    plan = flow_load.plan({"amplitudes_pct": [50]}, INFO, 70.0)
+    (action,) = plan.actions
+    rec = synthetic(action, p_p=70.0, p_a=35.0, p_b=35.0, flow=20.0)  # no load ever builds
+    res = flow_load.evaluate([rec], plan, INFO)
+    assert res.characteristics["flow_exponent_a50"] is None
+    assert "too little" in res.notes["flow_exponent_a50"]
+
+
+def test_flow_load_on_the_twin_is_the_orifice_law_and_the_catalogue_flow():
+    """The twin's edges follow Q ∝ Δp/(Δp²+p_tr²)^¼ — the √ law above p_tr = 0.5 bar — so
+    n = 0.5 within 0.01 (the laminar region below 2 bar is excluded; what is left is the
+    flow meter's lag over a 10 s sweep, < 0.1 %). At the rated drop the flow is the
+    catalogue's rated flow times the signal, within the 2.5 % instrument accuracy of
+    ISO 10770-2 (noise on)."""
+    servo = from_catalogue("example-servo-40")
+    with TwinDevice(servo, RigProfile(noise=True, seed=5)) as d:
+        res = run(flow_load, {"amplitudes_pct": [50, 100]}, d, INFO, 140.0)
+    c = res.characteristics
+    for a in (50, 100):
+        assert c[f"flow_exponent_a{a}"] == pytest.approx(0.5, abs=0.01), a
+        expected = flow_load.catalogue_figure(f"flow_at_rated_dp_lpm_a{a}", INFO, 140.0)
+        assert expected == pytest.approx(40.0 * a / 100)
+        assert c[f"flow_at_rated_dp_lpm_a{a}"] == pytest.approx(expected, rel=0.025), a
+
+
+def test_the_load_circuit_conserves_flow():
+    """In the load circuit what enters A from P leaves through the restriction and B to
+    tank: at steady state supply flow = tank flow (no leakage, no pilot) = meter flow."""
+    from twin.circuits import Circuit
+    from twin.solver import Twin
+
+    valve = from_catalogue("example-servo-40").replace(leakage_lpm=0.0, pilot_flow_lpm=0.0)
+    tw = Twin(valve, Circuit.LOAD)
+    tw.reset(0.6, 100 * BAR)
+    out = tw.advance(np.full(5000, 0.6), 100 * BAR, load=np.full(5000, 0.07))
+    q_supply, q_tank, q_meter = out[-1, 6], out[-1, 7], out[-1, 4]
+    assert q_supply == pytest.approx(q_tank, rel=1e-6)
+    assert q_meter == pytest.approx(q_supply, rel=1e-4)  # the meter's lag has settled
+    assert 20 < (out[-1, 2] - out[-1, 3]) / BAR < 80  # a real load drop
+    assert q_meter / LPM > 5
+
+
+def test_the_can_rig_refuses_the_load_circuit_clearly():
+    from devices.base import DeviceFault
+    from devices.can_daq import CanDaq
+    from twin.circuits import Circuit
+
+    with pytest.raises(DeviceFault, match="no load circuit"):
+        CanDaq("virtual", "vt-none").configure(Circuit.LOAD, 70.0)
+
+
+# ---- null_shift ---------------------------------------------------------------------------
+def test_null_shift_names_its_pressures_from_the_supply():
+    p = null_shift.resolve({}, 70.0)
+    assert p["supply_pressures_bar"] == [21.0, 37.3, 53.7, 70.0]
+    names = null_shift.characteristic_names(p)
+    assert names == [
+        "null_bias_pct_p21",
+        "null_bias_pct_p37.3",
+        "null_bias_pct_p53.7",
+        "null_bias_pct_p70",
+        "null_shift_pct",
+    ]
+
+
+def test_null_shift_finds_a_known_drift():
+    """A blocked-port valve whose null moves 0.1 % per 10 bar: biases and their spread."""
+    plan = null_shift.plan({"supply_pressures_bar": [30, 60, 90]}, INFO, 90.0)
+    recs = []
+    for a in plan.actions:
+        bias = 0.01 * a.supply_pressure_bar  # % of signal
+
+        def dp(t, u, bias=bias, ps=a.supply_pressure_bar):
+            return np.clip((u * 100 - bias) * 30, -100, 100) / 100 * ps
+
+        rec = synthetic(a, p_p=a.supply_pressure_bar)
+        d = dp(rec.t, rec["command"]) + RNG.normal(0, 0.05, rec.t.size)
+        rec.data["p_a"] = a.supply_pressure_bar / 2 + d / 2
+        rec.data["p_b"] = a.supply_pressure_bar / 2 - d / 2
+        recs.append(rec)
+    res = null_shift.evaluate(recs, plan, INFO)
+    c = res.characteristics
+    for bar in (30, 60, 90):
+        assert c[f"null_bias_pct_p{bar}"] == pytest.approx(0.01 * bar, abs=0.005)
+    assert c["null_shift_pct"] == pytest.approx(0.6, abs=0.01)
+
+
+def test_null_shift_on_the_twin_is_its_constant_bias():
+    """The twin's null bias is input-side, the same at every supply: each measured bias
+    within 0.02 % of the set 0.4 %, the shift below 0.03 % (noise on)."""
+    valve = from_catalogue("example-servo-40").replace(null_bias_pct=0.4)
+    with TwinDevice(valve, RigProfile(noise=True, seed=9)) as d:
+        res = run(null_shift, {}, d, INFO, 100.0)
+    c = res.characteristics
+    for bar in (30, 53.3, 76.7, 100):
+        assert c[f"null_bias_pct_p{bar:g}"] == pytest.approx(0.4, abs=0.02), bar
+    assert c["null_shift_pct"] < 0.03
+
+
+def test_null_shift_refuses_pressures_over_the_valves_limit(tmp_path):
+    from bench.recipe import load_recipe
+    from twin.yamlspec import SpecError
+
+    p = tmp_path / "r.yaml"
+    p.write_text(
+        "recipe: 1\nname: n\nvalve: example-servo-40\nsteps:\n"
+        "  - procedure: null_shift\n    supply_pressures_bar: [50, 400]\n"
+        "    limits: {null_shift_pct: {max: 0.5}}\n"
+    )
+    with pytest.raises(SpecError, match="400 bar exceeds the valve's max_pressure_bar 350"):
+        load_recipe(p)
+    p.write_text(p.read_text().replace("[50, 400]", "[50, 200]"))
+    r = load_recipe(p)
+    assert r.steps[0].limits["null_shift_pct"].max == 0.5
