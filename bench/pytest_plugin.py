@@ -15,6 +15,7 @@ from typing import Any
 
 import pytest
 
+from .outcome import Outcome
 from .recipe import load_recipe
 
 
@@ -108,7 +109,7 @@ class RecipeItem(pytest.Item):
     def runtest(self) -> None:
         result = run_recipe(self.config, self.path)
         self.user_properties.append(("record_dir", result.record_dir))
-        if result.status != "passed":
+        if result.status != Outcome.PASSED:
             raise RecipeFailed(result)
 
     def repr_failure(self, excinfo: pytest.ExceptionInfo[BaseException], style=None) -> str:

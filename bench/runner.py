@@ -15,9 +15,9 @@ from procedures import PROCEDURES
 from twin.yamlspec import Problem, SpecError
 
 from .budget import DEFAULT_MAX_DURATION_S, budget_problems
+from .device_setup import make_device
 from .events import Listener
 from .recipe import Recipe
-from .rigs import make_device
 from .sequencer import RunResult, Sequencer
 from .store import RunStore
 

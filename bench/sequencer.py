@@ -26,6 +26,7 @@ from procedures.base import Action, Plan
 
 from .events import Dispatcher, Event, Listener, StoreError
 from .limits import Check
+from .outcome import Outcome
 from .recipe import Recipe, Step
 
 log = logging.getLogger(__name__)
@@ -59,7 +60,13 @@ TRANSITIONS = [
     {"trigger": "close_aborted", "source": "safe", "dest": "aborted"},
     {"trigger": "close_fault", "source": "safe", "dest": "fault"},
 ]
-STATUS = {"done": "passed", "failed": "failed", "aborted": "aborted", "fault": "error"}
+#: the outcome of a run by the sequencer's final state
+STATUS = {
+    "done": Outcome.PASSED,
+    "failed": Outcome.FAILED,
+    "aborted": Outcome.ABORTED,
+    "fault": Outcome.ERROR,
+}
 #: a reading this far beyond a sensor's range (fraction of span) means a broken sensor
 RANGE_MARGIN = 0.005
 #: a chunk whose median supply is below this share of the setpoint: the supply is lost
@@ -82,7 +89,7 @@ class _Abort(Exception):
 class StepResult:
     name: str
     procedure: str
-    status: str = "pending"
+    status: Outcome = Outcome.PENDING
     characteristics: dict[str, float | None] = field(default_factory=dict)
     notes: dict[str, str] = field(default_factory=dict)
     checks: list[Check] = field(default_factory=list)
@@ -102,7 +109,7 @@ class StepResult:
 @dataclass
 class RunResult:
     run_id: str
-    status: str = "running"
+    status: Outcome = Outcome.RUNNING
     state: str = "idle"
     reason: str = ""
     record_dir: str = ""
@@ -218,7 +225,7 @@ class Sequencer:
             for i, step in enumerate(self.recipe.steps):
                 self._run_step(i, step, self.plans[i])
             self.make_safe()
-            passed = all(s.status == "passed" for s in self.result.steps)
+            passed = all(s.status == Outcome.PASSED for s in self.result.steps)
             final = "close_done" if passed else "close_failed"
         except _Abort:
             self._to_safe("emergency" if self._estop.is_set() else "abort")
@@ -282,7 +289,7 @@ class Sequencer:
 
     def _run_step(self, index: int, step: Step, plan: Plan) -> None:
         proc = PROCEDURES[step.procedure]
-        sr = StepResult(step.name, step.procedure, "running")
+        sr = StepResult(step.name, step.procedure, Outcome.RUNNING)
         self.result.steps.append(sr)
         self._emit(
             "step_started",
@@ -307,7 +314,7 @@ class Sequencer:
             Check(name, res.characteristics.get(name), lim, res.notes.get(name, ""))
             for name, lim in step.limits.items()
         ]
-        sr.status = "passed" if all(c.passed for c in sr.checks) else "failed"
+        sr.status = Outcome.PASSED if all(c.passed for c in sr.checks) else Outcome.FAILED
         self._emit("step_done", {"index": index, "result": sr.as_dict(), "curves": res.curves})
 
     def _checkpoint(self) -> None:

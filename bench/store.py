@@ -47,6 +47,7 @@ import numpy as np
 from devices.base import CHANNELS, UNITS
 
 from .events import Event, StoreError
+from .outcome import Outcome
 
 log = logging.getLogger(__name__)
 
@@ -167,8 +168,8 @@ class Index:
         names = [d[0] for d in cur.description]
         out = [dict(zip(names, r, strict=True)) for r in cur.fetchall()]
         for r in out:
-            if r["status"] == "running" and not alive(r["pid"], r["host"]):
-                r["status"] = "interrupted"
+            if r["status"] == Outcome.RUNNING and not alive(r["pid"], r["host"]):
+                r["status"] = Outcome.INTERRUPTED.value
                 r["reason"] = r["reason"] or "the bench process ended without closing the run"
         return out
 
@@ -418,7 +419,7 @@ class RunStore:
             id=e.run_id,
             started=e.time,
             ended=None,
-            status="running",
+            status=Outcome.RUNNING.value,
             reason="",
             valve=self.recipe.valve.id,
             serial=self.meta.get("serial", ""),
@@ -483,7 +484,7 @@ class RunStore:
     def _on_step_done(self, e: Event) -> None:
         self._results.append(e.data["result"])
         self._curves[str(e.data["index"])] = e.data["curves"]
-        self._write_results(status="running")
+        self._write_results(status=Outcome.RUNNING)
 
     def _on_run_finished(self, e: Event) -> None:
         """Close what is open, as far as the disk allows: each part on its own, so a

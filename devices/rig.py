@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from twin.io import Sensor, SignalRange, signal_problems
-from twin.params import CircuitParams, ParameterError
+from twin.params import ParameterError, RigHydraulics
 from twin.validate import Range, did_you_mean, non_negative
 from twin.yamlspec import NUMBER, Document, Key, KeyPath, Problem, check_mapping, value_problem
 
@@ -99,7 +99,7 @@ def rig_problems(doc: Document, path: KeyPath, raw: Any) -> list[Problem]:
         found += bad
     if "hydraulics" in typed:
         try:
-            CircuitParams().replace(**raw["hydraulics"])
+            RigHydraulics().replace(**raw["hydraulics"])
         except ParameterError as e:
             found.append(doc.problem((*path, "hydraulics", e.key), str(e).split(": ", 1)[1]))
     if "can" in typed:
@@ -118,7 +118,7 @@ class RigProfile:
     supply_ramp_bar_per_s: float = 700.0
     settle_timeout_s: float = 2.0
     sensors: dict[str, Sensor] = field(default_factory=default_sensors)
-    hydraulics: CircuitParams = field(default_factory=CircuitParams)
+    hydraulics: RigHydraulics = field(default_factory=RigHydraulics)
     noise: bool = True
     seed: int = 0
     can: dict[str, Any] = field(default_factory=dict)

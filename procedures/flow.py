@@ -11,7 +11,7 @@ to the rated valve drop by the √ law,
 - ``rated_flow_pos_lpm`` / ``_neg_``: q_n at the largest positive / negative command;
 - the loop's two branches are inverted at flow levels; their horizontal distance is the
   input-based hysteresis, their midpoint the *normal flow curve*;
-- ``hysteresis_pct``: the largest loop width (smoothed over 2 % of the flow range) between
+- ``hysteresis_pct``: the largest loop width (smoothed over 10 % of the flow range) between
   5 % and 95 % of rated flow on either side, % of rated signal;
 - ``flow_gain_pos/neg_lpm_per_pct``: slope of the *normal flow-gain line*, the straight
   line fitted to the normal flow curve between 10 % and 90 % of that side's flow;
@@ -97,7 +97,7 @@ QUANTITIES = [
         "Hysteresis",
         "%",
         "Largest input-based width of the flow loop (horizontal distance of its branches, "
-        "smoothed over 2 % of the flow range) between 5 % and 95 % of rated flow on either "
+        "smoothed over 10 % of the flow range) between 5 % and 95 % of rated flow on either "
         "side, % of rated signal.",
         0.001,
     ),
@@ -233,7 +233,7 @@ class Flow(RampProcedure):
         band = ((levels > 0.05 * q_pos) & (levels < 0.95 * q_pos)) | (
             (levels < -0.05 * q_neg) & (levels > -0.95 * q_neg)
         )
-        w = smooth(np.where(band, width, np.nan), max(3, len(levels) // 50))
+        w = smooth(np.where(band, width, np.nan), max(3, len(levels) // 10))
         res.set(
             "hysteresis_pct",
             float(np.nanmax(w)) if np.any(np.isfinite(w)) else None,

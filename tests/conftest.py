@@ -52,6 +52,21 @@ def spool_phasor(tw: Twin, amplitude: float, f: float, supply_bar: float = 70.0)
     return harmonic(t[k:], tr["y"][k:], f) / harmonic(t[k:], u[k:], f), f
 
 
+def per_test_rng(request: pytest.FixtureRequest) -> np.random.Generator:
+    """A generator of its own for each test, seeded from the test's name: results do not
+    depend on which tests ran before or in what order."""
+    import zlib
+
+    return np.random.default_rng(zlib.crc32(request.node.nodeid.encode()))
+
+
+@pytest.fixture(autouse=True)
+def _fresh_module_rng(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A test module's ``RNG`` is replaced by a fresh, per-test generator."""
+    if hasattr(request.module, "RNG"):
+        monkeypatch.setattr(request.module, "RNG", per_test_rng(request))
+
+
 @pytest.fixture
 def realtime_process():
     """Both ends of a CAN bus in this process, as ``bench twin serve`` sets its own."""

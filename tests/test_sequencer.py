@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
+from bench.device_setup import make_device
 from bench.events import Event
 from bench.recipe import load_recipe
-from bench.rigs import make_device
 from bench.sequencer import STATES, TRANSITIONS, Sequencer
 from bench.store import RunStore
 from devices.faults import Fault

@@ -98,9 +98,9 @@ def test_safe_is_idempotent_and_safe_from_any_state(servo):
 
 
 def test_configure_reports_pressures_that_never_settle(servo):
-    from twin.params import CircuitParams
+    from twin.params import RigHydraulics
 
-    rig = RigProfile(hydraulics=CircuitParams(manifold_volume_cm3=1e5), settle_timeout_s=0.3)
+    rig = RigProfile(hydraulics=RigHydraulics(manifold_volume_cm3=1e5), settle_timeout_s=0.3)
     with TwinDevice(servo, rig) as d:  # 100 l on 0.6 l/min leakage: ~1.6 bar/s
         with pytest.raises(DeviceFault, match="did not settle"):
             d.configure(Circuit.BLOCKED, 200)

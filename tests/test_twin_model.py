@@ -93,9 +93,9 @@ def test_flow_circuit_steady_state(ideal_valve, y):
 
 def test_full_opening_gives_rated_flow(ideal_valve):
     """Rated flow at 100 % and the rated valve drop (meter drop made negligible)."""
-    from twin.params import CircuitParams
+    from twin.params import RigHydraulics
 
-    rig = CircuitParams(meter_dp_bar_at_100lpm=1e-4)
+    rig = RigHydraulics(meter_dp_bar_at_100lpm=1e-4)
     tw = settle_flow(ideal_valve, 1.0, 70.0, rig=rig)
     assert tw.S[m.QM] / LPM == pytest.approx(40.0, rel=1e-4)
 

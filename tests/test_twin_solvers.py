@@ -9,7 +9,7 @@ from conftest import BAR
 from twin import model as m
 from twin.catalogue import from_catalogue, list_valves
 from twin.circuits import Circuit
-from twin.params import CircuitParams
+from twin.params import RigHydraulics
 from twin.solver import Twin, reference
 from twin.verify import run_scenario, scenarios, verify
 
@@ -39,7 +39,7 @@ def test_reference_agrees_with_itself_across_methods(servo):
     assert np.max(np.abs(a["p_a"] - b["p_a"])) / (100 * BAR) < 1e-6
 
 
-STIFF = CircuitParams(manifold_volume_cm3=1.0, bulk_modulus_mpa=1600.0)
+STIFF = RigHydraulics(manifold_volume_cm3=1.0, bulk_modulus_mpa=1600.0)
 
 
 @pytest.mark.parametrize("step_us", [10, 30, 100, 300, 1000])

@@ -5,13 +5,13 @@
 
 from .catalogue import ValveFile, fit_for, from_catalogue, list_valves, load_valve
 from .circuits import Circuit
-from .params import CircuitParams, ParameterError, ValveParams
+from .params import ParameterError, RigHydraulics, ValveParams
 from .solver import Twin, reference
 
 __all__ = [
     "Circuit",
-    "CircuitParams",
     "ParameterError",
+    "RigHydraulics",
     "Twin",
     "ValveFile",
     "ValveParams",

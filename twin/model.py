@@ -29,7 +29,7 @@ import numpy as np
 from numba import njit
 
 from .circuits import Circuit
-from .params import EDGES, CircuitParams, ValveParams
+from .params import EDGES, RigHydraulics, ValveParams
 
 BAR = 1e5
 LPM = 1e-3 / 60.0
@@ -113,9 +113,9 @@ def leakage_area(valve: ValveParams) -> float:
     return math.sqrt(max(0.0, a_null * a_null - g0 * g0))
 
 
-def pack(valve: ValveParams, circuit: Circuit, rig: CircuitParams | None = None) -> np.ndarray:
+def pack(valve: ValveParams, circuit: Circuit, rig: RigHydraulics | None = None) -> np.ndarray:
     """The kernel's parameter array ``P`` in SI for ``valve`` in ``circuit``."""
-    rig = rig or CircuitParams()
+    rig = rig or RigHydraulics()
     P = np.zeros(NP)
     P[OMEGA] = 2 * math.pi * valve.natural_frequency_hz
     P[ZETA] = valve.damping

@@ -147,7 +147,7 @@ def _check_curve(curve: Any) -> tuple[tuple[float, float], ...]:
 
 
 @dataclass(frozen=True)
-class CircuitParams:
+class RigHydraulics:
     """The test rig's hydraulics around the valve (measurement circuits, docs/architecture.md §3).
 
     ``flow``: A and B joined through the flow meter (laminar resistance, first-order
@@ -166,5 +166,5 @@ class CircuitParams:
         for key, valid in _fields_ranges(type(self)).items():
             object.__setattr__(self, key, check(key, getattr(self, key), valid))
 
-    def replace(self, **values: Any) -> CircuitParams:
+    def replace(self, **values: Any) -> RigHydraulics:
         return dataclasses.replace(self, **_overrides(self, values))

@@ -59,7 +59,9 @@ def _step_for(f: float | None = None) -> float:
     return 10e-6 if f is None else min(10e-6, 1.0 / (400.0 * f))
 
 
-def spool_step(P: np.ndarray, amplitude: float, duration_s: float) -> tuple[np.ndarray, np.ndarray]:
+def step_response(
+    P: np.ndarray, amplitude: float, duration_s: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Spool position after a command step 0 → ``amplitude`` (relative) from rest."""
     dt = _step_for()
     n = max(2, round(duration_s / dt))
@@ -74,7 +76,7 @@ def step_time(P: np.ndarray, amplitude: float, to_frac: float, horizon_s: float 
     A figure "to 100 %" is taken at 99 %: a second-order spool that does not overshoot
     reaches 100 % only asymptotically.
     """
-    t, y = spool_step(P, amplitude, horizon_s)
+    t, y = step_response(P, amplitude, horizon_s)
     return first_crossing(t, y, amplitude * min(to_frac, 0.99))
 
 

@@ -13,7 +13,7 @@ from scipy.integrate import solve_ivp
 
 from . import model as m
 from .circuits import Circuit
-from .params import CircuitParams, ValveParams
+from .params import RigHydraulics, ValveParams
 
 DEFAULT_STEP_S = 100e-6
 _NO_LOAD = np.empty(0)
@@ -47,13 +47,13 @@ class Twin:
         self,
         valve: ValveParams,
         circuit: Circuit = Circuit.FLOW,
-        rig: CircuitParams | None = None,
+        rig: RigHydraulics | None = None,
         step_s: float = DEFAULT_STEP_S,
     ) -> None:
         if not 1e-6 <= step_s <= 1e-2:
             raise ValueError(f"step_s: {step_s:g} s is outside 1 µs .. 10 ms")
         self.valve = valve
-        self.rig = rig or CircuitParams()
+        self.rig = rig or RigHydraulics()
         self.circuit = Circuit(circuit)
         self.step_s = float(step_s)
         self.P = m.pack(valve, self.circuit, self.rig)

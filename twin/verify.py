@@ -18,7 +18,7 @@ import numpy as np
 
 from .circuits import Circuit
 from .model import BAR, LPM
-from .params import CircuitParams, ValveParams
+from .params import RigHydraulics, ValveParams
 from .solver import DEFAULT_STEP_S, Twin, reference
 
 log = logging.getLogger(__name__)
@@ -74,7 +74,7 @@ def run_scenario(
     valve: ValveParams,
     sc: Scenario,
     step_s: float = DEFAULT_STEP_S,
-    rig: CircuitParams | None = None,
+    rig: RigHydraulics | None = None,
     supply_bar: float | None = None,
 ) -> tuple[ScenarioResult, float]:
     """Run one scenario with both solvers; returns the result and the fixed-step wall time."""
@@ -109,7 +109,7 @@ def run_scenario(
 
 
 def verify(
-    valve: ValveParams, step_s: float = DEFAULT_STEP_S, rig: CircuitParams | None = None
+    valve: ValveParams, step_s: float = DEFAULT_STEP_S, rig: RigHydraulics | None = None
 ) -> dict:
     """Run every scenario; JSON-ready ``{"step_us", "scenarios", "realtime_factor"}``.
 

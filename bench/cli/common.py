@@ -14,7 +14,7 @@ from rich.console import Console
 
 from twin.yamlspec import Problem, SpecError, parse_value
 
-EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_ABORTED = 0, 1, 2, 3
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_ABORTED = 0, 1, 2, 3  # docs/architecture.md §8
 
 out = Console(highlight=False)
 err = Console(stderr=True, highlight=False)
@@ -139,7 +139,10 @@ def can_options(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def exit_code(status: str) -> int:
-    return {"passed": EXIT_OK, "failed": EXIT_FAILED}.get(str(status), EXIT_ABORTED)
+    """0 passed, 1 failed, 3 anything else (aborted, error)."""
+    from ..outcome import Outcome
+
+    return Outcome(status).exit_code
 
 
 def load_twin_params(valve: str, sets: Sequence[str] = ()) -> Any:

@@ -10,9 +10,10 @@ from typing import Any
 
 from rich.table import Table
 
+from ..outcome import Outcome
 from .common import EXIT_OK, UsageError, add_json, add_out, emit_json, out
 
-COLOURS = {"passed": "green", "failed": "red"}
+COLOURS = {Outcome.PASSED: "green", Outcome.FAILED: "red"}
 
 
 def index_rows(root: Path) -> list[dict[str, Any]]:
@@ -56,10 +57,10 @@ def run_status(meta: dict[str, Any], results: dict[str, Any], row: dict[str, Any
 
     if row is not None:
         return row["status"], row.get("reason") or ""
-    status = results.get("status", "running")
+    status = results.get("status", Outcome.RUNNING)
     reason = results.get("reason", "") or ""
-    if status == "running" and not alive(meta.get("pid"), meta.get("host")):
-        return "interrupted", reason or "the bench process ended without closing the run"
+    if status == Outcome.RUNNING and not alive(meta.get("pid"), meta.get("host")):
+        return Outcome.INTERRUPTED, reason or "the bench process ended without closing the run"
     return status, reason
 
 
