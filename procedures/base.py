@@ -281,11 +281,13 @@ class Procedure:
     live: ClassVar[LiveView] = LiveView()
     #: quantities ``bench twin characterize`` sets beside their catalogue figures
     compared: ClassVar[tuple[str, ...]] = ()
+    #: what it measures (characteristics without amplitude)
+    quantity_list: ClassVar[Sequence[Quantity]] = ()
 
     # -- description
     def quantities(self) -> list[Quantity]:
         """The quantities it measures (characteristics without amplitude)."""
-        raise NotImplementedError
+        return list(self.quantity_list)
 
     def characteristics(self, params: Mapping[str, Any]) -> list[Characteristic]:
         """Every characteristic a step with ``params`` produces, in order."""
@@ -368,6 +370,15 @@ def run(
             )
         )
     return proc.evaluate(recs, plan, valve)
+
+
+class PerAmplitude(Procedure):
+    """A procedure that measures each of its quantities at every amplitude of its
+    ``amplitudes_pct`` parameter, named ``<quantity>_a<A>``."""
+
+    def characteristics(self, params: Mapping[str, Any]) -> list[Characteristic]:
+        p = with_defaults(params, self.params)
+        return [q.at(self.clause, a) for a in p["amplitudes_pct"] for q in self.quantities()]
 
 
 def ramp_params(amplitude_pct: float, sample_rate_hz: float) -> dict[str, Param]:

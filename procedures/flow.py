@@ -146,8 +146,7 @@ class Flow(RampProcedure):
     live = LiveView(series=("flow",), title="Q [l/min] over u [%]")
     compared = ("rated_flow_pos_lpm", "rated_flow_neg_lpm")
 
-    def quantities(self) -> list[Quantity]:
-        return QUANTITIES
+    quantity_list = QUANTITIES
 
     def catalogue_figure(self, name: str, valve: ValveInfo, supply_bar: float) -> float | None:
         key = {

@@ -35,11 +35,10 @@ from . import plots
 from .base import (
     AMPLITUDES,
     Action,
-    Characteristic,
     LiveView,
     Param,
+    PerAmplitude,
     Plan,
-    Procedure,
     Quantity,
     Result,
     ValveInfo,
@@ -76,7 +75,7 @@ RISE_S = 0.2
 REACH = 1.1
 
 
-class FlowLoad(Procedure):
+class FlowLoad(PerAmplitude):
     name = "flow_load"
     title = "Flow–load characteristic"
     clause = "ISO 10770-1 §7.4"
@@ -101,12 +100,7 @@ class FlowLoad(Procedure):
     }
     live = LiveView(x="p_a", series=("flow",), scale={}, title="Q [l/min] over p_A [bar]")
 
-    def quantities(self) -> list[Quantity]:
-        return QUANTITY_LIST
-
-    def characteristics(self, params: Mapping[str, Any]) -> list[Characteristic]:
-        p = with_defaults(params, self.params)
-        return [q.at(self.clause, a) for a in p["amplitudes_pct"] for q in QUANTITY_LIST]
+    quantity_list = QUANTITY_LIST
 
     def catalogue_figure(self, name: str, valve: ValveInfo, supply_bar: float) -> float | None:
         """``flow_at_rated_dp_lpm_a<A>``: the catalogue's flow–signal curve at A — rated

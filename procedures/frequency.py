@@ -36,11 +36,10 @@ from .analysis import crossing_log, harmonic
 from .base import (
     AMPLITUDES,
     Action,
-    Characteristic,
     LiveView,
     Param,
+    PerAmplitude,
     Plan,
-    Procedure,
     Quantity,
     Result,
     ValveInfo,
@@ -75,7 +74,7 @@ QUANTITY_LIST = [
 QUANTITIES = tuple(q.key for q in QUANTITY_LIST)
 
 
-class Frequency(Procedure):
+class Frequency(PerAmplitude):
     name = "frequency"
     title = "Frequency response"
     clause = "ISO 10770-1 §8.3"
@@ -103,12 +102,7 @@ class Frequency(Procedure):
     live = LiveView(kind="bode", series=("spool",), title="amplitude ratio [dB] over f [Hz]")
     compared = QUANTITIES
 
-    def quantities(self) -> list[Quantity]:
-        return QUANTITY_LIST
-
-    def characteristics(self, params: Mapping[str, Any]) -> list[Characteristic]:
-        p = with_defaults(params, self.params)
-        return [q.at(self.clause, a) for a in p["amplitudes_pct"] for q in QUANTITY_LIST]
+    quantity_list = QUANTITY_LIST
 
     def catalogue_figure(self, name: str, valve: ValveInfo, supply_bar: float) -> float | None:
         base, _, amp = name.rpartition("_a")

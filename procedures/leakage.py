@@ -69,8 +69,7 @@ class Leakage(RampProcedure):
     params: Mapping[str, Param] = ramp_params(100, 500)
     live = LiveView(series=("tank_flow",), title="tank flow [l/min] over u [%]")
 
-    def quantities(self) -> list[Quantity]:
-        return QUANTITIES
+    quantity_list = QUANTITIES
 
     def catalogue_figure(self, name: str, valve: ValveInfo, supply_bar: float) -> float | None:
         """Catalogue leakage at ``leakage_at_bar``, √ scaling to this supply, plus the

@@ -84,8 +84,7 @@ class Pressure(RampProcedure):
     params: Mapping[str, Param] = ramp_params(10, 1000)
     live = LiveView(series=("p_a", "p_b"), title="p_A, p_B [bar] over u [%]")
 
-    def quantities(self) -> list[Quantity]:
-        return QUANTITIES
+    quantity_list = QUANTITIES
 
     def plots(
         self, curves: Mapping[str, Any], valve: ValveInfo, checks: Sequence[Any]

@@ -34,11 +34,10 @@ from .analysis import first_crossing
 from .base import (
     AMPLITUDES,
     Action,
-    Characteristic,
     LiveView,
     Param,
+    PerAmplitude,
     Plan,
-    Procedure,
     Quantity,
     Result,
     ValveInfo,
@@ -85,7 +84,7 @@ QUANTITIES = tuple(q.key for q in QUANTITY_LIST)
 SETTLE_BAND = 0.05
 
 
-class Step(Procedure):
+class Step(PerAmplitude):
     name = "step"
     title = "Step response"
     clause = "ISO 10770-1 §8.2"
@@ -101,12 +100,7 @@ class Step(Procedure):
     live = LiveView(series=("spool",), title="spool [%] over u [%]")
     compared = ("t90_ms", "t100_ms")
 
-    def quantities(self) -> list[Quantity]:
-        return QUANTITY_LIST
-
-    def characteristics(self, params: Mapping[str, Any]) -> list[Characteristic]:
-        p = with_defaults(params, self.params)
-        return [q.at(self.clause, a) for a in p["amplitudes_pct"] for q in QUANTITY_LIST]
+    quantity_list = QUANTITY_LIST
 
     def catalogue_figure(self, name: str, valve: ValveInfo, supply_bar: float) -> float | None:
         base, _, amp = name.rpartition("_a")

@@ -82,8 +82,7 @@ class Threshold(Procedure):
     }
     live = LiveView(series=("spool",), title="spool [%] over u [%]")
 
-    def quantities(self) -> list[Quantity]:
-        return QUANTITY_LIST
+    quantity_list = QUANTITY_LIST
 
     def catalogue_figure(self, name: str, valve: ValveInfo, supply_bar: float) -> float | None:
         return valve.figure("threshold_pct") if name == "threshold_pct" else None

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,6 +26,22 @@ def ideal_valve() -> ValveParams:
         stroke_time_ms=8.0,
         rated_flow_lpm=40.0,
         rated_dp_bar=70.0,
+    )
+
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def bench(*args, env=None, timeout=300, preexec=None, cwd=ROOT) -> subprocess.CompletedProcess:
+    """The ``bench`` command line in a fresh process, as a user runs it."""
+    return subprocess.run(
+        [sys.executable, "-m", "bench.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=cwd,
+        env=env,
+        preexec_fn=preexec,
     )
 
 
@@ -76,4 +95,4 @@ def realtime_process():
         yield
 
 
-__all__ = ["BAR", "LPM", "settle_flow", "spool_phasor"]
+__all__ = ["BAR", "LPM", "ROOT", "bench", "settle_flow", "spool_phasor"]

@@ -14,21 +14,11 @@ from pathlib import Path
 
 import h5py
 import pytest
+from conftest import bench
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(__file__).parent / "data"
 READY = ["flow", "pressure", "leakage", "step", "frequency", "acceptance"]
-
-
-def bench(*args, env=None, timeout=300):
-    return subprocess.run(
-        [sys.executable, "-m", "bench.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        cwd=ROOT,
-        env=env,
-    )
 
 
 @pytest.mark.parametrize("name", READY)

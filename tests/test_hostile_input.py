@@ -17,21 +17,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from conftest import bench
 
 ROOT = Path(__file__).resolve().parents[1]
 SERVO = (ROOT / "recipes" / "valves" / "example-servo-40.yaml").read_text()
-
-
-def bench(*args, env=None, timeout=120, preexec=None):
-    return subprocess.run(
-        [sys.executable, "-m", "bench.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        cwd=ROOT,
-        env=env,
-        preexec_fn=preexec,
-    )
 
 
 def write(tmp_path: Path, name: str, text: str) -> Path:

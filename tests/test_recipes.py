@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 import textwrap
 from pathlib import Path
 
 import pytest
+from conftest import bench
 
 from bench.recipe import load_recipe
 from twin.yamlspec import SpecError
@@ -174,16 +173,6 @@ def test_twin_block_and_faults_are_checked(tmp_path):
     msg = problems(tmp_path, text)
     assert "r.yaml:5: twin.hysteresis_pct" in msg
     assert "did you mean 'spool_stuck'" in msg
-
-
-def bench(*args, cwd=ROOT):
-    return subprocess.run(
-        [sys.executable, "-m", "bench.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        cwd=cwd,
-    )
 
 
 def test_cli_bad_recipe_exits_2_before_anything_moves(tmp_path):

@@ -91,21 +91,10 @@ def load(path: str | Path, text: str | None = None) -> Document:
         text = _read_text(Path(path), name)
     elif len(text) > MAX_FILE_BYTES:
         raise SpecError([Problem(name, None, "", _too_big(len(text)))])
-    loader = yaml.SafeLoader(text)
-    try:
-        node = loader.get_single_node()
-        if node is None:
-            raise SpecError([Problem(name, 1, "", "empty document; expected a mapping")])
-        doc = Document(name, None)
-        doc.data = _build(node, (), doc, loader, [MAX_NODES])
-    except yaml.MarkedYAMLError as e:
-        raise SpecError([_parse_problem(name, e)]) from None
-    except yaml.YAMLError as e:
-        raise SpecError([Problem(name, None, "", f"not valid YAML: {e}")]) from None
-    except RecursionError:
-        raise SpecError([Problem(name, None, "", "not valid YAML: nested too deeply")]) from None
-    finally:
-        loader.dispose()
+    doc = Document(name, None)
+    node, doc.data = _parse(text, doc)
+    if node is None:
+        raise SpecError([Problem(name, 1, "", "empty document; expected a mapping")])
     if not isinstance(doc.data, dict):
         kind = type(doc.data).__name__
         raise SpecError(
@@ -126,12 +115,17 @@ def parse_value(text: str, name: str = "<value>") -> Any:
     :func:`load`: size, core-schema tags only, bounded alias expansion."""
     if len(text) > MAX_FILE_BYTES:
         raise SpecError([Problem(name, None, "", _too_big(len(text)))])
+    return _parse(text, Document(name, None))[1]
+
+
+def _parse(text: str, doc: Document) -> tuple[yaml.Node | None, Any]:
+    """(root node, Python value) of one YAML document, built by :func:`_build`; every
+    YAML error a SpecError naming the document."""
+    name = doc.file
     loader = yaml.SafeLoader(text)
     try:
         node = loader.get_single_node()
-        if node is None:
-            return None
-        return _build(node, (), Document(name, None), loader, [MAX_NODES])
+        return node, (None if node is None else _build(node, (), doc, loader, [MAX_NODES]))
     except yaml.MarkedYAMLError as e:
         raise SpecError([_parse_problem(name, e)]) from None
     except yaml.YAMLError as e:
