@@ -45,6 +45,16 @@ def bench(*args, env=None, timeout=300, preexec=None, cwd=ROOT) -> subprocess.Co
     )
 
 
+def wait_until(pred, timeout: float = 10.0, what: str = "condition") -> None:
+    """Poll ``pred`` every 10 ms until it holds (synchronisation without a fixed sleep)."""
+    import time
+
+    t0 = time.monotonic()
+    while not pred():
+        assert time.monotonic() - t0 < timeout, f"{what} not reached in {timeout:g} s"
+        time.sleep(0.01)
+
+
 def settle_flow(
     valve: ValveParams, u: float, supply_bar: float, circuit=Circuit.FLOW, **twin_kw
 ) -> Twin:
@@ -95,4 +105,4 @@ def realtime_process():
         yield
 
 
-__all__ = ["BAR", "LPM", "ROOT", "bench", "settle_flow", "spool_phasor"]
+__all__ = ["BAR", "LPM", "ROOT", "bench", "settle_flow", "spool_phasor", "wait_until"]

@@ -14,6 +14,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+from conftest import wait_until
 
 from devices.base import Circuit, Device, DeviceFault, record
 from devices.can_daq import CanDaq
@@ -225,7 +226,7 @@ def test_statuses_queued_behind_a_busy_receiver_are_not_a_stale_heartbeat(monkey
     dev = CanDaq("virtual", channel)
     try:
         dev.open()
-        time.sleep(0.2)
+        wait_until(lambda: dev.status_age() < 0.03, what="a fresh status")
         stall["s"] = 0.07
         ages = _ages_while(dev, 0.4)
         # one status period (20 ms) + the receiver's 10 ms idle poll + scheduling; the
@@ -569,13 +570,14 @@ def test_reading_after_safe_is_no_fault_but_a_foreign_estop_is(hil):
     dev.open()
     dev.configure(Circuit.FLOW, 70)
     dev.safe()
-    time.sleep(0.1)  # the DAQ's status now carries the latched e-stop bit
-    assert dev.read()["p_p"] < 5.0  # vented, and no DeviceFault: our own e-stop
+    wait_until(lambda: dev.status.get("ST_FAULTS", 0) & 1, what="the DAQ's latched e-stop bit")
+    # vented (the 10 Hz monitor frames catch up), and no DeviceFault: our own e-stop
+    wait_until(lambda: dev.read()["p_p"] < 5.0, timeout=2, what="a vented supply")
     dev.configure(Circuit.FLOW, 70)
     other = can.Bus(interface="virtual", channel=channel)  # a second station's e-stop
     try:
         other.send(can.Message(arbitration_id=0, data=b"\x01", is_extended_id=False))
-        time.sleep(0.1)
+        wait_until(lambda: dev.health().faults, what="the foreign e-stop")
     finally:
         other.shutdown()
     assert "estop" in dev.health().faults

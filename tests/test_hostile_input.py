@@ -17,7 +17,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from conftest import bench
+from conftest import bench, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 SERVO = (ROOT / "recipes" / "valves" / "example-servo-40.yaml").read_text()
@@ -455,8 +455,13 @@ def test_the_socketcand_server_bounds_lines_clients_and_buses(served):
     assert extra.recv(64) == b"< error >" and _closed(extra)  # the ninth
     for k in clients:
         k.close()
-    time.sleep(0.2)
-    _hello(port).close()  # room again
+
+    def room_again() -> bool:
+        c = socket.create_connection(("127.0.0.1", port), timeout=5)
+        with c:
+            return c.recv(64) == b"< hi >"
+
+    wait_until(room_again, what="a free client slot")
     assert proc.poll() is None  # the server lives on
 
 
