@@ -21,7 +21,7 @@ import numpy as np
 
 from twin import model as m
 from twin.circuits import Circuit
-from twin.io import SignalRange
+from twin.io import SensorBank, SignalRange
 from twin.model import BAR, LPM
 from twin.params import ValveParams
 from twin.solver import DEFAULT_STEP_S, Twin
@@ -52,6 +52,8 @@ WAKE_S = 1e-3
 SETTLE_CHECK_S = 0.02
 SETTLE_RATE = 2e-3
 SUPPLY_LOSS_TAU_S = 0.05
+#: the channels the rig's sensors measure, in the order the sensor bank holds them
+SENSED = ("spool", "flow", "p_a", "p_b", "p_p", "p_t", "tank_flow", "oil_temp")
 
 
 @dataclass
@@ -118,6 +120,7 @@ class TwinDevice(Lifecycle):
         self._lock = threading.RLock()
         self._stop = threading.Event()
         self._rng = np.random.default_rng(self.rig.seed) if self.rig.noise else None
+        self._sensors = SensorBank([self.rig.sensors[name] for name in SENSED])
         self._open = False
         self._configured = False
         self._is_safe = True
@@ -302,6 +305,7 @@ class TwinDevice(Lifecycle):
                 "oil_temp_c": self.rig.oil_temp_c,
                 "noise": self.rig.noise,
                 "seed": self.rig.seed,
+                "meter_lag_ms": self.rig.hydraulics.meter_lag_ms,
             },
             "faults": [f.__dict__ for f in self.faults.faults],
             "units": {"command_signal": self.signal.unit},
@@ -493,27 +497,26 @@ class TwinDevice(Lifecycle):
         n = rows.shape[0]
         command = command[:n]
         leak = self.circuit is Circuit.LEAKAGE
-        true = {
-            "spool": rows[:, 0],
-            "flow": rows[:, 4] / LPM,
-            "p_a": rows[:, 2] / BAR,
-            "p_b": rows[:, 3] / BAR,
-            "p_p": rows[:, m.NOUT] / BAR,
-            "p_t": np.full(n, self.rig.tank_pressure_bar),
-            "tank_flow": rows[:, 5] / LPM if leak else np.zeros(n),
-            "oil_temp": np.full(n, self.rig.oil_temp_c),
-        }
+        true = np.empty((len(SENSED), n))
+        true[0] = rows[:, 0]
+        true[1] = rows[:, 4] / LPM
+        true[2] = rows[:, 2] / BAR
+        true[3] = rows[:, 3] / BAR
+        true[4] = rows[:, m.NOUT] / BAR
+        true[5] = self.rig.tank_pressure_bar
+        true[6] = rows[:, 5] / LPM if leak else 0.0
+        true[7] = self.rig.oil_temp_c
+        measured = self._sensors.measure(true, self._rng)
         data = {
             "command": command.copy(),
             "command_signal": np.asarray(self.signal.from_relative(command)),
         }
         dropped = {f.channel for f in self.faults.of("sensor_dropout")}
-        for name, value in true.items():
-            sensor = self.rig.sensors[name]
+        for i, name in enumerate(SENSED):
             if name in self.faults.stuck_values:
                 data[name] = np.full(n, self.faults.stuck_values[name])
             elif name in dropped:
-                data[name] = np.full(n, float(sensor.read(0.0)))
+                data[name] = np.full(n, float(self.rig.sensors[name].read(0.0)))
             else:
-                data[name] = sensor.measure(value, self._rng)
+                data[name] = measured[i]
         return {k: data[k] for k in CHANNELS}

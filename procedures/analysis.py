@@ -21,15 +21,17 @@ __all__ = [
 
 
 def _binned(u: np.ndarray, x: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray]:
-    """Median of x in bins of u of ``width``; bins without samples are dropped."""
+    """Mean of u and median of x in bins of u of ``width``; bins without samples are
+    dropped. Vectorised: one sort by (bin, x), then each bin's middle element(s)."""
     if u.size == 0:
         return np.empty(0), np.empty(0)
-    idx = np.floor((u - u.min()) / width).astype(int)
-    order = np.argsort(idx, kind="stable")
+    idx = np.floor((u - u.min()) / width).astype(np.int64)
+    order = np.lexsort((x, idx))
     idx, xs, us = idx[order], x[order], u[order]
-    cuts = np.flatnonzero(np.diff(idx)) + 1
-    centers = np.array([np.mean(s) for s in np.split(us, cuts)])
-    meds = np.array([np.median(s) for s in np.split(xs, cuts)])
+    starts = np.flatnonzero(np.concatenate([[True], idx[1:] != idx[:-1]]))
+    counts = np.diff(np.concatenate([starts, [idx.size]]))
+    centers = np.add.reduceat(us, starts) / counts
+    meds = 0.5 * (xs[starts + (counts - 1) // 2] + xs[starts + counts // 2])
     return centers, meds
 
 

@@ -3,6 +3,13 @@
 Plan: a slow triangle 0 → +A → −A → 0 (``cycles`` times, ``ramp_time_s`` per sweep from
 −A to +A) with A and B joined through the flow meter.
 
+Lag correction: the measuring chain delays the flow behind the command by
+``τ = 2ξ/ω_n + τ_meter`` (the spool's small-signal lag from the catalogue's smallest-
+amplitude Bode figures, the flow meter's time constant from the rig's description). On a
+ramp of rate r that would widen the loop by 2·r·τ (0.07 % at the default 20 s sweep of a
+111 Hz servovalve) and read as hysteresis; the branches are therefore formed against the
+command delayed by τ, ``u(t − τ)``.
+
 Evaluation (each characteristic's definition is in QUANTITIES below), on flow normalised
 to the rated valve drop by the √ law,
 ``q_n = q·√(Δp_rated/Δp_v)``, ``Δp_v = p_P − p_T − |p_A − p_B|``:
@@ -127,6 +134,16 @@ QUANTITIES = [
 NAMES = [q.key for q in QUANTITIES]
 #: commands within this many % of signal of the ramp's end take part in the rated flow
 PEAK_WINDOW_PCT = 0.1
+#: the normal flow-gain line is fitted from this share of a side's flow (to 90 %)
+GAIN_FROM = 0.10
+
+
+def chain_lag_s(rec: Recording, valve: ValveInfo) -> float:
+    """The measuring chain's lag of the flow behind the command [s]: the spool's
+    small-signal lag (:meth:`ValveInfo.spool_lag_s`) plus the flow meter's time constant
+    from the rig's description (0 where the rig does not state it)."""
+    rig = rec.device.get("rig", {}) if isinstance(rec.device, dict) else {}
+    return valve.spool_lag_s() + float(rig.get("meter_lag_ms", 0.0) or 0.0) * 1e-3
 
 
 class Flow(RampProcedure):
@@ -183,7 +200,8 @@ class Flow(RampProcedure):
         res = Result(self.name)
         rec = recordings[0]
         amp = plan.params["amplitude_pct"]
-        u = rec["command"] * 100
+        tau = chain_lag_s(rec, valve)
+        u = np.interp(rec.t - tau, rec.t, rec["command"]) * 100  # the command as the meter sees it
         dp_v = rec["p_p"] - rec["p_t"] - np.abs(rec["p_a"] - rec["p_b"])
         with np.errstate(invalid="ignore", divide="ignore"):
             qn = rec["flow"] * np.sqrt(valve.rated_dp_bar / np.where(dp_v > 0.5, dp_v, np.nan))
@@ -221,7 +239,7 @@ class Flow(RampProcedure):
         )
 
         def side(sign: float, q_side: float) -> tuple[float, float, np.ndarray] | None:
-            sel = (sign * levels > 0.10 * q_side) & (sign * levels < 0.90 * q_side)
+            sel = (sign * levels > GAIN_FROM * q_side) & (sign * levels < 0.90 * q_side)
             sel &= np.isfinite(mid)
             if sel.sum() < 5:
                 return None

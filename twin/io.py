@@ -109,3 +109,35 @@ class Sensor:
         if not self.adc_bits:
             return 0.0
         return (self.high - self.low) / (2**self.adc_bits - 1)
+
+
+class SensorBank:
+    """Several sensors measured at once: ``measure`` is :meth:`Sensor.measure` of each,
+    vectorised over sensors (one noise draw, one pass of scaling, clipping and
+    quantisation for all), for the twin's every chunk."""
+
+    def __init__(self, sensors: list[Sensor]) -> None:
+        self.sensors = list(sensors)
+        col = lambda xs: np.asarray(xs, dtype=float)[:, None]  # noqa: E731
+        self.low = col([s.low for s in sensors])
+        self.span = col([s.high - s.low for s in sensors])
+        self.sig_min = col([s.signal.min for s in sensors])
+        self.sig_span = col([s.signal.span for s in sensors])
+        self.sig_max = self.sig_min + self.sig_span
+        self.noise = col([s.noise_rms for s in sensors])
+        self.lsb = col(
+            [s.signal.span / (2**s.adc_bits - 1) if s.adc_bits else 0.0 for s in sensors]
+        )
+        self.quantised = bool(np.any(self.lsb > 0))
+
+    def measure(self, values: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
+        """What the rig records for true ``values`` (one row per sensor, engineering units)."""
+        x = np.asarray(values, dtype=float)
+        if rng is not None and np.any(self.noise):
+            x = x + rng.standard_normal(x.shape) * self.noise
+        s = self.sig_min + (x - self.low) / self.span * self.sig_span
+        np.clip(s, self.sig_min, self.sig_max, out=s)
+        if self.quantised:
+            q = np.where(self.lsb > 0, self.lsb, 1.0)
+            s = np.where(self.lsb > 0, self.sig_min + np.round((s - self.sig_min) / q) * q, s)
+        return self.low + (s - self.sig_min) / self.sig_span * self.span
