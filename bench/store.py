@@ -87,16 +87,16 @@ def dumps(obj: Any) -> str:
     return json.dumps(obj, default=_json_default, allow_nan=False)
 
 
-def _clean(obj: Any) -> Any:
+def strict(obj: Any) -> Any:
     """NaN/inf → None, recursively, so JSON stays standard."""
     if isinstance(obj, float | np.floating):
         return float(obj) if np.isfinite(obj) else None
     if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_clean(v) for v in obj]
+        return {k: strict(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple | set | frozenset):
+        return [strict(v) for v in obj]
     if isinstance(obj, np.ndarray):
-        return _clean(obj.tolist())
+        return strict(obj.tolist())
     return obj
 
 
@@ -280,7 +280,7 @@ class _Acquisition:
         self.flushed = time.monotonic()
         self.file = open(partial, "wb")
         try:  # the header first, so that even an empty partial says what it is
-            self.file.write((dumps(_clean({"columns": self.columns, **attrs})) + "\n").encode())
+            self.file.write((dumps(strict({"columns": self.columns, **attrs})) + "\n").encode())
             self.file.flush()
         except OSError as e:
             self.file.close()
@@ -316,7 +316,7 @@ class _Acquisition:
         self.close()
         _, cols = read_partial(self.partial)
         attrs = {**self.attrs, "complete": complete, "samples": int(cols["t"].size)}
-        write_bytes_atomic(target, hdf5_image(cols, self.units, _clean(attrs)))
+        write_bytes_atomic(target, hdf5_image(cols, self.units, strict(attrs)))
         self.partial.unlink(missing_ok=True)
 
     def close(self) -> None:
@@ -411,7 +411,7 @@ class RunStore:
             "plans": e.data["plans"],
             **self.meta,
         }
-        write_atomic(self.dir / "run.json", dumps(_clean(meta)))
+        write_atomic(self.dir / "run.json", dumps(strict(meta)))
         self._units = {**UNITS, **e.data["device"].get("units", {})}
         self._events = open(self.dir / "events.jsonl", "a", encoding="utf-8")
         self._log_event(e)
@@ -538,13 +538,13 @@ class RunStore:
             return
         data = {k: v for k, v in e.data.items() if k not in ("curves", "chunk")}
         self._events.write(
-            dumps(_clean({"time": e.time, "kind": e.kind, "state": e.state, **data})) + "\n"
+            dumps(strict({"time": e.time, "kind": e.kind, "state": e.state, **data})) + "\n"
         )
         self._events.flush()
 
     def _write_results(self, status: str, result: dict[str, Any] | None = None) -> None:
         doc = result or {"run_id": self.run_id, "status": status, "procedures": self._results}
         write_atomic(
-            self.dir / "results.json", json.dumps(_clean(doc), indent=1, default=_json_default)
+            self.dir / "results.json", json.dumps(strict(doc), indent=1, default=_json_default)
         )
-        write_atomic(self.dir / "curves.json", dumps(_clean(self._curves)))
+        write_atomic(self.dir / "curves.json", dumps(strict(self._curves)))

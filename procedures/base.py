@@ -331,6 +331,14 @@ class Procedure:
         depends on the step's supply decided (its characteristics' names may)."""
         return with_defaults(params, self.params)
 
+    def true_value(self, name: str, params: Any, supply_bar: float) -> float | None:
+        """What characteristic ``name`` truly is for a twin of ``params``
+        (:class:`twin.params.ValveParams`) at ``supply_bar``: from the parameters' meaning
+        for static ones, the twin's own noise-free figures for dynamic ones; None where
+        the procedure defines no truth (a campaign then reports the characteristic
+        without verdicts)."""
+        return None
+
     # -- checks
     def check(
         self, params: Mapping[str, Any], valve: ValveInfo, max_rate_hz: float

@@ -32,6 +32,7 @@ to the rated valve drop by the √ law,
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -39,9 +40,13 @@ from typing import Any
 import numpy as np
 
 from devices.base import Circuit, Recording
+from twin import model as m
+from twin.model import BAR, LPM
+from twin.params import ValveParams
+from twin.solver import Twin
 
 from . import plots
-from .analysis import loop, smooth
+from .analysis import invert, loop, smooth
 from .base import (
     LiveView,
     Param,
@@ -146,6 +151,79 @@ def chain_lag_s(rec: Recording, valve: ValveInfo) -> float:
     return valve.spool_lag_s() + float(rig.get("meter_lag_ms", 0.0) or 0.0) * 1e-3
 
 
+LINE_NAMES = (
+    "flow_gain_pos_lpm_per_pct",
+    "flow_gain_neg_lpm_per_pct",
+    "symmetry_pct",
+    "linearity_pct",
+    "null_bias_pct",
+    "overlap_pct",
+)
+
+
+def flow_band(levels: np.ndarray, q_pos: float, q_neg: float) -> np.ndarray:
+    """The flow levels between 5 % and 95 % of each side's flow."""
+    return ((levels > 0.05 * q_pos) & (levels < 0.95 * q_pos)) | (
+        (levels < -0.05 * q_neg) & (levels > -0.95 * q_neg)
+    )
+
+
+@functools.lru_cache(maxsize=16)
+def static_characteristics(params: ValveParams, supply_bar: float) -> dict[str, Any]:
+    """What a twin's flow curve is by construction: its steady-state meter flow at 81
+    commands over ±100 % (no play, no bias, no noise, no lag: each held until settled),
+    normalised to the rated drop like a measurement, through :func:`gain_lines`; the null
+    bias adds the twin's own. The truth of the flow characteristics the parameters do not
+    state one-to-one (lap as the flow shows it — clearance leakage through the covered
+    edges makes a zero-lap spool read a little lap —, gains, symmetry, linearity)."""
+    plain = params.replace(hysteresis_pct=0.0, threshold_pct=0.0, null_bias_pct=0.0)
+    tw = Twin(plain, Circuit.FLOW)
+    commands = np.linspace(-100.0, 100.0, 81)
+    q = np.empty(commands.size)
+    for i, c in enumerate(commands):
+        tw.reset(c / 100, supply_bar * BAR, 0.0)
+        S = tw.S
+        dp_v = supply_bar - abs(S[m.PA] - S[m.PB]) / BAR
+        q[i] = S[m.QM] / LPM * np.sqrt(params.rated_dp_bar / dp_v)
+    q_pos, q_neg = float(q[-1]), float(-q[0])
+    levels = np.linspace(-0.97 * q_neg, 0.97 * q_pos, 500)
+    mid = invert(commands, q, levels)
+    out = gain_lines(levels, mid, q_pos, q_neg) or {}
+    if "null_bias_pct" in out:
+        out["null_bias_pct"] += params.null_bias_pct
+    return out
+
+
+def gain_lines(
+    levels: np.ndarray, mid: np.ndarray, q_pos: float, q_neg: float
+) -> dict[str, Any] | None:
+    """The characteristics of a normal flow curve ``mid(levels)`` (command in % at each
+    flow level): each side's gain line fitted from GAIN_FROM to 90 % of its flow, their
+    slopes, symmetry, null bias and lap from the zero-flow intercepts, and the linearity
+    error (5–95 % of flow); None when a side does not cover its fitting range."""
+    fits = {}
+    for name, sign, q_side in (("pos", 1.0, q_pos), ("neg", -1.0, q_neg)):
+        sel = (sign * levels > GAIN_FROM * q_side) & (sign * levels < 0.90 * q_side)
+        sel &= np.isfinite(mid)
+        if sel.sum() < 5:
+            return None
+        g, b = np.polyfit(mid[sel], levels[sel], 1)
+        fits[name] = (float(g), float(-b / g))
+    (g_pos, u0_pos), (g_neg, u0_neg) = fits["pos"], fits["neg"]
+    band = flow_band(levels, q_pos, q_neg)
+    line = np.where(levels >= 0, u0_pos + levels / g_pos, u0_neg + levels / g_neg)
+    dev = np.abs(mid - line)[band & np.isfinite(mid)]
+    return {
+        "flow_gain_pos_lpm_per_pct": g_pos,
+        "flow_gain_neg_lpm_per_pct": g_neg,
+        "symmetry_pct": abs(g_pos - g_neg) / max(g_pos, g_neg) * 100,
+        "linearity_pct": float(dev.max()) if dev.size else None,
+        "null_bias_pct": 0.5 * (u0_pos + u0_neg),
+        "overlap_pct": 0.5 * (u0_pos - u0_neg),
+        "lines": {"pos": [g_pos, u0_pos], "neg": [g_neg, u0_neg]},
+    }
+
+
 class Flow(RampProcedure):
     name = "flow"
     title = "Flow–signal characteristic"
@@ -173,6 +251,20 @@ class Flow(RampProcedure):
             "overlap_pct": "overlap_pct",
         }.get(name)
         return valve.figure(key) if key else None
+
+    def true_value(self, name: str, params: ValveParams, supply_bar: float) -> float | None:
+        """The member's truth: hysteresis, rated flows (full stroke carries the rated
+        flow, the B side times ``flow_ratio_b``) and polarity from the parameters, the
+        rest from :func:`static_characteristics`."""
+        direct = {
+            "hysteresis_pct": params.hysteresis_pct,
+            "rated_flow_pos_lpm": params.rated_flow_lpm,
+            "rated_flow_neg_lpm": params.rated_flow_lpm * params.flow_ratio_b,
+            "polarity": 1.0,
+        }
+        if name in direct:
+            return direct[name]
+        return static_characteristics(params, float(supply_bar)).get(name)
 
     def plots(
         self, curves: Mapping[str, Any], valve: ValveInfo, checks: Sequence[Any]
@@ -238,45 +330,21 @@ class Flow(RampProcedure):
             u_down=u_down,
         )
 
-        def side(sign: float, q_side: float) -> tuple[float, float, np.ndarray] | None:
-            sel = (sign * levels > GAIN_FROM * q_side) & (sign * levels < 0.90 * q_side)
-            sel &= np.isfinite(mid)
-            if sel.sum() < 5:
-                return None
-            g, b = np.polyfit(mid[sel], levels[sel], 1)
-            return g, -b / g, sel
-
-        pos, neg = side(1.0, q_pos), side(-1.0, q_neg)
-        band = ((levels > 0.05 * q_pos) & (levels < 0.95 * q_pos)) | (
-            (levels < -0.05 * q_neg) & (levels > -0.95 * q_neg)
-        )
+        band = flow_band(levels, q_pos, q_neg)
         w = smooth(np.where(band, width, np.nan), max(3, len(levels) // 10))
         res.set(
             "hysteresis_pct",
             float(np.nanmax(w)) if np.any(np.isfinite(w)) else None,
             "the loop branches do not overlap in flow",
         )
-        if pos is None or neg is None:
-            for c in (
-                "flow_gain_pos_lpm_per_pct",
-                "flow_gain_neg_lpm_per_pct",
-                "symmetry_pct",
-                "linearity_pct",
-                "null_bias_pct",
-                "overlap_pct",
-            ):
+        lines = gain_lines(levels, mid, q_pos, q_neg)
+        if lines is None:
+            for c in LINE_NAMES:
                 res.missing(c, "flow does not cover 10–90 % of rated flow on both sides")
             return res
-        (g_pos, u0_pos, _), (g_neg, u0_neg, _) = pos, neg
-        res.set("flow_gain_pos_lpm_per_pct", g_pos)
-        res.set("flow_gain_neg_lpm_per_pct", g_neg)
-        res.set("symmetry_pct", abs(g_pos - g_neg) / max(g_pos, g_neg) * 100)
-        res.set("null_bias_pct", 0.5 * (u0_pos + u0_neg))
-        res.set("overlap_pct", 0.5 * (u0_pos - u0_neg))
-        line = np.where(levels >= 0, u0_pos + levels / g_pos, u0_neg + levels / g_neg)
-        dev = np.abs(mid - line)[band & np.isfinite(mid)]
-        res.set("linearity_pct", float(dev.max()) if dev.size else None)
-        res.curves.update(gain_lines={"pos": [g_pos, u0_pos], "neg": [g_neg, u0_neg]})
+        for c in LINE_NAMES:
+            res.set(c, lines[c])
+        res.curves.update(gain_lines=lines["lines"])
         if not math.isclose(amp, 100):
             res.notes["rated_flow_pos_lpm"] = f"flow at ±{amp:g} % signal (ramp amplitude)"
         return res

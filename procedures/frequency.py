@@ -29,6 +29,8 @@ import numpy as np
 
 from devices.base import Circuit, Recording
 from devices.waveforms import Sine
+from twin.model import pack
+from twin.response import bode_figures
 from twin.validate import Range
 
 from . import plots
@@ -103,6 +105,17 @@ class Frequency(PerAmplitude):
     compared = QUANTITIES
 
     quantity_list = QUANTITY_LIST
+
+    def true_value(self, name: str, params: Any, supply_bar: float) -> float | None:
+        """The twin's own noise-free Bode figures at that amplitude (spool model, input
+        side included), searched from a tenth of f_n to four times it."""
+        base, _, amp = name.rpartition("_a")
+        if base not in QUANTITIES:
+            return None
+        fn = params.natural_frequency_hz
+        f3, f90 = bode_figures(pack(params, Circuit.FLOW), float(amp) / 100, fn / 10, fn * 4)
+        value = f3 if base == "f_minus3db_hz" else f90
+        return float(value) if math.isfinite(value) else None
 
     def catalogue_figure(self, name: str, valve: ValveInfo, supply_bar: float) -> float | None:
         base, _, amp = name.rpartition("_a")

@@ -71,6 +71,14 @@ class Leakage(RampProcedure):
 
     quantity_list = QUANTITIES
 
+    def true_value(self, name: str, params: Any, supply_bar: float) -> float | None:
+        """Null leakage by construction: the stated leakage scaled by √ to this supply,
+        plus the pilot flow."""
+        if name != "leakage_null_lpm":
+            return None
+        q = params.leakage_lpm * math.sqrt(supply_bar / params.leakage_at_bar)
+        return q + params.pilot_flow_lpm
+
     def catalogue_figure(self, name: str, valve: ValveInfo, supply_bar: float) -> float | None:
         """Catalogue leakage at ``leakage_at_bar``, √ scaling to this supply, plus the
         pilot flow (the tank line carries both)."""

@@ -93,6 +93,12 @@ class NullShift(Procedure):
     }
     live = LiveView(series=("p_a", "p_b"), title="p_A, p_B [bar] over u [%]")
 
+    def true_value(self, name: str, params: Any, supply_bar: float) -> float | None:
+        """The twin's null bias is on its input side: the same at every supply."""
+        if name == "null_shift_pct":
+            return 0.0
+        return params.null_bias_pct if name.startswith("null_bias_pct_p") else None
+
     def quantities(self) -> list[Quantity]:
         return [BIAS, SHIFT]
 

@@ -98,3 +98,42 @@ def xy(
     ax.legend()
     ax.set_title(title)
     return to_svg(fig)
+
+
+def truth_scatter(
+    true: np.ndarray,
+    measured: np.ndarray,
+    low: float | None,
+    high: float | None,
+    band: float | None,
+    title: str = "measured against true",
+) -> str:
+    """Measured over true values with the identity, the limits (solid) and the
+    guard-banded limits (dashed) on the measured axis."""
+    fig, ax = plt.subplots(figsize=(4.6, 4))
+    ax.plot(true, measured, ".", ms=3)
+    lo, hi = float(min(true.min(), measured.min())), float(max(true.max(), measured.max()))
+    ax.plot([lo, hi], [lo, hi], color="0.5", lw=0.8, label="measured = true")
+    for limit, sign in ((low, 1), (high, -1)):
+        if limit is None:
+            continue
+        ax.axhline(limit, color="tab:red", lw=0.9)
+        ax.axvline(limit, color="tab:red", lw=0.6, alpha=0.4)
+        if band:
+            ax.axhline(limit + sign * band, color="tab:red", lw=0.9, ls="--")
+    ax.set_xlabel("true")
+    ax.set_ylabel("measured")
+    ax.grid(True, lw=0.4)
+    ax.set_title(title)
+    return to_svg(fig)
+
+
+def histogram(values: np.ndarray, title: str) -> str:
+    fig, ax = plt.subplots(figsize=(4.6, 4))
+    ax.hist(values, bins=min(40, max(5, values.size // 5)))
+    ax.axvline(0, color="0.3", lw=0.8)
+    ax.set_xlabel("error")
+    ax.set_ylabel("members")
+    ax.grid(True, lw=0.4)
+    ax.set_title(title)
+    return to_svg(fig)

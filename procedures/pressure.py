@@ -86,6 +86,11 @@ class Pressure(RampProcedure):
 
     quantity_list = QUANTITIES
 
+    def true_value(self, name: str, params: Any, supply_bar: float) -> float | None:
+        """The null bias the twin is built with (its input side; blocked-port null of a
+        symmetric spool)."""
+        return params.null_bias_pct if name == "null_bias_pct" else None
+
     def plots(
         self, curves: Mapping[str, Any], valve: ValveInfo, checks: Sequence[Any]
     ) -> list[str]:

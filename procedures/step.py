@@ -27,6 +27,8 @@ import numpy as np
 
 from devices.base import Circuit, Recording
 from devices.waveforms import Steps
+from twin.model import pack
+from twin.response import step_response
 from twin.validate import Range
 
 from . import plots
@@ -82,6 +84,8 @@ QUANTITY_LIST = [
 ]
 QUANTITIES = tuple(q.key for q in QUANTITY_LIST)
 SETTLE_BAND = 0.05
+#: how long the truth's step response runs [s]
+TRUTH_HORIZON_S = 0.4
 
 
 class Step(PerAmplitude):
@@ -101,6 +105,24 @@ class Step(PerAmplitude):
     compared = ("t90_ms", "t100_ms")
 
     quantity_list = QUANTITY_LIST
+
+    def true_value(self, name: str, params: Any, supply_bar: float) -> float | None:
+        """The twin's own noise-free step figures: its spool model stepped 0 → A from rest
+        (input side included), read with this procedure's definitions."""
+        base, _, amp = name.rpartition("_a")
+        if base not in QUANTITIES:
+            return None
+        a = float(amp) / 100
+        t, y = step_response(pack(params, Circuit.FLOW), a, TRUTH_HORIZON_S)
+        before = np.linspace(-0.2 * TRUTH_HORIZON_S, -1e-9, 20)  # at rest before the edge
+        figures = edge_figures(
+            np.concatenate([before, t]),
+            np.concatenate([np.zeros(before.size), y]),
+            0.0,
+            TRUTH_HORIZON_S,
+        )
+        value = figures[base]
+        return float(value) if np.isfinite(value) else None
 
     def catalogue_figure(self, name: str, valve: ValveInfo, supply_bar: float) -> float | None:
         base, _, amp = name.rpartition("_a")

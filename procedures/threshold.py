@@ -84,6 +84,9 @@ class Threshold(Procedure):
 
     quantity_list = QUANTITY_LIST
 
+    def true_value(self, name: str, params: Any, supply_bar: float) -> float | None:
+        return params.threshold_pct if name == "threshold_pct" else None
+
     def catalogue_figure(self, name: str, valve: ValveInfo, supply_bar: float) -> float | None:
         return valve.figure("threshold_pct") if name == "threshold_pct" else None
 

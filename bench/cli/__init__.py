@@ -18,10 +18,10 @@ from twin.params import ParameterError
 from twin.yamlspec import SpecError
 
 from ..events import StoreError
-from . import can, records, runs, twin, ui
+from . import campaign, can, records, runs, twin, ui
 from .common import EXIT_ABORTED, EXIT_USAGE, Parser, UsageError, fail
 
-GROUPS = (runs, records, twin, ui, can)
+GROUPS = (runs, records, campaign, twin, ui, can)
 
 
 def build_parser() -> Parser:

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from collections.abc import Sequence
 from typing import Any, NoReturn
@@ -32,24 +31,11 @@ class Parser(argparse.ArgumentParser):
         raise UsageError(f"{self.prog}: {message}")
 
 
-def clean(obj: Any) -> Any:
-    """NaN and infinity → None, numpy → Python, recursively: strict JSON."""
-    if hasattr(obj, "tolist") and not isinstance(obj, str):
-        obj = obj.tolist()
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {str(k): clean(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple | set | frozenset):
-        return [clean(v) for v in obj]
-    if hasattr(obj, "value") and not isinstance(obj, int | str | bool):  # enums
-        return obj.value
-    return obj
-
-
 def emit_json(doc: Any) -> None:
     """One strict JSON document on stdout (no NaN, no Infinity)."""
-    sys.stdout.write(json.dumps(clean(doc), indent=1, allow_nan=False, default=str) + "\n")
+    from ..store import strict
+
+    sys.stdout.write(json.dumps(strict(doc), indent=1, allow_nan=False, default=str) + "\n")
     sys.stdout.flush()
 
 

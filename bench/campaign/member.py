@@ -1,0 +1,134 @@
+"""One campaign member, as a Dask task: the recipe on the embedded twin with the member's
+drawn parameters, faults and noise seed (fast pacing, no run record), and for every check
+the truth beside the measurement. A pure function of its arguments: the same member gives
+the same row on any worker."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from devices.twin import TwinDevice
+from procedures import PROCEDURES
+from twin.io import SignalRange
+from twin.params import ParameterError, ValveParams
+
+from ..limits import Limit
+from ..outcome import Outcome
+from ..recipe import Recipe
+from ..sequencer import Sequencer
+from .spec import Member
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class CheckRef:
+    """A check of the recipe: its column name ``<procedure>.<characteristic>``, the step
+    it belongs to, the characteristic and its limit."""
+
+    column: str
+    step: int
+    procedure: str
+    characteristic: str
+    limit: Limit
+    supply_bar: float
+
+
+def checks_of(recipe: Recipe) -> list[CheckRef]:
+    """Every check of the recipe, named ``<procedure>.<characteristic>`` (with the step
+    index, ``<procedure>[i].<characteristic>``, where a procedure runs twice)."""
+    seen = [s.procedure for s in recipe.steps]
+    out = []
+    for i, step in enumerate(recipe.steps):
+        proc = step.procedure if seen.count(step.procedure) == 1 else f"{step.procedure}[{i}]"
+        for name, limit in step.limits.items():
+            out.append(
+                CheckRef(f"{proc}.{name}", i, step.procedure, name, limit, step.supply_pressure_bar)
+            )
+    return out
+
+
+def columns(vary: list[str], checks: list[CheckRef]) -> list[str]:
+    """The member columns (docs/architecture.md §10), in order."""
+    cols = ["member", "seed", "status", "reason", "wall_s"]
+    cols += [f"param.{k}" for k in vary]
+    for c in checks:
+        cols += [
+            f"true.{c.column}",
+            f"measured.{c.column}",
+            f"truth_pass.{c.column}",
+            f"bench_pass.{c.column}",
+        ]
+    return cols
+
+
+def _finite(x: Any) -> float | None:
+    return float(x) if isinstance(x, int | float) and math.isfinite(x) else None
+
+
+def run_member(
+    recipe: Recipe, base: ValveParams, member: Member, checks: list[CheckRef]
+) -> dict[str, Any]:
+    """The member's row: status, reason, drawn parameters, and per check the truth, the
+    measurement and both verdicts. Never raises: a member that cannot run is a row with
+    status ``error`` and the reason."""
+    import time
+
+    t0 = time.perf_counter()
+    row: dict[str, Any] = {
+        "member": member.index,
+        "seed": member.noise_seed,
+        "status": Outcome.ERROR.value,
+        "reason": "",
+    }
+    row.update({f"param.{k}": v for k, v in member.overrides.items()})
+    for c in checks:
+        row.update(
+            {
+                f"true.{c.column}": None,
+                f"measured.{c.column}": None,
+                f"truth_pass.{c.column}": None,
+                f"bench_pass.{c.column}": None,
+            }
+        )
+    try:
+        params = base.replace(**member.overrides)
+    except ParameterError as e:
+        row["reason"] = f"drawn parameters are not a valve: {e}"
+        row["wall_s"] = time.perf_counter() - t0
+        return row
+    try:
+        rig = dataclasses.replace(recipe.rig, seed=member.noise_seed)
+        device = TwinDevice(
+            params,
+            rig,
+            signal=SignalRange.from_dict(recipe.valve.signal),
+            faults=member.faults,
+            identity={"valve_id": recipe.valve.id, "campaign_member": member.index},
+        )
+        seq = Sequencer(recipe, device, [], run_id=f"member-{member.index}")
+        with device:
+            result = seq.run()
+        row["status"] = str(result.status)
+        row["reason"] = result.reason
+        for c in checks:
+            measured = None
+            if c.step < len(result.steps):
+                measured = _finite(result.steps[c.step].characteristics.get(c.characteristic))
+            true = _finite(
+                PROCEDURES[c.procedure].true_value(c.characteristic, params, c.supply_bar)
+            )
+            row[f"measured.{c.column}"] = measured
+            row[f"true.{c.column}"] = true
+            row[f"truth_pass.{c.column}"] = None if true is None else c.limit.passes(true)
+            row[f"bench_pass.{c.column}"] = c.limit.passes(measured)
+    except Exception as e:  # a defect: the member says so, the campaign goes on
+        log.exception("campaign member %d failed", member.index)
+        row["status"] = Outcome.ERROR.value
+        row["reason"] = f"internal error: {type(e).__name__}: {e}"
+    row["wall_s"] = time.perf_counter() - t0
+    return row
