@@ -165,6 +165,18 @@ class Sequencer:
         self._current: tuple[Any, float] | None = None
         self._stuck: dict[str, int] = {}
         self._varied: set[str] = set()
+        sensors = recipe.rig.sensors
+        self._sensor_names = list(sensors)
+        span = np.array([s.high - s.low for s in sensors.values()])
+        self._sensor_lo = np.array([s.low for s in sensors.values()]) - RANGE_MARGIN * span
+        self._sensor_hi = np.array([s.high for s in sensors.values()]) + RANGE_MARGIN * span
+        # noise-free (simulated) or slowly sampled channels may legitimately hold a value
+        self._watch_stuck = np.array(
+            [
+                recipe.rig.noise and s.noise_rms > 0 and name not in SLOW_CHANNELS
+                for name, s in sensors.items()
+            ]
+        )
         self.machine = Machine(
             model=self,
             states=STATES,
@@ -407,24 +419,28 @@ class Sequencer:
         t = float(np.mean(chunk["oil_temp"]))
         if not lo <= t <= hi:
             raise Interlock(f"oil temperature {t:.1f} °C outside {lo:g} … {hi:g} °C")
-        for name, sensor in self.recipe.rig.sensors.items():
-            x = chunk[name]
-            span = sensor.high - sensor.low
-            if not (
-                np.min(x) >= sensor.low - RANGE_MARGIN * span
-                and np.max(x) <= sensor.high + RANGE_MARGIN * span
-            ):
-                bad = float(np.min(x) if np.min(x) < sensor.low else np.max(x))
-                raise Interlock(
-                    f"sensor {name} reads {bad:.4g} {sensor.unit}, outside its "
-                    f"range {sensor.low:g} … {sensor.high:g} (broken wire?)"
-                )
-            if not (self.recipe.rig.noise and sensor.noise_rms > 0) or name in SLOW_CHANNELS:
-                continue  # noise-free (simulated) or slowly sampled: may legitimately hold
-            if len(x) > 1 and np.ptp(x) == 0.0:
+        names = self._sensor_names
+        x = np.vstack([chunk[n] for n in names])  # one pass over every sensor's samples
+        lo_x, hi_x = x.min(axis=1), x.max(axis=1)
+        broken = ~((lo_x >= self._sensor_lo) & (hi_x <= self._sensor_hi))
+        if broken.any():
+            i = int(np.flatnonzero(broken)[0])
+            sensor = self.recipe.rig.sensors[names[i]]
+            bad = float(lo_x[i] if not lo_x[i] >= sensor.low else hi_x[i])
+            raise Interlock(
+                f"sensor {names[i]} reads {bad:.4g} {sensor.unit}, outside its "
+                f"range {sensor.low:g} … {sensor.high:g} (broken wire?)"
+            )
+        if x.shape[1] < 2:
+            return
+        held = (hi_x - lo_x) == 0.0
+        for i in np.flatnonzero(self._watch_stuck):
+            name = names[i]
+            if held[i]:
                 self._stuck[name] = self._stuck.get(name, 0) + 1
                 if name in self._varied and self._stuck[name] >= 2:
-                    raise Interlock(f"sensor {name} is stuck at {x[0]:.4g} {sensor.unit}")
+                    sensor = self.recipe.rig.sensors[name]
+                    raise Interlock(f"sensor {name} is stuck at {x[i, 0]:.4g} {sensor.unit}")
             else:
                 self._stuck[name] = 0
                 self._varied.add(name)

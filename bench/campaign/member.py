@@ -24,6 +24,10 @@ from .spec import Member
 
 log = logging.getLogger(__name__)
 
+#: a member's chunks: nobody watches it live, so 0.5 s of samples a chunk (not the 50 ms
+#: a screen wants) — a tenth of the per-chunk work; interlocks still see every chunk
+MEMBER_CHUNK_S = 0.5
+
 
 @dataclass(frozen=True)
 class CheckRef:
@@ -108,6 +112,7 @@ def run_member(
             rig,
             signal=SignalRange.from_dict(recipe.valve.signal),
             faults=member.faults,
+            chunk_s=MEMBER_CHUNK_S,
             identity={"valve_id": recipe.valve.id, "campaign_member": member.index},
         )
         seq = Sequencer(recipe, device, [], run_id=f"member-{member.index}")
