@@ -4,9 +4,10 @@ flow-only and a full-sequence recipe, the speed-up, and the overhead per member
 
     python benchmarks/campaign_speed.py --json [--members 24]
 
-``overhead_per_member_s`` = wall × workers / members − mean member compute time (the
-``wall_s`` each member row records), with the cluster's start and the final writing
-excluded (``run_s`` is measured from the first to the last member's completion).
+``overhead_per_member_s`` = the steady interval between completions × workers − the
+median member compute time (the ``wall_s`` each member row records); the cluster's start
+and the final writing are excluded (the interval runs from the first completion to the
+last).
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ import tempfile
 import textwrap
 import time
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -54,7 +57,7 @@ def measure(kind: str, members: int, workers: int, work: Path) -> dict:
     import pyarrow.parquet as pq
 
     rows = pq.read_table(Path(summary["record_dir"]) / "members.parquet").to_pydict()
-    compute = sum(rows["wall_s"]) / len(rows["wall_s"])
+    compute = float(np.median(rows["wall_s"]))  # the first members also load numba's cache
     # from the first completion to the last, scaled to all members: the steady rate
     run_s = (times[-1] - times[0]) * members / max(len(times) - 1, 1)
     per_member = run_s * workers / members

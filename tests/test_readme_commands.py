@@ -15,6 +15,10 @@ ROOT = Path(__file__).resolve().parents[1]
 #: sample values for the placeholders the documents use
 PLACEHOLDERS = {
     "RECIPE": "recipes/flow.yaml",
+    "CAMPAIGN.yaml": "campaigns/example.yaml",
+    "CAMPAIGN": "campaigns/example.yaml",
+    "ID": "20261214-000000-campaign-abcd",
+    "ADDRESS": "tcp://127.0.0.1:8786",
     "VALVE": "example-servo-40",
     "V": "example-servo-40",
     "RUN": "20261214-000000-example-servo-40-abcd",
@@ -51,7 +55,7 @@ def documented_commands() -> list[str]:
                 continue
             cmd = re.sub(r"(--[\w-]+) \.\.\.", r"\1 X", cmd)  # [--can-interface ...]
             cmd = cmd.replace("\\|", "|").replace("...", "").replace("…", "")
-            cmd = re.sub(r"\[(--[\w-]+) \| (--[\w-]+)\]", r"\1", cmd)  # [--ui | --no-ui]
+            cmd = re.sub(r"\[([^\[\]|]+?) \| [^\[\]]+\]", r"\1", cmd)  # [--a X | --b]: --a X
             cmd = cmd.replace("[", " ").replace("]", " ")
             cmd = re.sub(r"\b([\w-]+)\|[\w|-]+", r"\1", cmd)  # twin|can → twin
             words = [PLACEHOLDERS.get(w, w) for w in cmd.split()]

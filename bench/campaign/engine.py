@@ -183,7 +183,7 @@ class CampaignRun:
             window = as_completed()
             for i in itertools.islice(pending, IN_FLIGHT_PER_WORKER * nworkers):
                 window.add(submit(i))
-            written = time.monotonic()
+            written, every = time.monotonic(), PARQUET_EVERY_S
             for future in window:
                 row = future.result()
                 journal.write(dumps(row) + "\n")
@@ -195,9 +195,12 @@ class CampaignRun:
                 nxt = next(pending, None)
                 if nxt is not None:
                     window.add(submit(nxt))
-                if time.monotonic() - written > PARQUET_EVERY_S:
+                if time.monotonic() - written > every:
+                    t_write = time.monotonic()
                     write_parquet(self.dir / "members.parquet", rows, self.cols)
                     written = time.monotonic()
+                    # rewriting grows with the table: never spend over 5 % of the time on it
+                    every = max(PARQUET_EVERY_S, 20 * (written - t_write))
         except KeyboardInterrupt:
             status = "interrupted"
             log.warning("campaign %s interrupted; --resume %s finishes it", self.id, self.id)
