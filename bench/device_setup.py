@@ -39,6 +39,9 @@ def make_device(
         from devices.can_daq import CanDaq
 
         return CanDaq.from_config(
-            recipe.rig.can, options or {}, signal=SignalRange.from_dict(recipe.valve.signal)
+            recipe.rig.can,
+            options or {},
+            signal=SignalRange.from_dict(recipe.valve.signal),
+            rig={"meter_lag_ms": recipe.rig.hydraulics.meter_lag_ms},
         )
     raise ValueError(f"unknown device {kind!r}; devices: {', '.join(DEVICE_KINDS)}")

@@ -79,11 +79,13 @@ class CanDaq(Lifecycle):
         signal: SignalRange | None = None,
         settle_timeout_s: float = 5.0,
         chunk_s: float = 0.05,
+        rig: dict[str, Any] | None = None,
     ) -> None:
         self.interface = interface
         self.channel = channel
         self.options = dict(options or {})
         self.signal = signal or SignalRange()
+        self.rig = dict(rig or {})
         self.settle_timeout_s = settle_timeout_s
         self.chunk_s = chunk_s
         self.counters: Counter[str] = Counter()
@@ -104,16 +106,23 @@ class CanDaq(Lifecycle):
 
     @classmethod
     def from_config(
-        cls, rig_can: dict[str, Any], cli: dict[str, Any], signal: SignalRange | None = None
+        cls,
+        rig_can: dict[str, Any],
+        cli: dict[str, Any],
+        signal: SignalRange | None = None,
+        rig: dict[str, Any] | None = None,
     ) -> CanDaq:
         """Recipe ``rig: can: {interface, channel, options}`` overridden by the CLI's
-        ``--can-interface``, ``--can-channel``, ``--can-option KEY=VALUE``."""
+        ``--can-interface``, ``--can-channel``, ``--can-option KEY=VALUE``; ``rig``: what
+        the rig profile says of the rig's instruments (``meter_lag_ms``), for the record
+        and the evaluations."""
         options = {**dict(rig_can.get("options", {}) or {}), **dict(cli.get("options") or {})}
         return cls(
             cli.get("interface") or rig_can.get("interface"),
             cli.get("channel") or rig_can.get("channel"),
             options,
             signal=signal,
+            rig=rig,
         )
 
     # ---- lifecycle ---------------------------------------------------------------------
@@ -438,5 +447,6 @@ class CanDaq(Lifecycle):
             "max_sample_rate_hz": MAX_STREAM_RATE_HZ,
             "counters": dict(self.counters),
             "daq_state": self.status_state if self.status else None,
+            "rig": self.rig,
             "units": {"command_signal": self.signal.unit},
         }

@@ -285,7 +285,10 @@ class TwinDevice(Lifecycle):
             self._is_safe = True
 
     def health(self) -> Health:
-        age = time.monotonic() - self._last_data
+        """Heartbeat age: wall-clock since the last data in real-time pacing; 0 in fast
+        pacing, where the twin keeps no time but its own (a busy host is not a silent
+        rig) — a ``no_answer`` fault still makes it silent."""
+        age = time.monotonic() - self._last_data if self.pacing == "realtime" else 0.0
         if not self._answering:
             return Health(age, ("no_answer",), "not_answering")
         state = "safe" if self._is_safe else ("configured" if self._configured else "open")
