@@ -25,6 +25,21 @@ class Limit:
         tol = tolerance if tolerance is not None else abs(nominal) * (tolerance_pct or 0) / 100
         return cls(nominal - tol, nominal + tol, nominal, tolerance, tolerance_pct)
 
+    def margin(self, value: float | None) -> float | None:
+        """Distance of ``value`` to the nearest bound, in its unit: positive inside the
+        limit, negative outside (None without a value or a bound)."""
+        if value is None:
+            return None
+        d = [
+            b
+            for b in (
+                None if self.min is None else value - self.min,
+                None if self.max is None else self.max - value,
+            )
+            if b is not None
+        ]
+        return min(d) if d else None
+
     def passes(self, value: float | None) -> bool:
         if value is None:
             return False
@@ -63,6 +78,7 @@ class Check:
             "value": self.value,
             "min": self.limit.min,
             "max": self.limit.max,
+            "nominal": self.limit.nominal,
             "passed": self.passed,
             "limit": str(self.limit),
             **({"note": self.note} if self.note else {}),

@@ -1,121 +1,250 @@
-"""The run report: one self-contained HTML page (plots inline as SVG), the page a
-customer receives with a repaired valve."""
+"""The run report: one self-contained HTML document (plots inline as SVG) that is also the
+printed and PDF certificate — the page a customer receives with a repaired valve.
+
+Page one is a one-page test certificate (valve, catalogue id, serial, operator, rig,
+device, date, software, recipe hash, verdict, signature lines); then every check with its
+readable name, unit, nominal, limits, measured value at the characteristic's resolution,
+margin to the nearest limit, and its definition one click away; then each step's plots,
+drawn with what was checked. A run on the digital twin says so on every page (screen and
+print). One template for screen and paper: a print stylesheet (A4) does the rest, and
+:func:`write_pdf` prints it with headless Chromium.
+"""
 
 from __future__ import annotations
 
 import html
 import json
+import math
+import shutil
+import subprocess
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
 from procedures import PROCEDURES
-from procedures.base import ValveInfo
+from procedures.base import Characteristic, ValveInfo
+
+from .limits import Limit
 
 CSS = """
 body{font-family:system-ui,Segoe UI,Helvetica,Arial,sans-serif;margin:2em auto;max-width:60em;
-color:#222}
-h1{font-size:1.5em;margin-bottom:.2em} h2{font-size:1.2em;border-bottom:1px solid #ccc;
+color:#222;font-size:14px}
+h1{font-size:1.5em;margin:.2em 0} h2{font-size:1.2em;border-bottom:1px solid #ccc;
 padding-bottom:.2em;margin-top:1.6em}
-table{border-collapse:collapse;margin:.6em 0} td,th{border:1px solid #ccc;padding:.25em .6em;
-text-align:left} th{background:#f3f3f3} td.num{text-align:right;font-variant-numeric:tabular-nums}
+table{border-collapse:collapse;margin:.6em 0;width:100%} td,th{border:1px solid #ccc;
+padding:.25em .5em;text-align:left;vertical-align:top} th{background:#f3f3f3}
+td.num{text-align:right;font-variant-numeric:tabular-nums;white-space:nowrap}
 .pass{color:#0a7d2c;font-weight:600} .fail{color:#b3261e;font-weight:600}
 .badge{display:inline-block;padding:.2em .8em;border-radius:1em;color:#fff;font-weight:600}
-.passed{background:#0a7d2c} .failed{background:#b3261e} .aborted,.error,.interrupted,
-.running{background:#8a6d00} .meta td:first-child{color:#555} svg{max-width:100%;height:auto}
-.note{color:#666;font-size:.9em}
+.passed{background:#0a7d2c} .failed{background:#b3261e}
+.aborted,.error,.interrupted,.running{background:#8a6d00}
+.meta td:first-child{color:#555;width:30%} svg{max-width:100%;height:auto}
+.note{color:#666;font-size:.9em} details summary{cursor:pointer}
+.twin{background:#fff3cd;border:1px solid #e0c36c;padding:.3em .8em;margin:.5em 0;
+font-weight:600;color:#6b4e00}
+.signatures{display:flex;gap:3em;margin-top:2.5em} .signatures div{flex:1;
+border-top:1px solid #222;padding-top:.3em;color:#555}
+.certificate{border:2px solid #222;padding:1em 1.5em}
+@page{size:A4;margin:14mm}
+@media print{
+ body{margin:0;max-width:none;font-size:11px}
+ .certificate{break-after:page;border:none;padding:0}
+ .twin.every-page{position:fixed;top:0;right:0;font-size:9px;margin:0}
+ details{display:block} details>*{display:block} .plots{break-inside:avoid}
+ h2{break-after:avoid}
+}
 """
 
 
-def _fmt(v: Any) -> str:
-    if v is None:
+def _decimals(resolution: float) -> int:
+    return max(0, -math.floor(math.log10(resolution) + 1e-9)) if resolution > 0 else 4
+
+
+def fmt(value: Any, resolution: float | None = None) -> str:
+    """A value at a sensible precision: the characteristic's resolution, else 4 digits."""
+    if value is None:
         return "—"
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    return html.escape(str(v))
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        if resolution:
+            return f"{value:.{_decimals(resolution)}f}"
+        return f"{value:.4g}"
+    return html.escape(str(value))
 
 
-def _plots_for(step: dict[str, Any], curves: dict[str, Any], info: ValveInfo) -> list[str]:
+def _read(path: Path, default: Any) -> Any:
+    return json.loads(path.read_text()) if path.exists() else default
+
+
+def _describe(step: dict[str, Any], name: str) -> Characteristic | None:
     proc = PROCEDURES.get(step["name"])
-    return proc.plots(curves, info, step.get("checks", [])) if proc and curves else []
+    return proc.describe(name, step.get("params") or {}) if proc else None
 
 
-def _characteristics_table(p: dict[str, Any]) -> str:
-    rows = []
-    for k, v in p["characteristics"].items():
-        note = p.get("notes", {}).get(k)
-        extra = f"<div class='note'>{html.escape(note)}</div>" if note else ""
-        rows.append(f"<tr><td>{k}</td><td class='num'>{_fmt(v)}{extra}</td></tr>")
-    return "<table><tr><th>characteristic</th><th>value</th></tr>" + "".join(rows) + "</table>"
-
-
-def render(run_dir: Path) -> str:
-    meta = json.loads((run_dir / "run.json").read_text())
-    results = (
-        json.loads((run_dir / "results.json").read_text())
-        if (run_dir / "results.json").exists()
-        else {"status": "interrupted", "procedures": []}
+def _info(meta: dict[str, Any]) -> ValveInfo:
+    f = meta.get("valve_figures", {})
+    return ValveInfo(
+        float(f.get("rated_flow_lpm") or 40.0),
+        float(f.get("rated_dp_bar") or 70.0),
+        float(f.get("max_pressure_bar") or 350.0),
+        f,
     )
-    curves = (
-        json.loads((run_dir / "curves.json").read_text())
-        if (run_dir / "curves.json").exists()
-        else {}
+
+
+def is_twin(meta: dict[str, Any]) -> bool:
+    """A run on the embedded twin (or served by it over HiL, as its identity says)."""
+    device = meta.get("device", {})
+    return device.get("kind") == "twin"
+
+
+def _certificate(meta: dict[str, Any], results: dict[str, Any], status: str) -> str:
+    device = meta.get("device", {})
+    kind = device.get("kind", "?")
+    device_text = {
+        "twin": "digital twin (embedded) — not a physical valve",
+        "can": f"test rig, CAN DAQ ({device.get('interface') or 'configured interface'} "
+        f"{device.get('channel') or ''})",
+    }.get(kind, kind)
+    rig = (device.get("rig") or {}) if isinstance(device.get("rig"), dict) else {}
+    rig_text = ", ".join(
+        f"{k.replace('_', ' ')} {v}"
+        for k, v in rig.items()
+        if k in ("supply_pressure_bar", "oil_temp_c")
     )
-    status = results.get("status", "interrupted")
-    figures = meta.get("valve_figures", {})
-    info = ValveInfo(
-        float(figures.get("rated_flow_lpm") or 40.0),
-        float(figures.get("rated_dp_bar") or 70.0),
-        float(figures.get("max_pressure_bar") or 350.0),
-        figures,
-    )
+    checks = [c for p in results.get("procedures", []) for c in p.get("checks", [])]
+    passed = sum(c["passed"] for c in checks)
     rows = [
         ("Valve", meta.get("valve_model", meta.get("valve"))),
         ("Catalogue id", meta.get("valve")),
         ("Serial number", meta.get("serial") or "—"),
         ("Operator", meta.get("operator") or "—"),
+        ("Device", device_text),
+        ("Rig", rig_text or "—"),
+        ("Date", time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(meta["started"]))),
         ("Recipe", meta.get("recipe")),
-        ("Recipe SHA-256", meta.get("recipe_sha256", "")[:16] + "…"),
-        ("Device", meta.get("device", {}).get("kind")),
-        ("Started", time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(meta["started"]))),
-        ("Run", meta.get("run_id")),
+        ("Recipe SHA-256", meta.get("recipe_sha256", "")),
         ("Software", f"ValveBench {meta.get('software')}"),
+        ("Run", meta.get("run_id")),
+        ("Checks passed", f"{passed} of {len(checks)}"),
     ]
-    parts = [
-        f"<!doctype html><html><head><meta charset='utf-8'><title>Valve test report "
-        f"{html.escape(meta['run_id'])}</title><style>{CSS}</style></head><body>",
-        f"<h1>Valve test report</h1><p><span class='badge {status}'>{status.upper()}"
-        f"</span> {html.escape(results.get('reason') or '')}</p>",
-        "<table class='meta'>"
-        + "".join(f"<tr><td>{k}</td><td>{_fmt(v)}</td></tr>" for k, v in rows)
-        + "</table>",
-    ]
-    all_checks = [(p["name"], c) for p in results.get("procedures", []) for c in p["checks"]]
-    if all_checks:
-        parts.append(
-            "<h2>Checks</h2><table><tr><th>procedure</th><th>characteristic</th>"
-            "<th>value</th><th>limit</th><th>result</th></tr>"
+    verdict = {"passed": "PASSED", "failed": "FAILED"}.get(status, status.upper())
+    return (
+        "<section class='certificate' id='certificate'>"
+        "<h1>Valve test certificate</h1>"
+        + (
+            "<p class='twin'>Measured on the digital twin of the valve type, not on a "
+            "physical valve.</p>"
+            if kind == "twin"
+            else ""
         )
-        for proc, c in all_checks:
+        + f"<p>Verdict: <span class='badge {status}' id='verdict'>{verdict}</span> "
+        f"{html.escape(results.get('reason') or '')}</p>"
+        "<table class='meta'>"
+        + "".join(f"<tr><td>{k}</td><td>{fmt(v)}</td></tr>" for k, v in rows)
+        + "</table><p class='note'>Tested to the recipe's procedures after ISO 10770-1; "
+        "each characteristic's definition is given with the checks.</p>"
+        "<div class='signatures'><div>Tested by (name, signature)</div>"
+        "<div>Approved by (name, signature)</div><div>Date</div></div></section>"
+    )
+
+
+def _checks_table(results: dict[str, Any]) -> str:
+    rows = []
+    for p in results.get("procedures", []):
+        for c in p["checks"]:
+            d = _describe(p, c["name"])
+            title = d.title if d else c["name"]
+            unit = d.unit if d else ""
+            res = d.resolution if d else None
+            definition = (
+                f"<details><summary>{html.escape(title)}</summary><div class='note'>"
+                f"{html.escape(d.definition)} ({html.escape(d.clause)}) — "
+                f"<code>{html.escape(c['name'])}</code></div></details>"
+                if d
+                else html.escape(title)
+            )
+            lo, hi = c.get("min"), c.get("max")
+            if lo is not None and hi is not None:
+                limits = f"{fmt(lo, res)} … {fmt(hi, res)}"
+            elif lo is not None or hi is not None:
+                limits = f"≥ {fmt(lo, res)}" if lo is not None else f"≤ {fmt(hi, res)}"
+            else:
+                limits = "—"
+            margin = Limit(lo, hi).margin(c["value"])
             ok = (
                 "<span class='pass'>pass</span>"
                 if c["passed"]
-                else ("<span class='fail'>FAIL</span>")
+                else "<span class='fail'>FAIL</span>"
             )
             note = f"<div class='note'>{html.escape(c['note'])}</div>" if c.get("note") else ""
-            parts.append(
-                f"<tr><td>{proc}</td><td>{c['name']}</td><td class='num'>"
-                f"{_fmt(c['value'])}{note}</td><td>{html.escape(c['limit'])}</td>"
-                f"<td>{ok}</td></tr>"
+            rows.append(
+                f"<tr class='check' data-name='{html.escape(c['name'])}'>"
+                f"<td>{html.escape(p['name'])}</td><td>{definition}</td><td>{html.escape(unit)}</td>"
+                f"<td class='num'>{fmt(c.get('nominal'), res)}</td><td class='num'>{limits}</td>"
+                f"<td class='num'>{fmt(c['value'], res)}{note}</td>"
+                f"<td class='num'>{fmt(margin, res)}</td><td>{ok}</td></tr>"
             )
-        parts.append("</table>")
+    if not rows:
+        return ""
+    return (
+        "<h2>Checks</h2><table class='checks'><tr><th>procedure</th><th>characteristic</th>"
+        "<th>unit</th><th>nominal</th><th>limits</th><th>measured</th><th>margin</th>"
+        "<th>result</th></tr>" + "".join(rows) + "</table>"
+    )
+
+
+def _characteristics_table(p: dict[str, Any]) -> str:
+    rows = []
+    for k, v in p["characteristics"].items():
+        d = _describe(p, k)
+        note = p.get("notes", {}).get(k)
+        extra = f"<div class='note'>{html.escape(note)}</div>" if note else ""
+        rows.append(
+            f"<tr><td title='{html.escape(d.definition) if d else ''}'>"
+            f"{html.escape(d.title if d else k)}</td><td>{html.escape(d.unit if d else '')}</td>"
+            f"<td class='num'>{fmt(v, d.resolution if d else None)}{extra}</td></tr>"
+        )
+    return (
+        "<table><tr><th>characteristic</th><th>unit</th><th>value</th></tr>"
+        + "".join(rows)
+        + "</table>"
+    )
+
+
+def render(run_dir: Path) -> str:
+    meta = _read(run_dir / "run.json", None)
+    if meta is None:
+        raise FileNotFoundError(run_dir / "run.json")
+    results = _read(run_dir / "results.json", {"status": "interrupted", "procedures": []})
+    curves = _read(run_dir / "curves.json", {})
+    status = results.get("status", "interrupted")
+    info = _info(meta)
+    twin = is_twin(meta)
+    parts = [
+        f"<!doctype html><html lang='en'><head><meta charset='utf-8'><title>Valve test report "
+        f"{html.escape(meta['run_id'])}</title><style>{CSS}</style></head><body>",
+        "<div class='twin every-page'>DIGITAL TWIN RUN — not a physical valve</div>"
+        if twin
+        else "",
+        _certificate(meta, results, status),
+        _checks_table(results),
+    ]
     for i, p in enumerate(results.get("procedures", [])):
+        proc = PROCEDURES.get(p["name"])
+        title = proc.title if proc else p["name"]
         parts.append(
-            f"<h2>{i + 1}. {html.escape(p['step'])} ({p['name']}) — "
+            f"<h2>{i + 1}. {html.escape(title)} ({html.escape(p['name'])}) — "
             f"<span class='{'pass' if p['status'] == 'passed' else 'fail'}'>"
             f"{p['status']}</span></h2>"
         )
-        parts += _plots_for(p, curves.get(str(i), {}), info)
+        step_curves = curves.get(str(i), {})
+        if proc and step_curves:
+            parts += [
+                f"<div class='plots'>{svg}</div>"
+                for svg in proc.plots(step_curves, info, p.get("checks", []))
+            ]
         parts.append(_characteristics_table(p))
     parts.append("</body></html>")
     return "\n".join(parts)
@@ -125,3 +254,48 @@ def write_report(run_dir: Path) -> Path:
     path = run_dir / "report.html"
     path.write_text(render(run_dir), encoding="utf-8")
     return path
+
+
+#: the browsers :func:`write_pdf` looks for, in order
+BROWSERS = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
+
+
+def find_browser() -> str | None:
+    return next((p for b in BROWSERS if (p := shutil.which(b))), None)
+
+
+def write_pdf(run_dir: Path, browser: str | None = None, timeout_s: float = 120) -> Path:
+    """The report as ``report.pdf`` (A4, the print stylesheet), printed by headless
+    Chromium. RuntimeError naming what is missing or what went wrong."""
+    html_path = write_report(run_dir)
+    exe = browser or find_browser()
+    if exe is None:
+        raise RuntimeError(
+            f"a PDF needs Chromium (Debian: apt install chromium); the HTML report is {html_path}"
+        )
+    pdf = run_dir / "report.pdf"
+    tmp_pdf = run_dir / "report.pdf.tmp"
+    with tempfile.TemporaryDirectory() as profile:
+        cmd = [
+            exe,
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            "--no-first-run",
+            f"--user-data-dir={profile}",
+            "--no-pdf-header-footer",
+            f"--print-to-pdf={tmp_pdf}",
+            html_path.resolve().as_uri(),
+        ]
+        try:
+            r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            raise RuntimeError(f"{exe} did not print the report in {timeout_s:g} s") from None
+    if r.returncode != 0 or not tmp_pdf.exists() or tmp_pdf.stat().st_size == 0:
+        tmp_pdf.unlink(missing_ok=True)
+        raise RuntimeError(f"{exe} could not print the report: {r.stderr.strip()[-500:]}")
+    tmp_pdf.replace(pdf)
+    return pdf

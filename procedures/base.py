@@ -315,10 +315,31 @@ class Procedure:
         return [c.name for c in self.characteristics(with_defaults(params, self.params))]
 
     def describe(self, name: str, params: Mapping[str, Any] | None = None) -> Characteristic | None:
-        """The definition of characteristic ``name`` (None if this procedure has none)."""
+        """The definition of characteristic ``name`` (None if this procedure has none):
+        from the step's characteristics, or for a name of an amplitude (``_a<A>``) or a
+        supply (``_p<bar>``) the parameters do not list, from its quantity."""
         for c in self.characteristics(with_defaults(params or {}, self.params)):
             if c.name == name:
                 return c
+        for q in self.quantities():
+            rest = name[len(q.key) :] if name.startswith(q.key) else None
+            if rest is None:
+                continue
+            if rest.startswith("_a"):
+                try:
+                    return q.at(self.clause, float(rest[2:]))
+                except ValueError:
+                    continue
+            if rest and q.key.endswith("_p"):
+                return Characteristic(
+                    name,
+                    f"{q.title} at {rest} bar",
+                    q.unit,
+                    q.definition,
+                    self.clause,
+                    q.resolution,
+                    q.key,
+                )
         return None
 
     def catalogue_figure(self, name: str, valve: ValveInfo, supply_bar: float) -> float | None:

@@ -275,6 +275,19 @@ class Flow(RampProcedure):
         for side, (g, u0) in (curves.get("gain_lines") or {}).items():
             uu = np.array([u0, 100.0 if side == "pos" else -100.0])
             lines.append((uu, g * (uu - u0), f"flow-gain line ({side})"))
+        rated, lap = valve.figure("rated_flow_lpm"), max(valve.figure("overlap_pct") or 0.0, 0.0)
+        if rated:  # the catalogue's characteristic: rated flow at full signal, past the lap
+            uu = np.array([-100.0, -lap, lap, 100.0])
+            lines.append((uu, np.array([-rated, 0.0, 0.0, rated]), "catalogue"))
+        lims = plots.limits_of(checks)
+        bars = [
+            (at, sign, lims[name])
+            for name, at, sign in (
+                ("rated_flow_pos_lpm", 100.0, 1),
+                ("rated_flow_neg_lpm", -100.0, -1),
+            )
+            if name in lims
+        ]
         return [
             plots.xy(
                 [(np.array(curves["u"]), np.array(curves["q"]), "Q(u)")],
@@ -282,6 +295,10 @@ class Flow(RampProcedure):
                 "flow [l/min] at rated Δp",
                 self.title,
                 lines,
+                tolerances=[
+                    (at, None if lo is None else sign * lo, None if hi is None else sign * hi)
+                    for at, sign, (lo, hi) in bars
+                ],
             )
         ]
 

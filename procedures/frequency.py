@@ -170,7 +170,7 @@ class Frequency(PerAmplitude):
     def plots(
         self, curves: Mapping[str, Any], valve: ValveInfo, checks: Sequence[Any]
     ) -> list[str]:
-        return [plots.bode(curves, valve.bode(), self.title)] if curves else []
+        return [plots.bode(curves, valve.bode(), self.title, checks)] if curves else []
 
     def plan(self, params: Mapping[str, Any], valve: ValveInfo, supply_bar: float) -> Plan:
         p = with_defaults(params, self.params)

@@ -23,12 +23,50 @@ def to_svg(fig: Any) -> str:
     return text[text.find("<svg") :]
 
 
+def limits_of(checks: Sequence[Mapping[str, Any]]) -> dict[str, tuple[float | None, float | None]]:
+    """(min, max) of every check, by characteristic name."""
+    return {c["name"]: (c.get("min"), c.get("max")) for c in checks}
+
+
+def _span(
+    ax: Any, lo: float | None, hi: float | None, at: float, vertical: bool, colour: Any
+) -> None:
+    """A tolerance as an error bar through ``at`` from lo to hi (open ends drawn to the
+    axis edge)."""
+    if lo is None and hi is None:
+        return
+    if vertical:
+        a, b = ax.get_ylim()
+        ax.plot(
+            [at, at],
+            [lo if lo is not None else a, hi if hi is not None else b],
+            "-",
+            color=colour,
+            lw=3,
+            alpha=0.35,
+            solid_capstyle="butt",
+        )
+    else:
+        a, b = ax.get_xlim()
+        ax.plot(
+            [lo if lo is not None else a, hi if hi is not None else b],
+            [at, at],
+            "-",
+            color=colour,
+            lw=3,
+            alpha=0.35,
+            solid_capstyle="butt",
+        )
+
+
 def bode(
     curves: Mapping[str, Mapping[str, Any]],
     catalogue: Sequence[Mapping[str, Any]] = (),
     title: str = "",
+    checks: Sequence[Mapping[str, Any]] = (),
 ) -> str:
-    """Magnitude and phase per amplitude; catalogue −3 dB / −90° figures marked."""
+    """Magnitude and phase per amplitude; catalogue −3 dB / −90° figures marked (○), the
+    checked tolerance on each drawn as a bar along the frequency axis."""
     fig, (ax_m, ax_p) = plt.subplots(2, 1, sharex=True, figsize=(7, 6))
     for key, c in curves.items():
         (line,) = ax_m.semilogx(c["f_hz"], c["magnitude_db"], label=f"±{key[1:]} %")
@@ -42,6 +80,11 @@ def bode(
                 ax_p.plot(cat["f_minus90deg_hz"], -90, "o", mfc="none", color=line.get_color())
     ax_m.axhline(-3, color="0.6", lw=0.8, ls="--")
     ax_p.axhline(-90, color="0.6", lw=0.8, ls="--")
+    lims = limits_of(checks)
+    for key, line in zip(curves, ax_m.get_lines(), strict=False):
+        for name, ax, level in (("f_minus3db_hz_", ax_m, -3), ("f_minus90deg_hz_", ax_p, -90)):
+            if name + key in lims:
+                _span(ax, *lims[name + key], level, vertical=False, colour=line.get_color())
     ax_m.set_ylabel("amplitude ratio [dB]")
     ax_p.set_ylabel("phase [°]")
     ax_p.set_xlabel("frequency [Hz]")
@@ -54,8 +97,13 @@ def bode(
     return to_svg(fig)
 
 
-def steps(curves: Mapping[str, Mapping[str, Any]], title: str = "") -> str:
-    """Step responses out of null overlaid by amplitude, normalised to the command."""
+def steps(
+    curves: Mapping[str, Mapping[str, Any]],
+    title: str = "",
+    checks: Sequence[Mapping[str, Any]] = (),
+) -> str:
+    """Step responses out of null overlaid by amplitude, normalised to the command; the
+    checked t90 tolerance drawn as a bar at 90 %."""
     fig, ax = plt.subplots(figsize=(7, 3.6))
     for key, c in curves.items():
         t = np.asarray(c["t"])
@@ -69,6 +117,10 @@ def steps(curves: Mapping[str, Mapping[str, Any]], title: str = "") -> str:
         )
     ax.axhline(90, color="0.6", lw=0.8, ls="--")
     ax.set_xlim(0, max(ax.get_xlim()[1] * 0.4, 1.0))
+    lims = limits_of(checks)
+    for key, line in zip(curves, ax.get_lines(), strict=False):
+        if f"t90_ms_{key}" in lims:
+            _span(ax, *lims[f"t90_ms_{key}"], 90, vertical=False, colour=line.get_color())
     ax.set_xlabel("time after the step [ms]")
     ax.set_ylabel("output [% of step]")
     ax.grid(True, lw=0.4)
@@ -84,6 +136,7 @@ def xy(
     title: str,
     lines: Sequence[tuple[np.ndarray, np.ndarray, str]] = (),
     markers: bool = False,
+    tolerances: Sequence[tuple[float, float | None, float | None]] = (),
 ) -> str:
     """Characteristic curves (Q(u), p(u), leakage(u)) with optional straight lines;
     ``markers``: points joined (few measured values) rather than a dense curve."""
@@ -92,6 +145,8 @@ def xy(
         ax.plot(x, y, "o-" if markers else "-", lw=0.8, label=label)
     for x, y, label in lines:
         ax.plot(x, y, "--", lw=0.9, label=label)
+    for at, lo, hi in tolerances:  # checked tolerances, as bars along y at x = at
+        _span(ax, lo, hi, at, vertical=True, colour="tab:red")
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.grid(True, lw=0.4)

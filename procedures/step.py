@@ -141,7 +141,7 @@ class Step(PerAmplitude):
     def plots(
         self, curves: Mapping[str, Any], valve: ValveInfo, checks: Sequence[Any]
     ) -> list[str]:
-        return [plots.steps(curves, f"{self.title} (0 → A)")] if curves else []
+        return [plots.steps(curves, f"{self.title} (0 → A)", checks)] if curves else []
 
     def plan(self, params: Mapping[str, Any], valve: ValveInfo, supply_bar: float) -> Plan:
         p = with_defaults(params, self.params)

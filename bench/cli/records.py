@@ -140,19 +140,26 @@ def cmd_show(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from ..report import write_report
+    from ..report import write_pdf, write_report
 
     path, _ = run_dir(args)
     if not (path / "run.json").exists():
         raise UsageError(f"{path} holds no run record (run.json is missing)")
+    doc = {"run_id": path.name}
     try:
-        report = write_report(path)
+        doc["report"] = str(write_report(path))
+        if args.pdf:
+            doc["pdf"] = str(write_pdf(path))
     except OSError as e:
         raise UsageError(f"cannot write the report in {path}: {e.strerror or e}") from None
+    except RuntimeError as e:  # no browser, or it failed
+        raise UsageError(str(e)) from None
     if args.json:
-        emit_json({"run_id": path.name, "report": str(report)})
+        emit_json(doc)
     else:
-        out.print(f"report: {report}")
+        for k in ("report", "pdf"):
+            if k in doc:
+                out.print(f"{k}: {doc[k]}")
     return EXIT_OK
 
 
@@ -169,4 +176,8 @@ def register(sub: Any) -> None:
         c.add_argument("run", help="run id (or its start), or a run directory")
         add_out(c)
         add_json(c)
+        if name == "report":
+            c.add_argument(
+                "--pdf", action="store_true", help="also print it to report.pdf (headless Chromium)"
+            )
         c.set_defaults(func=func)
