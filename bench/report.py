@@ -108,11 +108,8 @@ def _certificate(meta: dict[str, Any], results: dict[str, Any], status: str) -> 
         f"{device.get('channel') or ''})",
     }.get(kind, kind)
     rig = (device.get("rig") or {}) if isinstance(device.get("rig"), dict) else {}
-    rig_text = ", ".join(
-        f"{k.replace('_', ' ')} {v}"
-        for k, v in rig.items()
-        if k in ("supply_pressure_bar", "oil_temp_c")
-    )
+    units = {"supply_pressure_bar": ("supply", "bar"), "oil_temp_c": ("oil", "°C")}
+    rig_text = ", ".join(f"{units[k][0]} {rig[k]:g} {units[k][1]}" for k in units if k in rig)
     checks = [c for p in results.get("procedures", []) for c in p.get("checks", [])]
     passed = sum(c["passed"] for c in checks)
     rows = [
