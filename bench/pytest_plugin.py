@@ -109,6 +109,7 @@ class RecipeItem(pytest.Item):
     def runtest(self) -> None:
         result = run_recipe(self.config, self.path)
         self.user_properties.append(("record_dir", result.record_dir))
+        self.user_properties += check_properties(result)
         if result.status != Outcome.PASSED:
             raise RecipeFailed(result)
 
@@ -119,6 +120,35 @@ class RecipeItem(pytest.Item):
 
     def reportinfo(self):
         return self.path, None, f"recipe {self.path.name}"
+
+
+def check_properties(result: Any) -> list[tuple[str, str]]:
+    """Every check as a JUnit XML property, so a CI dashboard shows the figures:
+    name ``<procedure>.<characteristic>``, value JSON ``{value, min, max, unit, passed}``."""
+    import json
+
+    from procedures import PROCEDURES
+
+    props = []
+    for step in result.steps:
+        proc = PROCEDURES.get(step.procedure)
+        for c in step.checks:
+            d = proc.describe(c.name) if proc else None
+            props.append(
+                (
+                    f"{step.procedure}.{c.name}",
+                    json.dumps(
+                        {
+                            "value": c.value,
+                            "min": c.limit.min,
+                            "max": c.limit.max,
+                            "unit": d.unit if d else "",
+                            "passed": c.passed,
+                        }
+                    ),
+                )
+            )
+    return props
 
 
 def failure_text(result: Any) -> str:

@@ -56,7 +56,15 @@ CREATE TABLE IF NOT EXISTS runs (
     id TEXT PRIMARY KEY, started REAL, ended REAL, status TEXT, reason TEXT,
     valve TEXT, serial TEXT, operator TEXT, device TEXT, recipe TEXT, recipe_sha256 TEXT,
     software TEXT, summary TEXT, pid INTEGER, host TEXT, dir TEXT
-)"""
+);
+CREATE TABLE IF NOT EXISTS checks (
+    run_id TEXT, step INTEGER, procedure TEXT, characteristic TEXT, unit TEXT,
+    value REAL, min REAL, max REAL, nominal REAL, passed INTEGER, time REAL,
+    serial TEXT, valve TEXT, device TEXT,
+    PRIMARY KEY (run_id, step, characteristic)
+);
+CREATE INDEX IF NOT EXISTS checks_by_name ON checks (characteristic, time);
+"""
 
 
 def software_version() -> str:
@@ -128,7 +136,7 @@ class Index:
                 self.path, timeout=10, isolation_level=None, check_same_thread=False
             )
             self.db.execute("PRAGMA journal_mode=WAL")
-            self.db.execute(SCHEMA)
+            self.db.executescript(SCHEMA)
         except (OSError, sqlite3.Error) as e:
             raise StoreError(f"cannot use the run index {self.path}: {_why(e)}") from e
 
@@ -163,15 +171,78 @@ class Index:
         sets = ", ".join(f"{k} = ?" for k in row)
         self._execute(f"UPDATE runs SET {sets} WHERE id = ?", [*row.values(), run_id])
 
-    def rows(self) -> list[dict[str, Any]]:
-        cur = self._execute("SELECT * FROM runs ORDER BY started DESC")
+    def add_checks(self, rows: list[dict[str, Any]]) -> None:
+        """One row per check of a finished step (docs/architecture.md §9)."""
+        if not rows:
+            return
+        cols = list(rows[0])
+        try:
+            self.db.executemany(
+                f"INSERT OR REPLACE INTO checks ({', '.join(cols)}) "
+                f"VALUES ({', '.join('?' * len(cols))})",
+                [[r[c] for c in cols] for r in rows],
+            )
+        except sqlite3.Error as e:
+            raise StoreError(f"cannot use the run index {self.path}: {_why(e)}") from e
+
+    def _query(self, sql: str, values: list[Any]) -> list[dict[str, Any]]:
+        cur = self._execute(sql, values)
         names = [d[0] for d in cur.description]
-        out = [dict(zip(names, r, strict=True)) for r in cur.fetchall()]
+        return [dict(zip(names, r, strict=True)) for r in cur.fetchall()]
+
+    def checks(
+        self,
+        characteristic: str,
+        *,
+        valve: str | None = None,
+        serial: str | None = None,
+        procedure: str | None = None,
+    ) -> list[dict[str, Any]]:
+        """Every recorded value of ``characteristic``, oldest first, optionally of one
+        valve type, one serial, one procedure."""
+        where, values = ["characteristic = ?"], [characteristic]
+        for col, v in (("valve", valve), ("serial", serial), ("procedure", procedure)):
+            if v:
+                where.append(f"{col} = ?")
+                values.append(v)
+        try:
+            return self._query(
+                f"SELECT * FROM checks WHERE {' AND '.join(where)} ORDER BY time", values
+            )
+        except StoreError as e:
+            if "no such table" in str(e):  # an index from before the checks table
+                return []
+            raise
+
+    def rows(
+        self,
+        *,
+        serial: str | None = None,
+        valve: str | None = None,
+        status: str | None = None,
+        since: float | None = None,
+        until: float | None = None,
+    ) -> list[dict[str, Any]]:
+        """The runs, newest first, filtered by serial, valve, status (as shown: a dead
+        process's run is ``interrupted``) and start time [epoch s]."""
+        where, values = [], []
+        for col, v in (("serial", serial), ("valve", valve)):
+            if v:
+                where.append(f"{col} = ?")
+                values.append(v)
+        if since is not None:
+            where.append("started >= ?")
+            values.append(since)
+        if until is not None:
+            where.append("started < ?")
+            values.append(until)
+        clause = f" WHERE {' AND '.join(where)}" if where else ""
+        out = self._query(f"SELECT * FROM runs{clause} ORDER BY started DESC", values)
         for r in out:
             if r["status"] == Outcome.RUNNING and not alive(r["pid"], r["host"]):
                 r["status"] = Outcome.INTERRUPTED.value
                 r["reason"] = r["reason"] or "the bench process ended without closing the run"
-        return out
+        return [r for r in out if status is None or r["status"] == status]
 
     def get(self, run_id: str) -> dict[str, Any] | None:
         for r in self.rows():
@@ -347,6 +418,7 @@ class RunStore:
         self._curves: dict[str, Any] = {}
         self._reserve: Path | None = None
         self._units: dict[str, str] = dict(UNITS)
+        self._device_kind = ""
         self.run_id = ""
 
     def open(self, run_id: str) -> None:
@@ -413,6 +485,7 @@ class RunStore:
         }
         write_atomic(self.dir / "run.json", dumps(strict(meta)))
         self._units = {**UNITS, **e.data["device"].get("units", {})}
+        self._device_kind = e.data["device"].get("kind", "")
         self._events = open(self.dir / "events.jsonl", "a", encoding="utf-8")
         self._log_event(e)
         self.index.insert(
@@ -482,9 +555,40 @@ class RunStore:
         self._close_open(".discarded.h5", False)
 
     def _on_step_done(self, e: Event) -> None:
-        self._results.append(e.data["result"])
+        result = e.data["result"]
+        self._results.append(result)
         self._curves[str(e.data["index"])] = e.data["curves"]
         self._write_results(status=Outcome.RUNNING)
+        if self.index:
+            self.index.add_checks(self._check_rows(e.data["index"], result, e.time))
+
+    def _check_rows(self, step: int, result: dict[str, Any], when: float) -> list[dict[str, Any]]:
+        from procedures import PROCEDURES
+
+        proc = PROCEDURES.get(result["name"])
+        params = self.recipe.steps[step].params if step < len(self.recipe.steps) else {}
+        rows = []
+        for c in result["checks"]:
+            d = proc.describe(c["name"], params) if proc else None
+            rows.append(
+                {
+                    "run_id": self.run_id,
+                    "step": step,
+                    "procedure": result["name"],
+                    "characteristic": c["name"],
+                    "unit": d.unit if d else "",
+                    "value": c["value"],
+                    "min": c["min"],
+                    "max": c["max"],
+                    "nominal": c.get("nominal"),
+                    "passed": int(c["passed"]),
+                    "time": when,
+                    "serial": self.meta.get("serial", ""),
+                    "valve": self.recipe.valve.id,
+                    "device": self._device_kind,
+                }
+            )
+        return rows
 
     def _on_run_finished(self, e: Event) -> None:
         """Close what is open, as far as the disk allows: each part on its own, so a
