@@ -168,6 +168,19 @@ def flow_band(levels: np.ndarray, q_pos: float, q_neg: float) -> np.ndarray:
     )
 
 
+def full_signal_share(params: ValveParams, sign: float) -> float:
+    """The share of its rated flow a twin passes at full signal on one side (+1: P→A,
+    −1: P→B): the input side keeps the spool short of full stroke on the branch that
+    reaches the end (null bias and half the hysteresis), so the opening is
+    ``y − o`` of ``1 − o``; through the valve's flow curve."""
+    b, h = params.null_bias_pct / 100, params.hysteresis_pct / 100
+    y = min(1.0, 1.0 - sign * b - h / 2)
+    lap = params.overlap_pa_pct if sign > 0 else params.overlap_pb_pct
+    curve = m._curve_points(params)
+    full = m.curve_area(1.0 - lap / 100, curve)
+    return m.curve_area(max(0.0, y - lap / 100), curve) / full if full > 0 else 0.0
+
+
 @functools.lru_cache(maxsize=16)
 def static_characteristics(params: ValveParams, supply_bar: float) -> dict[str, Any]:
     """What a twin's flow curve is by construction: its steady-state meter flow at 81
@@ -254,12 +267,14 @@ class Flow(RampProcedure):
 
     def true_value(self, name: str, params: ValveParams, supply_bar: float) -> float | None:
         """The member's truth: hysteresis, rated flows (full stroke carries the rated
-        flow, the B side times ``flow_ratio_b``) and polarity from the parameters, the
-        rest from :func:`static_characteristics`."""
+        flow, the B side times ``flow_ratio_b``, full signal :func:`full_signal_share` of
+        it) and polarity from the parameters, the rest from
+        :func:`static_characteristics`."""
+        rated = params.rated_flow_lpm
         direct = {
             "hysteresis_pct": params.hysteresis_pct,
-            "rated_flow_pos_lpm": params.rated_flow_lpm,
-            "rated_flow_neg_lpm": params.rated_flow_lpm * params.flow_ratio_b,
+            "rated_flow_pos_lpm": rated * full_signal_share(params, 1.0),
+            "rated_flow_neg_lpm": rated * params.flow_ratio_b * full_signal_share(params, -1.0),
             "polarity": 1.0,
         }
         if name in direct:

@@ -61,6 +61,25 @@ QUANTITIES = [
 NAMES = [q.key for q in QUANTITIES]
 
 
+def covered_share(params: Any, supply_bar: float) -> float:
+    """Internal leakage at full signal as a share of that at null, for the twin of
+    ``params`` at ``supply_bar``: with the spool at its stops the ports are held open to
+    P and T, and what leaks to tank crosses the covered lands at full drop. From the twin
+    in the leakage circuit, pilot flow off, settled at 0 and at ±100 %."""
+    from twin.circuits import Circuit
+    from twin.model import BAR, LPM, QT
+    from twin.solver import Twin
+
+    plain = params.replace(pilot_flow_lpm=0.0, hysteresis_pct=0.0, threshold_pct=0.0)
+    tw = Twin(plain, Circuit.LEAKAGE)
+    flows = []
+    for u in (0.0, 1.0, -1.0):
+        tw.reset(u, supply_bar * BAR, 0.0)
+        tw.hold(0.05, u, supply_bar * BAR)
+        flows.append(tw.S[QT] / LPM)
+    return 0.5 * (flows[1] + flows[2]) / flows[0] if flows[0] > 0 else 0.0
+
+
 class Leakage(RampProcedure):
     name = "leakage"
     title = "Internal leakage"

@@ -81,6 +81,8 @@ TOP_KEYS = {
     "spool_signal": Key(dict, False, doc="spool-position feedback output, if the valve has one"),
     "notes": Key(str, False),
     "assumed": Key(dict, False),
+    "twin": Key(dict, False, doc="twin parameters (§5) that take precedence over the figures"),
+    "fit": Key(dict, False, doc="how a fitted valve file's twin block was found"),
     **FIGURE_KEYS,
 }
 REQUIRED_FIGURES = ("rated_flow_lpm", "rated_dp_bar", "max_pressure_bar")
@@ -131,6 +133,10 @@ class ValveFile:
     assumed_keys: frozenset[str]
     defaulted_keys: frozenset[str] = field(default_factory=frozenset)
     text_hash: str = ""
+    #: twin parameters (docs/architecture.md §5) that take precedence over the figures
+    twin: dict[str, Any] = field(default_factory=dict)
+    #: a fitted file's record of the fit (uncertainties, residuals, source runs)
+    fit: dict[str, Any] = field(default_factory=dict)
 
     @property
     def rated_flow_lpm(self) -> float:
@@ -212,6 +218,8 @@ def load_valve(valve: str | Path, relative_to: Path | None = None) -> ValveFile:
         assumed_keys=frozenset(assumed),
         defaulted_keys=frozenset(defaulted),
         text_hash=hashlib.sha256(path.read_bytes()).hexdigest(),
+        twin=dict(d.get("twin") or {}),
+        fit=dict(d.get("fit") or {}),
     )
 
 
@@ -255,6 +263,13 @@ def _problems(doc: Document, path: Path) -> list[Problem]:
             problems.append(Problem(doc.file, doc.line(()), k, "missing required key"))
     if problems:
         return problems
+    if d.get("twin"):
+        try:
+            ValveParams().replace(**{k: v for k, v in d["twin"].items()})
+        except ParameterError as e:
+            problems.append(doc.problem(("twin", e.key.split(".")[0]), str(e).split(": ", 1)[1]))
+        except TypeError as e:
+            problems.append(doc.problem(("twin",), str(e)))
     try:
         _static_params(d | {k: v for k, v in assumed.items() if k not in d}, d["kind"])
     except ParameterError as e:
@@ -489,10 +504,24 @@ def from_catalogue(
     return fit_for(vf, use_cache)[0]
 
 
+DYNAMICS = ("natural_frequency_hz", "damping", "stroke_time_ms")
+
+
 def fit_for(vf: ValveFile, use_cache: bool = True) -> tuple[ValveParams, FitResult]:
-    """(twin parameters, the fit's comparison rows) for a loaded catalogue file."""
+    """(twin parameters, the fit's comparison rows) for a loaded valve file: the
+    catalogue figures' twin, with the file's ``twin:`` block taking precedence (a file
+    whose block gives all the spool dynamics is not fitted to its figures at all)."""
     _check_consistency(vf)
     base = _static_params(vf.figures, vf.kind)
+    if all(k in vf.twin for k in DYNAMICS):
+        params = base.replace(**vf.twin)
+        fn, xi, st = (float(getattr(params, k)) for k in DYNAMICS)
+        return params, FitResult(fn, xi, st, twin_figures(params, vf))
+    params, fit = _fitted(vf, base, use_cache)
+    return (params.replace(**vf.twin) if vf.twin else params), fit
+
+
+def _fitted(vf: ValveFile, base: ValveParams, use_cache: bool) -> tuple[ValveParams, FitResult]:
     key = hashlib.sha256(f"{vf.text_hash}:{FIT_VERSION}".encode()).hexdigest()[:24]
     cache = _cache_dir() / f"{vf.id}-{key}.json"
     if use_cache and cache.exists():

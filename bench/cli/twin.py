@@ -183,6 +183,105 @@ def cmd_twin_serve(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _run_dirs(args: argparse.Namespace, refs: list[str]) -> list[Path]:
+    from .records import run_dir
+
+    out = []
+    for ref in refs:
+        args.run = ref
+        out.append(run_dir(args)[0])
+    return out
+
+
+def cmd_twin_fit(args: argparse.Namespace) -> int:
+    """The twin of the valve measured in the runs, as a valve file."""
+    from ..fit import FitError, fit_runs, write_valve_file
+
+    dirs = _run_dirs(args, args.runs)
+    try:
+        fit = fit_runs(dirs)
+    except FitError as e:
+        raise UsageError(str(e)) from None
+    target = Path(args.output or f"{fit.valve_id}-{fit.serial or fit.runs[-1][-4:]}.yaml")
+    if target.suffix not in (".yaml", ".yml"):
+        raise UsageError(f"-o {target}: a valve file ends in .yaml")
+    path = write_valve_file(fit, target)
+    doc = {
+        "valve_file": str(path),
+        "valve": fit.valve_id,
+        "serial": fit.serial,
+        "runs": fit.runs,
+        "parameters": {k: v for k, v in fit.params.as_dict().items() if k != "flow_curve"},
+        "uncertainty": fit.uncertainty,
+        "from": fit.sources,
+        "kept_from_catalogue": fit.kept,
+        "correlations": fit.correlations,
+        "residuals": fit.residuals,
+        "wall_s": fit.wall_s,
+    }
+    if args.json:
+        emit_json(doc)
+        return EXIT_OK
+    t = Table(title=f"The twin of {fit.valve_id} {fit.serial} from {len(fit.runs)} run(s)")
+    for c in ("parameter", "value", "standard uncertainty", "from"):
+        t.add_column(c, overflow="fold")
+    for k, v in doc["parameters"].items():
+        u = fit.uncertainty.get(k)
+        t.add_row(
+            k,
+            f"{v:.5g}" if isinstance(v, float) else str(v),
+            "—" if u is None else f"{u:.2g}",
+            fit.sources.get(k, "[dim]kept from the catalogue[/]"),
+        )
+    out.print(t)
+    if fit.correlations:
+        out.print(
+            "strongly correlated: "
+            + ", ".join(f"{k} {v:+.2f}" for k, v in fit.correlations.items())
+        )
+    out.print(f"valve file: {path}  ({fit.wall_s:.1f} s)")
+    return EXIT_OK
+
+
+def cmd_twin_compare(args: argparse.Namespace) -> int:
+    """A run beside the twin of a valve file."""
+    from twin.catalogue import load_valve
+
+    from ..compare import compare
+
+    (path,) = _run_dirs(args, [args.run_ref])
+    if not (path / "results.json").exists() or not (path / "recipe.yaml").exists():
+        raise UsageError(f"{path} is not a completed run record")
+    load_valve(args.valve)  # a clear error for a bad valve file, before anything runs
+    doc = compare(path, Path(args.valve), args.out and Path(args.out))
+    if args.json:
+        emit_json(doc)
+        return EXIT_OK
+    t = Table(title=f"Run {doc['run_id']} and the twin of {args.valve}")
+    for c in ("procedure", "characteristic", "measured", "twin", "difference", "accuracy", ""):
+        t.add_column(c, overflow="fold")
+    for r in doc["rows"]:
+
+        def f(v: Any) -> str:
+            return "—" if v is None else f"{v:.4g}"
+
+        mark = "" if r["within"] is None else ("[green]✓[/]" if r["within"] else "[red]✗[/]")
+        t.add_row(
+            r["procedure"],
+            f"{r['title']} [{r['unit']}]",
+            f(r["measured"]),
+            f(r["twin"]),
+            f(r["difference"]),
+            f(r["accuracy"]),
+            mark,
+        )
+    out.print(t)
+    out.print(
+        f"{doc['within']} of {doc['judged']} within the instrument accuracy; page: {doc['page']}"
+    )
+    return EXIT_OK
+
+
 def register(sub: Any) -> None:
     v = sub.add_parser("valves", help="list the catalogue valves")
     add_json(v)
@@ -209,6 +308,22 @@ def register(sub: Any) -> None:
     ch.add_argument("--no-plots", action="store_true")
     add_json(ch)
     ch.set_defaults(func=cmd_twin_characterize)
+
+    ft = tsub.add_parser("fit", help="the twin of the valve measured in runs, as a valve file")
+    ft.add_argument("runs", nargs="+", metavar="RUN", help="run ids (or their start) or folders")
+    ft.add_argument(
+        "-o", "--output", metavar="FILE", help="the valve file (default VALVE-SERIAL.yaml)"
+    )
+    ft.add_argument("--out", help="runs folder (default ./runs or $BENCH_RUNS)")
+    add_json(ft)
+    ft.set_defaults(func=cmd_twin_fit)
+
+    cp = tsub.add_parser("compare", help="a measured run beside the twin of a valve file")
+    cp.add_argument("run_ref", metavar="RUN")
+    cp.add_argument("--valve", required=True, metavar="FILE", help="a (fitted) valve file")
+    cp.add_argument("--out", help="runs folder (default ./runs or $BENCH_RUNS)")
+    add_json(cp)
+    cp.set_defaults(func=cmd_twin_compare)
 
     sv = tsub.add_parser("serve", help="the twin as the rig's CAN DAQ (socketcand, real time)")
     sv.add_argument("valve")

@@ -1,0 +1,156 @@
+"""``bench twin compare``: a measured run beside the twin of a valve file — the run's own
+recipe re-run on that twin, every characteristic side by side with the difference and
+the instrument accuracy of ISO 10770-2 it should be judged by, and the curves overlaid.
+
+Accuracy per unit (ISO 10770-2's instrument classes as this bench applies them): flows
+±2.5 % of the rated flow; times and frequencies ±1 % of the measured value; signal-based
+% (bias, lap, hysteresis, threshold, linearity) ±0.1 % of rated signal; pressures ±0.5 %
+of the supply; other characteristics without a class are shown without a verdict.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from procedures import PROCEDURES, plots
+
+from .recipe import load_recipe
+from .runner import execute
+
+
+def accuracy(unit: str, measured: float | None, rated_flow: float, supply: float) -> float | None:
+    """The instrument accuracy a characteristic is compared with (see the module)."""
+    if measured is None:
+        return None
+    if unit in ("l/min", "l/min per %"):
+        return 0.025 * rated_flow if unit == "l/min" else 0.025 * abs(measured)
+    if unit in ("ms", "Hz"):
+        return 0.01 * abs(measured)
+    if unit == "%":
+        return 0.1
+    if unit == "bar":
+        return 0.005 * supply
+    return None
+
+
+def compare(run_dir: Path, valve_file: Path, out: Path | None = None) -> dict[str, Any]:
+    """Re-run the recipe of ``run_dir`` on the twin of ``valve_file``; rows of every
+    characteristic (measured, twin, difference, accuracy, within) and an HTML page."""
+    meta = json.loads((run_dir / "run.json").read_text())
+    measured = json.loads((run_dir / "results.json").read_text())
+    recipe = load_recipe(run_dir / "recipe.yaml", valve_override=str(valve_file))
+    result = execute(
+        recipe,
+        "twin",
+        out=out or run_dir.parent,
+        serial=meta.get("serial") or "",
+        operator="bench twin compare",
+    )
+    twin = json.loads((Path(result.record_dir) / "results.json").read_text())
+    rated = recipe.info.rated_flow_lpm
+    rows = []
+    for i, (m_step, t_step) in enumerate(
+        zip(measured.get("procedures", []), twin.get("procedures", []), strict=False)
+    ):
+        proc = PROCEDURES.get(m_step["name"])
+        supply = recipe.steps[i].supply_pressure_bar if i < len(recipe.steps) else 70.0
+        for name, mv in m_step["characteristics"].items():
+            tv = t_step["characteristics"].get(name)
+            d = proc.describe(name) if proc else None
+            unit = d.unit if d else ""
+            diff = None if mv is None or tv is None else tv - mv
+            acc = accuracy(unit, mv, rated, supply)
+            rows.append(
+                {
+                    "step": i,
+                    "procedure": m_step["name"],
+                    "characteristic": name,
+                    "title": d.title if d else name,
+                    "unit": unit,
+                    "measured": mv,
+                    "twin": tv,
+                    "difference": diff,
+                    "accuracy": acc,
+                    "within": None if diff is None or acc is None else abs(diff) <= acc,
+                }
+            )
+    doc = {
+        "run_id": meta["run_id"],
+        "valve_file": str(valve_file),
+        "twin_run": result.run_id,
+        "twin_record": result.record_dir,
+        "rows": rows,
+        "within": sum(1 for r in rows if r["within"]),
+        "judged": sum(1 for r in rows if r["within"] is not None),
+    }
+    page = run_dir / f"compare-{valve_file.stem}.html"
+    page.write_text(render(doc, run_dir, Path(result.record_dir)), encoding="utf-8")
+    doc["page"] = str(page)
+    return doc
+
+
+def _overlays(run_dir: Path, twin_dir: Path) -> list[str]:
+    """Measured and twin curves together, per step, where the curves allow."""
+    a = json.loads((run_dir / "curves.json").read_text())
+    b = json.loads((twin_dir / "curves.json").read_text())
+    results = json.loads((run_dir / "results.json").read_text())
+    out = []
+    for i, step in enumerate(results.get("procedures", [])):
+        ca, cb = a.get(str(i), {}), b.get(str(i), {})
+        name = step["name"]
+        if "u" in ca and "u" in cb:
+            ykey = next(k for k in ("q", "tank_flow", "p_a") if k in ca)
+            out.append(
+                plots.xy(
+                    [
+                        (np.array(ca["u"]), np.array(ca[ykey]), "measured"),
+                        (np.array(cb["u"]), np.array(cb[ykey]), "twin"),
+                    ],
+                    "command [% of rated signal]",
+                    ykey,
+                    f"{name}: measured and twin",
+                )
+            )
+        bode = {k: v for k, v in ca.items() if isinstance(v, dict) and "f_hz" in v}
+        if bode:
+            series = []
+            for k, v in bode.items():
+                series.append((np.array(v["f_hz"]), np.array(v["magnitude_db"]), f"measured {k}"))
+                if k in cb:
+                    series.append(
+                        (np.array(cb[k]["f_hz"]), np.array(cb[k]["magnitude_db"]), f"twin {k}")
+                    )
+            out.append(plots.xy(series, "frequency [Hz]", "amplitude ratio [dB]", f"{name}"))
+    return out
+
+
+def render(doc: dict[str, Any], run_dir: Path, twin_dir: Path) -> str:
+    def f(v: Any) -> str:
+        return "—" if v is None else (f"{v:.4g}" if isinstance(v, float) else html.escape(str(v)))
+
+    rows = "".join(
+        f"<tr><td>{html.escape(r['procedure'])}</td><td>{html.escape(r['title'])}</td>"
+        f"<td>{html.escape(r['unit'])}</td><td>{f(r['measured'])}</td><td>{f(r['twin'])}</td>"
+        f"<td>{f(r['difference'])}</td><td>{f(r['accuracy'])}</td>"
+        f"<td>{'—' if r['within'] is None else ('yes' if r['within'] else '<b>no</b>')}</td></tr>"
+        for r in doc["rows"]
+    )
+    figs = "".join(f"<div>{svg}</div>" for svg in _overlays(run_dir, twin_dir))
+    return (
+        "<!doctype html><html><head><meta charset='utf-8'><title>Measured and twin</title>"
+        "<style>body{font-family:system-ui,sans-serif;max-width:62em;margin:2em auto}"
+        "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:.2em .5em}"
+        "svg{max-width:100%;height:auto}</style></head><body>"
+        f"<h1>Run {html.escape(doc['run_id'])} and the twin of "
+        f"{html.escape(doc['valve_file'])}</h1>"
+        f"<p>{doc['within']} of {doc['judged']} characteristics within the instrument accuracy "
+        "(ISO 10770-2 classes; see the bench's docs).</p>"
+        "<table><tr><th>procedure</th><th>characteristic</th><th>unit</th><th>measured</th>"
+        "<th>twin</th><th>difference</th><th>accuracy</th><th>within</th></tr>"
+        f"{rows}</table>{figs}</body></html>"
+    )
