@@ -18,6 +18,8 @@ from typing import Any
 import numpy as np
 
 from procedures import PROCEDURES, plots
+from twin.catalogue import from_catalogue, load_valve
+from twin.yamlspec import SpecError
 
 from .recipe import load_recipe
 from .runner import execute
@@ -43,13 +45,19 @@ def compare(run_dir: Path, valve_file: Path, out: Path | None = None) -> dict[st
     characteristic (measured, twin, difference, accuracy, within) and an HTML page."""
     meta = json.loads((run_dir / "run.json").read_text())
     measured = json.loads((run_dir / "results.json").read_text())
-    recipe = load_recipe(run_dir / "recipe.yaml", valve_override=str(valve_file))
+    # the run's own plan (its automatic sweep ranges came from the valve it was run as),
+    # played on the twin of the valve file alone (no twin overrides of the recipe's)
+    try:
+        recipe = load_recipe(run_dir / "recipe.yaml", valve_override=meta["valve"])
+    except SpecError:
+        recipe = load_recipe(run_dir / "recipe.yaml", valve_override=str(valve_file))
     result = execute(
         recipe,
         "twin",
         out=out or run_dir.parent,
         serial=meta.get("serial") or "",
         operator="bench twin compare",
+        device_options={"twin": from_catalogue(load_valve(valve_file))},
     )
     twin = json.loads((Path(result.record_dir) / "results.json").read_text())
     rated = recipe.info.rated_flow_lpm

@@ -26,9 +26,12 @@ def make_device(
     realtime: bool = False,
     options: dict[str, Any] | None = None,
 ) -> Any:
+    """The device of a run: the embedded twin (``options["twin"]``: other twin
+    parameters than the recipe's valve implies, e.g. a fitted valve's), or the CAN DAQ
+    (``options``: the CLI's CAN settings)."""
     if kind == "twin":
         return TwinDevice(
-            twin_params(recipe),
+            (options or {}).get("twin") or twin_params(recipe),
             recipe.rig,
             signal=SignalRange.from_dict(recipe.valve.signal),
             pacing="realtime" if realtime else "fast",

@@ -47,7 +47,6 @@ STATIC = (
     "overlap_pa_pct",
     "overlap_pb_pct",
     "leakage_lpm",
-    "leakage_at_bar",
     "pilot_flow_lpm",
 )
 
@@ -177,14 +176,14 @@ def fit_runs(paths: list[Path]) -> Fit:
                 ends = np.abs(u) >= 0.9 * np.abs(u).max()
                 take("tank_null", float(np.interp(0.0, u, q)), f"{rid} leakage (at null)")
                 take("tank_full", float(np.mean(q[ends])), f"{rid} leakage (at full signal)")
-                take("leakage_at_bar", _supply(run, i), f"{rid} leakage (its supply)")
+                take("leak_supply", _supply(run, i), f"{rid} leakage (its supply)")
     # several runs of one valve combine: the mean of each figure
     values = {k: float(np.mean(v)) for k, v in measured.items()}
     if "threshold_pct" in values and "hysteresis_pct" in values:
         values["threshold_pct"] = min(values["threshold_pct"], values["hysteresis_pct"])
     derived = {
         k: values.pop(k)
-        for k in ("rated_flow_pos", "rated_flow_neg", "tank_null", "tank_full")
+        for k in ("rated_flow_pos", "rated_flow_neg", "tank_null", "tank_full", "leak_supply")
         if k in values
     }
     params = catalogue.replace(**values)
@@ -203,6 +202,7 @@ def fit_runs(paths: list[Path]) -> Fit:
         k for k in (*STATIC, "overlap_at_pct", "overlap_bt_pct", *dyn.values) if k not in informed
     ]
     uncertainty = dict(dyn.uncertainty)
+    uncertainty.update(_evaluation_uncertainty(runs, params))
     uncertainty.update(_static_uncertainty(measured))
     return Fit(
         valve_id=valve_id,
@@ -282,16 +282,19 @@ def _flows(
     sources.pop("rated_flow_neg", None)
     if "tank_null" in derived and "tank_full" in derived:
         null, full = derived["tank_null"], derived["tank_full"]
+        supply = derived.get("leak_supply", params.leakage_at_bar)
         if kind == "two-stage":
-            k = covered_share(params.replace(leakage_lpm=max(null, 1e-3)), params.leakage_at_bar)
+            k = covered_share(params.replace(leakage_lpm=max(null, 1e-3)), supply)
             leak = max((null - full) / (1 - k), 0.0)
             out["pilot_flow_lpm"] = max(null - leak, 0.0)
             sources["pilot_flow_lpm"] = sources["tank_full"]
         else:
             leak, out["pilot_flow_lpm"] = null, 0.0
-        out["leakage_lpm"] = leak
-        sources["leakage_lpm"] = sources.pop("tank_null")
+        # stated at the catalogue's reference supply, by the twin's √Δp law
+        out["leakage_lpm"] = leak * math.sqrt(params.leakage_at_bar / supply)
+        sources["leakage_lpm"] = f"{sources.pop('tank_null')}, at {supply:g} bar"
         sources.pop("tank_full", None)
+        sources.pop("leak_supply", None)
     return params.replace(**out), out
 
 
@@ -364,6 +367,31 @@ def _dynamic_data(runs: list[RunData]) -> tuple[list[StepData], list[BodeData]]:
                             )
                         )
     return steps, bodes
+
+
+def _evaluation_uncertainty(runs: list[RunData], params: ValveParams) -> dict[str, float]:
+    """Standard uncertainties the flow evaluation states from its own scatter (gain-line
+    regressions, loop width, rated-flow samples), carried to the parameters: the lap's to
+    every edge, the rated flow's through the full-signal share."""
+    from procedures.flow import full_signal_share
+
+    for run in reversed(runs):
+        found = run.step("flow")
+        if not found:
+            continue
+        u = run.curves.get(str(found[0]), {}).get("uncertainty") or {}
+        out = {k: u[k] for k in ("null_bias_pct", "hysteresis_pct") if u.get(k) is not None}
+        if u.get("overlap_pct") is not None:
+            out.update(
+                dict.fromkeys(
+                    ("overlap_pa_pct", "overlap_at_pct", "overlap_pb_pct", "overlap_bt_pct"),
+                    u["overlap_pct"],
+                )
+            )
+        if u.get("rated_flow_pos_lpm") is not None:
+            out["rated_flow_lpm"] = u["rated_flow_pos_lpm"] / full_signal_share(params, 1.0)
+        return out
+    return {}
 
 
 def _static_uncertainty(measured: dict[str, list[float]]) -> dict[str, float]:

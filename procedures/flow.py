@@ -220,9 +220,12 @@ def gain_lines(
         sel &= np.isfinite(mid)
         if sel.sum() < 5:
             return None
-        g, b = np.polyfit(mid[sel], levels[sel], 1)
-        fits[name] = (float(g), float(-b / g))
-    (g_pos, u0_pos), (g_neg, u0_neg) = fits["pos"], fits["neg"]
+        (g, b), cov = np.polyfit(mid[sel], levels[sel], 1, cov=True)
+        # the intercept -b/g and its standard error from the fit's covariance
+        u0 = -b / g
+        grad = np.array([b / g**2, -1 / g])
+        fits[name] = (float(g), float(u0), float(np.sqrt(max(grad @ cov @ grad, 0.0))))
+    (g_pos, u0_pos, s_pos), (g_neg, u0_neg, s_neg) = fits["pos"], fits["neg"]
     band = flow_band(levels, q_pos, q_neg)
     line = np.where(levels >= 0, u0_pos + levels / g_pos, u0_neg + levels / g_neg)
     dev = np.abs(mid - line)[band & np.isfinite(mid)]
@@ -234,6 +237,11 @@ def gain_lines(
         "null_bias_pct": 0.5 * (u0_pos + u0_neg),
         "overlap_pct": 0.5 * (u0_pos - u0_neg),
         "lines": {"pos": [g_pos, u0_pos], "neg": [g_neg, u0_neg]},
+        # standard errors of the intercepts' mean and half difference
+        "uncertainty": {
+            "null_bias_pct": 0.5 * math.hypot(s_pos, s_neg),
+            "overlap_pct": 0.5 * math.hypot(s_pos, s_neg),
+        },
     }
 
 
@@ -376,7 +384,20 @@ class Flow(RampProcedure):
             return res
         for c in LINE_NAMES:
             res.set(c, lines[c])
-        res.curves.update(gain_lines=lines["lines"])
+        # standard uncertainties from the evaluation's own scatter, for a fit of the twin
+        finite = w[np.isfinite(w)]
+        window = max(3, len(levels) // 10)
+        res.curves.update(
+            gain_lines=lines["lines"],
+            uncertainty={
+                **lines["uncertainty"],
+                "hysteresis_pct": float(np.std(finite) / np.sqrt(max(1, finite.size / window)))
+                if finite.size > 1
+                else None,
+                "rated_flow_pos_lpm": float(np.std(q[top]) / np.sqrt(max(1, top.sum()))),
+                "rated_flow_neg_lpm": float(np.std(q[bottom]) / np.sqrt(max(1, bottom.sum()))),
+            },
+        )
         if not math.isclose(amp, 100):
             res.notes["rated_flow_pos_lpm"] = f"flow at ±{amp:g} % signal (ramp amplitude)"
         return res
