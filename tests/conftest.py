@@ -32,10 +32,21 @@ def ideal_valve() -> ValveParams:
 ROOT = Path(__file__).resolve().parents[1]
 
 
+#: commands that change process-wide state (signal handlers, the GIL's switch interval,
+#: a Dask cluster) or read the environment at import: always in a fresh process
+FRESH_PROCESS = {"run", "campaign", "ui", "serve", "can"}
+
+
 def bench(*args, env=None, timeout=300, preexec=None, cwd=ROOT) -> subprocess.CompletedProcess:
-    """The ``bench`` command line in a fresh process, as a user runs it."""
+    """The ``bench`` command line as a user runs it: in a fresh process where it matters
+    (see FRESH_PROCESS, or with ``env``/``preexec``), else :func:`bench.cli.main` in this
+    process with stdout and stderr captured — the same exit code and output, without a
+    second start of Python, numpy and numba for every call."""
+    words = [str(a) for a in args]
+    if env is None and preexec is None and cwd == ROOT and not FRESH_PROCESS & set(words[:2]):
+        return _in_process(words)
     return subprocess.run(
-        [sys.executable, "-m", "bench.cli", *args],
+        [sys.executable, "-m", "bench.cli", *words],
         capture_output=True,
         text=True,
         timeout=timeout,
@@ -43,6 +54,24 @@ def bench(*args, env=None, timeout=300, preexec=None, cwd=ROOT) -> subprocess.Co
         env=env,
         preexec_fn=preexec,
     )
+
+
+def _in_process(words: list[str]) -> subprocess.CompletedProcess:
+    import contextlib
+    import io
+    import os
+
+    from bench.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    here = os.getcwd()
+    os.chdir(ROOT)
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            code = main(words)
+    finally:
+        os.chdir(here)
+    return subprocess.CompletedProcess(["bench", *words], code, out.getvalue(), err.getvalue())
 
 
 def wait_until(pred, timeout: float = 10.0, what: str = "condition") -> None:
