@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from procedures import PROCEDURES
+from procedures.base import Action
 from twin.yamlspec import Problem, SpecError
 
 from .budget import DEFAULT_MAX_DURATION_S, budget_problems
@@ -59,13 +60,17 @@ def prepare(
     meta = {"serial": serial, "operator": operator}
     store = RunStore(out, recipe, meta)
     dev = make_device(recipe, device, realtime, device_options)
-    check_rates(recipe, dev.describe().get("max_sample_rate_hz"))
+    check_rates(
+        recipe, dev.describe().get("max_sample_rate_hz"), getattr(dev, "acquisition_problem", None)
+    )
     problems = budget_problems(recipe, store.root, max_duration_s)
     if problems:
         raise SpecError(problems)
     seq = Sequencer(recipe, dev, [store, *listeners], meta=meta)
     store.open(seq.run_id)
     seq.result.record_dir = str(store.root / seq.run_id)
+    if hasattr(dev, "trace_into"):  # a bus device records its traffic in the run folder
+        dev.trace_into(Path(seq.result.record_dir))
     return RunHandle(seq, dev)
 
 
@@ -102,10 +107,15 @@ def execute(
         return handle.run()
 
 
-def check_rates(recipe: Recipe, max_rate_hz: float | None) -> None:
+def check_rates(
+    recipe: Recipe,
+    max_rate_hz: float | None,
+    acquisition_problem: Callable[[Action], str | None] | None = None,
+) -> None:
     """Every step's sample rates within the device's (before anything moves), each
     procedure checking its own (a sweep's top against the rate it can carry) and saying
-    how to make it fit."""
+    how to make it fit; then each acquisition against what else the device limits
+    (``acquisition_problem``: e.g. a DAQ buffer)."""
     if not max_rate_hz:
         return
     problems = []
@@ -115,9 +125,15 @@ def check_rates(recipe: Recipe, max_rate_hz: float | None) -> None:
         rates = sorted({a.sample_rate_hz for a in plan.actions if a.sample_rate_hz > max_rate_hz})
         if rates:
             found.append(
-                f"{plan.procedure} samples at {rates[-1]:g} Hz; this device streams at most "
+                f"{plan.procedure} samples at {rates[-1]:g} Hz; this device samples at most "
                 f"{max_rate_hz:g} Hz ({proc.rate_hint(max_rate_hz)})"
             )
+        elif acquisition_problem is not None:
+            for action in plan.actions:
+                problem = acquisition_problem(action)
+                if problem:
+                    found.append(f"{plan.procedure} ({action.label}): {problem}")
+                    break
         problems += [Problem(str(recipe.path), None, f"steps[{i}]", m) for m in found]
     if problems:
         raise SpecError(problems)

@@ -209,12 +209,14 @@ class Sequencer:
         self.device.stop()
 
     def emergency_stop(self, reason: str = "emergency stop") -> None:
-        """Safe state at once, from the calling thread; the run then ends as aborted."""
-        self.device.safe()
+        """Safe state at once, from the calling thread; the run then ends as aborted.
+        The abort is flagged first (microseconds before the safe state): the acquisition
+        that safe() cuts short must find it, or it would read as a device fault."""
         self.reason = reason
         self._estop.set()
         self._abort.set()
         self._resume.set()
+        self.device.safe()
         self.device.stop()
 
     # ---- the run -----------------------------------------------------------------------
@@ -363,7 +365,9 @@ class Sequencer:
             },
         )
         collect = Collector(action.waveform, action.sample_rate_hz)
-        for chunk in self.device.acquire(action.waveform, action.sample_rate_hz, action.load):
+        for chunk in self.device.acquire(
+            action.waveform, action.sample_rate_hz, action.load, action.channels
+        ):
             collect.add(chunk)
             # recorded first: the chunk in which an interlock trips shows what tripped it
             self._emit("chunk", {"step": step, "index": index, "chunk": chunk})
@@ -422,7 +426,8 @@ class Sequencer:
         names = self._sensor_names
         x = np.vstack([chunk[n] for n in names])  # one pass over every sensor's samples
         lo_x, hi_x = x.min(axis=1), x.max(axis=1)
-        broken = ~((lo_x >= self._sensor_lo) & (hi_x <= self._sensor_hi))
+        sampled = np.array([n not in chunk.absent for n in names])
+        broken = ~((lo_x >= self._sensor_lo) & (hi_x <= self._sensor_hi)) & sampled
         if broken.any():
             i = int(np.flatnonzero(broken)[0])
             sensor = self.recipe.rig.sensors[names[i]]
@@ -434,7 +439,7 @@ class Sequencer:
         if x.shape[1] < 2:
             return
         held = (hi_x - lo_x) == 0.0
-        for i in np.flatnonzero(self._watch_stuck):
+        for i in np.flatnonzero(self._watch_stuck & sampled):
             name = names[i]
             if held[i]:
                 self._stuck[name] = self._stuck.get(name, 0) + 1

@@ -37,6 +37,8 @@ CHANNELS = (
     "tank_flow",
     "oil_temp",
 )
+#: the highest sample rate of the rig's analogue DAQ, hardware-timed [Hz]
+DAQ_MAX_RATE_HZ = 20_000.0
 UNITS = {
     "command": "rel",
     "spool": "rel",
@@ -51,6 +53,7 @@ UNITS = {
 
 __all__ = [
     "CHANNELS",
+    "DAQ_MAX_RATE_HZ",
     "HEARTBEAT_LIMIT_S",
     "UNITS",
     "Chunk",
@@ -103,11 +106,14 @@ class Health:
 @dataclass
 class Chunk:
     """A block of samples from ``acquire`` (about 50 ms). ``t`` [s] from the start of
-    the acquisition; ``data`` one array per channel; ``index`` of its first sample."""
+    the acquisition; ``data`` one array per channel; ``index`` of its first sample;
+    ``absent``: channels this acquisition does not sample (NaN in ``data``: a DAQ that
+    buffers only what the procedure needs)."""
 
     index: int
     t: np.ndarray
     data: dict[str, np.ndarray]
+    absent: frozenset[str] = frozenset()
 
     def __len__(self) -> int:
         return int(self.t.size)
@@ -170,11 +176,17 @@ class Device(Protocol):
         have settled (DeviceFault if they never do)."""
 
     def acquire(
-        self, waveform: Waveform, sample_rate_hz: float, load: Waveform | None = None
+        self,
+        waveform: Waveform,
+        sample_rate_hz: float,
+        load: Waveform | None = None,
+        channels: tuple[str, ...] | None = None,
     ) -> Iterator[Chunk]:
-        """Play ``waveform`` hardware-timed and record every channel, yielding chunks of
-        about 50 ms; ends early after :meth:`stop`. ``load``: the opening of the rig's
-        load restriction (0 … 1) over the acquisition, in the load circuit."""
+        """Play ``waveform`` hardware-timed and record, yielding chunks of about 50 ms;
+        ends early after :meth:`stop`. ``load``: the opening of the rig's load
+        restriction (0 … 1) over the acquisition, in the load circuit. ``channels``: those
+        needed (None: all); a device may sample more, and names what it did not sample
+        in :attr:`Chunk.absent`."""
 
     def read(self) -> Sample:
         """One instantaneous sample of every channel (monitoring)."""
@@ -240,10 +252,11 @@ def record(
     circuit: str = "",
     supply_pressure_bar: float = float("nan"),
     load: Waveform | None = None,
+    channels: tuple[str, ...] | None = None,
 ) -> Recording:
     """Run ``acquire`` to the end and collect the chunks into a :class:`Recording`."""
     c = Collector(waveform, sample_rate_hz)
-    for chunk in device.acquire(waveform, sample_rate_hz, load):
+    for chunk in device.acquire(waveform, sample_rate_hz, load, channels):
         c.add(chunk)
     return c.recording(device.describe(), circuit, supply_pressure_bar)
 

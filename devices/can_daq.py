@@ -12,6 +12,7 @@ their range. Unknown ids, wrong lengths and garbage are counted and logged, neve
 
 from __future__ import annotations
 
+import copy
 import logging
 import math
 import queue
@@ -19,6 +20,7 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import can
@@ -37,8 +39,12 @@ from .base import (
     Sample,
     supply_reached,
 )
+from .blocks import BlockAssembler, BlockError
 from .can_protocol import (
+    ALWAYS_SAMPLED,
     CIRCUIT_CODE,
+    MASK_CHANNELS,
+    MAX_BUFFERED_RATE_HZ,
     MAX_STREAM_RATE_HZ,
     MEASURED_CHANNELS,
     MEASUREMENT_SIGNALS,
@@ -46,6 +52,8 @@ from .can_protocol import (
     SIGNAL_RANGES,
     STATES,
     STATUS_HZ,
+    buffer_problem,
+    buffered_transfer,
     decode,
     faults_of,
     generator_frames,
@@ -59,6 +67,15 @@ log = logging.getLogger(__name__)
 #: signals a sample is complete with (all measurement frames of one sequence number)
 SAMPLE_FIELDS = sum(len(signals) for signals in MEASUREMENT_SIGNALS.values())
 CONNECT_TIMEOUT_S = 2.0
+#: the measurement signal whose scaling and range a channel has
+CHANNEL_SIGNAL = {
+    ch: key for signals in MEASUREMENT_SIGNALS.values() for key, ch in signals.items()
+}
+#: the bus trace stops after this many frames (about 0.4 GB of BLF): disk stays bounded
+TRACE_MAX_FRAMES = 10_000_000
+#: a missing block is asked for again after this long without it, at most this often
+RESEND_WAIT_S = 0.25
+RESEND_ATTEMPTS = 3
 #: a value within this share of its DBC signal's end is "raw value out of range": the
 #: DAQ saturated it (sensor or ADC over range)
 RAW_END = 0.999
@@ -80,6 +97,7 @@ class CanDaq(Lifecycle):
         settle_timeout_s: float = 5.0,
         chunk_s: float = 0.05,
         rig: dict[str, Any] | None = None,
+        trace: str = "blf",
     ) -> None:
         self.interface = interface
         self.channel = channel
@@ -103,6 +121,17 @@ class CanDaq(Lifecycle):
         self._rx: threading.Thread | None = None
         self._configured = False
         self._estopped = False
+        #: worst distance of the DAQ's block clocks from the ideal sample grid [s]
+        self.clock_error_max_s = 0.0
+        #: the bus as opened: python-can's resolved configuration (for the record)
+        self.bus_config: dict[str, Any] = {}
+        #: the bus traffic log: format (blf, asc, none), folder, python-can writer
+        self.trace = trace
+        self.trace_path: Path | None = None
+        self.trace_frames = 0
+        self._trace_dir: Path | None = None
+        self._trace_writer: can.Listener | None = None
+        self._trace_lock = threading.Lock()
 
     @classmethod
     def from_config(
@@ -112,33 +141,38 @@ class CanDaq(Lifecycle):
         signal: SignalRange | None = None,
         rig: dict[str, Any] | None = None,
     ) -> CanDaq:
-        """Recipe ``rig: can: {interface, channel, options}`` overridden by the CLI's
-        ``--can-interface``, ``--can-channel``, ``--can-option KEY=VALUE``; ``rig``: what
-        the rig profile says of the rig's instruments (``meter_lag_ms``), for the record
-        and the evaluations."""
-        options = {**dict(rig_can.get("options", {}) or {}), **dict(cli.get("options") or {})}
+        """Recipe ``rig: can: {interface, channel, bitrate, fd, data_bitrate, options,
+        trace}`` overridden by the command line's (python-can's bus arguments,
+        ``--can-option KEY=VALUE``, ``--can-trace``); ``rig``: what the rig profile says
+        of the rig's instruments (``meter_lag_ms``), for the record and the evaluations."""
+        bus_keys = {k: rig_can[k] for k in ("bitrate", "fd", "data_bitrate") if k in rig_can}
+        options = {
+            **bus_keys,
+            **dict(rig_can.get("options", {}) or {}),
+            **dict(cli.get("options") or {}),
+        }
         return cls(
             cli.get("interface") or rig_can.get("interface"),
             cli.get("channel") or rig_can.get("channel"),
             options,
             signal=signal,
             rig=rig,
+            trace=cli.get("trace") or rig_can.get("trace") or "blf",
         )
+
+    def trace_into(self, folder: Path) -> None:
+        """Record the bus traffic of the next :meth:`open` in ``folder`` (the run's)."""
+        self._trace_dir = Path(folder)
 
     # ---- lifecycle ---------------------------------------------------------------------
     def open(self) -> None:
-        kw = dict(self.options)
-        if self.interface:
-            kw["interface"] = self.interface
-        if self.channel:
-            kw["channel"] = self.channel
-        if kw.get("interface") == "socketcand":
-            kw.setdefault("tcp_tune", True)
-            logging.getLogger("can.interfaces.socketcand.socketcand").setLevel(logging.ERROR)
+        kw = bus_kwargs(self.interface, self.channel, self.options)
         try:
             self.bus = can.Bus(**kw)
         except Exception as e:
             raise DeviceFault(f"cannot open the CAN bus {kw}: {e}", code="bus") from e
+        self.bus_config = resolved_bus_config(kw, self.bus)
+        self._open_trace()
         self._halt.clear()
         self._rx = threading.Thread(target=self._receive, daemon=True, name="can-daq-rx")
         self._rx.start()
@@ -168,6 +202,47 @@ class CanDaq(Lifecycle):
             except Exception as e:
                 log.debug("bus shutdown: %s", e)
             self.bus = None
+        self._close_trace()
+
+    # ---- the bus trace -------------------------------------------------------------------
+    def _open_trace(self) -> None:
+        """python-can's own writer for the run folder's ``bus.blf`` / ``bus.asc``; a
+        trace that cannot be written is logged and dropped, never a fault of the run."""
+        if self._trace_dir is None or self.trace == "none":
+            return
+        path = self._trace_dir / f"bus.{self.trace}"
+        try:
+            self._trace_writer = can.Logger(path)
+        except Exception as e:
+            log.warning("no bus trace: cannot write %s: %s", path, e)
+            return
+        self.trace_path = path
+
+    def _traced(self, msg: can.Message, sent: bool = False) -> None:
+        with self._trace_lock:
+            writer = self._trace_writer
+            if writer is None:
+                return
+            if sent:
+                msg = copy.copy(msg)
+                msg.timestamp, msg.is_rx = time.time(), False
+            try:
+                writer.on_message_received(msg)
+            except Exception as e:  # e.g. the disk is full: the run matters more
+                log.warning("bus trace stopped after %d frames: %s", self.trace_frames, e)
+                self._trace_writer = None
+                return
+            self.trace_frames += 1
+            if self.trace_frames >= TRACE_MAX_FRAMES:
+                log.warning("bus trace stopped at its %d frames", TRACE_MAX_FRAMES)
+                self._trace_writer = None
+                _stop_writer(writer)
+
+    def _close_trace(self) -> None:
+        with self._trace_lock:
+            writer, self._trace_writer = self._trace_writer, None
+        if writer is not None:
+            _stop_writer(writer)
 
     # ---- receiving -----------------------------------------------------------------------
     def _receive(self) -> None:
@@ -185,6 +260,7 @@ class CanDaq(Lifecycle):
                 continue
             if msg is None:
                 continue
+            self._traced(msg)
             if msg.is_error_frame:
                 self.counters["error_frames"] += 1
                 continue
@@ -204,7 +280,7 @@ class CanDaq(Lifecycle):
                 self._last_status = time.monotonic()
             elif name.startswith("MONITOR"):
                 self.monitor.update(sig)
-            elif name.startswith("MEAS_") or name == "ACQ_DONE":
+            elif name.startswith(("MEAS_", "BLK_")) or name == "ACQ_DONE":
                 self._meas.put((name, sig))
             elif name == "PONG":
                 self._pongs.put((sig["PONG_COUNTER"], time.perf_counter()))
@@ -214,6 +290,10 @@ class CanDaq(Lifecycle):
         i = int(self.status.get("ST_STATE", 0))
         return STATES[i] if i < len(STATES) else f"state {i}"
 
+    def acquisition_problem(self, action: Any) -> str | None:
+        """Why this DAQ cannot take ``action`` (see :func:`acquisition_problem`)."""
+        return acquisition_problem(action)
+
     def _where(self) -> str:
         return f"{self.interface or 'configured interface'} {self.channel or ''}".strip()
 
@@ -222,6 +302,7 @@ class CanDaq(Lifecycle):
             raise DeviceFault("CAN bus not open", code="closed")
         try:
             self.bus.send(msg)
+            self._traced(msg, sent=True)
         except (can.CanError, OSError) as e:  # e.g. the socketcand peer went away
             raise DeviceFault(
                 f"CAN send failed ({type(e).__name__}: {e}); the DAQ connection is lost", code="bus"
@@ -289,23 +370,44 @@ class CanDaq(Lifecycle):
         self._configured = True
 
     def acquire(
-        self, waveform: Waveform, sample_rate_hz: float, load: Waveform | None = None
+        self,
+        waveform: Waveform,
+        sample_rate_hz: float,
+        load: Waveform | None = None,
+        channels: tuple[str, ...] | None = None,
     ) -> Iterator[Chunk]:
+        """Up to 1 kHz every channel streams sample by sample; above, the DAQ samples
+        ``channels`` (and the command and supply) hardware-timed into its buffer and
+        transfers them in blocks (``rig_dbc.md``), up to 20 kHz."""
         self.require_configured()
         if load is not None:
             raise DeviceFault("the CAN rig has no load valve (rig.dbc)", code="circuit")
-        if sample_rate_hz > MAX_STREAM_RATE_HZ:
+        if not 0 < sample_rate_hz <= MAX_BUFFERED_RATE_HZ:
             raise DeviceFault(
-                f"{sample_rate_hz:g} Hz exceeds the CAN DAQ's {MAX_STREAM_RATE_HZ:g} Hz",
+                f"{sample_rate_hz:g} Hz is outside the CAN DAQ's 0 … {MAX_BUFFERED_RATE_HZ:g} Hz",
                 code="rate",
             )
+        buffered = None
+        if sample_rate_hz > MAX_STREAM_RATE_HZ:
+            buffered = buffered_channels(channels)
+            problem = buffer_problem(
+                sample_count(waveform.duration_s, sample_rate_hz), len(buffered)
+            )
+            if problem:
+                raise DeviceFault(problem, code="buffer")
         self._stop.clear()
         while not self._meas.empty():
             self._meas.get_nowait()
         self._run_id = (self._run_id + 1) & 0xFF
-        for f in generator_frames(waveform, sample_rate_hz, self._run_id):
+        for f in generator_frames(waveform, sample_rate_hz, self._run_id, buffered):
             self._send(f)
         self._send(message("GEN_START", START_RUN=1, START_RUN_ID=self._run_id))
+        if buffered:
+            yield from self._receive_blocks(waveform, sample_rate_hz, buffered)
+        else:
+            yield from self._receive_stream(waveform, sample_rate_hz)
+
+    def _receive_stream(self, waveform: Waveform, sample_rate_hz: float) -> Iterator[Chunk]:
         n_total = sample_count(waveform.duration_s, sample_rate_hz)
         per_chunk = max(1, round(self.chunk_s * sample_rate_hz))
         parts: dict[int, dict[str, float]] = {}
@@ -330,6 +432,8 @@ class CanDaq(Lifecycle):
                 if int(sig["DONE_RUN_ID"]) == self._run_id and not sig["DONE_COMPLETE"]:
                     break
                 continue
+            if not name.startswith("MEAS_"):
+                continue
             seq = int(sig[f"{name[-1]}_SEQ"])
             if name == "MEAS_A":
                 if seq < last_seq - 32768:
@@ -349,15 +453,96 @@ class CanDaq(Lifecycle):
                 done.append(parts.pop(index))
                 next_index += 1
             if len(done) >= per_chunk or (done and next_index >= n_total):
-                yield self._chunk(done, emitted, sample_rate_hz)
+                yield self._stream_chunk(done, emitted, sample_rate_hz)
                 emitted += len(done)
                 done = []
             if self._stop.is_set() and stopped_at is None:
                 stopped_at = time.monotonic()
         if done:
-            yield self._chunk(done, emitted, sample_rate_hz)
+            yield self._stream_chunk(done, emitted, sample_rate_hz)
         if self._stop.is_set():
             log.info("CAN acquisition stopped after %d of %d samples", emitted, n_total)
+
+    def _receive_blocks(
+        self, waveform: Waveform, sample_rate_hz: float, channels: tuple[str, ...]
+    ) -> Iterator[Chunk]:
+        """Reassemble the blocks of a buffered acquisition in order, asking again for
+        lost or corrupted ones; DeviceFault if one cannot be had in RESEND_ATTEMPTS
+        requests, or the transfer outlasts what its frames need."""
+        n_total = sample_count(waveform.duration_s, sample_rate_hz)
+        asm = BlockAssembler(n_total, channels, sample_rate_hz)
+        absent = frozenset(MEASURED_CHANNELS) - set(channels)
+        per_chunk = max(1, round(self.chunk_s * sample_rate_hz))
+        cost = buffered_transfer(n_total, len(channels))
+        deadline = time.monotonic() + 2 * (waveform.duration_s + cost["transfer_s"]) + 5.0
+        asked: dict[int, tuple[int, float]] = {}  # block -> (requests, when last)
+        done_seen = False
+        last_rx = time.monotonic()
+        checked = 0.0
+        while not asm.complete:
+            now = time.monotonic()
+            if now - checked > 0.02:
+                self._check_alive()
+                checked = now
+                if now > deadline:
+                    raise DeviceFault(
+                        f"block transfer incomplete after {now - deadline:.0f} s past its "
+                        f"{cost['transfer_s']:.1f} s: blocks {_ranges(asm.missing())} missing",
+                        code="transfer",
+                    )
+            if self._stop.is_set():
+                break
+            try:
+                name, sig = self._meas.get(timeout=0.02)
+            except queue.Empty:
+                name = None
+            if name in ("BLK_DATA", "BLK_END"):
+                last_rx = time.monotonic()
+                try:
+                    asm.add(name, sig)
+                except BlockError as e:
+                    self.counters["bad_blocks"] += 1
+                    log.info("CAN DAQ: %s; asking again", e)
+                    self._ask(asm, [e.block], asked)
+                if name == "BLK_END":
+                    self._ask(asm, asm.missing(asm.highest), asked)  # a block never seen
+            elif name == "ACQ_DONE" and int(sig["DONE_RUN_ID"]) == self._run_id:
+                done_seen = True
+                asm.end_at(int(sig["DONE_SAMPLES"]))
+            if done_seen and time.monotonic() - last_rx > RESEND_WAIT_S:
+                self._ask(asm, asm.missing(), asked)  # the tail: nothing more is coming
+            got = asm.take(per_chunk)
+            if got is not None:
+                index, t, x = got
+                data = {ch: x[:, i] for i, ch in enumerate(channels)}
+                for ch, values in data.items():
+                    self._check_range(ch, values)
+                yield self._chunk(index, t, data, absent)
+        self.counters["blocks_resent"] += sum(n for n, _ in asked.values())
+        self.clock_error_max_s = max(self.clock_error_max_s, asm.clock_error_max_s)
+        if self._stop.is_set():
+            log.info("CAN acquisition stopped after %d of %d samples", asm.emitted, n_total)
+
+    def _ask(
+        self, asm: BlockAssembler, blocks: list[int], asked: dict[int, tuple[int, float]]
+    ) -> None:
+        """BLK_RESEND for ``blocks`` not asked for in the last RESEND_WAIT_S; DeviceFault
+        once one has been asked for RESEND_ATTEMPTS times in vain."""
+        now = time.monotonic()
+        due = [b for b in blocks if now - asked.get(b, (0, -math.inf))[1] > RESEND_WAIT_S]
+        failed = [b for b in due if asked.get(b, (0, 0.0))[0] >= RESEND_ATTEMPTS]
+        if failed:
+            raise DeviceFault(
+                f"blocks {_ranges(failed)} of the acquisition could not be had in "
+                f"{RESEND_ATTEMPTS} requests ({asm.bad_blocks} bad blocks): data incomplete",
+                code="transfer",
+            )
+        for first, count in _runs(due):
+            self._send(
+                message("BLK_RESEND", RS_RUN_ID=self._run_id, RS_BLOCK=first, RS_COUNT=count)
+            )
+        for b in due:
+            asked[b] = (asked.get(b, (0, 0.0))[0] + 1, now)
 
     def _values(self, name: str, sig: dict[str, Any]) -> dict[str, float]:
         for key, value in sig.items():
@@ -373,12 +558,39 @@ class CanDaq(Lifecycle):
                 )
         return {ch: float(sig[k]) for k, ch in MEASUREMENT_SIGNALS[name].items()}
 
-    def _chunk(self, samples: list[dict[str, float]], index: int, rate: float) -> Chunk:
-        n = len(samples)
+    def _check_range(self, channel: str, values: np.ndarray) -> None:
+        """DeviceFault for a buffered reading at the end of its DBC signal's range."""
+        key = CHANNEL_SIGNAL[channel]
+        lo, hi = SIGNAL_RANGES[key]
+        bad = (values >= RAW_END * hi) | ((lo < 0) & (values <= RAW_END * lo))
+        if bad.any():
+            self.counters["raw_out_of_range"] += 1
+            value = float(values[np.flatnonzero(bad)[0]])
+            raise DeviceFault(
+                f"{channel} ({key} scaling) = {value:g} at the end of its range {lo:g} … "
+                f"{hi:g}: the DAQ reports a value out of range",
+                code="range",
+            )
+
+    def _stream_chunk(self, samples: list[dict[str, float]], index: int, rate: float) -> Chunk:
         data = {ch: np.array([s[ch] for s in samples]) for ch in MEASURED_CHANNELS}
+        return self._chunk(index, (index + np.arange(len(samples))) / rate, data)
+
+    def _chunk(
+        self,
+        index: int,
+        t: np.ndarray,
+        data: dict[str, np.ndarray],
+        absent: frozenset[str] = frozenset(),
+    ) -> Chunk:
+        """A chunk of every channel: the DAQ's ``data``, NaN for ``absent`` ones, the
+        command in the valve's signal unit, the oil temperature of the latest status."""
+        n = t.size
+        for ch in absent:
+            data[ch] = np.full(n, math.nan)
         data["command_signal"] = np.asarray(self.signal.from_relative(data["command"]))
         data["oil_temp"] = np.full(n, float(self.status.get("ST_OIL_TEMP", math.nan)))
-        return Chunk(index, (index + np.arange(n)) / rate, {k: data[k] for k in CHANNELS})
+        return Chunk(index, t, {k: data[k] for k in CHANNELS}, absent)
 
     def read(self) -> Sample:
         self._check_alive()
@@ -414,6 +626,7 @@ class CanDaq(Lifecycle):
         ):
             try:
                 self.bus.send(f)
+                self._traced(f, sent=True)
             except Exception as e:  # safe() never raises
                 log.error("safe(): could not send %s: %s", f.arbitration_id, e)
 
@@ -444,9 +657,89 @@ class CanDaq(Lifecycle):
             "interface": self.interface,
             "channel": self.channel,
             "options": {k: str(v) for k, v in self.options.items()},
-            "max_sample_rate_hz": MAX_STREAM_RATE_HZ,
+            "bus": self.bus_config,
+            "trace": str(self.trace_path) if self.trace_path else None,
+            "trace_frames": self.trace_frames,
+            "max_sample_rate_hz": MAX_BUFFERED_RATE_HZ,
+            "max_stream_rate_hz": MAX_STREAM_RATE_HZ,
+            "clock_error_max_s": self.clock_error_max_s,
             "counters": dict(self.counters),
             "daq_state": self.status_state if self.status else None,
             "rig": self.rig,
             "units": {"command_signal": self.signal.unit},
         }
+
+
+def _stop_writer(writer: can.Listener) -> None:
+    try:
+        writer.stop()
+    except Exception as e:  # a full disk at the end: what was flushed stays readable
+        log.warning("bus trace: %s", e)
+
+
+def bus_kwargs(
+    interface: str | None, channel: str | None, options: dict[str, Any]
+) -> dict[str, Any]:
+    """The keywords of ``can.Bus``: ``options`` with the interface and channel when
+    given (else python-can's configuration files and ``CAN_*`` environment decide); a
+    socketcand connection is tuned for latency and its per-frame log kept quiet."""
+    kw = dict(options)
+    if interface:
+        kw["interface"] = interface
+    if channel:
+        kw["channel"] = channel
+    if kw.get("interface") == "socketcand":
+        kw.setdefault("tcp_tune", True)
+        logging.getLogger("can.interfaces.socketcand.socketcand").setLevel(logging.ERROR)
+    return kw
+
+
+def resolved_bus_config(kw: dict[str, Any], bus: can.BusABC) -> dict[str, Any]:
+    """What the bus was opened with after python-can resolved ``kw`` against its
+    configuration files and environment (``can.util.load_config``), and what the open
+    bus says of itself — for the run record."""
+    try:
+        config = dict(can.util.load_config(config=dict(kw)))
+    except Exception as e:  # a config python-can itself cannot read: keep what we gave
+        log.debug("load_config: %s", e)
+        config = dict(kw)
+    config = {k: v if isinstance(v, bool | int | float) else str(v) for k, v in config.items()}
+    config["channel_info"] = str(getattr(bus, "channel_info", ""))
+    config["protocol"] = str(getattr(getattr(bus, "protocol", None), "name", "") or "")
+    return config
+
+
+def acquisition_problem(action: Any) -> str | None:
+    """Why the CAN DAQ cannot take ``action`` (a procedure's acquisition: waveform,
+    sample rate, channels, load), None if it can: rate, load valve, buffer."""
+    rate = action.sample_rate_hz
+    if not 0 < rate <= MAX_BUFFERED_RATE_HZ:
+        return f"{rate:g} Hz is outside the CAN DAQ's 0 … {MAX_BUFFERED_RATE_HZ:g} Hz"
+    if action.load is not None:
+        return "the CAN rig has no load valve (rig.dbc)"
+    if rate <= MAX_STREAM_RATE_HZ:
+        return None
+    channels = buffered_channels(action.channels)
+    return buffer_problem(sample_count(action.duration_s, rate), len(channels))
+
+
+def buffered_channels(channels: tuple[str, ...] | None) -> tuple[str, ...]:
+    """The channels a buffered acquisition takes: those asked for (all when None) and
+    the command and supply, in the mask's order."""
+    want = set(MASK_CHANNELS if channels is None else channels) | set(ALWAYS_SAMPLED)
+    return tuple(ch for ch in MASK_CHANNELS if ch in want)
+
+
+def _runs(blocks: list[int]) -> list[tuple[int, int]]:
+    """Consecutive block numbers as (first, count) runs of at most 255."""
+    runs: list[tuple[int, int]] = []
+    for b in sorted(blocks):
+        if runs and runs[-1][0] + runs[-1][1] == b and runs[-1][1] < 255:
+            runs[-1] = (runs[-1][0], runs[-1][1] + 1)
+        else:
+            runs.append((b, 1))
+    return runs
+
+
+def _ranges(blocks: list[int]) -> str:
+    return ", ".join(f"{a}" if n == 1 else f"{a}–{a + n - 1}" for a, n in _runs(blocks)) or "none"

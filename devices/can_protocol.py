@@ -4,6 +4,7 @@ mapping, and the bus budget (``devices/rig_dbc.md``)."""
 
 from __future__ import annotations
 
+import binascii
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,25 +16,42 @@ import numpy as np
 
 from twin.circuits import Circuit
 
+from .base import DAQ_MAX_RATE_HZ
 from .waveforms import Arbitrary, Chirp, Hold, Ramp, Sine, Steps, Waveform
 
 DBC_PATH = Path(__file__).with_name("rig.dbc")
 DB = cantools.database.load_file(DBC_PATH)
 
-CIRCUIT_CODE = {None: 0, Circuit.FLOW: 1, Circuit.BLOCKED: 2, Circuit.LEAKAGE: 3}
+
+def _choices(message_name: str, signal_name: str) -> dict[int, str]:
+    """A signal's value table (``VAL_``) from the DBC: code -> name."""
+    sig = DB.get_message_by_name(message_name).get_signal_by_name(signal_name)
+    return {int(code): str(name) for code, name in (sig.choices or {}).items()}
+
+
+#: the decode tables, from the DBC's value tables (never a second copy)
+_CIRCUITS = _choices("MANIFOLD", "MF_CIRCUIT")
+CIRCUIT_CODE = {
+    (None if name == "isolated" else Circuit(name)): code for code, name in _CIRCUITS.items()
+}
 CODE_CIRCUIT = {v: k for k, v in CIRCUIT_CODE.items()}
-STATES = ("idle", "configuring", "settled", "running", "safe", "fault")
-FAULT_BITS = ("estop", "overpressure", "supply_low", "not_settled", "sensor", "generator")
-GEN_TABLE, GEN_SINE, GEN_CHIRP = 0, 1, 2
+_STATE_NAMES = _choices("STATUS", "ST_STATE")
+STATES = tuple(_STATE_NAMES[i] for i in range(len(_STATE_NAMES)))
+_FAULTS = _choices("STATUS", "ST_FAULTS")
+FAULT_BITS = tuple(_FAULTS[1 << i] for i in range(len(_FAULTS)))
+_GEN_KINDS = {name: code for code, name in _choices("GEN_CONFIG", "GEN_KIND").items()}
+GEN_TABLE, GEN_SINE, GEN_CHIRP = (_GEN_KINDS[k] for k in ("table", "sine", "chirp"))
 
 #: highest sample rate the DAQ streams sample by sample (3 measurement frames a sample,
-#: see bus_load)
+#: see bus_load); above it the DAQ samples into its buffer and transfers blocks
 MAX_STREAM_RATE_HZ = 1000.0
+#: highest hardware-timed sample rate of the DAQ (buffered, block transfer)
+MAX_BUFFERED_RATE_HZ = DAQ_MAX_RATE_HZ
 BITRATE = 1_000_000
-#: status 50 Hz (a 100 ms heartbeat limit then allows for four lost or late frames),
-#: monitor frames 10 Hz
-STATUS_HZ = 50.0
-MONITOR_HZ = 10.0
+#: cycle times from the DBC (``GenMsgCycleTime``): status 50 Hz (a 100 ms heartbeat
+#: limit then allows for four lost or late frames), monitor frames 10 Hz
+STATUS_HZ = 1000.0 / DB.get_message_by_name("STATUS").cycle_time
+MONITOR_HZ = 1000.0 / DB.get_message_by_name("MONITOR_A").cycle_time
 #: a step in a point table is a ramp this short [s]
 STEP_EDGE_S = 1e-6
 
@@ -136,8 +154,22 @@ def table_points(w: Waveform) -> list[tuple[float, float]]:
     raise ValueError(f"no point table for a {w.kind} waveform")
 
 
-def generator_frames(w: Waveform, rate_hz: float, run_id: int) -> list[can.Message]:
-    """The frames that load ``w`` into the DAQ's generator (not yet started)."""
+def generator_frames(
+    w: Waveform, rate_hz: float, run_id: int, buffered: tuple[str, ...] | None = None
+) -> list[can.Message]:
+    """The frames that load ``w`` into the DAQ's generator (not yet started), and the
+    acquisition mode: streamed, or ``buffered`` channels sampled into the DAQ's buffer
+    and transferred in blocks."""
+    mode = message(
+        "ACQ_MODE",
+        ACQ_RUN_ID=run_id,
+        ACQ_MASK=mask_of(buffered) if buffered else 0xFF,
+        ACQ_BUFFERED=int(buffered is not None),
+    )
+    return [*_program_frames(w, rate_hz, run_id), mode]
+
+
+def _program_frames(w: Waveform, rate_hz: float, run_id: int) -> list[can.Message]:
 
     def config(kind: int, points: int = 0, periods: int = 0) -> can.Message:
         return message(
@@ -191,6 +223,9 @@ class GeneratorSetup:
     sine: dict[str, float] | None = None
     chirp: dict[str, float] | None = None
     points: dict[int, tuple[float, float]] | None = None
+    #: the channels sampled (ACQ_MASK) and whether into the buffer (ACQ_BUFFERED)
+    mask: int = 0xFF
+    buffered: bool = False
 
     def waveform(self) -> Waveform:
         """The waveform the DAQ plays; ValueError if the program is incomplete."""
@@ -215,6 +250,120 @@ class GeneratorSetup:
             ordered = [pts[i] for i in range(self.n_points)]
             return Ramp([(round(t, 6), max(-1.0, min(1.0, v))) for t, v in ordered])
         raise ValueError("generator program incomplete")
+
+
+# ---- buffered acquisition, transferred in blocks ----------------------------------------
+#: the channels an acquisition mask (``ACQ_MASK``) selects, bit 0 first
+MASK_CHANNELS = MEASURED_CHANNELS
+#: one count of each channel's int16 word, from the DBC's measurement signals
+CHANNEL_SCALE = {
+    ch: float(DB.get_message_by_name(msg).get_signal_by_name(sig).scale)
+    for msg, signals in MEASUREMENT_SIGNALS.items()
+    for sig, ch in signals.items()
+    if ch != "clock"
+}
+#: channels every buffered acquisition carries: the command (``command_signal`` and the
+#: procedures' input) and the supply (the bench's overpressure and supply-loss interlocks)
+ALWAYS_SAMPLED = ("command", "p_p")
+WORDS_PER_FRAME = 3
+#: a block is at most this many data frames (96 words)
+BLOCK_FRAMES = 32
+#: the DAQ's sample buffer [int16 words]: 2 Mi words, 4 MiB
+DAQ_BUFFER_WORDS = 1 << 21
+#: BLK_END's clock: 1 us counts, 24 bits
+BLOCK_CLOCK_WRAP_S = (1 << 24) * 1e-6
+#: the share of the bus the DAQ fills with blocks at most, with status and monitor frames
+#: (the rest of the 60 % budget is the bench's few frames: resend requests, pings)
+BLOCK_LOAD_PCT = 58.0
+
+
+def mask_of(channels: tuple[str, ...] | list[str] | set[str]) -> int:
+    """The ACQ_MASK of ``channels`` (ValueError for one the DAQ does not sample)."""
+    unknown = set(channels) - set(MASK_CHANNELS)
+    if unknown:
+        raise ValueError(f"the DAQ samples no {', '.join(sorted(unknown))}")
+    return sum(1 << i for i, ch in enumerate(MASK_CHANNELS) if ch in channels)
+
+
+def channels_of(mask: int) -> tuple[str, ...]:
+    """The channels of an ACQ_MASK, in their word order."""
+    return tuple(ch for i, ch in enumerate(MASK_CHANNELS) if mask >> i & 1)
+
+
+def samples_per_block(n_channels: int) -> int:
+    """Whole samples in one block of at most BLOCK_FRAMES frames of 3 words."""
+    return (BLOCK_FRAMES * WORDS_PER_FRAME) // n_channels
+
+
+def block_crc(words: np.ndarray) -> int:
+    """CRC-16/CCITT-FALSE (polynomial 0x1021, initial 0xFFFF) of int16 ``words`` as
+    little-endian bytes, zero padding of the last frame included."""
+    return binascii.crc_hqx(np.ascontiguousarray(words, dtype="<i2").tobytes(), 0xFFFF)
+
+
+def padded_words(rows: np.ndarray) -> np.ndarray:
+    """A block's samples (rows × channels, int16) as the words its frames carry: sample
+    after sample, zero-padded to whole frames."""
+    words = np.ascontiguousarray(rows, dtype=np.int16).ravel()
+    pad = -words.size % WORDS_PER_FRAME
+    return np.concatenate([words, np.zeros(pad, np.int16)]) if pad else words
+
+
+def block_frames(block: int, rows: np.ndarray, clock_s: float) -> list[can.Message]:
+    """The BLK_DATA frames and the BLK_END of block number ``block`` holding ``rows``
+    (samples × channels, int16 counts) whose first sample the DAQ took at ``clock_s``."""
+    words = padded_words(rows)
+    triples = words.reshape(-1, WORDS_PER_FRAME).tolist()
+    frames = [
+        message("BLK_DATA", BD_BLOCK=block & 0xFFFF, BD_W0=a, BD_W1=b, BD_W2=c)
+        for a, b, c in triples
+    ]
+    frames.append(
+        message(
+            "BLK_END",
+            BE_BLOCK=block & 0xFFFF,
+            BE_FRAMES=len(triples),
+            BE_CRC=block_crc(words),
+            BE_TIME=round(clock_s * 1e6) % (1 << 24) * 1e-6,
+        )
+    )
+    return frames
+
+
+def to_counts(values: np.ndarray, channels: tuple[str, ...]) -> np.ndarray:
+    """Engineering values (samples × channels) as the DAQ's int16 counts, saturated at
+    the ends of the range as an ADC would."""
+    scale = np.array([CHANNEL_SCALE[ch] for ch in channels])
+    counts = np.rint(np.asarray(values, float) / scale)
+    return np.clip(np.nan_to_num(counts, nan=0.0), -32768, 32767).astype(np.int16)
+
+
+def buffered_transfer(n_samples: int, n_channels: int) -> dict[str, float]:
+    """What a buffered acquisition of ``n_samples`` of ``n_channels`` costs: words, blocks,
+    frames, and the seconds its transfer takes at the DAQ's block rate."""
+    spb = samples_per_block(n_channels)
+    blocks = math.ceil(n_samples / spb)
+    frames = blocks + math.ceil(n_samples * n_channels / WORDS_PER_FRAME)
+    return {
+        "words": n_samples * n_channels,
+        "blocks": blocks,
+        "frames": frames,
+        "transfer_s": frames / block_frame_rate(),
+    }
+
+
+def buffer_problem(n_samples: int, n_channels: int) -> str | None:
+    """Why a buffered acquisition cannot be taken (None if it can)."""
+    words = n_samples * n_channels
+    if words > DAQ_BUFFER_WORDS:
+        return (
+            f"{n_samples:,} samples of {n_channels} channels ({words:,} words) exceed the DAQ "
+            f"buffer of {DAQ_BUFFER_WORDS:,} words"
+        )
+    blocks = math.ceil(n_samples / samples_per_block(n_channels))
+    if blocks > 1 << 16:
+        return f"{blocks:,} blocks exceed the 65,536 a transfer numbers"
+    return None
 
 
 # ---- bus budget ---------------------------------------------------------------------------
@@ -243,6 +392,24 @@ def bus_load(sample_rate_hz: float = MAX_STREAM_RATE_HZ) -> dict[str, float]:
         "load_pct": total / BITRATE * 100,
         "measurement_bits_per_s": bits_meas,
     }
+
+
+def block_frame_rate(load_pct: float = BLOCK_LOAD_PCT) -> float:
+    """Block frames a second the DAQ sends at most, so that with its status and monitor
+    frames the worst-case load stays within ``load_pct`` (8-byte frames throughout)."""
+    fixed = bus_load(0.0)["bits_per_s"]
+    return math.floor((load_pct / 100 * BITRATE - fixed) / frame_bits(8))
+
+
+def buffered_bus_load() -> dict[str, float]:
+    """Worst-case bus load while the DAQ transfers blocks: block frames at
+    :func:`block_frame_rate`, status at 50 Hz, monitor frames at 10 Hz, and a resend
+    request and a ping from the bench every 10 ms (more than the driver sends)."""
+    fixed = bus_load(0.0)["bits_per_s"]
+    blocks = block_frame_rate() * frame_bits(8)
+    bench = 100 * (frame_bits(4) + frame_bits(4))
+    total = fixed + blocks + bench
+    return {"bits_per_s": total, "load_pct": total / BITRATE * 100, "block_bits_per_s": blocks}
 
 
 def max_rate_for(load_pct: float = 60.0) -> float:

@@ -14,7 +14,16 @@ from typing import Any
 from twin.io import Sensor, SignalRange, signal_problems
 from twin.params import ParameterError, RigHydraulics
 from twin.validate import Range, did_you_mean, non_negative
-from twin.yamlspec import NUMBER, Document, Key, KeyPath, Problem, check_mapping, value_problem
+from twin.yamlspec import (
+    NUMBER,
+    Document,
+    Key,
+    KeyPath,
+    Problem,
+    check_mapping,
+    one_of,
+    value_problem,
+)
 
 MA_4_20 = SignalRange("current", 4.0, 20.0)
 V_10 = SignalRange("voltage", -10.0, 10.0)
@@ -56,7 +65,18 @@ RIG_KEYS = {
     "hydraulics": Key(dict),
     "can": Key(dict),
 }
-CAN_KEYS = {"interface": Key(str), "channel": Key(str), "options": Key(dict)}
+#: how a CAN run records the bus traffic in its run folder (python-can's own writers)
+TRACE_FORMATS = ("blf", "asc", "none")
+#: a recipe's ``rig: can:`` block: python-can's bus settings, and the bus trace
+CAN_KEYS = {
+    "interface": Key(str),
+    "channel": Key(str),
+    "bitrate": Key(int, checks=(Range(1, 8_000_000, integer=True, unit="bit/s"),)),
+    "fd": Key(bool),
+    "data_bitrate": Key(int, checks=(Range(1, 16_000_000, integer=True, unit="bit/s"),)),
+    "options": Key(dict),
+    "trace": Key(str, checks=(one_of(*TRACE_FORMATS),)),
+}
 
 
 def rig_problems(doc: Document, path: KeyPath, raw: Any) -> list[Problem]:

@@ -28,6 +28,7 @@ from twin.solver import DEFAULT_STEP_S, Twin
 
 from .base import (
     CHANNELS,
+    DAQ_MAX_RATE_HZ,
     HEARTBEAT_LIMIT_S,
     Chunk,
     DeviceFault,
@@ -44,7 +45,7 @@ log = logging.getLogger(__name__)
 
 PACINGS = ("fast", "realtime")
 #: the highest sample rate of the rig's analogue DAQ the twin plays [Hz]
-MAX_SAMPLE_RATE_HZ = 10_000.0
+MAX_SAMPLE_RATE_HZ = DAQ_MAX_RATE_HZ
 #: wall-clock period of the real-time loop [s]
 WAKE_S = 1e-3
 #: pressure settling: checked every 20 ms; settled when both chamber pressures change
@@ -200,11 +201,15 @@ class TwinDevice(Lifecycle):
         )
 
     def acquire(
-        self, waveform: Waveform, sample_rate_hz: float, load: Waveform | None = None
+        self,
+        waveform: Waveform,
+        sample_rate_hz: float,
+        load: Waveform | None = None,
+        channels: tuple[str, ...] | None = None,
     ) -> Iterator[Chunk]:
         """Play ``waveform`` (and move the load valve along ``load``) and yield chunks of
         about ``chunk_s`` until it ends or :meth:`stop` is called (the chunk in progress
-        is delivered first)."""
+        is delivered first). Every channel is sampled, whatever ``channels`` asks."""
         self._check_usable()
         self.require_configured()
         if not 0 < sample_rate_hz <= MAX_SAMPLE_RATE_HZ:

@@ -16,8 +16,10 @@ import time
 from collections.abc import Callable
 
 import can
+import numpy as np
 
 from .base import DeviceFault
+from .blocks import BlockSender
 from .can_protocol import (
     CIRCUIT_CODE,
     CODE_CIRCUIT,
@@ -28,11 +30,14 @@ from .can_protocol import (
     STATES,
     STATUS_HZ,
     GeneratorSetup,
+    buffer_problem,
     channel_frames,
+    channels_of,
     decode,
     fault_bits,
     message,
     saturated,
+    to_counts,
 )
 from .twin import TwinDevice
 from .waveforms import sample_count
@@ -62,6 +67,8 @@ class TwinDaq:
         self._threads: list[threading.Thread] = []
         #: real-time loop health of every acquisition served
         self.pacing: list = []
+        #: the block transfer of the latest buffered acquisition (kept for resends)
+        self.blocks: BlockSender | None = None
 
     # ---- lifecycle ---------------------------------------------------------------------
     def start(self) -> None:
@@ -73,6 +80,8 @@ class TwinDaq:
 
     def close(self) -> None:
         self._halt.set()
+        if self.blocks is not None:
+            self.blocks.cancel()
         self.device.stop()
         self.commands.put(None)
         for t in self._threads:
@@ -117,11 +126,21 @@ class TwinDaq:
                     float(sig["PT_TIME"]),
                     float(sig["PT_LEVEL"]),
                 )
+        elif name == "ACQ_MODE":
+            if int(sig["ACQ_RUN_ID"]) == self.setup.run_id:
+                self.setup.mask = int(sig["ACQ_MASK"])
+                self.setup.buffered = bool(sig["ACQ_BUFFERED"])
+        elif name == "BLK_RESEND":
+            blocks = self.blocks
+            if blocks is not None and int(sig["RS_RUN_ID"]) == self.setup.run_id:
+                blocks.resend(int(sig["RS_BLOCK"]), int(sig["RS_COUNT"]))
         elif name == "GEN_START":
             if sig["START_RUN"]:
                 self.commands.put(("run", self.setup))
             else:
                 self.device.stop()
+                if self.blocks is not None:
+                    self.blocks.cancel()
         elif name == "PING":
             self._send(message("PONG", PONG_COUNTER=sig["PING_COUNTER"]))
 
@@ -188,19 +207,14 @@ class TwinDaq:
             )
             return
         self.faults.discard("generator")
-        self.state = "running"
-        n = 0
+        if self.blocks is not None:  # the previous acquisition's blocks are not wanted now
+            self.blocks.cancel()
+            self.blocks = None
         expected = sample_count(wave.duration_s, setup.rate_hz)
-        t0 = self.device.time_s
-        for chunk in self.device.acquire(wave, setup.rate_hz):
-            d = chunk.data
-            for k in range(len(chunk)):
-                row = {ch: d[ch][k] for ch in MEASURED_CHANNELS}
-                row["clock"] = (t0 + chunk.t[k]) % 0.65535
-                for frame in channel_frames(MEASUREMENT_SIGNALS, row, (chunk.index + k) & 0xFFFF):
-                    self._send(frame)
-            n += len(chunk)
-            self._status_if_due()  # the stream's own loop keeps the heartbeat going too
+        if setup.buffered:
+            n = self._run_buffered(setup, wave, expected)
+        else:
+            n = self._run_streamed(setup, wave)
         self.pacing.append(self.device.pacing_stats)
         self.state = "settled"
         self._send(
@@ -211,6 +225,49 @@ class TwinDaq:
                 DONE_COMPLETE=int(n == expected),
             )
         )
+
+    def _run_streamed(self, setup: GeneratorSetup, wave) -> int:
+        """Every channel of every sample as it is taken (MEAS_A/B/C); the samples sent."""
+        self.state = "running"
+        n = 0
+        t0 = self.device.time_s
+        for chunk in self.device.acquire(wave, setup.rate_hz):
+            d = chunk.data
+            for k in range(len(chunk)):
+                row = {ch: d[ch][k] for ch in MEASURED_CHANNELS}
+                row["clock"] = (t0 + chunk.t[k]) % 0.65535
+                for frame in channel_frames(MEASUREMENT_SIGNALS, row, (chunk.index + k) & 0xFFFF):
+                    self._send(frame)
+            n += len(chunk)
+            self._status_if_due()  # the stream's own loop keeps the heartbeat going too
+        return n
+
+    def _run_buffered(self, setup: GeneratorSetup, wave, expected: int) -> int:
+        """The mask's channels into the buffer, hardware-timed on the twin's own clock
+        (sample k at k / rate, whenever the loop wakes), handed to the block sender as
+        they come; the samples taken."""
+        channels = channels_of(setup.mask)
+        problem = buffer_problem(expected, len(channels)) if channels else "no channels"
+        if problem:
+            log.warning("twin DAQ refuses the acquisition: %s", problem)
+            self.faults.add("generator")
+            self.state = "fault"
+            return 0
+        buffer = np.zeros((expected, len(channels)), np.int16)
+        self.state = "running"
+        t0 = self.device.time_s
+        sender = BlockSender(self._send, buffer, setup.rate_hz, t0)
+        self.blocks = sender
+        n = 0
+        for chunk in self.device.acquire(wave, setup.rate_hz):
+            m = min(len(chunk), expected - n)
+            values = np.column_stack([chunk.data[ch][:m] for ch in channels])
+            buffer[n : n + m] = to_counts(values, channels)
+            n += m
+            sender.filled_to(n)
+            self._status_if_due()
+        sender.finish(n)
+        return n
 
     def _heartbeat(self) -> None:
         """Status at STATUS_HZ (50 Hz), monitor frames at 10 Hz; while idle, the twin runs on."""

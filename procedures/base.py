@@ -26,11 +26,18 @@ from twin.validate import PERCENT, Range, positive
 # ---- plans --------------------------------------------------------------------------------
 
 
+#: what a dynamic test samples: the command, both outputs (spool and flow) and the port
+#: pressures — a buffering DAQ's 20 kHz go to these, not to every channel
+DYNAMIC_CHANNELS = ("command", "spool", "flow", "p_a", "p_b")
+
+
 @dataclass(frozen=True)
 class Action:
     """One acquisition: connect ``circuit`` at ``supply_pressure_bar`` and play
     ``waveform`` at ``sample_rate_hz``; ``load``: the opening (0 closed … 1 open) of the
-    rig's load restriction over the acquisition, for the load circuit."""
+    rig's load restriction over the acquisition, for the load circuit; ``channels``: what
+    the evaluation needs (None: every channel) — a DAQ that buffers samples at high rates
+    takes only these (and the supply, for the interlocks)."""
 
     circuit: Circuit
     supply_pressure_bar: float
@@ -38,6 +45,7 @@ class Action:
     sample_rate_hz: float
     label: str = ""
     load: Waveform | None = None
+    channels: tuple[str, ...] | None = None
 
     @property
     def duration_s(self) -> float:

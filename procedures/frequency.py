@@ -37,6 +37,7 @@ from . import plots
 from .analysis import crossing_log, harmonic
 from .base import (
     AMPLITUDES,
+    DYNAMIC_CHANNELS,
     Action,
     LiveView,
     Param,
@@ -188,6 +189,7 @@ class Frequency(PerAmplitude):
                         if p["sample_rate_hz"] == "auto"
                         else float(p["sample_rate_hz"]),
                         f"±{a:g} % at {f:.3g} Hz",
+                        channels=DYNAMIC_CHANNELS,
                     )
                 )
         return Plan(self.name, p, actions)

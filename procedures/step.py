@@ -35,6 +35,7 @@ from . import plots
 from .analysis import first_crossing
 from .base import (
     AMPLITUDES,
+    DYNAMIC_CHANNELS,
     Action,
     LiveView,
     Param,
@@ -152,6 +153,7 @@ class Step(PerAmplitude):
                 Steps([0.0, a / 100, 0.0, -a / 100, 0.0], p["hold_s"]),
                 p["sample_rate_hz"],
                 f"steps ±{a:g} %",
+                channels=DYNAMIC_CHANNELS,
             )
             for a in p["amplitudes_pct"]
         ]

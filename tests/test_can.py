@@ -14,21 +14,34 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
-from conftest import wait_until
+from conftest import bench, wait_until
 
 from devices.base import Circuit, Device, DeviceFault, record
+from devices.blocks import BlockAssembler, BlockError
 from devices.can_daq import CanDaq
 from devices.can_protocol import (
+    CIRCUIT_CODE,
+    DAQ_BUFFER_WORDS,
     DB,
+    FAULT_BITS,
     MAX_STREAM_RATE_HZ,
+    STATES,
+    STATUS_HZ,
     GeneratorSetup,
+    block_frame_rate,
+    block_frames,
+    buffered_bus_load,
     bus_load,
+    channels_of,
     decode,
     faults_of,
     frame_bits,
     generator_frames,
+    mask_of,
     max_rate_for,
     message,
+    samples_per_block,
+    to_counts,
 )
 from devices.faults import Fault
 from devices.twin import TwinDevice
@@ -63,6 +76,193 @@ def test_bus_budget_at_the_highest_sample_rate():
     text = (ROOT / "devices" / "rig_dbc.md").read_text()
     assert "41.4 %" in text and "135 bits" in text
     assert f"{max_rate_for(60.0):,}".replace(",", " ") in text
+
+
+def test_bus_budget_while_transferring_blocks():
+    """Blocks at the DAQ's paced rate, with status, monitor and the bench's own frames,
+    within 60 % of 1 Mbit/s; the figures of rig_dbc.md."""
+    load = buffered_bus_load()
+    assert load["load_pct"] <= 60.0
+    assert block_frame_rate() == 4226
+    assert load["bits_per_s"] == 4226 * 135 + 50 * 135 + 20 * 135 + 100 * (95 + 95)
+    text = (ROOT / "devices" / "rig_dbc.md").read_text()
+    assert "4 226" in text and "59.9 %" in text and "598 960" in text
+
+
+def test_the_dbc_carries_the_decode_tables_and_cycle_times():
+    """Value tables and GenMsgCycleTime are the source of the Python tables, and the
+    DBC's comments agree with them (the heartbeat is 50 Hz)."""
+    assert STATES == ("idle", "configuring", "settled", "running", "safe", "fault")
+    assert FAULT_BITS[:2] == ("estop", "overpressure") and len(FAULT_BITS) == 6
+    assert CIRCUIT_CODE[Circuit.FLOW] == 1 and CIRCUIT_CODE[None] == 0
+    status = DB.get_message_by_name("STATUS")
+    assert status.cycle_time == 20 and STATUS_HZ == 50.0
+    assert "50 Hz" in status.comment
+    assert DB.get_message_by_name("MONITOR_A").cycle_time == 100
+    kinds = DB.get_message_by_name("GEN_CONFIG").get_signal_by_name("GEN_KIND").choices
+    assert set(map(str, kinds.values())) == {"table", "sine", "chirp"}
+    mask_doc = DB.get_message_by_name("ACQ_MODE").get_signal_by_name("ACQ_MASK").comment
+    for i, ch in enumerate(channels_of(0xFF)):
+        assert f"{i} {ch}" in mask_doc
+
+
+def _blocks(rows, spb, rate=10_000.0, clock0=3.25):
+    """Every frame of a buffered acquisition of ``rows``, block after block, decoded."""
+    out = []
+    for b in range(0, -(-len(rows) // spb)):
+        chunk = rows[b * spb : (b + 1) * spb]
+        out += [decode(f) for f in block_frames(b, chunk, clock0 + b * spb / rate)]
+    return out
+
+
+def test_blocks_carry_samples_checked_and_timed_by_the_daq_clock():
+    channels = ("command", "spool", "flow", "p_a", "p_b", "p_p")
+    assert mask_of(channels) == 0b111111 and channels_of(0b111111) == channels
+    rng = np.random.default_rng(1)
+    n = 1000
+    values = np.column_stack(
+        [rng.uniform(-1, 1, n), rng.uniform(-1, 1, n), rng.uniform(-40, 40, n)]
+        + [rng.uniform(0, 200, n) for _ in range(3)]
+    )
+    counts = to_counts(values, channels)
+    spb = samples_per_block(len(channels))
+    asm = BlockAssembler(n, channels, 10_000.0)
+    # the clock wraps (16.78 s) within the acquisition: unwrapped against the grid
+    for name, sig in _blocks(counts, spb, clock0=16.77):
+        asm.add(name, sig)
+    index, t, x = asm.take(10 * n)
+    assert index == 0 and asm.complete
+    # one count of each channel's scaling is what the transfer may change
+    lsb = np.array([3.125e-5, 3.125e-5, 0.005, 0.02, 0.02, 0.02])
+    assert np.all(np.abs(x - values) <= lsb / 2 + 1e-12)
+    # the DAQ's times: its clock counts µs, so the grid holds to a µs
+    assert np.max(np.abs(t - np.arange(n) / 1e4)) < 1e-6
+    assert asm.clock_error_max_s < 1e-6
+
+
+def test_a_block_short_of_a_frame_or_with_a_bad_checksum_is_refused():
+    channels = ("command", "spool", "flow", "p_a", "p_b", "p_p")
+    counts = to_counts(np.zeros((64, 6)), channels)
+    frames = _blocks(counts, samples_per_block(6))
+    short = BlockAssembler(64, channels, 1e4)
+    with pytest.raises(BlockError, match="block 0: 31 of 32 frames"):
+        for i, (name, sig) in enumerate(frames):
+            if i != 5:
+                short.add(name, sig)
+    bad = BlockAssembler(64, channels, 1e4)
+    frames[7][1]["BD_W1"] = 1  # one word flipped on the way
+    with pytest.raises(BlockError, match="block 0: checksum"):
+        for name, sig in frames:
+            bad.add(name, sig)
+    assert bad.take(100) is None  # nothing handed out of an unchecked block
+
+
+def _lossy(send, drop_every=0, corrupt_every=0, deaf=False):
+    """A DAQ's send that loses every ``drop_every``-th block frame and flips a byte in
+    every ``corrupt_every``-th (a noisy cable)."""
+    count = {"n": 0}
+
+    def lossy(msg):
+        if msg.arbitration_id in (0x190, 0x191):
+            count["n"] += 1
+            if drop_every and count["n"] % drop_every == 0:
+                return
+            if corrupt_every and msg.arbitration_id == 0x190 and count["n"] % corrupt_every == 0:
+                msg.data[3] ^= 0xFF
+        send(msg)
+
+    return lossy
+
+
+def _buffered_hil(channel, valve, lossy, deaf=False):
+    """A noise-free twin DAQ on the virtual bus whose sends pass through ``lossy``; a
+    ``deaf`` one ignores resend requests."""
+    from devices.rig import RigProfile
+
+    bus = can.Bus(interface="virtual", channel=channel)
+
+    def factory(send):
+        daq = TwinDaq(
+            TwinDevice(valve, RigProfile(noise=False), pacing="realtime", chunk_s=0.002),
+            lossy(send),
+        )
+        if deaf:
+            handle = daq.handle
+            daq.handle = lambda msg: None if msg.arbitration_id == 0x55 else handle(msg)
+        return daq
+
+    daq, stop = serve_on_bus(factory, bus)
+    return bus, daq, stop
+
+
+def test_a_buffered_10_khz_acquisition_survives_lost_and_corrupted_frames(servo, realtime_process):
+    """A step acquisition at 10 kHz through a bus that loses one block frame in 700 and
+    corrupts one in 1111: every block arrives in the end (asked for again), the samples
+    equal the embedded twin's to one count, on the DAQ's time grid, and channels outside
+    the mask are NaN and named absent."""
+    from devices.rig import RigProfile
+    from procedures.base import DYNAMIC_CHANNELS
+
+    def lossy(send):
+        return _lossy(send, drop_every=700, corrupt_every=1111)
+
+    bus, daq, stop = _buffered_hil("vt-lossy", servo, lossy)
+    wave = Steps([0, 0.5, 0, -0.5, 0], 0.1)
+    dev = CanDaq("virtual", "vt-lossy")
+    try:
+        dev.open()
+        dev.configure(Circuit.FLOW, 70)
+        chunks = list(dev.acquire(wave, 10_000.0, None, DYNAMIC_CHANNELS))
+        rec = record(dev, wave, 10_000.0, channels=DYNAMIC_CHANNELS)
+    finally:
+        dev.close()
+        stop.set()
+        daq.close()
+        bus.shutdown()
+    assert rec.complete and len(rec) == 5001
+    assert dev.counters["bad_blocks"] >= 10 and dev.counters["blocks_resent"] >= 10
+    assert chunks[0].absent == {"p_t", "tank_flow"}
+    assert np.isnan(rec["p_t"]).all() and np.isfinite(rec["p_p"]).all()
+    assert np.max(np.abs(rec.t - np.arange(5001) / 1e4)) < 1e-6
+    assert dev.describe()["clock_error_max_s"] < 1e-6
+    emb = TwinDevice(servo, RigProfile(noise=False))
+    emb.open()
+    emb.configure(Circuit.FLOW, 70)
+    ref = record(emb, wave, 10_000.0)
+    # the same model from the same state: equal to the transfer's one count (3.1e-5)
+    # plus the settle's end state, which depends on wall-clock settling (2e-4 of stroke)
+    assert np.max(np.abs(rec["spool"] - ref["spool"])) < 2e-4 + 3.2e-5
+    assert np.max(np.abs(rec["command"] - ref["command"])) <= 1.6e-5
+
+
+def test_blocks_that_never_come_fault_the_acquisition(servo, realtime_process):
+    """A DAQ that does not answer resend requests: after 3 requests the acquisition is
+    a DeviceFault naming the blocks, never short data."""
+    from procedures.base import DYNAMIC_CHANNELS
+
+    def lossy(send):
+        return _lossy(send, drop_every=300)
+
+    bus, daq, stop = _buffered_hil("vt-deaf", servo, lossy, deaf=True)
+    dev = CanDaq("virtual", "vt-deaf")
+    try:
+        dev.open()
+        dev.configure(Circuit.FLOW, 70)
+        with pytest.raises(DeviceFault, match=r"blocks \d+.* could not be had in 3 requests"):
+            record(dev, Steps([0, 0.5, 0], 0.1), 10_000.0, channels=DYNAMIC_CHANNELS)
+    finally:
+        dev.close()
+        stop.set()
+        daq.close()
+        bus.shutdown()
+
+
+def test_an_acquisition_beyond_the_daq_buffer_is_refused_before_anything_moves(tmp_path):
+    out = bench("validate", DATA / "huge_step.yaml", "--device", "can", "--json")
+    assert out.returncode == 2
+    problem = json.loads(out.stdout)["problems"][0]
+    assert problem["key"] == "steps[0]"
+    assert f"exceed the DAQ buffer of {DAQ_BUFFER_WORDS:,} words" in problem["message"]
 
 
 @pytest.mark.parametrize(

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import logging
 from typing import Any
 
 from rich.table import Table
@@ -18,16 +17,11 @@ def cmd_can_monitor(args: argparse.Namespace) -> int:
     import can
     from rich.live import Live
 
+    from devices.can_daq import bus_kwargs
     from devices.can_protocol import decode
 
     opts = can_options(args)
-    kw = {**opts["options"]}
-    if opts["interface"]:
-        kw["interface"] = opts["interface"]
-    if opts["channel"]:
-        kw["channel"] = opts["channel"]
-    if kw.get("interface") == "socketcand":
-        logging.getLogger("can.interfaces.socketcand.socketcand").setLevel(logging.ERROR)
+    kw = bus_kwargs(opts["interface"], opts["channel"], opts["options"])
     bus = can.Bus(**kw)
     counts: Counter[str] = Counter()
     latest: dict[str, dict[str, Any]] = {}

@@ -100,27 +100,45 @@ def add_out(p: argparse.ArgumentParser) -> None:
 
 
 def add_can_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--can-interface",
-        help="python-can interface (socketcan, pcan, kvaser, "
-        "socketcand, virtual, ...); default: python-can's configuration",
-    )
-    p.add_argument("--can-channel", help="python-can channel")
+    """python-can's own bus arguments (``can.cli.add_bus_arguments`` with the prefix
+    ``can``: ``--can-interface``, ``--can-channel``, ``--can-bitrate``, ``--can-fd``,
+    ``--can-data-bitrate``, ``--can-timing``, ``--can-bus-kwargs``), our repeatable
+    ``--can-option KEY=VALUE`` (YAML values), and ``--can-trace``."""
+    import can.cli
+
+    can.cli.add_bus_arguments(p, prefix="can", group_title="CAN bus (python-can)")
     p.add_argument(
         "--can-option",
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="further python-can bus options, e.g. host=127.0.0.1 port=29536",
+        help="a python-can bus option, e.g. host=127.0.0.1 port=29536; repeatable",
+    )
+    p.add_argument(
+        "--can-trace",
+        choices=("blf", "asc", "none"),
+        help="record the bus traffic in the run folder as bus.blf (default) or bus.asc",
     )
 
 
+#: python-can's bus arguments that become can.Bus keywords as they are
+_CAN_BUS_KEYS = ("bitrate", "fd", "data_bitrate", "timing")
+
+
 def can_options(args: argparse.Namespace) -> dict[str, Any]:
-    """``--can-interface``, ``--can-channel``, ``--can-option KEY=VALUE`` (YAML values)."""
+    """The CAN settings of the command line: interface, channel, the bus ``options``
+    (python-can's ``--can-bitrate``/``--can-fd``/… and ``--can-bus-kwargs``, then
+    ``--can-option``), and ``trace``."""
+    options = {
+        key: getattr(args, f"can_{key}") for key in _CAN_BUS_KEYS if hasattr(args, f"can_{key}")
+    }
+    options.update(getattr(args, "can_bus_kwargs", None) or {})
+    options.update(parse_sets(getattr(args, "can_option", []) or [], "--can-option"))
     return {
         "interface": getattr(args, "can_interface", None),
         "channel": getattr(args, "can_channel", None),
-        "options": parse_sets(getattr(args, "can_option", []) or [], "--can-option"),
+        "options": options,
+        "trace": getattr(args, "can_trace", None),
     }
 
 

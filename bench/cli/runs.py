@@ -47,9 +47,10 @@ def cmd_validate(args: argparse.Namespace) -> int:
         raise UsageError("bench validate: give a recipe (or --graph alone)")
     recipe = load(args)
     if args.device == "can":
-        from devices.can_protocol import MAX_STREAM_RATE_HZ
+        from devices.can_daq import acquisition_problem
+        from devices.can_protocol import MAX_BUFFERED_RATE_HZ
 
-        check_rates(recipe, MAX_STREAM_RATE_HZ)
+        check_rates(recipe, MAX_BUFFERED_RATE_HZ, acquisition_problem)
     problems = budget_problems(recipe, None, args.max_duration_s)
     if problems:
         raise SpecError(problems)
