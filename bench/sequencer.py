@@ -264,8 +264,18 @@ class Sequencer:
         self.result.state = self.state
         self.result.status = STATUS[self.state]
         self.result.reason = self.reason
-        self._emit_safe("run_finished", {"result": self.result.as_dict()})
+        self._emit_safe(
+            "run_finished", {"result": self.result.as_dict(), "device": self._describe()}
+        )
         return self.result
+
+    def _describe(self) -> dict[str, Any]:
+        """The device as it ended the run (counters, the bus as opened, its trace)."""
+        try:
+            return self.device.describe()
+        except Exception as e:  # a description is not worth losing the record over
+            log.warning("run %s: the device cannot describe itself: %s", self.run_id, e)
+            return {}
 
     def _to_safe(self, trigger: str) -> None:
         if self.state in ("precheck", "running", "paused") and trigger == "abort":

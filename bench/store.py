@@ -419,6 +419,7 @@ class RunStore:
         self._reserve: Path | None = None
         self._units: dict[str, str] = dict(UNITS)
         self._device_kind = ""
+        self._meta: dict[str, Any] = {}  # run.json as written at the start
         self.run_id = ""
 
     def open(self, run_id: str) -> None:
@@ -484,6 +485,7 @@ class RunStore:
             **self.meta,
         }
         write_atomic(self.dir / "run.json", dumps(strict(meta)))
+        self._meta = meta
         self._units = {**UNITS, **e.data["device"].get("units", {})}
         self._device_kind = e.data["device"].get("kind", "")
         self._events = open(self.dir / "events.jsonl", "a", encoding="utf-8")
@@ -605,6 +607,12 @@ class RunStore:
                 failures.append(x)
 
         attempt("save the acquisition in progress", self._close_open, ".incomplete.h5", False)
+        if e.data.get("device") and self._meta:
+            # the device as it ended: counters, the resolved bus configuration, its trace
+            self._meta["device"] = e.data["device"]
+            attempt(
+                "update run.json", write_atomic, self.dir / "run.json", dumps(strict(self._meta))
+            )
         attempt("write results.json", self._write_results, result["status"], result)
         if self.index:
             failed = sum(1 for s in result["procedures"] for c in s["checks"] if not c["passed"])

@@ -20,6 +20,7 @@ from devices.base import Circuit, Device, DeviceFault, record
 from devices.blocks import BlockAssembler, BlockError
 from devices.can_daq import CanDaq
 from devices.can_protocol import (
+    CHANNEL_SCALE,
     CIRCUIT_CODE,
     DAQ_BUFFER_WORDS,
     DB,
@@ -198,7 +199,7 @@ def _buffered_hil(channel, valve, lossy, deaf=False):
 def test_a_buffered_10_khz_acquisition_survives_lost_and_corrupted_frames(servo, realtime_process):
     """A step acquisition at 10 kHz through a bus that loses one block frame in 700 and
     corrupts one in 1111: every block arrives in the end (asked for again), the samples
-    equal the embedded twin's to one count, on the DAQ's time grid, and channels outside
+    equal the embedded twin's to half a count, on the DAQ's time grid, and channels outside
     the mask are NaN and named absent."""
     from devices.rig import RigProfile
     from procedures.base import DYNAMIC_CHANNELS
@@ -228,11 +229,12 @@ def test_a_buffered_10_khz_acquisition_survives_lost_and_corrupted_frames(servo,
     emb = TwinDevice(servo, RigProfile(noise=False))
     emb.open()
     emb.configure(Circuit.FLOW, 70)
+    list(emb.acquire(wave, 10_000.0))  # the same history (hysteresis remembers it)
     ref = record(emb, wave, 10_000.0)
-    # the same model from the same state: equal to the transfer's one count (3.1e-5)
-    # plus the settle's end state, which depends on wall-clock settling (2e-4 of stroke)
-    assert np.max(np.abs(rec["spool"] - ref["spool"])) < 2e-4 + 3.2e-5
-    assert np.max(np.abs(rec["command"] - ref["command"])) <= 1.6e-5
+    # the same model from the same state on the same clock: equal but for the int16
+    # count each value travels as (half a count of rounding)
+    for ch in ("command", "spool", "flow", "p_a", "p_b", "p_p"):
+        assert np.max(np.abs(rec[ch] - ref[ch])) <= CHANNEL_SCALE[ch] / 2 + 1e-9, ch
 
 
 def test_blocks_that_never_come_fault_the_acquisition(servo, realtime_process):
@@ -462,14 +464,14 @@ def test_stop_ends_a_can_acquisition(hil):
     assert time.monotonic() - t0 < 1.0 and n < 1000
 
 
-def test_rates_above_the_daq_are_refused_before_anything_moves(hil, tmp_path):
+def test_acquisitions_beyond_the_daq_are_refused_before_anything_moves(hil, tmp_path):
     from bench.recipe import load_recipe
     from bench.runner import execute
     from twin.yamlspec import SpecError
 
     _, _, channel = hil
-    recipe = load_recipe(ROOT / "recipes" / "step.yaml")  # 10 kHz
-    with pytest.raises(SpecError, match="streams at most 1000 Hz"):
+    recipe = load_recipe(DATA / "huge_step.yaml")  # 20 kHz for 25 s: beyond the buffer
+    with pytest.raises(SpecError, match="exceed the DAQ buffer"):
         execute(
             recipe, "can", out=tmp_path, device_options={"interface": "virtual", "channel": channel}
         )
@@ -620,37 +622,25 @@ def _serve(tmp_path, valve="example-servo-40", seconds=60):
 
 
 @pytest.mark.slow
-def test_same_recipe_on_twin_virtual_bus_and_hil_agrees(tmp_path, realtime_process):
-    """(a) embedded twin, (b) CanDaq over the virtual bus, (c) CanDaq over socketcand to a
-    `bench twin serve` process: rated flow within 1 %, f_−90 within 3 %, hysteresis
-    within 0.1 % absolute (noise and real-time jitter differ between the three)."""
+def test_every_procedure_in_hil_passes_and_agrees_with_the_embedded_twin(tmp_path):
+    """The acceptance sequence, shortened (tests/data/hil_acceptance.yaml), (a) on the
+    embedded twin and (b) through the bench's CAN driver over socketcand to a `bench twin
+    serve` process: the static procedures stream at 1 kHz, step (10 kHz) and the sweep's
+    points above 1 kHz are buffered and transferred in blocks. All six pass, and agree:
+    t90 within 2 %, f_−3dB and f_−90 within 3 %, rated flow within 1 %, hysteresis within
+    0.1 % absolute — the two runs differ by the sensor noise's draws and the int16 counts
+    of the bus, not by their physics."""
     from bench.recipe import load_recipe
     from bench.runner import execute
 
-    recipe = load_recipe(DATA / "hil_compare.yaml")
+    recipe = load_recipe(DATA / "hil_acceptance.yaml")
     a = execute(recipe, "twin", out=tmp_path / "a")
-    valve = from_catalogue("example-prop-24")
-    bus = can.Bus(interface="virtual", channel="vt-compare")
-    daq, stop = serve_on_bus(
-        lambda send: TwinDaq(TwinDevice(valve, pacing="realtime", chunk_s=0.002), send), bus
-    )
+    server, port = _serve(tmp_path, "example-servo-40", seconds=240)
     try:
         b = execute(
             recipe,
             "can",
             out=tmp_path / "b",
-            device_options={"interface": "virtual", "channel": "vt-compare"},
-        )
-    finally:
-        stop.set()
-        daq.close()
-        bus.shutdown()
-    server, port = _serve(tmp_path, "example-prop-24")
-    try:
-        c = execute(
-            recipe,
-            "can",
-            out=tmp_path / "c",
             device_options={
                 "interface": "socketcand",
                 "channel": "can0",
@@ -660,18 +650,34 @@ def test_same_recipe_on_twin_virtual_bus_and_hil_agrees(tmp_path, realtime_proce
     finally:
         server.terminate()
         server.wait(10)
+    assert a.status == "passed", (a.reason, a.failed_checks)
+    assert b.status == "passed", (b.reason, b.failed_checks)
+    assert [s.procedure for s in b.steps] == [
+        "flow",
+        "pressure",
+        "leakage",
+        "step",
+        "frequency",
+        "threshold",
+    ]
     ref = {s.procedure: s.characteristics for s in a.steps}
-    for other in (b, c):
-        got = {s.procedure: s.characteristics for s in other.steps}
-        assert got["flow"]["rated_flow_pos_lpm"] == pytest.approx(
-            ref["flow"]["rated_flow_pos_lpm"], rel=0.01
-        )
-        assert got["flow"]["hysteresis_pct"] == pytest.approx(
-            ref["flow"]["hysteresis_pct"], abs=0.1
-        )
-        assert got["frequency"]["f_minus90deg_hz_a5"] == pytest.approx(
-            ref["frequency"]["f_minus90deg_hz_a5"], rel=0.03
-        )
+    got = {s.procedure: s.characteristics for s in b.steps}
+    assert got["step"]["t90_ms_a100"] == pytest.approx(ref["step"]["t90_ms_a100"], rel=0.02)
+    for key in ("f_minus3db_hz_a5", "f_minus90deg_hz_a5"):
+        assert got["frequency"][key] == pytest.approx(ref["frequency"][key], rel=0.03)
+    assert got["flow"]["rated_flow_pos_lpm"] == pytest.approx(
+        ref["flow"]["rated_flow_pos_lpm"], rel=0.01
+    )
+    assert got["flow"]["hysteresis_pct"] == pytest.approx(ref["flow"]["hysteresis_pct"], abs=0.1)
+    trace = Path(b.record_dir) / "bus.blf"
+    frames = list(can.BLFReader(trace))  # the run's bus traffic, readable by CAN tools
+    ids = {f.arbitration_id for f in frames}
+    assert {0x191, 0x190, 0x180, 0x700, 0x030} <= ids  # blocks, stream, status, program
+    device = json.loads((Path(b.record_dir) / "run.json").read_text())["device"]
+    assert device["bus"]["interface"] == "socketcand" and device["bus"]["port"] == port
+    # counted when the run ended; the safe state's frames and the close come after
+    assert device["trace"].endswith("bus.blf") and 0 < device["trace_frames"] <= len(frames)
+    assert device["clock_error_max_s"] < 1e-6  # hardware-timed: on the grid to the µs
 
 
 @pytest.mark.slow
