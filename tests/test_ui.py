@@ -217,6 +217,77 @@ def test_twin_console_changes_parameters_and_injects_faults_live(realtime_proces
     assert all(line[:2].isdigit() and line[2] == ":" for line in app.changes)  # timed
 
 
+def test_the_twin_console_during_a_hil_run_changes_what_the_bench_measures(
+    tmp_path, realtime_process
+):
+    """`bench twin serve --ui`: the console (driven by Textual's Pilot) on a HiL server
+    while the bench's CAN driver runs a flow recipe over socketcand. A null bias typed
+    into the console is what the next flow measurement reads (the catalogue valve has
+    none); a sensor wire break injected during a run faults it to safe; the console shows
+    the loop's health and the connected client, and logs both changes with their time."""
+    from bench.runner import execute
+    from bench.ui.twin_console import TwinConsole
+    from devices.hil import HilServer
+    from twin.catalogue import from_catalogue, load_valve
+    from twin.io import SignalRange
+
+    recipe = load_recipe(DATA / "hil_flow.yaml")
+    valve = load_valve("example-servo-40")
+    server = HilServer(
+        from_catalogue("example-servo-40"), SignalRange.from_dict(valve.signal), port=0
+    )
+    port = server.start()
+    options = {
+        "interface": "socketcand",
+        "channel": "can0",
+        "options": {"host": "127.0.0.1", "port": port},
+    }
+    seen: dict[str, str] = {}
+
+    async def go():
+        app = TwinConsole(server.daq, server.server, "HiL test")
+        async with app.run_test(size=(140, 40)) as pilot:
+
+            async def type_(text):
+                app.query_one("#command").value = text  # typed by the engineer
+                await pilot.press("enter")
+                await pilot.pause(0.05)
+
+            await type_("null_bias_pct=1.5")
+            biased = await asyncio.to_thread(
+                execute, recipe, "can", out=tmp_path / "a", device_options=options
+            )
+            run = asyncio.ensure_future(
+                asyncio.to_thread(
+                    execute, recipe, "can", out=tmp_path / "b", device_options=options
+                )
+            )
+            await until(lambda: server.daq.state == "running", timeout=20)
+            await pilot.pause(0.3)
+            health = app.query_one("#health")
+            seen["clients"] = str(health.get_cell("clients", "value"))
+            seen["lateness"] = str(health.get_cell("lateness p50 / p99 / max", "value"))
+            await type_("fault sensor_dropout p_a")
+            faulted = await run
+        return app, biased, faulted
+
+    try:
+        app, biased, faulted = asyncio.run(go())
+    finally:
+        server.close()
+    # fails its ±1 % limit: the bench measured the twin the console changed
+    assert biased.status == "failed"
+    flow = biased.steps[0].characteristics
+    assert flow["null_bias_pct"] == pytest.approx(1.5, abs=0.05)
+    assert faulted.status == "error" and "p_a" in faulted.reason
+    # the bench drove the rig safe: its e-stop frame reached the DAQ, which holds it
+    assert server.daq.state == "safe" and "estop" in server.daq.faults
+    assert seen["clients"] == "1" and "ms" in seen["lateness"]
+    assert "set null_bias_pct = 1.5" in app.changes[0]
+    assert "fault sensor_dropout p_a injected" in app.changes[1]
+    assert all(line[:2].isdigit() and line[2] == ":" for line in app.changes)  # timed
+
+
 def test_picker_returns_the_chosen_recipe_or_run(tmp_path):
     from bench.ui.picker import Picker
 
