@@ -8,7 +8,13 @@ socketcand on loopback.
 - ``lost_measurement_frames``: 3 frames a sample expected, minus those assembled;
 - ``lateness_p50_ms`` / ``_p99_ms`` / ``_max_ms`` / ``overruns``: the server's real-time
   loop over that acquisition (wakes later than their 1 ms period count as overruns);
-- ``bus_load_pct``: worst-case load at the highest sample rate (devices/rig_dbc.md).
+- ``bus_load_pct``: worst-case load at the highest sample rate (devices/rig_dbc.md);
+- ``buffered_*``: a ``--buffered-seconds`` acquisition at the DAQ's top rate (20 kHz) of
+  the dynamic channels, sampled into the DAQ's buffer and transferred in blocks: the
+  server loop's lateness at that rate, ``grid_error_max_us`` — the worst distance of a
+  sample's DAQ time from the ideal grid k / rate (goal 0: the twin's model advances by
+  its own clock, so a late wake changes when frames leave, not which samples they
+  carry) — the blocks asked for again, and the transfer's samples per second.
 """
 
 from __future__ import annotations
@@ -27,8 +33,9 @@ import numpy as np
 
 from devices.base import Circuit
 from devices.can_daq import CanDaq
-from devices.can_protocol import MAX_STREAM_RATE_HZ, bus_load
+from devices.can_protocol import MAX_BUFFERED_RATE_HZ, MAX_STREAM_RATE_HZ, bus_load
 from devices.waveforms import Sine
+from procedures.base import DYNAMIC_CHANNELS
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -43,6 +50,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--seconds", type=float, default=30.0)
+    ap.add_argument("--buffered-seconds", type=float, default=2.0)
     a = ap.parse_args()
     port = free_port()
     stats = Path(tempfile.mkdtemp()) / "stats.json"
@@ -83,10 +91,19 @@ def main() -> None:
             frames = dev.counters["frames"] - frames0
             expected = round(a.seconds * MAX_STREAM_RATE_HZ) + 1
             gaps = dev.counters["sequence_gaps"]
+            fast = Sine(0.2, 100.0, periods=round(100.0 * a.buffered_seconds))
+            t0 = time.monotonic()
+            grid_error, m = 0.0, 0
+            for chunk in dev.acquire(fast, MAX_BUFFERED_RATE_HZ, None, DYNAMIC_CHANNELS):
+                ideal = (chunk.index + np.arange(len(chunk))) / MAX_BUFFERED_RATE_HZ
+                grid_error = max(grid_error, float(np.max(np.abs(chunk.t - ideal))))
+                m += len(chunk)
+            buffered_wall = time.monotonic() - t0
+            resent = dev.counters["blocks_resent"]
     finally:
         server.send_signal(signal.SIGINT)
         server.wait(20)
-    acq = json.loads(stats.read_text())["acquisitions"][-1]
+    acq, fast_acq = json.loads(stats.read_text())["acquisitions"][-2:]
     result = {
         "rtt_p50_ms": float(np.percentile(rtt, 50)),
         "rtt_p99_ms": float(np.percentile(rtt, 99)),
@@ -102,6 +119,16 @@ def main() -> None:
         "loop_wakes": acq["wakes"],
         "acquisition_wall_s": wall,
         "bus_load_pct": bus_load(MAX_STREAM_RATE_HZ)["load_pct"],
+        "buffered_samples": m,
+        "buffered_lateness_p50_ms": fast_acq["p50_s"] * 1e3,
+        "buffered_lateness_p99_ms": fast_acq["p99_s"] * 1e3,
+        "buffered_lateness_max_ms": fast_acq["max_s"] * 1e3,
+        "buffered_overruns": fast_acq["overruns"],
+        "buffered_loop_wakes": fast_acq["wakes"],
+        "buffered_grid_error_max_us": grid_error * 1e6,
+        "buffered_blocks_resent": resent,
+        "buffered_wall_s": buffered_wall,
+        "buffered_transfer_samples_per_s": m / buffered_wall,
     }
     if a.json:
         print(json.dumps(result, indent=1))

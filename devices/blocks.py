@@ -34,6 +34,9 @@ from .can_protocol import (
 
 log = logging.getLogger(__name__)
 
+#: frames sent back to back before the sender sleeps or yields
+SEND_GROUP = 8
+
 
 class BlockSender:
     """Sends the blocks of one buffered acquisition: ``buffer`` (samples × channels,
@@ -121,14 +124,15 @@ class BlockSender:
                 first = b * self.spb
                 rows = self.buffer[first : min(first + self.spb, self.filled)].copy()
             frames = block_frames(b, rows, self.clock0_s + first / self.rate_hz)
-            for f in frames:
-                self.send(f)
+            # paced on average, a few frames at a time: between groups the thread sleeps
+            # (or at least yields), so the real-time loop never waits long for the GIL
+            for k in range(0, len(frames), SEND_GROUP):
+                for f in frames[k : k + SEND_GROUP]:
+                    self.send(f)
+                group = min(SEND_GROUP, len(frames) - k)
+                next_t = max(next_t, time.monotonic() - 0.05) + group / self.frame_rate
+                time.sleep(max(0.0, next_t - time.monotonic()))
             self.blocks_sent += 1
-            # paced on average: a block leaves as a burst, the next one waits its turn
-            next_t = max(next_t, time.monotonic() - 0.05) + len(frames) / self.frame_rate
-            delay = next_t - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
 
 
 class BlockError(Exception):

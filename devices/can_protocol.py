@@ -309,20 +309,56 @@ def padded_words(rows: np.ndarray) -> np.ndarray:
     return np.concatenate([words, np.zeros(pad, np.int16)]) if pad else words
 
 
+def aligned_layout(name: str) -> np.dtype:
+    """A numpy record type with the byte layout of DBC message ``name``, for messages
+    whose signals are all whole little-endian bytes of raw integers (scale 1, offset 0):
+    many frames packed at once from the DBC's own layout, not from constants written
+    here (``tests/test_can.py`` checks the bytes against cantools)."""
+    m = DB.get_message_by_name(name)
+    fields: dict[str, Any] = {"names": [], "formats": [], "offsets": [], "itemsize": m.length}
+    for sig in m.signals:
+        if (
+            sig.start % 8
+            or sig.length not in (8, 16, 32)
+            or sig.byte_order != "little_endian"
+            or sig.scale != 1
+            or sig.offset != 0
+        ):
+            raise ValueError(f"{name}.{sig.name} is not a whole-byte raw integer")
+        fields["names"].append(sig.name)
+        fields["formats"].append(f"<{'i' if sig.is_signed else 'u'}{sig.length // 8}")
+        fields["offsets"].append(sig.start // 8)
+    return np.dtype(fields)
+
+
+BLK_DATA_LAYOUT = aligned_layout("BLK_DATA")
+BLK_DATA_ID = DB.get_message_by_name("BLK_DATA").frame_id
+
+
 def block_frames(block: int, rows: np.ndarray, clock_s: float) -> list[can.Message]:
     """The BLK_DATA frames and the BLK_END of block number ``block`` holding ``rows``
-    (samples × channels, int16 counts) whose first sample the DAQ took at ``clock_s``."""
+    (samples × channels, int16 counts) whose first sample the DAQ took at ``clock_s``.
+    The data frames are packed together in the DBC's layout (a block is 32 of them,
+    4 226 a second)."""
     words = padded_words(rows)
-    triples = words.reshape(-1, WORDS_PER_FRAME).tolist()
+    n = words.size // WORDS_PER_FRAME
+    packed = np.zeros(n, BLK_DATA_LAYOUT)
+    packed["BD_BLOCK"] = block & 0xFFFF
+    for k in range(WORDS_PER_FRAME):
+        packed[f"BD_W{k}"] = words[k::WORDS_PER_FRAME]
+    raw = packed.tobytes()
+    size = BLK_DATA_LAYOUT.itemsize
     frames = [
-        message("BLK_DATA", BD_BLOCK=block & 0xFFFF, BD_W0=a, BD_W1=b, BD_W2=c)
-        for a, b, c in triples
+        can.Message(
+            arbitration_id=BLK_DATA_ID, data=raw[i * size : (i + 1) * size], is_extended_id=False
+        )
+        for i in range(n)
     ]
     frames.append(
         message(
             "BLK_END",
             BE_BLOCK=block & 0xFFFF,
-            BE_FRAMES=len(triples),
+            BE_FRAMES=n,
             BE_CRC=block_crc(words),
             BE_TIME=round(clock_s * 1e6) % (1 << 24) * 1e-6,
         )

@@ -235,8 +235,11 @@ class TwinDevice(Lifecycle):
             self._last_data = time.monotonic()
             yield Chunk(j, t[: len(rows)], data)
             j += len(rows)
+        # a wake is an overrun when it is later than the loop's period: the samples of
+        # one wake (1 ms of them, or one sample at rates below 1 kHz)
+        wake_period_s = max(1, round(WAKE_S / dt_s)) * dt_s
         self.pacing_stats = PacingStats.from_lateness(
-            late, j * dt_s, time.monotonic() - wall0, min(WAKE_S, dt_s)
+            late, j * dt_s, time.monotonic() - wall0, wake_period_s
         )
         if self._stop.is_set():
             log.info("acquisition stopped after %d of %d samples", j, n_total)
