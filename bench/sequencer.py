@@ -73,7 +73,7 @@ RANGE_MARGIN = 0.005
 #: (a rig's supply droops a few % under full flow; a pump trip takes it to zero)
 SUPPLY_LOW_FRACTION = 0.8
 #: channels a DAQ may sample slower than the chunks (a CAN DAQ sends oil temperature in
-#: its 20 Hz status): exempt from the stuck-sensor check
+#: its 50 Hz status): exempt from the stuck-sensor check
 SLOW_CHANNELS = {"oil_temp"}
 
 

@@ -723,6 +723,14 @@ def acquisition_problem(action: Any) -> str | None:
     return buffer_problem(sample_count(action.duration_s, rate), len(channels))
 
 
+def transfer_time_s(action: Any) -> float:
+    """Seconds the block transfer of ``action`` takes on the bus (0 when streamed)."""
+    if action.sample_rate_hz <= MAX_STREAM_RATE_HZ:
+        return 0.0
+    n = sample_count(action.duration_s, action.sample_rate_hz)
+    return buffered_transfer(n, len(buffered_channels(action.channels)))["transfer_s"]
+
+
 def buffered_channels(channels: tuple[str, ...] | None) -> tuple[str, ...]:
     """The channels a buffered acquisition takes: those asked for (all when None) and
     the command and supply, in the mask's order."""

@@ -127,6 +127,12 @@ def test_blocks_carry_samples_checked_and_timed_by_the_daq_clock():
     )
     counts = to_counts(values, channels)
     spb = samples_per_block(len(channels))
+    # frames packed in the DBC's layout are byte for byte what cantools encodes
+    blk = DB.get_message_by_name("BLK_DATA")
+    words = counts[:spb].ravel().tolist()
+    for i, f in enumerate(block_frames(700, counts[:spb], 0.0)[:-1]):
+        w = dict(zip(("BD_W0", "BD_W1", "BD_W2"), words[3 * i : 3 * i + 3], strict=True))
+        assert bytes(f.data) == blk.encode({"BD_BLOCK": 700, **w})
     asm = BlockAssembler(n, channels, 10_000.0)
     # the clock wraps (16.78 s) within the acquisition: unwrapped against the grid
     for name, sig in _blocks(counts, spb, clock0=16.77):
@@ -486,10 +492,58 @@ def test_a_recipe_runs_unchanged_on_the_can_device(hil, tmp_path):
         load_recipe(DATA / "can_flow.yaml"),
         "can",
         out=tmp_path,
-        device_options={"interface": "virtual", "channel": channel},
+        device_options={"interface": "virtual", "channel": channel, "trace": "asc"},
     )
     assert result.status == "passed", (result.reason, result.failed_checks)
     assert result.device == "can"
+    # the bus traffic in python-can's ASC format: both directions, readable back
+    frames = list(can.ASCReader(Path(result.record_dir) / "bus.asc"))
+    sent = {f.arbitration_id for f in frames if not f.is_rx}
+    assert {0x020, 0x030, 0x035} <= sent  # manifold, generator program, start
+    assert 0x180 in {f.arbitration_id for f in frames if f.is_rx}
+    device = json.loads((Path(result.record_dir) / "run.json").read_text())["device"]
+    assert device["bus"]["interface"] == "virtual" and device["bus"]["channel"] == channel
+
+
+def test_the_can_options_are_python_cans_own_bus_arguments():
+    from bench.cli import build_parser
+    from bench.cli.common import can_options
+
+    args = build_parser().parse_args(
+        [
+            "run",
+            "recipes/flow.yaml",
+            "--device",
+            "can",
+            "--can-interface",
+            "virtual",
+            "--can-channel",
+            "vt-x",
+            "--can-bitrate",
+            "500000",
+            "--can-fd",
+            "--can-bus-kwargs",
+            "receive_own_messages=True",
+            "--can-option",
+            "port=29536",
+            "--can-trace",
+            "asc",
+        ]
+    )
+    opts = can_options(args)
+    assert opts["interface"] == "virtual" and opts["channel"] == "vt-x"
+    assert opts["options"] == {
+        "bitrate": 500000,
+        "fd": True,
+        "receive_own_messages": True,
+        "port": 29536,
+    }
+    assert opts["trace"] == "asc"
+    bad = bench(
+        "run", "recipes/flow.yaml", "--device", "can", "--can-interface", "nonsense", "--json"
+    )
+    reason = json.loads(bad.stdout)["reason"]
+    assert bad.returncode == 2 and "invalid choice: 'nonsense'" in reason and "socketcand" in reason
 
 
 # ---- HiL over socketcand, across processes ----------------------------------------------

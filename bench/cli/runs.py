@@ -46,15 +46,17 @@ def cmd_validate(args: argparse.Namespace) -> int:
     if not args.recipe:
         raise UsageError("bench validate: give a recipe (or --graph alone)")
     recipe = load(args)
+    plans = recipe.plans()
+    transfer = [0.0] * len(plans)  # seconds of block transfer per step (CAN DAQ)
     if args.device == "can":
-        from devices.can_daq import acquisition_problem
+        from devices.can_daq import acquisition_problem, transfer_time_s
         from devices.can_protocol import MAX_BUFFERED_RATE_HZ
 
         check_rates(recipe, MAX_BUFFERED_RATE_HZ, acquisition_problem)
+        transfer = [sum(transfer_time_s(a) for a in p.actions) for p in plans]
     problems = budget_problems(recipe, None, args.max_duration_s)
     if problems:
         raise SpecError(problems)
-    plans = recipe.plans()
     c = cost(recipe)
     if args.json:
         emit_json(
@@ -71,9 +73,10 @@ def cmd_validate(args: argparse.Namespace) -> int:
                         "duration_s": p.duration_s,
                         "actions": len(p.actions),
                         "record_bytes": sc.record_bytes,
+                        "transfer_s": tr,
                         "params": p.params,
                     }
-                    for p, sc in zip(plans, c.steps, strict=True)
+                    for p, sc, tr in zip(plans, c.steps, transfer, strict=True)
                 ],
             }
         )
@@ -86,11 +89,13 @@ def cmd_validate(args: argparse.Namespace) -> int:
         "supply",
         "acquisitions",
         "duration",
+        *(["CAN transfer"] if args.device == "can" else []),
         "record",
         "limits",
     ):
         t.add_column(col)
-    for i, (st, p, sc) in enumerate(zip(recipe.steps, plans, c.steps, strict=True)):
+    steps = zip(recipe.steps, plans, c.steps, transfer, strict=True)
+    for i, (st, p, sc, tr) in enumerate(steps):
         circuits = sorted({str(a.circuit) for a in p.actions})
         t.add_row(
             str(i + 1),
@@ -99,13 +104,15 @@ def cmd_validate(args: argparse.Namespace) -> int:
             f"{st.supply_pressure_bar:g} bar",
             str(len(p.actions)),
             human_duration(p.duration_s),
+            *([human_duration(tr) if tr else "streamed"] if args.device == "can" else []),
             human_bytes(sc.record_bytes),
             ", ".join(f"{k} {v}" for k, v in st.limits.items()),
         )
     out.print(t)
+    blocks = f"; {human_duration(sum(transfer))} of CAN block transfer" if any(transfer) else ""
     out.print(
         f"total acquisition time: {human_duration(c.duration_s)} (plus configuring and "
-        f"settling); record about {human_bytes(c.record_bytes)}"
+        f"settling{blocks}); record about {human_bytes(c.record_bytes)}"
     )
     if args.graph:
         out.print(graph())
