@@ -21,29 +21,18 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
-import socket
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+from served_twin import served_twin
 
 from devices.base import Circuit
 from devices.can_daq import CanDaq
 from devices.can_protocol import MAX_BUFFERED_RATE_HZ, MAX_STREAM_RATE_HZ, bus_load
 from devices.waveforms import Sine
 from procedures.base import DYNAMIC_CHANNELS
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def main() -> None:
@@ -52,31 +41,8 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--buffered-seconds", type=float, default=2.0)
     a = ap.parse_args()
-    port = free_port()
     stats = Path(tempfile.mkdtemp()) / "stats.json"
-    server = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "bench.cli",
-            "twin",
-            "serve",
-            "example-servo-40",
-            "--port",
-            str(port),
-            "--stats",
-            str(stats),
-        ],
-        cwd=ROOT,
-        stderr=subprocess.DEVNULL,
-    )
-    try:
-        for _ in range(200):
-            try:
-                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
-                break
-            except OSError:
-                time.sleep(0.1)
+    with served_twin("example-servo-40", "--stats", str(stats)) as port:
         dev = CanDaq("socketcand", "can0", {"host": "127.0.0.1", "port": port})
         with dev:
             dev.configure(Circuit.FLOW, 70)
@@ -100,9 +66,6 @@ def main() -> None:
                 m += len(chunk)
             buffered_wall = time.monotonic() - t0
             resent = dev.counters["blocks_resent"]
-    finally:
-        server.send_signal(signal.SIGINT)
-        server.wait(20)
     acq, fast_acq = json.loads(stats.read_text())["acquisitions"][-2:]
     result = {
         "rtt_p50_ms": float(np.percentile(rtt, 50)),

@@ -25,6 +25,7 @@ import numpy as np
 
 from .can_protocol import (
     BLOCK_CLOCK_WRAP_S,
+    BLOCK_FRAMES,
     CHANNEL_SCALE,
     block_crc,
     block_frame_rate,
@@ -182,7 +183,8 @@ class BlockAssembler:
             b = int(sig["BD_BLOCK"])
             if b != self._block:  # a new block begins (a lost BLK_END shows as a short one)
                 self._block, self._words = b, []
-            self._words += [int(sig["BD_W0"]), int(sig["BD_W1"]), int(sig["BD_W2"])]
+            if len(self._words) <= 3 * BLOCK_FRAMES:  # memory bounded: more is a bad block
+                self._words += [int(sig["BD_W0"]), int(sig["BD_W1"]), int(sig["BD_W2"])]
             return
         b = int(sig["BE_BLOCK"])
         words = np.array(self._words if b == self._block else [], dtype=np.int16)

@@ -40,6 +40,7 @@ PLACEHOLDERS = {
     "S": "60",
     "I": "socketcand",
     "C": "can0",
+    "B": "500000",
 }
 
 

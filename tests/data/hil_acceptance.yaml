@@ -9,18 +9,18 @@ rig:
   supply_pressure_bar: 70
 steps:
   - procedure: flow
-    ramp_time_s: 4
+    ramp_time_s: 3
     limits:
       rated_flow_pos_lpm: {nominal: catalogue, tolerance_pct: 10}
       hysteresis_pct: {max: 0.5}
   - procedure: pressure
     supply_pressure_bar: 100
-    ramp_time_s: 4
+    ramp_time_s: 2
     limits:
       pressure_gain_pct_per_pct: {min: 20}
   - procedure: leakage
     supply_pressure_bar: 100
-    ramp_time_s: 4
+    ramp_time_s: 2
     limits:
       leakage_null_lpm: {nominal: catalogue, tolerance_pct: 20}
   - procedure: step
