@@ -142,6 +142,17 @@ class FaultSchedule:
         pending = [f.at_s for f in self.faults if f not in self.active and f.at_s > after_s]
         return min(pending) if pending else None
 
+    def clear(self, kind: str | None = None) -> list[Fault]:
+        """Remove the faults of ``kind`` (every fault when None), active or pending; the
+        removed ones."""
+        gone = [f for f in self.faults if kind is None or f.kind == kind]
+        self.faults = [f for f in self.faults if f not in gone]
+        self.active = [f for f in self.active if f not in gone]
+        for f in gone:
+            if f.kind == "sensor_stuck" and f.channel:
+                self.stuck_values.pop(f.channel, None)
+        return gone
+
     def has(self, kind: str) -> bool:
         return any(f.kind == kind for f in self.active)
 

@@ -350,6 +350,21 @@ class TwinDevice(Lifecycle):
             )
             self._trigger_due()
 
+    def clear_faults(self, kind: str | None = None) -> list[Fault]:
+        """Repair live: remove the faults of ``kind`` (all when None); the spool moves
+        again, sensors read again, a silent twin answers again. The removed faults."""
+        with self._lock:
+            gone = self.faults.clear(kind)
+            if any(f.kind == "spool_stuck" for f in gone):
+                self._twin.set_valve(self.valve)  # the velocity limit comes back
+                self._apply_spool_faults()
+            if any(f.kind == "no_answer" for f in gone):
+                self._answering = True
+                self._last_data = time.monotonic()
+        for f in gone:
+            log.warning("fault cleared at %.3f s: %s", self._twin_clock, f.kind)
+        return gone
+
     # ---- internals ---------------------------------------------------------------------
     def _check_usable(self) -> None:
         if not self._open:

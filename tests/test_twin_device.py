@@ -160,6 +160,24 @@ def test_spool_stuck(servo):
     assert np.ptp(r["command"]) == pytest.approx(1.0)
 
 
+def test_cleared_faults_are_repaired_live(servo):
+    """The twin console's `clear`: a stuck spool moves again (full velocity limit back),
+    a frozen sensor reads again, a silent twin answers again."""
+    d = _faulty(servo, Fault("spool_stuck", at_s=0.0))
+    d.inject(Fault("sensor_stuck", at_s=0.0, channel="flow"))
+    assert np.ptp(record(d, triangle(0.5, 0.2), 1000.0)["spool"]) < 0.002
+    gone = d.clear_faults("spool_stuck")
+    assert [f.kind for f in gone] == ["spool_stuck"]
+    r = record(d, triangle(0.5, 0.2), 1000.0)
+    assert np.ptp(r["spool"]) > 0.45 and np.ptp(r["flow"]) == 0.0  # flow still frozen
+    d.clear_faults()
+    assert np.ptp(record(d, triangle(0.5, 0.2), 1000.0)["flow"]) > 15.0
+    d.inject(Fault("no_answer", at_s=0.0))
+    assert not d.health().ok
+    d.clear_faults("no_answer")
+    assert d.health().ok and d.faults.active == []
+
+
 def test_supply_loss_and_overpressure(servo):
     d = _faulty(servo, Fault("supply_loss", at_s=0.0))
     r = record(d, Hold(0.3, 0.5), 1000.0)

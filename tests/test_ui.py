@@ -195,6 +195,8 @@ def test_twin_console_changes_parameters_and_injects_faults_live(realtime_proces
                 "fault sensor_dropout p_a",
                 "nonsense",
                 "damping=0",
+                "fault sensor_stuck flow",
+                "clear sensor_stuck",
             ):
                 app.query_one("#command").value = text  # typed by the engineer
                 await pilot.press("enter")
@@ -210,8 +212,8 @@ def test_twin_console_changes_parameters_and_injects_faults_live(realtime_proces
         bus.shutdown()
     assert daq.device.valve.hysteresis_pct == 2.5
     kinds = {f.kind for f in daq.device.faults.active}
-    assert {"spool_stuck", "sensor_dropout"} <= kinds
-    assert len(app.changes) == 5
+    assert {"spool_stuck", "sensor_dropout"} <= kinds and "sensor_stuck" not in kinds
+    assert len(app.changes) == 7 and "cleared sensor_stuck flow" in app.changes[6]
     assert "set hysteresis_pct = 2.5" in app.changes[0]
     assert "rejected 'nonsense'" in app.changes[3] and "damping" in app.changes[4]
     assert all(line[:2].isdigit() and line[2] == ":" for line in app.changes)  # timed

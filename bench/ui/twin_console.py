@@ -25,7 +25,8 @@ log = logging.getLogger(__name__)
 
 HELP = (
     "KEY=VALUE changes a twin parameter (e.g. hysteresis_pct=3, null_bias_pct=1.5);  "
-    "fault KIND [CHANNEL|VALUE_BAR] injects a fault now (kinds: " + ", ".join(KINDS) + ")"
+    "fault KIND [CHANNEL|VALUE_BAR] injects a fault now (kinds: " + ", ".join(KINDS) + ");  "
+    "clear [KIND] clears faults"
 )
 CHANNELS = ("command", "spool", "flow", "p_a", "p_b", "p_p", "p_t", "tank_flow", "oil_temp")
 
@@ -128,7 +129,12 @@ class TwinConsole(App):
     def apply(self, text: str) -> str:
         """Apply one console command; returns the log line written."""
         try:
-            line = self._fault(text) if text.startswith("fault") else self._set(text)
+            if text.startswith("fault"):
+                line = self._fault(text)
+            elif text.split()[0] == "clear":
+                line = self._clear(text)
+            else:
+                line = self._set(text)
         except (ValueError, ParameterError, yaml.YAMLError) as e:
             line = f"rejected {text!r}: {e}"
         stamped = f"{time.strftime('%H:%M:%S')}  {line}"
@@ -145,6 +151,15 @@ class TwinConsole(App):
         dev = self.daq.device
         dev.set_valve(dev.valve.replace(**{key.strip(): value}))
         return f"set {key.strip()} = {value!r} (t = {dev.time_s:.3f} s on the twin)"
+
+    def _clear(self, text: str) -> str:
+        parts = text.split()
+        kind = parts[1] if len(parts) > 1 else None
+        if kind is not None and kind not in KINDS:
+            raise ValueError(f"no fault kind {kind!r} (kinds: {', '.join(KINDS)})")
+        gone = self.daq.device.clear_faults(kind)
+        what = ", ".join(f.kind + (f" {f.channel}" if f.channel else "") for f in gone)
+        return f"cleared {what or 'nothing'} (t = {self.daq.device.time_s:.3f} s on the twin)"
 
     def _fault(self, text: str) -> str:
         parts = text.split()
