@@ -200,6 +200,11 @@ def test_a_trend_across_runs_of_one_serial(runs):
     assert all(v["unit"] == "%" and v["passed"] for v in values)
     r = bench("trend", "null_bias_pct", "--valve", "example-servo-40", "--out", str(out))
     assert r.returncode == 0 and "SN-9" in r.stdout  # the fleet
+    svg = out / "trend.svg"
+    r = bench("trend", "null_bias_pct", "--serial", "SN-4711", "--out", str(out), "--plot", svg)
+    text = svg.read_text()
+    assert r.returncode == 0 and "<svg" in text[:1000]
+    assert "lower limit" in text and "upper limit" in text  # the limits drawn with the values
 
 
 def test_history_filters(runs):

@@ -240,12 +240,19 @@ def cmd_trend(args: argparse.Namespace) -> int:
                 args.characteristic,
             )
         ]
+        # each run's own limits, as dashed lines through the runs (a limit may change)
+        limits = [
+            (np.array(days), np.array([np.nan if r[k] is None else r[k] for r in rows]), label)
+            for k, label in (("min", "lower limit"), ("max", "upper limit"))
+            if any(r[k] is not None for r in rows)
+        ]
         Path(args.plot).write_text(
             plots.xy(
                 series,
                 f"days since {time.strftime('%Y-%m-%d', time.localtime(t0))}",
                 f"{args.characteristic} [{rows[0]['unit']}]",
                 f"Trend of {args.characteristic}",
+                lines=limits,
                 markers=True,
             ),
             encoding="utf-8",
