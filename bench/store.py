@@ -318,7 +318,8 @@ def hdf5_image(
 
     ``t`` [s] is a dimension scale and every channel is attached to it; each dataset
     has a ``units`` attribute; ``attrs`` go on the file (run id, serial, valve,
-    procedure, acquisition, sample rate, recipe hash...)."""
+    procedure, acquisition, sample rate, recipe hash...); a channel the DAQ did not
+    sample (``attrs["not_sampled"]``, all NaN) says so in its ``long_name``."""
     buf = io.BytesIO()
     with h5py.File(buf, "w") as f:
         for key, value in attrs.items():
@@ -333,6 +334,8 @@ def hdf5_image(
                 continue
             ds = f.create_dataset(name, data=values, dtype="f8")
             ds.attrs["units"] = units.get(name, "")
+            if name in attrs.get("not_sampled", ()):
+                ds.attrs["long_name"] = f"{name}: not sampled in this acquisition (NaN)"
             ds.dims[0].attach_scale(t)
     return buf.getbuffer()
 
@@ -348,6 +351,7 @@ class _Acquisition:
         self.units: dict[str, str] = {}
         self.n = 0
         self.buf: list[Any] = []
+        self.absent: set[str] = set()  # channels the device did not sample
         self.flushed = time.monotonic()
         self.file = open(partial, "wb")
         try:  # the header first, so that even an empty partial says what it is
@@ -359,6 +363,7 @@ class _Acquisition:
 
     def add(self, chunk: Any) -> None:
         self.buf.append(chunk)
+        self.absent |= getattr(chunk, "absent", frozenset())
         if time.monotonic() - self.flushed >= FLUSH_S:
             self.write()
 
@@ -387,6 +392,8 @@ class _Acquisition:
         self.close()
         _, cols = read_partial(self.partial)
         attrs = {**self.attrs, "complete": complete, "samples": int(cols["t"].size)}
+        if self.absent:
+            attrs["not_sampled"] = sorted(self.absent)
         write_bytes_atomic(target, hdf5_image(cols, self.units, strict(attrs)))
         self.partial.unlink(missing_ok=True)
 

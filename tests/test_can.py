@@ -732,6 +732,12 @@ def test_every_procedure_in_hil_passes_and_agrees_with_the_embedded_twin(tmp_pat
     # counted when the run ended; the safe state's frames and the close come after
     assert device["trace"].endswith("bus.blf") and 0 < device["trace_frames"] <= len(frames)
     assert device["clock_error_max_s"] < 1e-6  # hardware-timed: on the grid to the µs
+    import h5py
+
+    with h5py.File(Path(b.record_dir) / "data" / "03-step-000.h5") as f:  # buffered
+        assert json.loads(f.attrs["not_sampled"]) == ["p_t", "tank_flow"]
+        assert "not sampled" in f["p_t"].attrs["long_name"]
+        assert np.isnan(f["p_t"][:]).all() and np.isfinite(f["spool"][:]).all()
 
 
 @pytest.mark.slow
