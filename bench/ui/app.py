@@ -20,6 +20,7 @@ from textual import on
 from textual.app import App, ComposeResult
 from textual.binding import Binding
 from textual.containers import Horizontal, Vertical
+from textual.css.query import NoMatches
 from textual.screen import ModalScreen
 from textual.widgets import (
     Button,
@@ -247,6 +248,12 @@ class RunApp(App):
 
     # ---- refresh (≤ 20 Hz) -------------------------------------------------------------
     def _refresh(self) -> None:
+        try:
+            self._redraw()
+        except NoMatches:  # the app is closing and its widgets are gone already
+            return
+
+    def _redraw(self) -> None:
         m = self.model
         with m.lock:
             if m.version == self._seen:

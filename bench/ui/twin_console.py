@@ -15,6 +15,7 @@ from textual import on
 from textual.app import App, ComposeResult
 from textual.binding import Binding
 from textual.containers import Horizontal
+from textual.css.query import NoMatches
 from textual.widgets import DataTable, Footer, Input, RichLog, Static
 
 from devices.can_protocol import STATES
@@ -85,7 +86,11 @@ class TwinConsole(App):
         self.query_one("#command", Input).focus()
 
     def refresh_view(self) -> None:
-        st = self.query_one("#states", DataTable)
+        try:
+            st = self.query_one("#states", DataTable)
+            h = self.query_one("#health", DataTable)
+        except NoMatches:  # the console is closing and its widgets are gone already
+            return
         try:
             s = self.daq.device.read().values
         except Exception as e:  # a device that no longer answers
@@ -100,7 +105,6 @@ class TwinConsole(App):
         st.update_cell("DAQ state", "value", self.daq.state if self.daq.state in STATES else "?")
         active = [f.kind + (f" {f.channel}" if f.channel else "") for f in dev.faults.active]
         st.update_cell("faults", "value", ", ".join(sorted(self.daq.faults) + active) or "none")
-        h = self.query_one("#health", DataTable)
         t, n = time.monotonic(), self.daq.frames_sent
         t0, n0 = self._frames
         if t - t0 >= 1.0:
