@@ -257,6 +257,18 @@ def write_report(run_dir: Path) -> Path:
 BROWSERS = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
 
 
+#: Chromium run as a renderer only: no sandbox (containers, root), no GPU, no network
+#: chatter, updates, sync or first-run pages
+QUIET_BROWSER_FLAGS = (
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+)
+
+
 def find_browser() -> str | None:
     return next((p for b in BROWSERS if (p := shutil.which(b))), None)
 
@@ -276,12 +288,7 @@ def write_pdf(run_dir: Path, browser: str | None = None, timeout_s: float = 120)
         cmd = [
             exe,
             "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--disable-background-networking",
-            "--disable-component-update",
-            "--disable-sync",
-            "--no-first-run",
+            *QUIET_BROWSER_FLAGS,
             f"--user-data-dir={profile}",
             "--no-pdf-header-footer",
             f"--print-to-pdf={tmp_pdf}",

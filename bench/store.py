@@ -491,8 +491,8 @@ class RunStore:
             "plans": e.data["plans"],
             **self.meta,
         }
-        write_atomic(self.dir / "run.json", dumps(strict(meta)))
         self._meta = meta
+        self._write_meta()
         self._units = {**UNITS, **e.data["device"].get("units", {})}
         self._device_kind = e.data["device"].get("kind", "")
         self._events = open(self.dir / "events.jsonl", "a", encoding="utf-8")
@@ -515,6 +515,9 @@ class RunStore:
             host=socket.gethostname(),
             dir=str(self.dir.resolve()),
         )
+
+    def _write_meta(self) -> None:
+        write_atomic(self.dir / "run.json", dumps(strict(self._meta)))
 
     def _on_acquisition_started(self, e: Event) -> None:
         d = e.data
@@ -617,9 +620,7 @@ class RunStore:
         if e.data.get("device") and self._meta:
             # the device as it ended: counters, the resolved bus configuration, its trace
             self._meta["device"] = e.data["device"]
-            attempt(
-                "update run.json", write_atomic, self.dir / "run.json", dumps(strict(self._meta))
-            )
+            attempt("update run.json", self._write_meta)
         attempt("write results.json", self._write_results, result["status"], result)
         if self.index:
             failed = sum(1 for s in result["procedures"] for c in s["checks"] if not c["passed"])

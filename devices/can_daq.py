@@ -231,6 +231,7 @@ class CanDaq(Lifecycle):
             except Exception as e:  # e.g. the disk is full: the run matters more
                 log.warning("bus trace stopped after %d frames: %s", self.trace_frames, e)
                 self._trace_writer = None
+                _stop_writer(writer)  # its file is closed, what was flushed stays
                 return
             self.trace_frames += 1
             if self.trace_frames >= TRACE_MAX_FRAMES:
@@ -380,21 +381,10 @@ class CanDaq(Lifecycle):
         ``channels`` (and the command and supply) hardware-timed into its buffer and
         transfers them in blocks (``rig_dbc.md``), up to 20 kHz."""
         self.require_configured()
-        if load is not None:
-            raise DeviceFault("the CAN rig has no load valve (rig.dbc)", code="circuit")
-        if not 0 < sample_rate_hz <= MAX_BUFFERED_RATE_HZ:
-            raise DeviceFault(
-                f"{sample_rate_hz:g} Hz is outside the CAN DAQ's 0 … {MAX_BUFFERED_RATE_HZ:g} Hz",
-                code="rate",
-            )
-        buffered = None
-        if sample_rate_hz > MAX_STREAM_RATE_HZ:
-            buffered = buffered_channels(channels)
-            problem = buffer_problem(
-                sample_count(waveform.duration_s, sample_rate_hz), len(buffered)
-            )
-            if problem:
-                raise DeviceFault(problem, code="buffer")
+        problem = take_problem(waveform.duration_s, sample_rate_hz, load, channels)
+        if problem:
+            raise DeviceFault(problem[1], code=problem[0])
+        buffered = buffered_channels(channels) if sample_rate_hz > MAX_STREAM_RATE_HZ else None
         self._stop.clear()
         while not self._meas.empty():
             self._meas.get_nowait()
@@ -709,18 +699,30 @@ def resolved_bus_config(kw: dict[str, Any], bus: can.BusABC) -> dict[str, Any]:
     return config
 
 
-def acquisition_problem(action: Any) -> str | None:
-    """Why the CAN DAQ cannot take ``action`` (a procedure's acquisition: waveform,
-    sample rate, channels, load), None if it can: rate, load valve, buffer."""
-    rate = action.sample_rate_hz
-    if not 0 < rate <= MAX_BUFFERED_RATE_HZ:
-        return f"{rate:g} Hz is outside the CAN DAQ's 0 … {MAX_BUFFERED_RATE_HZ:g} Hz"
-    if action.load is not None:
-        return "the CAN rig has no load valve (rig.dbc)"
-    if rate <= MAX_STREAM_RATE_HZ:
+def take_problem(
+    duration_s: float,
+    rate_hz: float,
+    load: Waveform | None = None,
+    channels: tuple[str, ...] | None = None,
+) -> tuple[str, str] | None:
+    """Why the CAN DAQ cannot take an acquisition of ``duration_s`` at ``rate_hz``, as
+    (DeviceFault code, reason), None if it can: rate, load valve, buffer."""
+    if not 0 < rate_hz <= MAX_BUFFERED_RATE_HZ:
+        return "rate", f"{rate_hz:g} Hz is outside the CAN DAQ's 0 … {MAX_BUFFERED_RATE_HZ:g} Hz"
+    if load is not None:
+        return "circuit", "the CAN rig has no load valve (rig.dbc)"
+    if rate_hz <= MAX_STREAM_RATE_HZ:
         return None
-    channels = buffered_channels(action.channels)
-    return buffer_problem(sample_count(action.duration_s, rate), len(channels))
+    n = sample_count(duration_s, rate_hz)
+    problem = buffer_problem(n, len(buffered_channels(channels)))
+    return ("buffer", problem) if problem else None
+
+
+def acquisition_problem(action: Any) -> str | None:
+    """Why the CAN DAQ cannot take ``action`` (a procedure's acquisition), before
+    anything moves; None if it can (see :func:`take_problem`)."""
+    problem = take_problem(action.duration_s, action.sample_rate_hz, action.load, action.channels)
+    return problem[1] if problem else None
 
 
 def transfer_time_s(action: Any) -> float:

@@ -390,15 +390,14 @@ def buffered_transfer(n_samples: int, n_channels: int) -> dict[str, float]:
 
 def buffer_problem(n_samples: int, n_channels: int) -> str | None:
     """Why a buffered acquisition cannot be taken (None if it can)."""
-    words = n_samples * n_channels
-    if words > DAQ_BUFFER_WORDS:
+    cost = buffered_transfer(n_samples, n_channels)
+    if cost["words"] > DAQ_BUFFER_WORDS:
         return (
-            f"{n_samples:,} samples of {n_channels} channels ({words:,} words) exceed the DAQ "
-            f"buffer of {DAQ_BUFFER_WORDS:,} words"
+            f"{n_samples:,} samples of {n_channels} channels ({cost['words']:,} words) exceed "
+            f"the DAQ buffer of {DAQ_BUFFER_WORDS:,} words"
         )
-    blocks = math.ceil(n_samples / samples_per_block(n_channels))
-    if blocks > 1 << 16:
-        return f"{blocks:,} blocks exceed the 65,536 a transfer numbers"
+    if cost["blocks"] > 1 << 16:
+        return f"{cost['blocks']:,} blocks exceed the 65,536 a transfer numbers"
     return None
 
 

@@ -15,6 +15,8 @@ from pathlib import Path
 import pytest
 from conftest import ROOT, bench
 
+from bench.report import QUIET_BROWSER_FLAGS
+
 BROWSER = shutil.which("chromium") or shutil.which("chromium-browser")
 DRIVER = shutil.which("chromedriver")
 
@@ -99,15 +101,7 @@ def test_the_report_in_a_real_browser(runs):
     d, _ = report_of(runs)
     opts = webdriver.ChromeOptions()
     opts.binary_location = BROWSER
-    for flag in (
-        "--headless=new",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-        "--no-first-run",
-    ):
+    for flag in ("--headless=new", *QUIET_BROWSER_FLAGS):
         opts.add_argument(flag)
     opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
     driver = webdriver.Chrome(service=Service(DRIVER), options=opts)
