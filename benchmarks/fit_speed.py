@@ -15,18 +15,11 @@ import tempfile
 import time
 from pathlib import Path
 
+import yaml
+
 ROOT = Path(__file__).resolve().parents[1]
-TRUE = {
-    "natural_frequency_hz": 95.0,
-    "damping": 0.6,
-    "stroke_time_ms": 9.0,
-    "hysteresis_pct": 0.6,
-    "null_bias_pct": 0.3,
-    "overlap_pct": 1.0,
-    "leakage_lpm": 0.9,
-    "pilot_flow_lpm": 0.3,
-    "rated_flow_lpm": 38.0,
-}
+#: the worn servovalve of tests/test_fit.py
+TRUE = yaml.safe_load((ROOT / "tests" / "data" / "worn_servo.yaml").read_text())
 
 
 def main() -> None:

@@ -9,21 +9,13 @@ import json
 from pathlib import Path
 
 import pytest
+import yaml
 from conftest import ROOT, bench
 
 from twin.catalogue import from_catalogue, load_valve
 
-WORN_SERVO = {  # away from example-servo-40's catalogue twin in every fitted parameter
-    "natural_frequency_hz": 95.0,
-    "damping": 0.6,
-    "stroke_time_ms": 9.0,
-    "hysteresis_pct": 0.6,
-    "null_bias_pct": 0.3,
-    "overlap_pct": 1.0,
-    "leakage_lpm": 0.9,
-    "pilot_flow_lpm": 0.3,
-    "rated_flow_lpm": 38.0,
-}
+#: away from example-servo-40's catalogue twin in every fitted parameter
+WORN_SERVO = yaml.safe_load((ROOT / "tests" / "data" / "worn_servo.yaml").read_text())
 PROP_RECIPE = """\
 recipe: 1
 name: prop valve for the fit
