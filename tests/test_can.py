@@ -164,18 +164,30 @@ def test_a_block_short_of_a_frame_or_with_a_bad_checksum_is_refused():
     assert bad.take(100) is None  # nothing handed out of an unchecked block
 
 
-def _lossy(send, drop_every=0, corrupt_every=0, deaf=False):
+def _lossy(send, drop_every=0, corrupt_every=0):
     """A DAQ's send that loses every ``drop_every``-th block frame and flips a byte in
-    every ``corrupt_every``-th (a noisy cable)."""
+    every ``corrupt_every``-th (a noisy cable). A disturbance is transient: a block is
+    damaged once at most, so its resend comes through. (Counted damage would otherwise
+    fall in step with the driver's resend period and hit one block on every resend —
+    a pattern no cable makes; blocks that never come are the deaf DAQ's test.)"""
     count = {"n": 0}
+    damaged: set[int] = set()  # block numbers (both bytes 0–1 of BLK_DATA and BLK_END)
 
     def lossy(msg):
         if msg.arbitration_id in (0x190, 0x191):
             count["n"] += 1
-            if drop_every and count["n"] % drop_every == 0:
-                return
-            if corrupt_every and msg.arbitration_id == 0x190 and count["n"] % corrupt_every == 0:
-                msg.data[3] ^= 0xFF
+            block = int.from_bytes(msg.data[:2], "little")
+            if block not in damaged:
+                if drop_every and count["n"] % drop_every == 0:
+                    damaged.add(block)
+                    return
+                if (
+                    corrupt_every
+                    and msg.arbitration_id == 0x190
+                    and count["n"] % corrupt_every == 0
+                ):
+                    damaged.add(block)
+                    msg.data[3] ^= 0xFF
         send(msg)
 
     return lossy
