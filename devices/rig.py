@@ -56,12 +56,14 @@ DEFAULT_ACCURACY = {
 
 def default_sensors() -> dict[str, Sensor]:
     """A typical valve test rig: flow meter 0–100 l/min as 0–10 V, pressure transducers
-    0–400 bar as 4–20 mA, spool position ±10 V, leakage meter 0–10 l/min as 4–20 mA,
+    0–400 bar as 4–20 mA, spool position ±125 % of rated stroke as ±10 V (headroom past the
+    stroke: a full-stroke step, with the transducer's offset, stays inside the range
+    rather than clipping at its end), leakage meter 0–10 l/min as 4–20 mA,
     oil temperature 0–100 °C as 4–20 mA; 16-bit ADC; modest noise; the accuracies of
     DEFAULT_ACCURACY."""
     a = DEFAULT_ACCURACY
     return {
-        "spool": Sensor("spool", "rel", -1.0, 1.0, V_10, 2e-4, accuracy=a["spool"]),
+        "spool": Sensor("spool", "rel", -1.25, 1.25, V_10, 2e-4, accuracy=a["spool"]),
         "flow": Sensor("flow", "l/min", -100.0, 100.0, V_10, 0.02, accuracy=a["flow"]),
         "p_a": Sensor("p_a", "bar", 0.0, 400.0, MA_4_20, 0.05, accuracy=a["p_a"]),
         "p_b": Sensor("p_b", "bar", 0.0, 400.0, MA_4_20, 0.05, accuracy=a["p_b"]),

@@ -108,10 +108,11 @@ def steps(
     for key, c in curves.items():
         t = np.asarray(c["t"])
         amp = float(key[1:]) / 100
-        hold = t[-1] / 5 if t.size else 1.0
-        sel = (t >= hold) & (t < 2 * hold)
+        hold = float(c.get("hold_s", t[-1] / 5 if t.size else 1.0))
+        t0 = float(c.get("up_edge_s", hold))
+        sel = (t >= t0) & (t < t0 + hold)
         ax.plot(
-            (t[sel] - hold) * 1e3,
+            (t[sel] - t0) * 1e3,
             np.asarray(c["output"])[sel] / amp * 100,
             label=f"0 → {key[1:]} %",
         )

@@ -1,8 +1,11 @@
 """Step response, flow circuit (ISO 10770-1:2009 clause 8, performance tests; the times
 after IEC 60050-351: to 90 % of the change; a catalogue's "0–100 % stroke" names the step).
 
-Plan: for each amplitude A, the command steps 0 → +A → 0 → −A → 0, each level held
-``hold_s``, sampled at 10 kHz.
+Plan: for each amplitude A, the command steps 0 → −A → 0 → +A → 0 → −A → 0, each level
+held ``hold_s``, sampled at 10 kHz. The first excursion sets the valve's play: each step
+out of null then starts from the rest the valve reached coming back from the other side
+(a valve with play rests off its centre by half its hysteresis, on the side it came
+from), whatever ran before — so a step's figures do not depend on the previous test.
 
 Evaluation per step edge, on the output channel (spool position by default, or flow):
 initial value = mean of the last 20 % of the previous hold, final value = mean of the
@@ -14,8 +17,8 @@ last 30 % of this hold, change = final − initial:
 - ``overshoot_pct``: the largest excursion beyond the final value, % of the change;
 - ``settling_ms``: time after which the output stays within ±5 % of the change.
 
-The characteristics ``…_a<A>`` are the mean of the two steps out of null (0 → +A and
-0 → −A); every edge is kept in the curves.
+The characteristics ``…_a<A>`` are the mean of the two steps out of null (0 → +A after
+−A, and 0 → −A after +A); every edge is kept in the curves.
 """
 
 from __future__ import annotations
@@ -62,10 +65,11 @@ QUANTITY_LIST = [
         "ms",
         "Time from the command edge to the first crossing of 90 % of the output's change "
         "(initial value: mean of the last 20 % of the previous hold; final value: mean of "
-        "the last 30 % of this hold); mean of the steps 0 → +A and 0 → −A.",
+        "the last 30 % of this hold); mean of the steps 0 → +A and 0 → −A, each from the "
+        "rest reached coming back from the other side.",
         0.01,
         IEV_351,
-        "mean of the steps 0 → +A and 0 → −A",
+        "mean of the steps 0 → +A and 0 → −A, each after an excursion to the other side",
     ),
     Quantity(
         "t100_ms",
@@ -97,19 +101,25 @@ QUANTITY_LIST = [
 ]
 QUANTITIES = tuple(q.key for q in QUANTITY_LIST)
 SETTLE_BAND = 0.05
-#: how long the truth's step response runs [s]
+#: how long each level of the truth's step sequence is held [s]
 TRUTH_HORIZON_S = 0.4
+#: the plan's levels, in units of the amplitude, and the edges (1-based: the edge at the
+#: end of level k − 1) that step out of null: 0 → +A after −A, 0 → −A after +A
+LEVELS = (0.0, -1.0, 0.0, 1.0, 0.0, -1.0, 0.0)
+OUT_OF_NULL = (3, 5)
 
 
-def realised_step(params: Any, amplitude: float, supply_bar: float) -> tuple[Any, Any]:
-    """(t [s], spool) of the twin at rest at zero command, then the command at
-    ``amplitude`` (relative) from t = 0 as the twin device applies it (the step ending at
-    t = 0 already sees it), at DEFAULT_STEP_S, for TRUTH_HORIZON_S."""
+def realised_steps(params: Any, amplitude: float, supply_bar: float) -> tuple[Any, Any]:
+    """(t [s], spool) of the twin from rest at zero command through the plan's levels
+    (LEVELS × ``amplitude``, relative), each held TRUTH_HORIZON_S, as the twin device
+    applies a command (each solver step integrates the command at its end: the step ending
+    at an edge already sees the new level), at DEFAULT_STEP_S."""
     tw = Twin(params, Circuit.FLOW)
     tw.reset(0.0, supply_bar * BAR, 0.0)
     n = max(2, round(TRUTH_HORIZON_S / DEFAULT_STEP_S))
-    out = tw.advance(np.full(n, float(amplitude)), supply_bar * BAR)
-    return np.arange(n) * DEFAULT_STEP_S, out[:, 0]
+    u = np.repeat(np.asarray(LEVELS) * float(amplitude), n)
+    out = tw.advance(u, supply_bar * BAR)
+    return np.arange(u.size) * DEFAULT_STEP_S, out[:, 0]
 
 
 class Step(PerAmplitude):
@@ -133,23 +143,19 @@ class Step(PerAmplitude):
         """The twin's own noise-free step figures: the twin itself — its full model at the
         device's solver step, fed as the device feeds it (each fine step integrates the
         command at its end, so the sample at the edge already holds one step of the new
-        command) — stepped 0 → A from rest at the step's supply, input side included,
-        read with this procedure's definitions: the valve the twin is, not the
-        continuous model it approximates (they differ by about one solver step)."""
+        command) — through the plan's levels from rest at the step's supply, input side
+        and play included, read with this procedure's definitions: the valve the twin is,
+        not the continuous model it approximates (they differ by about one solver
+        step)."""
         base, _, amp = name.rpartition("_a")
         if base not in QUANTITIES:
             return None
-        a = float(amp) / 100
-        t, y = realised_step(params, a, float(supply_bar))
-        before = np.linspace(-0.2 * TRUTH_HORIZON_S, -1e-9, 20)  # at rest before the edge
-        figures = edge_figures(
-            np.concatenate([before, t]),
-            np.concatenate([np.zeros(before.size), y]),
-            0.0,
-            TRUTH_HORIZON_S,
-        )
-        value = figures[base]
-        return float(value) if np.isfinite(value) else None
+        t, y = realised_steps(params, float(amp) / 100, float(supply_bar))
+        values = [
+            edge_figures(t, y, k * TRUTH_HORIZON_S, TRUTH_HORIZON_S)[base] for k in OUT_OF_NULL
+        ]
+        value = float(np.mean(values))
+        return value if np.isfinite(value) else None
 
     def catalogue_figure(self, name: str, valve: ValveInfo, supply_bar: float) -> float | None:
         base, _, amp = name.rpartition("_a")
@@ -176,7 +182,7 @@ class Step(PerAmplitude):
             Action(
                 self.circuit,
                 supply_bar,
-                Steps([0.0, a / 100, 0.0, -a / 100, 0.0], p["hold_s"]),
+                Steps([v * a / 100 for v in LEVELS], p["hold_s"]),
                 p["sample_rate_hz"],
                 f"steps ±{a:g} %",
                 channels=DYNAMIC_CHANNELS,
@@ -191,8 +197,8 @@ class Step(PerAmplitude):
         channel = plan.params["output"]
         for amp, rec in zip(plan.params["amplitudes_pct"], recordings, strict=True):
             y = rec[channel]
-            edges = [edge_figures(rec.t, y, k * hold, hold) for k in (1, 2, 3, 4)]
-            out_of_null = [edges[0], edges[2]]
+            edges = [edge_figures(rec.t, y, k * hold, hold) for k in range(1, len(LEVELS))]
+            out_of_null = [edges[k - 1] for k in OUT_OF_NULL]
             for q in QUANTITIES:
                 vals = [e[q] for e in out_of_null if np.isfinite(e[q])]
                 res.set(
@@ -206,6 +212,9 @@ class Step(PerAmplitude):
                 "command": rec["command"][::stride],
                 "output": y[::stride],
                 "edges": edges,
+                "hold_s": hold,
+                # where the plot's step 0 → +A starts [s]
+                "up_edge_s": OUT_OF_NULL[0] * hold,
             }
         return res
 

@@ -22,7 +22,7 @@ channels:
     physical: Dev1/ai0
     terminal: differential
     signal: {kind: voltage, min: -10, max: 10}
-    scale: {low: -1, high: 1}
+    scale: {low: -1.25, high: 1.25}   # ±125 % of rated stroke: headroom past the stroke
     noise_rms: 2.0e-4
     accuracy: {pct_fs: 0.2}
   flow:

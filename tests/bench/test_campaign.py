@@ -254,9 +254,9 @@ def test_the_stated_uncertainty_covers_the_truth_with_real_transducers(tmp_path)
     measured ± U holds the true value for at least 90 % of the members, and U is not
     inflated — its median at most twice the observed spread of the errors (u95: twice
     their RMS, bias included). With 40 members a 95 % interval covers 36–40 of them
-    (binomial); an upper bound on the share is the inflation bound's job. t90 at 50 %
-    of signal: a full-stroke step would also measure how the command output's error
-    moves the valve into its stop, which re-evaluating the record cannot see."""
+    (binomial); an upper bound on the share is the inflation bound's job. t90 of the
+    full-stroke step: the spool channel's headroom past the stroke keeps its reading
+    off the range end whatever the transducer's offset."""
     write(tmp_path, "recipe.yaml", (ROOT / "tests" / "data" / "coverage.yaml").read_text())
     path = write(
         tmp_path,
@@ -277,7 +277,7 @@ def test_the_stated_uncertainty_covers_the_truth_with_real_transducers(tmp_path)
         "flow.null_bias_pct",
         "flow.rated_flow_pos_lpm",
         "leakage.leakage_null_lpm",
-        "step.t90_ms_a50",
+        "step.t90_ms_a100",
         "frequency.f_minus90deg_hz_a5",
     ):
         c = chars[col]

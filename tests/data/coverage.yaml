@@ -13,9 +13,9 @@ steps:
     limits:
       leakage_null_lpm: {nominal: catalogue, tolerance_pct: 30}
   - procedure: step
-    amplitudes_pct: [50]
+    amplitudes_pct: [100]
     limits:
-      t90_ms_a50: {max: 10}
+      t90_ms_a100: {max: 10}
   - procedure: frequency
     amplitudes_pct: [5]
     f_start_hz: 20

@@ -360,8 +360,8 @@ def test_validate_against_the_device_names_the_rig_files_key(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text(
         text.replace("physical: Dev1/ai1", "physical: Dev1/ai40", 1).replace(
-            "signal: {kind: voltage, min: -10, max: 10}\n    scale: {low: -1, high: 1}",
-            "signal: {kind: voltage, min: -20, max: 20}\n    scale: {low: -1, high: 1}",
+            "signal: {kind: voltage, min: -10, max: 10}\n    scale: {low: -1.25, high: 1.25}",
+            "signal: {kind: voltage, min: -20, max: 20}\n    scale: {low: -1.25, high: 1.25}",
             1,
         )
     )

@@ -12,6 +12,7 @@ from scipy import signal
 from procedures import PROCEDURES
 from procedures.analysis import harmonic
 from procedures.base import ValveInfo
+from procedures.step import LEVELS
 
 flow, frequency, leakage, pressure, step, threshold = (
     PROCEDURES[n] for n in ("flow", "frequency", "leakage", "pressure", "step", "threshold")
@@ -154,8 +155,8 @@ def test_step_evaluation_on_a_first_order_response():
 
     def out(t, u):
         y = np.zeros_like(t)
-        levels = [0.0, 0.5, 0.0, -0.5, 0.0]
-        for k in range(1, 5):
+        levels = [0.5 * v for v in LEVELS]  # 0 → −A → 0 → +A → 0 → −A → 0
+        for k in range(1, len(levels)):
             sel = t >= k * hold
             y[sel] += (levels[k] - levels[k - 1]) * (1 - np.exp(-(t[sel] - k * hold) / tau))
         return y

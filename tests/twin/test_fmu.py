@@ -379,7 +379,8 @@ def test_fmpy_alone_shows_the_valve(fmus, ref):
         output_interval=1e-4,
     )
     assert abs(res["Q_a"][-1] - valve.rated_flow_lpm) <= 0.01 * valve.rated_flow_lpm
-    assert res["x_s_signal"][-1] == pytest.approx(res["x_s"][-1] / 10)  # ±100 % as ±10 V
+    # the default spool transducer: ±125 % of stroke as ±10 V
+    assert res["x_s_signal"][-1] == pytest.approx(res["x_s"][-1] / 12.5)
     # blocked ports: p_A − p_B over a slow ±10 % ramp, through null to ± supply
     lo, hi = float(sig.from_relative(-0.1)), float(sig.from_relative(0.1))
     res = simulate_fmu(
@@ -459,7 +460,8 @@ def test_signals_are_scaled_and_saturated(fmus):
         x_s, x_sig, p_a, p_a_sig, p_b_sig = s.get(
             "x_s", "x_s_signal", "p_A", "p_A_signal", "p_B_signal"
         )
-        assert x_s == pytest.approx(100.0) and x_sig == pytest.approx(10.0)  # saturated command
+        # the command saturated at 100 %: the spool at its stroke, 8 V of ±125 % on ±10 V
+        assert x_s == pytest.approx(100.0) and x_sig == pytest.approx(8.0)
         assert p_a_sig == pytest.approx(4.0 + 16.0 * p_a / 400.0)  # 0–400 bar as 4–20 mA
         assert p_b_sig == pytest.approx(4.0, abs=0.1)
         s.initialize(u=-10.0, circuit=0, supply_pressure_bar=100.0, tank_pressure_bar=2.0)
