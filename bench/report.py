@@ -305,10 +305,18 @@ def _characteristics_table(p: StepRecord) -> str:
             f"<td class='num'>{value_with_u(v, p.uncertainty.get(k), d.resolution if d else None)}"
             f"{extra}{_budget(p, k)}</td></tr>"
         )
+    # the step's own notes (not of one characteristic): the uncertainty analysis, a
+    # transducer's range end
+    general = [
+        f"<p class='note step-note'>{html.escape(v)}</p>"
+        for k, v in p.notes.items()
+        if k not in p.characteristics and v
+    ]
     return (
         "<table><tr><th>characteristic</th><th>unit</th><th>value ± U (k = 2)</th></tr>"
         + "".join(rows)
         + "</table>"
+        + "".join(general)
     )
 
 

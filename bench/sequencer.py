@@ -286,6 +286,10 @@ class Sequencer:
             recs.append(rec)
         res = proc.evaluate(recs, plan, self.recipe.info)
         sr.characteristics, sr.notes, sr.curves = res.characteristics, res.notes, res.curves
+        clipped = self._clipped(proc, recs, plan)
+        if clipped:
+            sr.notes["range"] = clipped
+            log.warning("run %s, step %d: %s", self.run_id, index, clipped)
         unc = self._uncertainty(index, proc, recs, plan, res.characteristics, res.method_u)
         sr.uncertainty, sr.budget, sr.trials = unc.expanded, unc.budget, unc.trials
         if unc.notes.get(""):
@@ -302,6 +306,27 @@ class Sequencer:
         ]
         sr.status = Outcome.PASSED if all(c.passed for c in sr.checks) else Outcome.FAILED
         self._emit(StepDone, index=index, result=sr, curves=res.curves)
+
+    def _clipped(self, proc: Procedure, recs: list[Recording], plan: Plan) -> str:
+        """What the step's evaluation read at a transducer's range end (the readings a
+        transducer clips: a value read from them, and its U, are not the valve's), or
+        ''."""
+        sensors = self.recipe.rig.sensors
+        found = []
+        for name in proc.channels_read(plan.params):
+            s = sensors.get(name)
+            if s is None:
+                continue
+            n = sum(s.at_range_end(r.data[name]) for r in recs if name in r.data)
+            if n:
+                found.append(f"{name} ({n} readings at {s.low:g} or {s.high:g} {s.unit})")
+        if not found:
+            return ""
+        return (
+            "readings at the range end of "
+            + ", ".join(found)
+            + ": a transducer may have clipped them; a wider range measures them"
+        )
 
     def _uncertainty(
         self,

@@ -3,13 +3,17 @@ acquired once on the embedded twin (noise on, the default bench's transducers), 
 every step's Monte Carlo (procedures.uncertainty) is timed on those recordings — the
 time a run spends on its uncertainties, beside the time the evaluation itself takes.
 
-    python benchmarks/uncertainty_speed.py --json [--repeat 3]
+    python benchmarks/uncertainty_speed.py --json [--repeat 3] [--workers N]
+
+``--workers``: the threads a batch of trials runs on (default: one per core); run with
+``--workers 1`` for the single-threaded figure the ratio compares with.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import time
 from pathlib import Path
@@ -60,6 +64,7 @@ def main() -> None:
     ap.add_argument("--recipe", default=str(ROOT / "recipes" / "acceptance.yaml"))
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--workers", type=int, default=None)
     args = ap.parse_args()
     recipe, steps = acquire(Path(args.recipe))
     rig = RigProfile()
@@ -85,6 +90,7 @@ def main() -> None:
                 rig.command,
                 seed=i,
                 method=res.method_u,
+                workers=args.workers,
             )
             dt = time.perf_counter() - t0
             per_step.setdefault(name, []).append(dt)
@@ -93,6 +99,7 @@ def main() -> None:
         totals.append(total)
     doc = {
         "recipe": str(args.recipe),
+        "workers": args.workers or os.cpu_count(),
         "uncertainty_s": statistics.median(totals),
         "uncertainty_s_all": totals,
         "per_step_s": {k: statistics.median(v) for k, v in per_step.items()},

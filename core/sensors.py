@@ -152,6 +152,13 @@ class Sensor:
             return 0.0
         return float((self.high - self.low) / (2**self.adc_bits - 1))
 
+    def at_range_end(self, x: np.ndarray) -> int:
+        """How many readings of ``x`` [unit] lie at an end of the range (within half an
+        ADC step, or 1 ppm of the span): readings the transducer may have clipped."""
+        x = np.asarray(x, dtype=float)
+        tol = max(0.5 * self.resolution, 1e-6 * self.span)
+        return int(np.count_nonzero((x <= self.low + tol) | (x >= self.high - tol)))
+
 
 def _column(xs: list[float]) -> np.ndarray:
     return np.asarray(xs, dtype=float)[:, None]

@@ -93,7 +93,8 @@ QUANTITY_LIST = [
         "settling_ms",
         "Settling time (±5 %)",
         "ms",
-        "Time after the edge from which the output stays within ±5 % of the change.",
+        "Time after the edge from which the output stays within ±5 % of the change "
+        "(linearly interpolated between samples).",
         0.01,
         IEV_351,
         "the band, ±5 % of the change, is ours",
@@ -272,12 +273,18 @@ def edge_figures(t: np.ndarray, y: np.ndarray, t_edge: float, hold_s: float) -> 
         "t100_ms": first_crossing(ts, ys, 0.99) * 1e3,
         "overshoot_pct": max(0.0, float(ys.max()) - 1.0) * 100,
     }
-    outside = np.flatnonzero(np.abs(ys - 1.0) > SETTLE_BAND)
-    out["settling_ms"] = (
-        float(ts[outside[-1] + 1] * 1e3)
-        if (outside.size and outside[-1] + 1 < ts.size)
-        else (0.0 if not outside.size else np.nan)
-    )
+    # settling: where |y − 1| last comes down through the band, linearly interpolated
+    # between the last sample outside it and the next (as t90: not a sample's time)
+    excess = np.abs(ys - 1.0) - SETTLE_BAND
+    outside = np.flatnonzero(excess > 0)
+    if not outside.size:
+        out["settling_ms"] = 0.0
+    elif outside[-1] + 1 >= ts.size:
+        out["settling_ms"] = np.nan
+    else:
+        i = int(outside[-1])
+        frac = excess[i] / (excess[i] - excess[i + 1])
+        out["settling_ms"] = float(ts[i] + frac * (ts[i + 1] - ts[i])) * 1e3
     return out
 
 

@@ -38,7 +38,9 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import os
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -135,9 +137,12 @@ def step_uncertainty(
     max_trials: int = MAX_TRIALS,
     min_trials: int = MIN_TRIALS,
     method: Mapping[str, float] | None = None,
+    workers: int | None = None,
 ) -> StepUncertainty:
     """U of every characteristic in ``values`` (the step's own evaluation) by Monte Carlo
-    through ``proc.evaluate`` (see the module). Deterministic for a seed."""
+    through ``proc.evaluate`` (see the module), the trials of a batch on ``workers``
+    threads (default: one per core; numpy's work releases the GIL). Deterministic for a
+    seed, on any number of threads."""
     out = StepUncertainty()
     described = {n: proc.describe(n, plan.params) for n in values}
     # a sign or a place (polarity, where a loop is widest) has no uncertainty
@@ -173,28 +178,32 @@ def step_uncertainty(
             return drawn, {}
 
     seeds = np.random.SeedSequence(seed)
+    pool = ThreadPoolExecutor(max(1, min(BATCH, workers or os.cpu_count() or 1)))
 
     def batch(count: int, noise_factor: float) -> list[Any]:
-        return [trial(sq, noise_factor) for sq in seeds.spawn(count)]
+        return list(pool.map(lambda sq: trial(sq, noise_factor), seeds.spawn(count)))
 
-    while len(draws) < max_trials:
-        for drawn, got in batch(BATCH, 1.0):
-            draws.append([v for c in errors for v in drawn[c]])
-            for n in names:
-                trials[n].append(_number(got.get(n)))
-        current = {n: _spread(trials[n]) for n in names}
-        stable = previous is not None and _stable(previous, current, floors)
-        if len(draws) >= min_trials and stable:
-            break
-        before, previous = previous, current
-    # the bias noise gives: trials at twice the added noise variance (the record's σ²
-    # plus 3σ²: four times in all) against the main ones (twice in all) — b ∝ σ reads
-    # (2 − √2)·b apart, without the record's own draw of it
-    louder: dict[str, list[float]] = {n: [] for n in names}
-    if any(_shifted(trials[n], values[n]) for n in names):  # else no bias to look for
-        for _, got in batch(BIAS_TRIALS, math.sqrt(3.0)):
-            for n in names:
-                louder[n].append(_number(got.get(n)))
+    try:
+        while len(draws) < max_trials:
+            for drawn, got in batch(BATCH, 1.0):
+                draws.append([v for c in errors for v in drawn[c]])
+                for n in names:
+                    trials[n].append(_number(got.get(n)))
+            current = {n: _spread(trials[n]) for n in names}
+            stable = previous is not None and _stable(previous, current, floors)
+            if len(draws) >= min_trials and stable:
+                break
+            before, previous = previous, current
+        # the bias noise gives: trials at twice the added noise variance (the record's σ²
+        # plus 3σ²: four times in all) against the main ones (twice in all) — b ∝ σ reads
+        # (2 − √2)·b apart, without the record's own draw of it
+        louder: dict[str, list[float]] = {n: [] for n in names}
+        if any(_shifted(trials[n], values[n]) for n in names):  # else no bias to look for
+            for _, got in batch(BIAS_TRIALS, math.sqrt(3.0)):
+                for n in names:
+                    louder[n].append(_number(got.get(n)))
+    finally:
+        pool.shutdown()
     out.trials = len(draws) + len(next(iter(louder.values()), []))
     if len(draws) >= max_trials and before is not None and previous is not None:
         changes = [

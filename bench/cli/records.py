@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 from rich.table import Table
 
-from ..limits import Limit
+from ..limits import Limit, value_with_u
 from ..outcome import Outcome
 from ..record import RunRecord
 from .common import (
@@ -223,7 +223,7 @@ def cmd_trend(args: argparse.Namespace) -> int:
         "serial": args.serial,
         "values": [
             {
-                k: r[k]
+                k: r.get(k)
                 for k in (
                     "time",
                     "run_id",
@@ -237,6 +237,9 @@ def cmd_trend(args: argparse.Namespace) -> int:
                     "max",
                     "nominal",
                     "passed",
+                    "uncertainty",
+                    "decision",
+                    "rule",
                 )
             }
             for r in rows
@@ -244,6 +247,9 @@ def cmd_trend(args: argparse.Namespace) -> int:
     }
     for v in doc["values"]:
         v["passed"] = bool(v["passed"])
+        # rows an older version wrote hold no decision: theirs was the simple rule's
+        v["decision"] = v["decision"] or ("pass" if v["passed"] else "fail")
+        v["rule"] = v["rule"] or "simple"
     if args.plot and rows:
         from procedures import plots
 
@@ -283,7 +289,12 @@ def cmd_trend(args: argparse.Namespace) -> int:
     t = Table(title=f"{args.characteristic} over time ({rows[0]['unit']})")
     for c in ("date", "run", "bench", "serial", "valve", "value", "limit", "result"):
         t.add_column(c, overflow="fold")
-    for r in rows:
+    from procedures import PROCEDURES
+
+    proc = PROCEDURES.get(rows[0]["procedure"])
+    d = proc.describe(args.characteristic) if proc else None
+    resolution = d.resolution if d else None
+    for r, v in zip(rows, doc["values"], strict=True):
         lim = str(Limit(r["min"], r["max"]))
         t.add_row(
             time.strftime("%Y-%m-%d %H:%M", time.localtime(r["time"])),
@@ -291,9 +302,9 @@ def cmd_trend(args: argparse.Namespace) -> int:
             r.get("bench") or "—",
             r["serial"] or "—",
             r["valve"],
-            "—" if r["value"] is None else f"{r['value']:.4g}",
+            value_with_u(r["value"], v["uncertainty"], resolution),
             lim,
-            "[green]pass[/]" if r["passed"] else "[red]FAIL[/]",
+            "[green]pass[/]" if v["passed"] else f"[red]{v['decision'].upper()}[/]",
         )
     out.print(t)
     xs = np.arange(len(rows), dtype=float)

@@ -51,7 +51,52 @@ CHECK_COLUMNS = (
     "serial",
     "valve",
     "device",
+    "uncertainty",
+    "decision",
+    "rule",
 )
+
+
+def check_row(
+    run_id: str,
+    step: int,
+    procedure: str,
+    check: Any,
+    params: dict[str, Any],
+    *,
+    time: float,
+    serial: str,
+    valve: str,
+    device: str,
+    bench: str,
+) -> dict[str, Any]:
+    """The index row of one check (a :class:`~bench.record.reader.CheckRecord`) of a
+    run's step: its value with its expanded uncertainty (k = 2, None where not
+    determined), limits, decision under its rule, and where and when it was measured."""
+    from procedures import PROCEDURES
+
+    proc = PROCEDURES.get(procedure)
+    d = proc.describe(check.name, params) if proc else None
+    return {
+        "run_id": run_id,
+        "step": step,
+        "procedure": procedure,
+        "characteristic": check.name,
+        "unit": d.unit if d else "",
+        "value": check.value,
+        "min": check.min,
+        "max": check.max,
+        "nominal": check.nominal,
+        "passed": int(check.passed),
+        "time": time,
+        "serial": serial,
+        "valve": valve,
+        "device": device,
+        "uncertainty": check.uncertainty,
+        "decision": check.decision,
+        "rule": check.rule,
+        "bench": bench,
+    }
 
 
 def alive(pid: int | None, host: str | None) -> bool:

@@ -42,7 +42,8 @@ from .format import (
     why,
     write_atomic,
 )
-from .index import RunIndex, SqliteIndex
+from .index import RunIndex, SqliteIndex, check_row
+from .reader import CheckRecord
 
 log = logging.getLogger(__name__)
 
@@ -274,33 +275,22 @@ class RunStore(Handlers):
             self.index.add_checks(self._check_rows(e.index, result, e.time))
 
     def _check_rows(self, step: int, result: dict[str, Any], when: float) -> list[dict[str, Any]]:
-        from procedures import PROCEDURES
-
-        proc = PROCEDURES.get(result["name"])
         params = self.recipe.steps[step].params if step < len(self.recipe.steps) else {}
-        rows = []
-        for c in result["checks"]:
-            d = proc.describe(c["name"], params) if proc else None
-            rows.append(
-                {
-                    "run_id": self.run_id,
-                    "step": step,
-                    "procedure": result["name"],
-                    "characteristic": c["name"],
-                    "unit": d.unit if d else "",
-                    "value": c["value"],
-                    "min": c["min"],
-                    "max": c["max"],
-                    "nominal": c.get("nominal"),
-                    "passed": int(c["passed"]),
-                    "time": when,
-                    "serial": self.meta.get("serial", ""),
-                    "valve": self.recipe.valve.id,
-                    "device": self._device_kind,
-                    "bench": self.bench,
-                }
+        return [
+            check_row(
+                self.run_id,
+                step,
+                result["name"],
+                CheckRecord.from_dict(c),
+                params,
+                time=when,
+                serial=self.meta.get("serial", ""),
+                valve=self.recipe.valve.id,
+                device=self._device_kind,
+                bench=self.bench,
             )
-        return rows
+            for c in result["checks"]
+        ]
 
     @handles(RunFinished)
     def _finished(self, e: RunFinished) -> None:

@@ -153,19 +153,26 @@ def trend_page(
         + _field("procedure", filters.get("procedure"), "procedure")
         + "<button type='submit'>filter</button></form>"
     )
+    from procedures import PROCEDURES
+
+    from ..limits import value_with_u
+
     unit = esc(rows[0]["unit"]) if rows else ""
+    proc = PROCEDURES.get(rows[0]["procedure"]) if rows else None
+    described = proc.describe(name) if proc else None
+    resolution = described.resolution if described else None
     head = (
         "<tr><th>date</th><th>run</th><th>bench</th><th>serial</th><th>valve</th>"
-        f"<th>value [{unit}]</th><th>min</th><th>max</th><th>result</th></tr>"
+        f"<th>value ± U [{unit}]</th><th>min</th><th>max</th><th>result</th><th>rule</th></tr>"
     )
     body = "".join(
         f"<tr class='value'><td>{when(r['time'])}</td>"
         f"<td><a href='/runs/{quote(str(r['run_id']))}'>{esc(r['run_id'])}</a></td>"
         f"<td>{esc(r.get('bench'))}</td><td>{esc(r['serial'])}</td><td>{esc(r['valve'])}</td>"
-        f"<td class='num'>{num(r['value'])}</td><td class='num'>{num(r['min'])}</td>"
-        f"<td class='num'>{num(r['max'])}</td>"
+        f"<td class='num'>{esc(value_with_u(r['value'], r.get('uncertainty'), resolution))}</td>"
+        f"<td class='num'>{num(r['min'])}</td><td class='num'>{num(r['max'])}</td>"
         f"<td class='{'passed' if r['passed'] else 'failed'}'>"
-        f"{'pass' if r['passed'] else 'FAIL'}</td></tr>"
+        f"{esc(_decision(r))}</td><td>{esc(r.get('rule') or 'simple')}</td></tr>"
         for r in rows
     )
     content = (
@@ -174,6 +181,13 @@ def trend_page(
         else "<p id='none'>No recorded values.</p>"
     )
     return page(f"Trend of {name}", form + content, "runs")
+
+
+def _decision(row: Mapping[str, Any]) -> str:
+    """A check row's decision as the report states it (rows an older version wrote: the
+    simple rule's)."""
+    decision = row.get("decision") or ("pass" if row["passed"] else "fail")
+    return "pass" if row["passed"] else decision.upper()
 
 
 def live_page() -> str:

@@ -20,6 +20,8 @@ from dbserver import shared_server, start_cluster
 
 psycopg = pytest.importorskip("psycopg")
 
+from bench.record.db import migrations  # noqa: E402
+
 
 @pytest.fixture(scope="module")
 def server():
@@ -66,10 +68,11 @@ def test_upgrade_creates_the_schema_once_and_a_program_refuses_an_older_one(serv
         t.start()
     for t in threads:
         t.join()
-    assert sorted(results) == [[], [1, 2]]
+    assert sorted(results) == [[], [m.version for m in migrations.MIGRATIONS]]
     r = bench("db", "upgrade", "--db", url, "--json")
     doc = json.loads(r.stdout)
-    assert doc["applied"] == [] and doc["version"] == 2 and server.password not in r.stdout
+    assert doc["applied"] == [] and doc["version"] == migrations.LATEST
+    assert server.password not in r.stdout
     assert json.loads(bench("history", "--db", url, "--json").stdout) == {"runs": []}
 
 

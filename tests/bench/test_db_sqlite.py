@@ -92,6 +92,10 @@ def test_two_benches_one_history_and_one_trend(two_benches):
     assert [v["bench"] for v in trend["values"]] == ["bench-A", "bench-A", "bench-B"]
     assert [v["passed"] for v in trend["values"]] == [False, True, True]
     assert all(v["max"] == 50 for v in trend["values"])  # with its limits
+    # and each value with its expanded uncertainty and its decision under its rule
+    for v in trend["values"]:
+        assert 0 < v["uncertainty"] < 0.05 * v["value"], v
+        assert (v["decision"], v["rule"]) == ("pass" if v["passed"] else "fail", "simple")
     sn1 = json.loads(bench("trend", "t90_ms_a100", "--db", db, "--serial", "SN-1", "--json").stdout)
     before, after = (v["value"] for v in sn1["values"])
     assert before > 50 > after  # the valve before and after repair
@@ -208,3 +212,26 @@ def test_a_password_is_masked_wherever_an_address_is_shown(tmp_path, monkeypatch
     r = bench("history", "--db", "mysql://qa:s3cret@h/db", "--json")
     assert r.returncode == 2 and "s3cret" not in r.stdout + r.stderr
     assert "qa:***@h" in json.loads(r.stdout)["reason"]
+
+
+def test_a_sync_writes_the_uncertainty_into_rows_an_older_version_wrote(two_benches, tmp_path):
+    """Rows from before the index held U and decisions (``bench db upgrade`` leaves them
+    NULL and '') are rewritten from the records by the next sync; the others stay."""
+    base, _, ids = two_benches
+    path = tmp_path / "old.sqlite"
+    db = f"sqlite:///{path}"
+    r = bench("db", "sync", "--out", base / "bench-a", "--db", db, "--json")
+    assert json.loads(r.stdout)["pushed"] == 2, r.stdout
+    before = json.loads(bench("trend", "t90_ms_a100", "--db", db, "--json").stdout)["values"]
+    with sqlite3.connect(path) as c:  # as migration 3 leaves an older version's rows
+        c.execute(
+            "UPDATE checks SET uncertainty = NULL, decision = '', rule = '' WHERE run_id = ?",
+            [ids[0]],
+        )
+    stale = json.loads(bench("trend", "t90_ms_a100", "--db", db, "--json").stdout)["values"]
+    assert stale[0]["uncertainty"] is None and stale[0]["decision"] == "fail"
+    assert stale[0]["rule"] == "simple"  # an older row: the simple rule's decision
+    r = bench("db", "sync", "--out", base / "bench-a", "--db", db, "--json")
+    assert json.loads(r.stdout) == {"pushed": 1, "already": 1, "failed": 0}
+    after = json.loads(bench("trend", "t90_ms_a100", "--db", db, "--json").stdout)["values"]
+    assert after == before

@@ -247,3 +247,20 @@ def test_oil_temperature_out_of_range_stops_the_precheck(recipe, tmp_path):
     assert result.status == "error" and "oil temperature" in result.reason
     assert rec.states() == ["ready", "precheck", "safe", "fault"]
     assert rec.kinds().count("acquisition_started") == 0  # nothing moved
+
+
+@pytest.mark.parametrize(("spool_range", "clipped"), [(1.0, True), (1.25, False)])
+def test_a_reading_at_a_transducers_range_end_is_named(tmp_path, spool_range, clipped):
+    """A full-stroke step read by a spool transducer whose range ends at the stroke hits
+    the range end (the spool rests at 99.9 % of stroke, its noise reaches 100 %): the
+    step says so, naming the channel; with the default headroom (±125 %) it does not."""
+    p = tmp_path / "range.yaml"
+    p.write_text(
+        "recipe: 1\nname: range\nvalve: example-servo-40\n"
+        f"rig: {{sensors: {{spool: {{low: {-spool_range}, high: {spool_range}}}}}}}\n"
+        "steps:\n  - procedure: step\n    amplitudes_pct: [100]\n"
+    )
+    _, result, _ = run(load_recipe(p), tmp_path, store=False)
+    note = result.steps[0].notes.get("range", "")
+    assert ("spool (" in note and "range end" in note) is clipped, note
+    assert result.steps[0].characteristics["t90_ms_a100"] > 0  # the value stays, noted

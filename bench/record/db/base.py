@@ -409,7 +409,9 @@ class SqlIndex:
 
     # ---- what sync compares ------------------------------------------------------------
     def sync_state(self, ids: Sequence[str]) -> dict[str, tuple[Any, ...]]:
-        """For each of ``ids`` the database has: (status, ended, checks, report kept)."""
+        """For each of ``ids`` the database has: (status, ended, checks, report kept,
+        bench, checks written before the index held decisions — an older version's rows,
+        which a sync rewrites)."""
         out: dict[str, tuple[Any, ...]] = {}
         for i in range(0, len(ids), 400):
             batch = list(ids[i : i + 400])
@@ -417,12 +419,20 @@ class SqlIndex:
             rows = self._query(
                 "SELECT r.id, r.status, r.ended, r.bench, "
                 "(SELECT count(*) FROM checks c WHERE c.run_id = r.id) AS n, "
-                "(SELECT count(*) FROM reports p WHERE p.run_id = r.id) AS k "
+                "(SELECT count(*) FROM reports p WHERE p.run_id = r.id) AS k, "
+                "(SELECT count(*) FROM checks c WHERE c.run_id = r.id AND c.decision = '') AS d "
                 f"FROM runs r WHERE r.id IN ({marks})",
                 batch,
             )
             for r in rows:
-                out[r["id"]] = (r["status"], r["ended"], int(r["n"]), bool(r["k"]), r["bench"])
+                out[r["id"]] = (
+                    r["status"],
+                    r["ended"],
+                    int(r["n"]),
+                    bool(r["k"]),
+                    r["bench"],
+                    int(r["d"]),
+                )
         return out
 
     # ---- live progress -----------------------------------------------------------------

@@ -80,6 +80,15 @@ MIGRATIONS: tuple[Migration, ...] = (
         CREATE TABLE reports (run_id TEXT PRIMARY KEY, html TEXT, written {real})
         """,
     ),
+    Migration(
+        3,
+        "each check's expanded uncertainty (k = 2), its decision and the decision rule",
+        """
+        ALTER TABLE checks ADD COLUMN uncertainty {real};
+        ALTER TABLE checks ADD COLUMN decision TEXT NOT NULL DEFAULT '';
+        ALTER TABLE checks ADD COLUMN rule TEXT NOT NULL DEFAULT ''
+        """,
+    ),
 )
 #: the schema version this program writes and reads
 LATEST = MIGRATIONS[-1].version

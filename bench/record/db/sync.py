@@ -2,9 +2,10 @@
 folders (the truth), read through :class:`~bench.record.reader.RunRecord`.
 
 Idempotent by run id: a run the database already holds as it is (same outcome, end time,
-number of checks, report) is counted ``already`` and not written; any other is written
-whole — its row, every check, its report — in one transaction per run (an upsert keyed
-by the run id and, for checks, by run, step and characteristic). So a sync killed at any
+number of checks, report; checks with their uncertainty and decision) is counted
+``already`` and not written; any other is written whole — its row, every check, its
+report — in one transaction per run (an upsert keyed by the run id and, for checks, by
+run, step and characteristic). So a sync killed at any
 point (even ``kill -9``) leaves every run either whole in the database or not there, and
 the next sync brings the rest; two benches syncing at once never double or lose a row.
 Campaign summaries (``campaigns/<id>/summary.json``) go along.
@@ -23,6 +24,7 @@ from typing import Any
 from ...events import StoreError
 from ...outcome import Outcome
 from ..format import EVENTS, REPORT, RUN_JSON
+from ..index import check_row
 from ..reader import RecordError, RunRecord
 from .base import SqlIndex, Unreachable
 
@@ -67,8 +69,6 @@ def step_times(folder: Path) -> dict[int, float]:
 def record_rows(record: RunRecord, bench: str = "") -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """The database rows of a run record: its run row and one row per check, as the
     bench writes them while it runs. ``bench``: for records that predate ``--bench``."""
-    from procedures import PROCEDURES
-
     meta = record.meta
     results = record.results or {}
     status, reason = record.status.value, record.reason
@@ -100,29 +100,21 @@ def record_rows(record: RunRecord, bench: str = "") -> tuple[dict[str, Any], lis
         "bench": bench,
     }
     times = step_times(record.path)
-    rows = []
-    for step, c in checks:
-        proc = PROCEDURES.get(step.procedure)
-        d = proc.describe(c.name, step.params) if proc else None
-        rows.append(
-            {
-                "run_id": record.run_id,
-                "step": step.index,
-                "procedure": step.procedure,
-                "characteristic": c.name,
-                "unit": d.unit if d else "",
-                "value": c.value,
-                "min": c.min,
-                "max": c.max,
-                "nominal": c.nominal,
-                "passed": int(c.passed),
-                "time": times.get(step.index, ended or record.started),
-                "serial": record.serial,
-                "valve": record.valve,
-                "device": record.device_kind,
-                "bench": bench,
-            }
+    rows = [
+        check_row(
+            record.run_id,
+            step.index,
+            step.procedure,
+            c,
+            step.params,
+            time=times.get(step.index, ended or record.started),
+            serial=record.serial,
+            valve=record.valve,
+            device=record.device_kind,
+            bench=bench,
         )
+        for step, c in checks
+    ]
     return row, rows
 
 
@@ -174,7 +166,7 @@ def sync(root: Path, db: SqlIndex, bench: str = "") -> SyncResult:
         keep_report = db.keeps_reports and report_path.exists()
         have = state.get(row["id"])
         want = (row["status"], row["ended"], len(checks))
-        if have is not None and have[:3] == want and (have[3] or not keep_report):
+        if have is not None and have[:3] == want and not have[5] and (have[3] or not keep_report):
             result.already += 1
             continue
         try:
