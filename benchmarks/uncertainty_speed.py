@@ -3,34 +3,29 @@ acquired once on the embedded twin (noise on, the default bench's transducers), 
 every step's Monte Carlo (procedures.uncertainty) is timed on those recordings — the
 time a run spends on its uncertainties, beside the time the evaluation itself takes.
 
-    python benchmarks/uncertainty_speed.py --json [--repeat 3] [--workers N]
-
-``--workers``: the threads a batch of trials runs on (default: one per core); run with
-``--workers 1`` for the single-threaded figure the ratio compares with.
+    python benchmarks/uncertainty_speed.py --json [--repeat 3]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import time
 from pathlib import Path
 
 from bench.recipe import load_recipe
-from devices.base import record
 from devices.rig import RigProfile
 from devices.twin import TwinDevice
 from procedures import PROCEDURES
-from procedures.base import with_defaults
+from procedures.base import acquire, with_defaults
 from procedures.uncertainty import step_uncertainty
 from twin.catalogue import from_catalogue
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def acquire(recipe_path: Path) -> tuple[object, list[tuple[str, object, list]]]:
+def acquire_recipe(recipe_path: Path) -> tuple[object, list[tuple[str, object, list]]]:
     recipe = load_recipe(recipe_path)
     valve = from_catalogue(recipe.valve.id)
     steps = []
@@ -40,21 +35,7 @@ def acquire(recipe_path: Path) -> tuple[object, list[tuple[str, object, list]]]:
             plan = proc.plan(
                 with_defaults(st.params, proc.params), recipe.info, st.supply_pressure_bar
             )
-            recs, current = [], None
-            for a in plan.actions:
-                if current != (a.circuit, a.supply_pressure_bar):
-                    d.configure(a.circuit, a.supply_pressure_bar)
-                    current = (a.circuit, a.supply_pressure_bar)
-                recs.append(
-                    record(
-                        d,
-                        a.waveform,
-                        a.sample_rate_hz,
-                        str(a.circuit),
-                        a.supply_pressure_bar,
-                        a.load,
-                    )
-                )
+            recs = acquire(plan, d)
             steps.append((st.procedure, plan, recs))
     return recipe, steps
 
@@ -64,9 +45,8 @@ def main() -> None:
     ap.add_argument("--recipe", default=str(ROOT / "recipes" / "acceptance.yaml"))
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--json", action="store_true")
-    ap.add_argument("--workers", type=int, default=None)
     args = ap.parse_args()
-    recipe, steps = acquire(Path(args.recipe))
+    recipe, steps = acquire_recipe(Path(args.recipe))
     rig = RigProfile()
     per_step: dict[str, list[float]] = {}
     evaluation: dict[str, float] = {}
@@ -90,7 +70,6 @@ def main() -> None:
                 rig.command,
                 seed=i,
                 method=res.method_u,
-                workers=args.workers,
             )
             dt = time.perf_counter() - t0
             per_step.setdefault(name, []).append(dt)
@@ -99,7 +78,6 @@ def main() -> None:
         totals.append(total)
     doc = {
         "recipe": str(args.recipe),
-        "workers": args.workers or os.cpu_count(),
         "uncertainty_s": statistics.median(totals),
         "uncertainty_s_all": totals,
         "per_step_s": {k: statistics.median(v) for k, v in per_step.items()},

@@ -123,7 +123,10 @@ class Recording:
         return float(self.t[-1] - self.t[0]) if self.t.size else 0.0
 
     def where(self, mask: np.ndarray) -> Recording:
-        """The samples where ``mask`` holds (times kept as they were)."""
+        """The samples where ``mask`` holds (times kept as they were); the recording
+        itself where it holds everywhere."""
+        if mask.all():
+            return self
         return dataclasses.replace(
             self, t=self.t[mask], data={k: v[mask] for k, v in self.data.items()}
         )

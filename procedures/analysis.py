@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from twin.response import first_crossing, harmonic
+from twin.response import first_crossing, harmonic, harmonics
 
 __all__ = [
     "branch_curves",
@@ -16,6 +16,7 @@ __all__ = [
     "directions",
     "first_crossing",
     "harmonic",
+    "harmonics",
     "invert",
     "loop",
     "smooth",

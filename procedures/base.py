@@ -421,6 +421,18 @@ class Procedure:
             return ("command", str(params["output"]))
         return self.reads
 
+    def evaluated(
+        self, recordings: Sequence[Recording], params: Mapping[str, Any]
+    ) -> list[Recording]:
+        """The part of ``recordings`` the evaluation reads — its channels
+        (:meth:`channels_read`) over the samples it uses — which evaluates as the whole
+        does: what the uncertainty analysis perturbs and re-evaluates."""
+        read = set(self.channels_read(params))
+        return [
+            dataclasses.replace(r, data={c: v for c, v in r.data.items() if c in read})
+            for r in recordings
+        ]
+
     # -- description
     def quantities(self) -> list[Quantity]:
         """The quantities it measures (characteristics without amplitude)."""
@@ -538,10 +550,16 @@ class Procedure:
 def run(
     proc: Procedure, params: Mapping[str, Any], device: Device, valve: ValveInfo, supply_bar: float
 ) -> Result:
-    """Plan, acquire every action (configuring when the circuit or supply changes) and
-    evaluate. The simple runner behind ``bench twin characterize``; the sequencer
-    (bench) adds states, pause/abort, interlocks and records."""
+    """Plan, acquire every action and evaluate. The simple runner behind ``bench twin
+    characterize``; the sequencer (bench) adds states, pause/abort, interlocks and
+    records."""
     plan = proc.plan(with_defaults(params, proc.params), valve, supply_bar)
+    return proc.evaluate(acquire(plan, device), plan, valve)
+
+
+def acquire(plan: Plan, device: Device) -> list[Recording]:
+    """Every action of ``plan`` recorded on ``device`` (configured whenever the circuit or
+    a pressure changes), in order."""
     recs: list[Recording] = []
     current = None
     for a in plan.actions:
@@ -553,7 +571,7 @@ def run(
                 device, a.waveform, a.sample_rate_hz, str(a.circuit), a.supply_pressure_bar, a.load
             )
         )
-    return proc.evaluate(recs, plan, valve)
+    return recs
 
 
 def chain_lag_s(rec: Recording, valve: ValveInfo) -> float:
@@ -622,6 +640,13 @@ class RampProcedure(Procedure):
                 self.title,
             )
         ]
+
+    def evaluated(
+        self, recordings: Sequence[Recording], params: Mapping[str, Any]
+    ) -> list[Recording]:
+        """As :meth:`Procedure.evaluated`, the first recording's slow cycles alone."""
+        recs = super().evaluated(recordings, params)
+        return [self.slow_cycles(recs[0], params), *recs[1:]] if recs else recs
 
     def slow_cycles(self, rec: Recording, params: Mapping[str, Any]) -> Recording:
         """The recording's slow cycles alone (the approach and the return left out)."""

@@ -16,7 +16,7 @@ CAN rig, with at least 20 samples a period).
 
 Evaluation per frequency, over the measured periods only: the phasors of the output
 (spool position by default, or flow) and of the command by least squares at the
-excitation frequency (:func:`analysis.harmonic`; over whole periods this is the single-bin
+excitation frequency (:func:`analysis.harmonics`; over whole periods this is the single-bin
 DFT — not FFT peak picking). Amplitude ratio normalised to the lowest frequency's, phase
 unwrapped from the lowest frequency up.
 
@@ -42,7 +42,7 @@ from twin.model import pack
 from twin.response import bode_figures
 
 from . import plots
-from .analysis import crossing_log, crossing_log_spread, harmonic
+from .analysis import crossing_log, crossing_log_spread, harmonics
 from .base import (
     AMPLITUDES,
     DYNAMIC_CHANNELS,
@@ -376,4 +376,5 @@ def response(rec: Recording, channel: str) -> complex:
     settle, _ = periods_for(f)
     sel = rec.t >= settle / f - 1e-12
     t = rec.t[sel]
-    return harmonic(t, rec[channel][sel], f) / harmonic(t, rec["command"][sel], f)
+    out, command = harmonics(t, np.column_stack([rec[channel][sel], rec["command"][sel]]), f)
+    return complex(out / command)

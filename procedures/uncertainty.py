@@ -18,8 +18,8 @@ its own method (``Result.method_u``: the interpolation between swept frequencies
 quadrature as ``interpolation``. An evaluation that noise
 biases (a maximum over noisy values — the hysteresis, the largest width of a loop — reads
 high by an amount b proportional to the noise) shows it: BIAS_TRIALS more trials at
-four times the record's noise variance read (2 − √2)·b above the main ones (at twice
-it) — the record's own draw of the noise does not enter. Where that difference exceeds
+LOUDER² = nine times the record's noise variance read (3 − √2)·b above the main ones (at
+twice it) — the record's own draw of the noise does not enter. Where that difference exceeds
 two of its standard errors, |b| is added to U (not corrected: the value stays what its
 definition gives; Synek's SUMU, an uncorrected bias stated within U) and named in the
 budget as ``noise bias``.
@@ -38,9 +38,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-import os
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -62,8 +60,11 @@ MIN_TRIALS = 20
 MAX_TRIALS = 50
 #: the adaptive stop: every U within this share of its value a batch earlier
 STABLE = 0.05
-#: trials at a louder noise, for the bias noise gives an evaluation
-BIAS_TRIALS = 20
+#: trials at a louder noise, for the bias noise gives an evaluation, and their noise (its
+#: standard deviation, in the record's): three times sets the two means (3 − √2)·b apart,
+#: and half the trials at it find a bias b as surely as twenty at twice the variance
+BIAS_TRIALS = 10
+LOUDER = 3.0
 #: the budget's names for the record's own scatter and the bias noise gives an evaluation
 REPEATABILITY = "repeatability"
 NOISE_BIAS = "noise bias"
@@ -137,12 +138,9 @@ def step_uncertainty(
     max_trials: int = MAX_TRIALS,
     min_trials: int = MIN_TRIALS,
     method: Mapping[str, float] | None = None,
-    workers: int | None = None,
 ) -> StepUncertainty:
     """U of every characteristic in ``values`` (the step's own evaluation) by Monte Carlo
-    through ``proc.evaluate`` (see the module), the trials of a batch on ``workers``
-    threads (default: one per core; numpy's work releases the GIL). Deterministic for a
-    seed, on any number of threads."""
+    through ``proc.evaluate`` (see the module). Deterministic for a seed."""
     out = StepUncertainty()
     described = {n: proc.describe(n, plan.params) for n in values}
     # a sign or a place (polarity, where a loop is widest) has no uncertainty
@@ -152,6 +150,7 @@ def step_uncertainty(
         return out
     # a change of U finer than the value is stated to does not keep the trials going
     floors = {n: (c.resolution if (c := described[n]) else 0.0) / K for n in names}
+    recordings = proc.evaluated(recordings, plan.params)  # what the evaluation reads
     read = set(proc.channels_read(plan.params))
     channels = sorted({c for r in recordings for c in r.data} & read)
     errors = channel_errors(sensors, command, channels)
@@ -178,32 +177,28 @@ def step_uncertainty(
             return drawn, {}
 
     seeds = np.random.SeedSequence(seed)
-    pool = ThreadPoolExecutor(max(1, min(BATCH, workers or os.cpu_count() or 1)))
 
     def batch(count: int, noise_factor: float) -> list[Any]:
-        return list(pool.map(lambda sq: trial(sq, noise_factor), seeds.spawn(count)))
+        return [trial(sq, noise_factor) for sq in seeds.spawn(count)]
 
-    try:
-        while len(draws) < max_trials:
-            for drawn, got in batch(BATCH, 1.0):
-                draws.append([v for c in errors for v in drawn[c]])
-                for n in names:
-                    trials[n].append(_number(got.get(n)))
-            current = {n: _spread(trials[n]) for n in names}
-            stable = previous is not None and _stable(previous, current, floors)
-            if len(draws) >= min_trials and stable:
-                break
-            before, previous = previous, current
-        # the bias noise gives: trials at twice the added noise variance (the record's σ²
-        # plus 3σ²: four times in all) against the main ones (twice in all) — b ∝ σ reads
-        # (2 − √2)·b apart, without the record's own draw of it
-        louder: dict[str, list[float]] = {n: [] for n in names}
-        if any(_shifted(trials[n], values[n]) for n in names):  # else no bias to look for
-            for _, got in batch(BIAS_TRIALS, math.sqrt(3.0)):
-                for n in names:
-                    louder[n].append(_number(got.get(n)))
-    finally:
-        pool.shutdown()
+    while len(draws) < max_trials:
+        for drawn, got in batch(BATCH, 1.0):
+            draws.append([v for c in errors for v in drawn[c]])
+            for n in names:
+                trials[n].append(_number(got.get(n)))
+        current = {n: _spread(trials[n]) for n in names}
+        stable = previous is not None and _stable(previous, current, floors)
+        if len(draws) >= min_trials and stable:
+            break
+        before, previous = previous, current
+    # the bias noise gives: trials at LOUDER·σ in all (the record's σ² plus
+    # (LOUDER² − 1)·σ² added) against the main ones (√2·σ in all) — b ∝ σ reads
+    # (LOUDER − √2)·b apart, without the record's own draw of it
+    louder: dict[str, list[float]] = {n: [] for n in names}
+    if any(_shifted(trials[n], values[n]) for n in names):  # else no bias to look for
+        for _, got in batch(BIAS_TRIALS, math.sqrt(LOUDER**2 - 1.0)):
+            for n in names:
+                louder[n].append(_number(got.get(n)))
     out.trials = len(draws) + len(next(iter(louder.values()), []))
     if len(draws) >= max_trials and before is not None and previous is not None:
         changes = [
@@ -249,8 +244,8 @@ def _number(v: Any) -> float:
 
 
 def _noise_bias(main: np.ndarray, louder: np.ndarray) -> float:
-    """The bias noise gives the value, |b|, from the trials at four times the record's
-    noise variance against those at twice it ((2 − √2)·b apart for b ∝ σ); 0 where the
+    """The bias noise gives the value, |b|, from the trials at LOUDER times the record's
+    noise against those at √2 times it ((LOUDER − √2)·b apart for b ∝ σ); 0 where the
     difference is within two of its standard errors."""
     louder = louder[np.isfinite(louder)]
     if louder.size < 5 or main.size < 5:
@@ -259,7 +254,7 @@ def _noise_bias(main: np.ndarray, louder: np.ndarray) -> float:
     se = math.sqrt(
         float(np.var(louder, ddof=1)) / louder.size + float(np.var(main, ddof=1)) / main.size
     )
-    return abs(diff) / (2.0 - math.sqrt(2.0)) if abs(diff) > 2 * se else 0.0
+    return abs(diff) / (LOUDER - math.sqrt(2.0)) if abs(diff) > 2 * se else 0.0
 
 
 def _perturbed(
@@ -272,12 +267,20 @@ def _perturbed(
     (only the channels in ``noise``: those the evaluation reads; the rest as recorded)."""
     data = dict(rec.data)
     for c, s in noise.items():
-        y = np.asarray(rec.data[c], dtype=float)
-        if c in drawn:
-            gain, offset = drawn[c]
-            y = y * (1.0 + gain) + offset
-        if s > 0:
-            y = y + s * rng.standard_normal(y.size)
+        x = np.asarray(rec.data[c], dtype=float)
+        gain, offset = drawn.get(c, (0.0, 0.0))
+        if s > 0:  # one new array: the noise, then the reading added into it
+            y = rng.standard_normal(x.size)
+            y *= s
+            y += x
+        elif gain or offset:
+            y = x.copy()
+        else:
+            continue
+        if gain:
+            y += gain * x
+        if offset:
+            y += offset
         data[c] = y
     return dataclasses.replace(rec, data=data)
 

@@ -27,11 +27,17 @@ def harmonic(t: np.ndarray, x: np.ndarray, f: float) -> complex:
     A mean and a linear drift are fitted alongside so offsets and slow drift do not leak
     into the phasor; over an integer number of periods this equals a single-bin DFT.
     """
+    return complex(harmonics(t, np.asarray(x)[:, None], f)[0])
+
+
+def harmonics(t: np.ndarray, xs: np.ndarray, f: float) -> np.ndarray:
+    """:func:`harmonic` of each column of ``xs`` (samples × signals), in one least-squares
+    solve: the phasors, complex, one per column."""
     w = 2 * math.pi * f
     tc = t - t.mean()
     A = np.column_stack([np.sin(w * t), np.cos(w * t), np.ones_like(t), tc])
-    coef, *_ = np.linalg.lstsq(A, x, rcond=None)
-    return complex(coef[0], coef[1])
+    coef, *_ = np.linalg.lstsq(A, xs, rcond=None)
+    return np.asarray(coef[0] + 1j * coef[1])
 
 
 def first_crossing(t: np.ndarray, x: np.ndarray, level: float) -> float:

@@ -167,3 +167,35 @@ def test_characterize_every_catalogue_valve_within_5_percent(valve):
     for row in result["rows"]:
         assert row["error_pct"] is not None, row
         assert abs(row["error_pct"]) < 5.0, row
+
+
+#: every procedure, shortened (the part evaluated is what matters, not the length)
+SHORT_PARAMS = {
+    "flow": {"ramp_time_s": 2},
+    "pressure": {"ramp_time_s": 2},
+    "leakage": {"ramp_time_s": 2, "supply_pressures_bar": [70, 100], "hold_s": 0.5},
+    "spool": {"ramp_time_s": 2},
+    "step": {"amplitudes_pct": [50]},
+    "frequency": {"amplitudes_pct": [5], "points": 4, "f_start_hz": 20},
+    "threshold": {},
+    "flow_load": {"amplitudes_pct": [50], "sweep_time_s": 2},
+    "null_shift": {"supply_pressures_bar": [60, 80], "ramp_time_s": 2},
+}
+
+
+@pytest.mark.parametrize("name", sorted(SHORT_PARAMS))
+def test_the_evaluated_part_of_a_record_evaluates_as_the_whole(servo, name):
+    """What the uncertainty analysis perturbs (Procedure.evaluated: the channels read,
+    over the samples used) gives every characteristic the whole record gives, exactly —
+    else re-evaluating it would measure something else."""
+    from procedures.base import acquire, with_defaults
+
+    proc = PROCEDURES[name]
+    plan = proc.plan(with_defaults(SHORT_PARAMS[name], proc.params), INFO, 70.0)
+    with TwinDevice(servo, RigProfile(noise=True, seed=5)) as d:
+        recs = acquire(plan, d)
+    whole = proc.evaluate(recs, plan, INFO).characteristics
+    part = proc.evaluated(recs, plan.params)
+    assert sum(len(r.data) for r in part) < sum(len(r.data) for r in recs)  # it is a part
+    assert proc.evaluate(part, plan, INFO).characteristics == whole
+    assert any(v is not None for v in whole.values())
