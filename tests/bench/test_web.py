@@ -154,6 +154,9 @@ def test_trend_and_campaign_pages(client):
     r = client.get("/trend/t90_ms_a100", params={"serial": "SN-1"})
     assert r.status_code == 200 and "<svg" in r.text
     assert r.text.count("class='value'") == 2 and "upper limit" in r.text
+    # each value with its U (k = 2) and the rule it was decided by
+    assert len(re.findall(r"<td class='num'>[0-9.]+ ± [0-9.]+</td>", r.text)) == 2
+    assert r.text.count("<td>simple</td>") == 2
     assert client.get("/trend", params={"characteristic": "t90_ms_a100"}, follow_redirects=False)
     assert client.get("/campaigns").status_code == 200
     assert client.get("/campaigns/nope").status_code == 404
