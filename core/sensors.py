@@ -154,10 +154,16 @@ class Sensor:
 
     def at_range_end(self, x: np.ndarray) -> int:
         """How many readings of ``x`` [unit] lie at an end of the range (within half an
-        ADC step, or 1 ppm of the span): readings the transducer may have clipped."""
+        ADC step, or 1 ppm of the span): readings the transducer may have clipped. An end
+        at zero is the quantity's floor (a gauge pressure at the tank's 0 bar, a one-way
+        meter's no flow), not a clip, and does not count."""
         x = np.asarray(x, dtype=float)
         tol = max(0.5 * self.resolution, 1e-6 * self.span)
-        return int(np.count_nonzero((x <= self.low + tol) | (x >= self.high - tol)))
+        ends = np.zeros(x.shape, bool)
+        for end, beyond in ((self.low, x <= self.low + tol), (self.high, x >= self.high - tol)):
+            if end != 0.0:
+                ends |= beyond
+        return int(np.count_nonzero(ends))
 
 
 def _column(xs: list[float]) -> np.ndarray:

@@ -152,11 +152,9 @@ class Step(PerAmplitude):
         if base not in QUANTITIES:
             return None
         t, y = realised_steps(params, float(amp) / 100, float(supply_bar))
-        values = [
-            edge_figures(t, y, k * TRUTH_HORIZON_S, TRUTH_HORIZON_S)[base] for k in OUT_OF_NULL
-        ]
-        value = float(np.mean(values))
-        return value if np.isfinite(value) else None
+        figures = [edge_figures(t, y, k * TRUTH_HORIZON_S, TRUTH_HORIZON_S) for k in OUT_OF_NULL]
+        values = [f[base] for f in figures if np.isfinite(f[base])]  # as evaluate() takes them
+        return float(np.mean(values)) if values else None
 
     def catalogue_figure(self, name: str, valve: ValveInfo, supply_bar: float) -> float | None:
         base, _, amp = name.rpartition("_a")
@@ -273,17 +271,18 @@ def edge_figures(t: np.ndarray, y: np.ndarray, t_edge: float, hold_s: float) -> 
         "t100_ms": first_crossing(ts, ys, 0.99) * 1e3,
         "overshoot_pct": max(0.0, float(ys.max()) - 1.0) * 100,
     }
-    # settling: where |y − 1| last comes down through the band, linearly interpolated
-    # between the last sample outside it and the next (as t90: not a sample's time)
-    excess = np.abs(ys - 1.0) - SETTLE_BAND
-    outside = np.flatnonzero(excess > 0)
+    # settling: where the output last comes into the band, through the band's edge on
+    # the side it came from, linearly interpolated between the last sample outside and
+    # the next (as t90: not a sample's time)
+    outside = np.flatnonzero(np.abs(ys - 1.0) > SETTLE_BAND)
     if not outside.size:
         out["settling_ms"] = 0.0
     elif outside[-1] + 1 >= ts.size:
         out["settling_ms"] = np.nan
     else:
         i = int(outside[-1])
-        frac = excess[i] / (excess[i] - excess[i + 1])
+        edge = 1.0 + SETTLE_BAND if ys[i] > 1.0 else 1.0 - SETTLE_BAND
+        frac = (ys[i] - edge) / (ys[i] - ys[i + 1])
         out["settling_ms"] = float(ts[i] + frac * (ts[i + 1] - ts[i])) * 1e3
     return out
 

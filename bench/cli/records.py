@@ -247,9 +247,10 @@ def cmd_trend(args: argparse.Namespace) -> int:
     }
     for v in doc["values"]:
         v["passed"] = bool(v["passed"])
-        # rows an older version wrote hold no decision: theirs was the simple rule's
+        # a row an older version wrote holds no decision nor rule (its record may: a
+        # sync writes them): its verdict, the rule not recorded
         v["decision"] = v["decision"] or ("pass" if v["passed"] else "fail")
-        v["rule"] = v["rule"] or "simple"
+        v["rule"] = v["rule"] or None
     if args.plot and rows:
         from procedures import plots
 

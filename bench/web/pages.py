@@ -172,7 +172,7 @@ def trend_page(
         f"<td class='num'>{esc(value_with_u(r['value'], r.get('uncertainty'), resolution))}</td>"
         f"<td class='num'>{num(r['min'])}</td><td class='num'>{num(r['max'])}</td>"
         f"<td class='{'passed' if r['passed'] else 'failed'}'>"
-        f"{esc(_decision(r))}</td><td>{esc(r.get('rule') or 'simple')}</td></tr>"
+        f"{esc(_decision(r))}</td><td>{esc(r.get('rule') or '—')}</td></tr>"
         for r in rows
     )
     content = (
@@ -184,8 +184,8 @@ def trend_page(
 
 
 def _decision(row: Mapping[str, Any]) -> str:
-    """A check row's decision as the report states it (rows an older version wrote: the
-    simple rule's)."""
+    """A check row's decision as the report states it (a row an older version wrote: its
+    verdict)."""
     decision = row.get("decision") or ("pass" if row["passed"] else "fail")
     return "pass" if row["passed"] else decision.upper()
 

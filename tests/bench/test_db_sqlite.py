@@ -230,8 +230,45 @@ def test_a_sync_writes_the_uncertainty_into_rows_an_older_version_wrote(two_benc
         )
     stale = json.loads(bench("trend", "t90_ms_a100", "--db", db, "--json").stdout)["values"]
     assert stale[0]["uncertainty"] is None and stale[0]["decision"] == "fail"
-    assert stale[0]["rule"] == "simple"  # an older row: the simple rule's decision
+    assert stale[0]["rule"] is None  # an older row: its verdict, the rule not recorded
     r = bench("db", "sync", "--out", base / "bench-a", "--db", db, "--json")
     assert json.loads(r.stdout) == {"pushed": 1, "already": 1, "failed": 0}
     after = json.loads(bench("trend", "t90_ms_a100", "--db", db, "--json").stdout)["values"]
     assert after == before
+
+
+def test_an_older_index_on_read_only_media_reads_through_views(tmp_path):
+    """An index of schema version 2 that cannot be migrated (on read-only media; the
+    tests run as root, who can write anywhere, so the file is opened read-only here as a
+    reader on such media opens it): temporary views show the checks' uncertainty,
+    decision and rule as not recorded, every read works, and the file is not touched."""
+    from bench.record.db.sqlite import SqliteIndex
+
+    path = tmp_path / "index.sqlite"
+    old = sqlite3.connect(path)
+    old.execute(migrations.VERSION_TABLE.format(**migrations.TYPES["sqlite"]))
+    for m in migrations.MIGRATIONS[:2]:
+        for statement in m.statements("sqlite"):
+            old.execute(statement)
+        old.execute("INSERT INTO schema_version VALUES (?, ?, 0)", [m.version, m.description])
+    old.execute(
+        "INSERT INTO runs (id, started, status, reason, valve, serial, pid, host, dir, bench) "
+        "VALUES ('20260101-000000-v2', 1.0, 'passed', '', 'v', 'SN-0', 1, 'elsewhere', '/x', 'A')"
+    )
+    old.execute(
+        "INSERT INTO checks (run_id, step, procedure, characteristic, unit, value, max, "
+        "passed, time, serial, valve, device, bench) VALUES ('20260101-000000-v2', 0, 'step', "
+        "'t90_ms_a100', 'ms', 7.1, 10, 1, 1.0, 'SN-0', 'v', 'twin', 'A')"
+    )
+    old.commit()
+    old.close()
+    before = path.read_bytes()
+    index = SqliteIndex.__new__(SqliteIndex)
+    index.url, index.path, index._depth = parse(f"sqlite:///{path}"), path, 0
+    index.db = sqlite3.connect(f"{path.as_uri()}?mode=ro", uri=True)
+    index._compat(2)
+    (row,) = index.checks("t90_ms_a100")
+    assert (row["value"], row["uncertainty"], row["decision"], row["rule"]) == (7.1, None, "", "")
+    assert [r["run_id"] for r in index.rows()] == ["20260101-000000-v2"]
+    index.db.close()
+    assert path.read_bytes() == before

@@ -264,3 +264,16 @@ def test_a_reading_at_a_transducers_range_end_is_named(tmp_path, spool_range, cl
     note = result.steps[0].notes.get("range", "")
     assert ("spool (" in note and "range end" in note) is clipped, note
     assert result.steps[0].characteristics["t90_ms_a100"] > 0  # the value stays, noted
+
+
+@pytest.mark.parametrize("procedure", ["flow", "pressure"])
+def test_a_reading_at_zero_is_a_floor_not_a_clip(tmp_path, procedure):
+    """The tank line at 0 bar (flow) and a blocked port vented to tank (pressure) read
+    their transducers' zero end: the quantity's floor, not a clipped reading."""
+    p = tmp_path / "floor.yaml"
+    p.write_text(
+        "recipe: 1\nname: floor\nvalve: example-servo-40\nrig: {supply_pressure_bar: 70}\n"
+        f"steps:\n  - procedure: {procedure}\n    ramp_time_s: 2\n"
+    )
+    _, result, _ = run(load_recipe(p), tmp_path, store=False)
+    assert "range" not in result.steps[0].notes, result.steps[0].notes

@@ -102,19 +102,30 @@ class SqliteIndex(SqlIndex):
 
     def _compat(self, current: int) -> None:
         """An old index on read-only media: temporary views in front of its tables show
-        what it lacks as empty (the file is not touched)."""
+        what it lacks as empty (the file is not touched): before version 2 the bench of
+        every row and the tables of migration 2, before 3 the checks' uncertainty,
+        decision and rule."""
         has_checks = self._table_exists("checks")
-        assert current < 2
-        self.db.execute("CREATE TEMP VIEW runs AS SELECT *, '' AS bench FROM main.runs")
+        lacking = []  # what the checks table lacks, as select expressions
+        if current < 2:
+            self.db.execute("CREATE TEMP VIEW runs AS SELECT *, '' AS bench FROM main.runs")
+            lacking.append("'' AS bench")
+        if current < 3:
+            lacking += ["NULL AS uncertainty", "'' AS decision", "'' AS rule"]
         if has_checks:
-            self.db.execute("CREATE TEMP VIEW checks AS SELECT *, '' AS bench FROM main.checks")
-        else:
+            self.db.execute(
+                f"CREATE TEMP VIEW checks AS SELECT *, {', '.join(lacking)} FROM main.checks"
+            )
+        else:  # an index of 0.1 that never held a check: an empty one, as written now
             for statement in migrations.MIGRATIONS[0].statements("sqlite")[1:2]:
                 self.db.execute(statement.replace("TABLE IF NOT EXISTS", "TEMP TABLE"))
             self.db.execute("ALTER TABLE temp.checks ADD COLUMN bench TEXT NOT NULL DEFAULT ''")
-        for statement in migrations.MIGRATIONS[1].statements("sqlite"):
-            if statement.startswith("CREATE TABLE"):
-                self.db.execute(statement.replace("CREATE TABLE", "CREATE TEMP TABLE", 1))
+            for statement in migrations.MIGRATIONS[2].statements("sqlite"):
+                self.db.execute(statement.replace("ALTER TABLE checks", "ALTER TABLE temp.checks"))
+        if current < 2:
+            for statement in migrations.MIGRATIONS[1].statements("sqlite"):
+                if statement.startswith("CREATE TABLE"):
+                    self.db.execute(statement.replace("CREATE TABLE", "CREATE TEMP TABLE", 1))
 
     # ---- SqlIndex ----------------------------------------------------------------------
     def _raw(self, sql: str, values: Sequence[Any]) -> Any:
