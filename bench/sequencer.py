@@ -23,7 +23,12 @@ from devices.base import Collector, DeviceFault, Recording
 from devices.protocols import Device
 from procedures import PROCEDURES
 from procedures.base import Action, Plan, Procedure
-from procedures.uncertainty import StepUncertainty, step_uncertainty
+from procedures.uncertainty import (
+    StepUncertainty,
+    plan_worth_a_pool,
+    step_uncertainty,
+    warm_up,
+)
 
 from .events import (
     AcquisitionDiscarded,
@@ -185,6 +190,11 @@ class Sequencer:
     def run(self) -> RunResult:
         """Run every step; returns with the device safe and the record closed."""
         final = "close_fault"
+        if self.with_uncertainty and any(
+            plan_worth_a_pool(PROCEDURES[st.procedure], p)
+            for st, p in zip(self.recipe.steps, self.plans, strict=True)
+        ):
+            warm_up()  # the uncertainty's workers start while the first step acquires
         try:
             self._emit(
                 RunStarted,

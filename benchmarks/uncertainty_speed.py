@@ -2,6 +2,8 @@
 acquired once on the embedded twin (noise on, the default bench's transducers), then
 every step's Monte Carlo (procedures.uncertainty) is timed on those recordings — the
 time a run spends on its uncertainties, beside the time the evaluation itself takes.
+The worker processes are started before the acquisition, as a run starts them; the
+same trials in this process alone give ``single_process_s`` and the ratio.
 
     python benchmarks/uncertainty_speed.py --json [--repeat 3]
 """
@@ -19,7 +21,7 @@ from devices.rig import RigProfile
 from devices.twin import TwinDevice
 from procedures import PROCEDURES
 from procedures.base import acquire, with_defaults
-from procedures.uncertainty import step_uncertainty
+from procedures.uncertainty import step_uncertainty, warm_up
 from twin.catalogue import from_catalogue
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -46,13 +48,14 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
+    warm_up()  # as a run does, before its first acquisition
     recipe, steps = acquire_recipe(Path(args.recipe))
     rig = RigProfile()
     per_step: dict[str, list[float]] = {}
     evaluation: dict[str, float] = {}
     trials: dict[str, int] = {}
-    totals = []
-    for _ in range(args.repeat):
+
+    def once(workers: int | None) -> float:
         total = 0.0
         for i, (name, plan, recs) in enumerate(steps):
             proc = PROCEDURES[name]
@@ -70,16 +73,23 @@ def main() -> None:
                 rig.command,
                 seed=i,
                 method=res.method_u,
+                workers=workers,
             )
             dt = time.perf_counter() - t0
-            per_step.setdefault(name, []).append(dt)
+            if workers is None:
+                per_step.setdefault(name, []).append(dt)
             trials[name] = u.trials
             total += dt
-        totals.append(total)
+        return total
+
+    totals = [once(None) for _ in range(args.repeat)]
+    single = [once(1) for _ in range(args.repeat)]
     doc = {
         "recipe": str(args.recipe),
         "uncertainty_s": statistics.median(totals),
         "uncertainty_s_all": totals,
+        "single_process_s": statistics.median(single),
+        "speedup": statistics.median(single) / statistics.median(totals),
         "per_step_s": {k: statistics.median(v) for k, v in per_step.items()},
         "evaluation_s": evaluation,
         "trials": trials,

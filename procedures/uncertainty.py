@@ -31,6 +31,14 @@ channel's contribution is k times the standard deviation of the part of the tria
 values that the channel's drawn errors explain (least squares of the trial values on all
 drawn errors), the rest is the repeatability's. Needs only the recordings, the plan and
 the rig's sensor description: a real rig's records are evaluated as a twin's are.
+
+A batch's trials run on one worker process per core (a process pool forked from a server
+that has the procedures imported; the step's recordings go to each worker once, as a
+temporary file): the evaluations are Python and numpy in about equal parts, so threads
+would share one core. Each trial has its own seed, so a pool gives the same U as one
+process; where no pool can be used (one core, a process that is itself a worker — a
+campaign's members are the parallelism there — or a pool that failed) the trials run in
+the calling process.
 """
 
 from __future__ import annotations
@@ -38,7 +46,15 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-from collections.abc import Mapping, Sequence
+import multiprocessing
+import os
+import pickle
+import signal
+import tempfile
+import threading
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -125,6 +141,156 @@ def channel_errors(
     return out
 
 
+#: one trial's outcome: each error channel's drawn (gain, offset), the characteristics
+TrialResult = tuple[dict[str, tuple[float, float]], dict[str, Any]]
+
+
+@dataclass(frozen=True)
+class _Trials:
+    """What every trial of one step needs — sent once to each worker process."""
+
+    procedure: str
+    recordings: list[Recording]
+    plan: Plan
+    valve: ValveInfo
+    errors: Mapping[str, tuple[Accuracy, float]]
+    noise: list[dict[str, float]]
+
+    def run(self, seed: np.random.SeedSequence, noise_factor: float) -> TrialResult:
+        """One trial, with its own generator (the same draws in any process)."""
+        from procedures import PROCEDURES
+
+        proc = PROCEDURES[self.procedure]
+        g = np.random.default_rng(seed)
+        drawn = {c: acc.draw(span, g) for c, (acc, span) in self.errors.items()}
+        recs = [
+            _perturbed(r, drawn, {c: noise_factor * s for c, s in n.items()}, g)
+            for r, n in zip(self.recordings, self.noise, strict=True)
+        ]
+        try:
+            return drawn, proc.evaluate(recs, self.plan, self.valve).characteristics
+        except Exception:  # an evaluation that breaks on a trial: that trial is lost
+            log.exception("uncertainty: %s trial failed", self.procedure)
+            return drawn, {}
+
+
+_POOL: ProcessPoolExecutor | None = None
+_POOL_FAILED = False
+#: in a worker: the step whose trials it runs (the latest only), by its file
+_LOADED: dict[str, _Trials] = {}
+
+
+def _worker_started() -> None:
+    """A worker leaves Ctrl-C to the bench (which aborts the run and ends it safe)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+#: the least work (samples × channels the evaluation reads, in all) worth a pool: below it
+#: a step's trials take less than a pool's hand-over costs
+POOL_MIN_SAMPLES = 100_000
+
+
+def plan_worth_a_pool(proc: Procedure, plan: Plan) -> bool:
+    """Whether a step of ``plan`` will be worth the pool (from the samples it will
+    record, before it records them)."""
+    samples = sum(round(a.duration_s * a.sample_rate_hz) for a in plan.actions)
+    return samples * len(proc.channels_read(plan.params)) >= POOL_MIN_SAMPLES
+
+
+def warm_up() -> None:
+    """Start the worker processes now, on a thread of their own (a run does this before
+    its first acquisition, so its first uncertainty does not wait for them)."""
+
+    def start() -> None:
+        pool = _pool()
+        if pool is None:
+            return
+        try:  # a pool starts one process a task: one task a core
+            for f in [pool.submit(os.getpid) for _ in range(os.cpu_count() or 1)]:
+                f.result()
+        except Exception as e:  # a pool that cannot start: the trials run here
+            _pool_failed(e)
+
+    threading.Thread(target=start, name="uncertainty-workers", daemon=True).start()
+
+
+def _pool() -> ProcessPoolExecutor | None:
+    """The worker processes (one per core, kept for the process's life), or None where
+    they are of no use: one core, a process that is itself a worker (a campaign's Dask
+    worker), or after a pool failed."""
+    global _POOL
+    cores = os.cpu_count() or 1
+    if _POOL_FAILED or cores < 2 or multiprocessing.parent_process() is not None:
+        return None
+    if _POOL is None:
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(["procedures"])
+        _POOL = ProcessPoolExecutor(cores, mp_context=ctx, initializer=_worker_started)
+    return _POOL
+
+
+def _pool_failed(why: BaseException) -> None:
+    global _POOL, _POOL_FAILED
+    log.warning("uncertainty: the worker processes failed (%s); trials run in this one", why)
+    _POOL_FAILED = True
+    if _POOL is not None:
+        _POOL.shutdown(wait=False, cancel_futures=True)
+        _POOL = None
+
+
+def _remote_trial(path: str, seed: np.random.SeedSequence, noise_factor: float) -> TrialResult:
+    """One trial in a worker process, the step read from ``path`` once."""
+    state = _LOADED.get(path)
+    if state is None:
+        with open(path, "rb") as f:
+            state = pickle.load(f)
+        _LOADED.clear()
+        _LOADED[path] = state
+    return state.run(seed, noise_factor)
+
+
+@contextmanager
+def _batches(
+    state: _Trials, workers: int | None
+) -> Iterator[Callable[[list[np.random.SeedSequence], float], list[TrialResult]]]:
+    """A runner of trials (their seeds, a noise factor → their results, in order): on the
+    worker pool where one can be used, else (or once it fails) in this process. The
+    step's file for the workers is removed on leaving."""
+    # the work: samples × channels the evaluation reads (the channels with a noise level)
+    work = sum(len(r) * len(n) for r, n in zip(state.recordings, state.noise, strict=True))
+    big = work >= POOL_MIN_SAMPLES
+    pool = _pool() if (workers is None and big) or (workers or 0) > 1 else None
+    path: str | None = None
+    if pool is not None:
+        try:
+            fd, path = tempfile.mkstemp(prefix="valvebench-trials-", suffix=".pickle")
+            with os.fdopen(fd, "wb") as f:
+                pickle.dump(state, f, protocol=pickle.HIGHEST_PROTOCOL)
+        except (OSError, pickle.PicklingError, TypeError, AttributeError) as e:
+            log.warning("uncertainty: the step cannot go to the workers (%s)", e)
+            pool = None
+
+    def run(seeds: list[np.random.SeedSequence], noise_factor: float) -> list[TrialResult]:
+        nonlocal pool
+        if pool is not None:
+            try:
+                n = len(seeds)
+                return list(pool.map(_remote_trial, [path] * n, seeds, [noise_factor] * n))
+            except Exception as e:  # a worker killed, the pool broken: go on here
+                _pool_failed(e)
+                pool = None
+        return [state.run(sq, noise_factor) for sq in seeds]
+
+    try:
+        yield run
+    finally:
+        if path is not None:
+            try:
+                os.unlink(path)
+            except OSError:
+                pass
+
+
 def step_uncertainty(
     proc: Procedure,
     recordings: Sequence[Recording],
@@ -138,9 +304,13 @@ def step_uncertainty(
     max_trials: int = MAX_TRIALS,
     min_trials: int = MIN_TRIALS,
     method: Mapping[str, float] | None = None,
+    workers: int | None = None,
 ) -> StepUncertainty:
     """U of every characteristic in ``values`` (the step's own evaluation) by Monte Carlo
-    through ``proc.evaluate`` (see the module). Deterministic for a seed."""
+    through ``proc.evaluate`` (see the module), the trials on the worker processes
+    (``workers``: None for one per core where a pool can be used and the step is worth
+    it, 1 for this process alone, more for the pool whatever the size). Deterministic for
+    a seed, on any number of processes."""
     out = StepUncertainty()
     described = {n: proc.describe(n, plan.params) for n in values}
     # a sign or a place (polarity, where a loop is widest) has no uncertainty
@@ -155,32 +325,33 @@ def step_uncertainty(
     channels = sorted({c for r in recordings for c in r.data} & read)
     errors = channel_errors(sensors, command, channels)
     noise = [{c: noise_rms(r.data[c]) for c in r.data if c in read} for r in recordings]
+    seeds = np.random.SeedSequence(seed)
+    state = _Trials(proc.name, list(recordings), plan, valve, errors, noise)
+    with _batches(state, workers) as run:
+
+        def batch(count: int, noise_factor: float) -> list[TrialResult]:
+            return run(seeds.spawn(count), noise_factor)
+
+        return _analyse(out, values, names, floors, errors, batch, max_trials, min_trials, method)
+
+
+def _analyse(
+    out: StepUncertainty,
+    values: Mapping[str, float | None],
+    names: list[str],
+    floors: Mapping[str, float],
+    errors: Mapping[str, tuple[Accuracy, float]],
+    batch: Callable[[int, float], list[TrialResult]],
+    max_trials: int,
+    min_trials: int,
+    method: Mapping[str, float] | None,
+) -> StepUncertainty:
+    """The adaptive trials (``batch``: that many trials at a noise factor) and U, its
+    budget, the noise bias and the notes from them (see the module)."""
     draws: list[list[float]] = []  # per trial: each error channel's (gain, offset)
     trials: dict[str, list[float]] = {n: [] for n in names}
     previous: dict[str, float] | None = None
     before: dict[str, float] | None = None
-
-    def trial(
-        seed_: np.random.SeedSequence, noise_factor: float
-    ) -> tuple[dict[str, tuple[float, float]], dict[str, Any]]:
-        """One trial, with its own generator (the same draws on any thread)."""
-        g = np.random.default_rng(seed_)
-        drawn = {c: acc.draw(span, g) for c, (acc, span) in errors.items()}
-        recs = [
-            _perturbed(r, drawn, {c: noise_factor * s for c, s in n.items()}, g)
-            for r, n in zip(recordings, noise, strict=True)
-        ]
-        try:
-            return drawn, proc.evaluate(recs, plan, valve).characteristics
-        except Exception:  # an evaluation that breaks on a trial: that trial is lost
-            log.exception("uncertainty: %s trial failed", proc.name)
-            return drawn, {}
-
-    seeds = np.random.SeedSequence(seed)
-
-    def batch(count: int, noise_factor: float) -> list[Any]:
-        return [trial(sq, noise_factor) for sq in seeds.spawn(count)]
-
     while len(draws) < max_trials:
         for drawn, got in batch(BATCH, 1.0):
             draws.append([v for c in errors for v in drawn[c]])
