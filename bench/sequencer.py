@@ -190,11 +190,19 @@ class Sequencer:
     def run(self) -> RunResult:
         """Run every step; returns with the device safe and the record closed."""
         final = "close_fault"
-        if self.with_uncertainty and any(
-            plan_worth_a_pool(PROCEDURES[st.procedure], p)
-            for st, p in zip(self.recipe.steps, self.plans, strict=True)
+        # the uncertainty's worker processes start while the first step acquires — where
+        # acquiring leaves the CPU free (a rig, a twin paced in real time: a twin faster
+        # than real time is CPU-bound, and starting them would cost it what they save)
+        paced = getattr(self.device, "pacing", "realtime") != "fast"
+        if (
+            self.with_uncertainty
+            and paced
+            and any(
+                plan_worth_a_pool(PROCEDURES[st.procedure], p)
+                for st, p in zip(self.recipe.steps, self.plans, strict=True)
+            )
         ):
-            warm_up()  # the uncertainty's workers start while the first step acquires
+            warm_up()
         try:
             self._emit(
                 RunStarted,

@@ -32,13 +32,13 @@ values that the channel's drawn errors explain (least squares of the trial value
 drawn errors), the rest is the repeatability's. Needs only the recordings, the plan and
 the rig's sensor description: a real rig's records are evaluated as a twin's are.
 
-A batch's trials run on one worker process per core (a process pool forked from a server
-that has the procedures imported; the step's recordings go to each worker once, as a
-temporary file): the evaluations are Python and numpy in about equal parts, so threads
-would share one core. Each trial has its own seed, so a pool gives the same U as one
-process; where no pool can be used (one core, a process that is itself a worker — a
-campaign's members are the parallelism there — or a pool that failed) the trials run in
-the calling process.
+A batch's trials run on one worker process per core once a pool runs (a process pool
+forked from a server that has the procedures imported, started by :func:`warm_up`; the
+step's recordings go to each worker once, as a temporary file): the evaluations are
+Python and numpy in about equal parts, so threads would share one core. Each trial has
+its own seed, so a pool gives the same U as one process; where no pool runs (one core, a
+process that is itself a worker — a campaign's members are the parallelism there — a pool
+that failed, or none started) the trials run in the calling process.
 """
 
 from __future__ import annotations
@@ -259,7 +259,10 @@ def _batches(
     # the work: samples × channels the evaluation reads (the channels with a noise level)
     work = sum(len(r) * len(n) for r, n in zip(state.recordings, state.noise, strict=True))
     big = work >= POOL_MIN_SAMPLES
-    pool = _pool() if (workers is None and big) or (workers or 0) > 1 else None
+    if workers is None:  # the pool where one runs (a run starts it: warm_up)
+        pool = _POOL if big and not _POOL_FAILED else None
+    else:
+        pool = _pool() if workers > 1 else None
     path: str | None = None
     if pool is not None:
         try:
@@ -308,9 +311,9 @@ def step_uncertainty(
 ) -> StepUncertainty:
     """U of every characteristic in ``values`` (the step's own evaluation) by Monte Carlo
     through ``proc.evaluate`` (see the module), the trials on the worker processes
-    (``workers``: None for one per core where a pool can be used and the step is worth
-    it, 1 for this process alone, more for the pool whatever the size). Deterministic for
-    a seed, on any number of processes."""
+    (``workers``: None for the pool where one runs — :func:`warm_up` starts it — and the
+    step is worth it, 1 for this process alone, more for the pool, started if need be,
+    whatever the size). Deterministic for a seed, on any number of processes."""
     out = StepUncertainty()
     described = {n: proc.describe(n, plan.params) for n in values}
     # a sign or a place (polarity, where a loop is widest) has no uncertainty
