@@ -23,12 +23,7 @@ from devices.base import Collector, DeviceFault, Recording
 from devices.protocols import Device
 from procedures import PROCEDURES
 from procedures.base import Action, Plan, Procedure
-from procedures.uncertainty import (
-    StepUncertainty,
-    plan_worth_a_pool,
-    step_uncertainty,
-    warm_up,
-)
+from procedures.uncertainty import StepUncertainty, step_uncertainty
 
 from .events import (
     AcquisitionDiscarded,
@@ -190,19 +185,6 @@ class Sequencer:
     def run(self) -> RunResult:
         """Run every step; returns with the device safe and the record closed."""
         final = "close_fault"
-        # the uncertainty's worker processes start while the first step acquires — where
-        # acquiring leaves the CPU free (a rig, a twin paced in real time: a twin faster
-        # than real time is CPU-bound, and starting them would cost it what they save)
-        paced = getattr(self.device, "pacing", "realtime") != "fast"
-        if (
-            self.with_uncertainty
-            and paced
-            and any(
-                plan_worth_a_pool(PROCEDURES[st.procedure], p)
-                for st, p in zip(self.recipe.steps, self.plans, strict=True)
-            )
-        ):
-            warm_up()
         try:
             self._emit(
                 RunStarted,

@@ -2,8 +2,9 @@
 acquired once on the embedded twin (noise on, the default bench's transducers), then
 every step's Monte Carlo (procedures.uncertainty) is timed on those recordings — the
 time a run spends on its uncertainties, beside the time the evaluation itself takes.
-The worker processes are started before the acquisition, as a run starts them; the
-same trials in this process alone give ``single_process_s`` and the ratio.
+``uncertainty_s``: on the worker processes (started while the twin acquires);
+``single_process_s``: the same trials in this process alone, as a run computes them,
+and the ratio.
 
     python benchmarks/uncertainty_speed.py --json [--repeat 3]
 """
@@ -48,7 +49,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    warm_up()  # as a run does, before its first acquisition
+    warm_up()  # the worker processes, started while the twin acquires
     recipe, steps = acquire_recipe(Path(args.recipe))
     rig = RigProfile()
     per_step: dict[str, list[float]] = {}

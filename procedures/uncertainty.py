@@ -33,7 +33,8 @@ drawn errors), the rest is the repeatability's. Needs only the recordings, the p
 the rig's sensor description: a real rig's records are evaluated as a twin's are.
 
 A batch's trials run on one worker process per core once a pool runs (a process pool
-forked from a server that has the procedures imported, started by :func:`warm_up`; the
+forked from a server that has the procedures imported, started by :func:`warm_up` or by
+a call for more than one worker; the
 step's recordings go to each worker once, as a temporary file): the evaluations are
 Python and numpy in about equal parts, so threads would share one core. Each trial has
 its own seed, so a pool gives the same U as one process; where no pool runs (one core, a
@@ -190,22 +191,17 @@ def _worker_started() -> None:
 POOL_MIN_SAMPLES = 100_000
 
 
-def plan_worth_a_pool(proc: Procedure, plan: Plan) -> bool:
-    """Whether a step of ``plan`` will be worth the pool (from the samples it will
-    record, before it records them)."""
-    samples = sum(round(a.duration_s * a.sample_rate_hz) for a in plan.actions)
-    return samples * len(proc.channels_read(plan.params)) >= POOL_MIN_SAMPLES
-
-
 def warm_up() -> None:
-    """Start the worker processes now, on a thread of their own (a run does this before
-    its first acquisition, so its first uncertainty does not wait for them)."""
+    """Start the worker processes now, on a thread of their own, so that later
+    uncertainties (``workers=None``) run on them. A run does not: starting them during its
+    first acquisition took the CPU from a real-time device on two cores, and starting them
+    after costs one run more than they save it."""
 
     def start() -> None:
-        pool = _pool()
-        if pool is None:
-            return
         try:  # a pool starts one process a task: one task a core
+            pool = _pool()
+            if pool is None:
+                return
             for f in [pool.submit(os.getpid) for _ in range(os.cpu_count() or 1)]:
                 f.result()
         except Exception as e:  # a pool that cannot start: the trials run here
@@ -259,10 +255,14 @@ def _batches(
     # the work: samples × channels the evaluation reads (the channels with a noise level)
     work = sum(len(r) * len(n) for r, n in zip(state.recordings, state.noise, strict=True))
     big = work >= POOL_MIN_SAMPLES
-    if workers is None:  # the pool where one runs (a run starts it: warm_up)
+    if workers is None:  # the pool where one runs (warm_up starts it)
         pool = _POOL if big and not _POOL_FAILED else None
     else:
-        pool = _pool() if workers > 1 else None
+        try:
+            pool = _pool() if workers > 1 else None
+        except Exception as e:  # a pool that cannot start: the trials run here
+            _pool_failed(e)
+            pool = None
     path: str | None = None
     if pool is not None:
         try:
