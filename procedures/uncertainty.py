@@ -198,10 +198,10 @@ def warm_up() -> None:
     after costs one run more than they save it."""
 
     def start() -> None:
+        pool = _pool()
+        if pool is None:
+            return
         try:  # a pool starts one process a task: one task a core
-            pool = _pool()
-            if pool is None:
-                return
             for f in [pool.submit(os.getpid) for _ in range(os.cpu_count() or 1)]:
                 f.result()
         except Exception as e:  # a pool that cannot start: the trials run here
@@ -213,15 +213,18 @@ def warm_up() -> None:
 def _pool() -> ProcessPoolExecutor | None:
     """The worker processes (one per core, kept for the process's life), or None where
     they are of no use: one core, a process that is itself a worker (a campaign's Dask
-    worker), or after a pool failed."""
+    worker), or after a pool failed (to start, too)."""
     global _POOL
     cores = os.cpu_count() or 1
     if _POOL_FAILED or cores < 2 or multiprocessing.parent_process() is not None:
         return None
     if _POOL is None:
-        ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(["procedures"])
-        _POOL = ProcessPoolExecutor(cores, mp_context=ctx, initializer=_worker_started)
+        try:
+            ctx = multiprocessing.get_context("forkserver")
+            ctx.set_forkserver_preload(["procedures"])
+            _POOL = ProcessPoolExecutor(cores, mp_context=ctx, initializer=_worker_started)
+        except Exception as e:  # a pool that cannot start: the trials run here
+            _pool_failed(e)
     return _POOL
 
 
@@ -258,11 +261,7 @@ def _batches(
     if workers is None:  # the pool where one runs (warm_up starts it)
         pool = _POOL if big and not _POOL_FAILED else None
     else:
-        try:
-            pool = _pool() if workers > 1 else None
-        except Exception as e:  # a pool that cannot start: the trials run here
-            _pool_failed(e)
-            pool = None
+        pool = _pool() if workers > 1 else None
     path: str | None = None
     if pool is not None:
         try:
