@@ -112,13 +112,14 @@ OUT_OF_NULL = (3, 5)
 
 def realised_steps(params: Any, amplitude: float, supply_bar: float) -> tuple[Any, Any]:
     """(t [s], spool) of the twin from rest at zero command through the plan's levels
-    (LEVELS × ``amplitude``, relative), each held TRUTH_HORIZON_S, as the twin device
+    (LEVELS × ``amplitude``, relative) up to the last step out of null's, each held
+    TRUTH_HORIZON_S, as the twin device
     applies a command (each solver step integrates the command at its end: the step ending
     at an edge already sees the new level), at DEFAULT_STEP_S."""
     tw = Twin(params, Circuit.FLOW)
     tw.reset(0.0, supply_bar * BAR, 0.0)
     n = max(2, round(TRUTH_HORIZON_S / DEFAULT_STEP_S))
-    u = np.repeat(np.asarray(LEVELS) * float(amplitude), n)
+    u = np.repeat(np.asarray(LEVELS[: max(OUT_OF_NULL) + 1]) * float(amplitude), n)
     out = tw.advance(u, supply_bar * BAR)
     return np.arange(u.size) * DEFAULT_STEP_S, out[:, 0]
 
