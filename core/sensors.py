@@ -132,7 +132,8 @@ class Sensor:
         if self.adc_bits:
             lsb = self.signal.span / (2**self.adc_bits - 1)
             s = self.signal.min + np.round((s - self.signal.min) / lsb) * lsb
-        return s
+        clipped: np.ndarray = s
+        return clipped
 
     def read(self, signal: np.ndarray | float) -> np.ndarray:
         """Engineering value of a signal, as the DAQ scales it back."""

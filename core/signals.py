@@ -58,11 +58,13 @@ class SignalRange:
 
     def from_relative(self, rel: np.ndarray | float) -> np.ndarray | float:
         """Signal value for a relative value −1..1 (the range's midpoint is 0)."""
-        return self.min + (np.asarray(rel) + 1.0) * 0.5 * self.span
+        value: np.ndarray | float = self.min + (np.asarray(rel) + 1.0) * 0.5 * self.span
+        return value
 
     def to_relative(self, signal: np.ndarray | float) -> np.ndarray | float:
         """Relative value −1..1 of a signal value (4–20 mA: 12 mA is 0)."""
-        return (np.asarray(signal) - self.min) / (0.5 * self.span) - 1.0
+        value: np.ndarray | float = (np.asarray(signal) - self.min) / (0.5 * self.span) - 1.0
+        return value
 
     def __str__(self) -> str:
         return f"{self.min:g}…{self.max:g} {self.unit}"

@@ -378,7 +378,8 @@ class TwinDevice(BaseDevice):
             )
 
     def _pressures(self) -> np.ndarray:
-        return np.array([self._twin.S[m.PA], self._twin.S[m.PB]]) / BAR
+        pressures: np.ndarray = np.array([self._twin.S[m.PA], self._twin.S[m.PB]]) / BAR
+        return pressures
 
     def _snapshot(self) -> np.ndarray:
         S = self._twin.S

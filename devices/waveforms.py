@@ -181,7 +181,8 @@ class Sine(Waveform):
         return self.periods / self.frequency_hz
 
     def _value(self, t: np.ndarray) -> np.ndarray:
-        return self.offset + self.amplitude * np.sin(2 * np.pi * self.frequency_hz * t)
+        value: np.ndarray = self.offset + self.amplitude * np.sin(2 * np.pi * self.frequency_hz * t)
+        return value
 
 
 @dataclass

@@ -214,7 +214,7 @@ class SocketcandServer:
                 f"cannot listen on {self.host} port {self.port}: {e.strerror or e}"
             ) from None
         self.sock = s
-        self.port = s.getsockname()[1]
+        self.port = int(s.getsockname()[1])
         threading.Thread(target=self._accept, daemon=True, name="socketcand-accept").start()
         log.info("socketcand server on %s:%d", self.host, self.port)
         return self.port

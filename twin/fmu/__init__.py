@@ -1,4 +1,4 @@
-"""The twin as an FMI co-simulation FMU (docs/fmu.md, shared/DESIGN.md §13).
+"""The twin as an FMI co-simulation FMU (docs/fmu.md).
 
 :mod:`twin.fmu.export` builds the FMU (C sources of the equations, a linux64 binary,
 the model description); :mod:`twin.fmu.check` runs it under FMPy against the

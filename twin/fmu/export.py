@@ -85,7 +85,7 @@ class ExportError(Exception):
 
 @dataclass
 class FmuInfo:
-    """What ``bench twin export --json`` prints (shared/DESIGN.md §13)."""
+    """What ``bench twin export --json`` prints (docs/fmu.md)."""
 
     fmu: str
     fmi: str

@@ -1,4 +1,4 @@
-"""The FMU's variables (shared/DESIGN.md §13): names, causality, units, meaning.
+"""The FMU's variables (docs/fmu.md): names, causality, units, meaning.
 
 One table, :func:`variables`, makes both the model description and the C variable table
 (``fmu_config.h``), so that the two cannot disagree. A variable's value reference is its
