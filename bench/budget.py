@@ -15,14 +15,14 @@ import math
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from core.channels import CHANNELS
 from core.yamlspec import Problem
 from devices.capabilities import Capabilities
-from devices.waveforms import sample_count
-from procedures import PROCEDURES
 
-from .recipe import Recipe
+if TYPE_CHECKING:  # the recipe and the procedures load when a plan is costed, not at start
+    from .recipe import Recipe
 
 #: bytes a sample takes in the record: time and every channel as float64
 BYTES_PER_SAMPLE = 8 * (len(CHANNELS) + 1)
@@ -70,6 +70,8 @@ class Cost:
 
 def cost(recipe: Recipe) -> Cost:
     """The cost of every step of ``recipe``'s plan."""
+    from devices.waveforms import sample_count
+
     steps = []
     for i, plan in enumerate(recipe.plans()):
         counts = [sample_count(a.duration_s, a.sample_rate_hz) for a in plan.actions]
@@ -166,6 +168,8 @@ def device_problems(recipe: Recipe, caps: Capabilities) -> list[Problem]:
     step's sample rates within the device's (each procedure checking its own and saying
     how to make it fit), then each acquisition against what else the device limits (its
     circuits, its load valve, its buffer)."""
+    from procedures import PROCEDURES
+
     problems = []
     for i, (step, plan) in enumerate(zip(recipe.steps, recipe.plans(), strict=True)):
         proc = PROCEDURES[step.procedure]

@@ -444,7 +444,7 @@ def load_rig(path: str | Path) -> RigFile:
                 problems.append(
                     doc.problem(
                         (key,),
-                        "a CAN rig's DAQ wires its own channels (devices/rig.dbc); "
+                        "a CAN rig's DAQ wires its own channels (devices/can/rig.dbc); "
                         f"{key} is for a nidaqmx rig",
                     )
                 )

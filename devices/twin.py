@@ -128,7 +128,6 @@ class TwinDevice(BaseDevice):
         self._command = 0.0
         self._supply_pa = 0.0
         self._supply_target_pa = 0.0
-        self._last_data = time.monotonic()
         self._twin_clock = 0.0
         self._tank_bar = float(self.rig.tank_pressure_bar)
         self.circuit: Circuit | None = None
@@ -142,7 +141,6 @@ class TwinDevice(BaseDevice):
             self._twin_clock = 0.0
             self._open = True
             self._is_safe = True
-            self._last_data = time.monotonic()
         log.info("twin device open (pacing %s)", self.pacing)
 
     def close(self) -> None:
@@ -233,7 +231,6 @@ class TwinDevice(BaseDevice):
                 jb - j, dt_s, waveform.render, j, late, wall0, load=load.render if load else None
             )
             data = self._channels(rows, waveform.render(t))
-            self._last_data = time.monotonic()
             yield Chunk(j, t[: len(rows)], data)
             j += len(rows)
         # a wake is an overrun when it is later than the loop's period: the samples of
@@ -250,7 +247,6 @@ class TwinDevice(BaseDevice):
         with self._lock:
             row = self._snapshot()[None, :]
             data = self._channels(row, np.array([self._command]))
-        self._last_data = time.monotonic()
         return Sample(time.time(), {k: float(v[0]) for k, v in data.items()})
 
     def stop(self) -> None:
@@ -294,14 +290,14 @@ class TwinDevice(BaseDevice):
             self._is_safe = True
 
     def health(self) -> Health:
-        """Heartbeat age: wall-clock since the last data in real-time pacing; 0 in fast
-        pacing, where the twin keeps no time but its own (a busy host is not a silent
-        rig) — a ``no_answer`` fault still makes it silent."""
-        age = time.monotonic() - self._last_data if self.pacing == "realtime" else 0.0
+        """Heartbeat age 0, in either pacing: the embedded twin answers whenever it is
+        asked, so the wall clock since its last data is the time its caller took (a busy
+        host, a slow listener), not a silent rig; its real-time lateness is in
+        ``pacing_stats``. A ``no_answer`` fault is what makes it silent."""
         if not self._answering:
-            return Health(age, ("no_answer",), "not_answering")
+            return Health(0.0, ("no_answer",), "not_answering")
         state = "safe" if self._is_safe else ("configured" if self._configured else "open")
-        return Health(age if not self._is_safe else 0.0, (), state)
+        return Health(0.0, (), state)
 
     def describe(self) -> dict[str, Any]:
         return {
@@ -361,7 +357,6 @@ class TwinDevice(BaseDevice):
                 self._apply_spool_faults()
             if any(f.kind == "no_answer" for f in gone):
                 self._answering = True
-                self._last_data = time.monotonic()
         for f in gone:
             log.warning("fault cleared at %.3f s: %s", self._twin_clock, f.kind)
         return gone

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -39,6 +41,34 @@ def ideal_valve() -> ValveParams:
 
 ROOT = Path(__file__).resolve().parents[1]
 
+#: the parts a test may need that a machine may lack (docs/architecture.md "Fast and slow
+#: tests"): where ``$VALVEBENCH_TEST_REQUIRE`` names one (CI names them all), a test
+#: that lacks it fails instead of skipping
+REQUIRED = {p.strip() for p in os.environ.get("VALVEBENCH_TEST_REQUIRE", "").split(",") if p}
+BROWSER = shutil.which("chromium") or shutil.which("chromium-browser")
+DRIVER = shutil.which("chromedriver")
+
+
+def need(part: str, available: object, reason: str) -> None:
+    """Skip the test, saying why, when ``part`` is not ``available`` here — or fail it
+    where ``part`` is required (``$VALVEBENCH_TEST_REQUIRE``: CI installs every part, so
+    a missing one is CI's defect, not a reason to pass)."""
+    if available:
+        return
+    if part in REQUIRED:
+        pytest.fail(f"{reason} — required here ($VALVEBENCH_TEST_REQUIRE)", pytrace=False)
+    pytest.skip(reason)
+
+
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    """The parts a test's markers declare: ``browser`` needs Chromium and its driver."""
+    if item.get_closest_marker("browser"):
+        need(
+            "chromium",
+            BROWSER and DRIVER,
+            "no Chromium/chromedriver here (Debian: apt install chromium chromium-driver)",
+        )
+
 
 #: commands that change process-wide state (signal handlers, the GIL's switch interval,
 #: a Dask cluster) or read the environment at import: always in a fresh process
@@ -51,7 +81,9 @@ def bench(*args, env=None, timeout=300, preexec=None, cwd=ROOT) -> subprocess.Co
     process with stdout and stderr captured — the same exit code and output, without a
     second start of Python, numpy and numba for every call."""
     words = [str(a) for a in args]
-    if env is None and preexec is None and cwd == ROOT and not FRESH_PROCESS & set(words[:2]):
+    # in this process only where relative paths mean the same (no chdir)
+    here = cwd == ROOT and Path.cwd() == ROOT
+    if env is None and preexec is None and here and not FRESH_PROCESS & set(words[:2]):
         return _in_process(words)
     return subprocess.run(
         [sys.executable, "-m", "bench.cli", *words],
@@ -67,18 +99,12 @@ def bench(*args, env=None, timeout=300, preexec=None, cwd=ROOT) -> subprocess.Co
 def _in_process(words: list[str]) -> subprocess.CompletedProcess:
     import contextlib
     import io
-    import os
 
     from bench.cli import main
 
     out, err = io.StringIO(), io.StringIO()
-    here = os.getcwd()
-    os.chdir(ROOT)
-    try:
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            code = main(words)
-    finally:
-        os.chdir(here)
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(words)
     return subprocess.CompletedProcess(["bench", *words], code, out.getvalue(), err.getvalue())
 
 

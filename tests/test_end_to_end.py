@@ -18,7 +18,10 @@ from conftest import bench
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(__file__).parent / "data"
-READY = ["flow", "pressure", "leakage", "step", "frequency", "acceptance", "step_supplies"]
+READY = [
+    *("flow", "pressure", "leakage", "step", "frequency", "step_supplies"),
+    pytest.param("acceptance", marks=pytest.mark.slow),  # the full sequence: the slow tier
+]
 
 
 @pytest.mark.parametrize("recipe", sorted((ROOT / "recipes").glob("*.yaml")), ids=lambda p: p.stem)
@@ -125,6 +128,7 @@ def _start_slow_run(tmp_path, completed=1):
     return proc
 
 
+@pytest.mark.realtime
 def test_kill_9_keeps_completed_acquisitions_and_history_shows_interrupted(tmp_path):
     proc = _start_slow_run(tmp_path, completed=2)
     os.kill(proc.pid, signal.SIGKILL)
@@ -215,7 +219,7 @@ def test_pytest_plugin_runs_recipes_as_tests(tmp_path):
     assert "hysteresis_pct" in r.stdout and "≤ 1" in r.stdout
 
 
-@pytest.mark.slow
+@pytest.mark.realtime
 @pytest.mark.parametrize(
     "sig, presses, words",
     [

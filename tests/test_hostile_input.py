@@ -8,7 +8,6 @@ import json
 import math
 import os
 import socket
-import subprocess
 import sys
 import textwrap
 import time
@@ -18,6 +17,7 @@ import h5py
 import numpy as np
 import pytest
 from conftest import bench, wait_until
+from servers import spawn, stop
 
 ROOT = Path(__file__).resolve().parents[1]
 SERVO = (ROOT / "recipes" / "valves" / "example-servo-40.yaml").read_text()
@@ -399,31 +399,13 @@ def test_report_json(tmp_path):
 
 
 # ---- the HiL server -----------------------------------------------------------------------
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture
 def served(tmp_path):
     """``bench twin serve --json`` in its own process: (process, port)."""
-    port = _free_port()
-    proc = subprocess.Popen(
-        [
-            *(sys.executable, "-m", "bench.cli", "twin", "serve", "example-servo-40"),
-            *("--port", str(port), "--seconds", "60", "--json"),
-        ],
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    line = json.loads(proc.stdout.readline())  # one line once it listens
-    assert line["listening"] and line["port"] == port and line["host"] == "127.0.0.1"
-    yield proc, port
-    proc.terminate()
-    proc.wait(10)
+    proc, line = spawn("twin", "serve", "example-servo-40", "--seconds", "60")
+    assert line["host"] == "127.0.0.1"  # loopback unless told otherwise
+    yield proc, line["port"]
+    stop(proc)
 
 
 def _hello(port: int) -> socket.socket:

@@ -9,6 +9,7 @@ import hashlib
 import json
 import logging
 import os
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -45,12 +46,19 @@ def read(vf: ValveFile, version: int) -> dict[str, Any] | None:
 
 
 def write(vf: ValveFile, version: int, fit: dict[str, Any]) -> None:
-    """Keep ``fit`` (atomically: a temporary file renamed)."""
+    """Keep ``fit`` atomically: written to a temporary file of this writer's own (several
+    processes may fit the same valve at once, e.g. parallel test workers) and renamed, so
+    a reader sees the whole of one writer's file or none."""
     path = _path(vf, version)
+    tmp: Path | None = None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(fit, indent=1))
+        fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}-", suffix=".tmp")
+        tmp = Path(name)
+        with os.fdopen(fd, "w") as f:
+            f.write(json.dumps(fit, indent=1))
         tmp.replace(path)
     except OSError as e:
         log.warning("cannot write fit cache %s: %s", path, e)
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)

@@ -322,3 +322,38 @@ def _integrate_hybrid(fun, ue, x0, t_eval, P, rtol, atol, method):
         else:
             y_mode = 0
     return np.concatenate(out_t), np.concatenate(out_x, axis=1)
+
+
+def _kernels() -> tuple:
+    """The compiled kernels a run steps through (numba dispatchers)."""
+    return (m.run, m.refresh, m.spool_only, _chain_array)
+
+
+def kernels_cached() -> bool:
+    """Whether numba's on-disk cache holds every kernel of :func:`_kernels` — else the
+    first use compiles them, which takes tens of seconds (the first run after install,
+    or after a change to :mod:`twin.model`)."""
+    from pathlib import Path
+
+    try:
+        return all(Path(k._cache._cache_file._index_path).exists() for k in _kernels())
+    except AttributeError:  # a numba that keeps its cache otherwise: assume compiled
+        return True
+
+
+def compile_kernels() -> None:
+    """Compile (or load from numba's cache) every kernel a run uses, on a tiny input."""
+    valve = ValveParams(
+        natural_frequency_hz=100.0,
+        damping=0.7,
+        stroke_time_ms=8.0,
+        rated_flow_lpm=10.0,
+        rated_dp_bar=70.0,
+    )
+    tw = Twin(valve)
+    tw.reset(0.0, 70e5)
+    u = np.zeros(4)
+    tw.advance(u, 70e5)
+    effective_command(tw, u)
+    out = np.empty((4, 1))
+    m.spool_only(tw.P, tw.S.copy(), u, tw.step_s, 1, out)

@@ -8,17 +8,12 @@ or a record that cannot be created; 3 aborted, fault or device error.
 
 from __future__ import annotations
 
+import argparse
 import logging
 import sys
 import warnings
 from collections.abc import Sequence
 
-from core.validate import ParameterError
-from core.yamlspec import SpecError
-from devices.base import DeviceFault
-
-from ..events import StoreError
-from ..record import RecordError
 from . import campaign, can, db, records, runs, twin, ui, web
 from .common import EXIT_ABORTED, EXIT_USAGE, Parser, UsageError, fail
 
@@ -62,16 +57,32 @@ def main(argv: Sequence[str] | None = None) -> int:
     warnings.filterwarnings("ignore", category=ResourceWarning)  # third-party sockets at exit
     try:
         return int(args.func(args))
-    except SpecError as e:
-        what = "invalid input" if len(e.problems) != 1 else str(e.problems[0])
-        return fail(args, "invalid", EXIT_USAGE, what, e.problems)
-    except (ParameterError, UsageError) as e:
-        return fail(args, "invalid", EXIT_USAGE, str(e))
-    except StoreError as e:  # found before anything moved: the record cannot be made
-        return fail(args, "error", EXIT_USAGE, str(e))
-    except RecordError as e:  # a run that is not there, or a damaged record
-        return fail(args, "invalid", EXIT_USAGE, str(e))
-    except DeviceFault as e:
-        return fail(args, "error", EXIT_ABORTED, f"device: {e.reason}")
     except KeyboardInterrupt:
         return fail(args, "error", EXIT_ABORTED, "interrupted")
+    except Exception as e:
+        return _failure(args, e)
+
+
+def _failure(args: argparse.Namespace, e: Exception) -> int:
+    """The exit code and message of an error the command raised (re-raised when it is
+    none the CLI knows: a bug keeps its traceback). The error types are imported here,
+    not at start, so that ``bench --help`` loads none of the modules that define them."""
+    from core.validate import ParameterError
+    from core.yamlspec import SpecError
+    from devices.base import DeviceFault
+
+    from ..events import StoreError
+    from ..record import RecordError
+
+    if isinstance(e, SpecError):
+        what = "invalid input" if len(e.problems) != 1 else str(e.problems[0])
+        return fail(args, "invalid", EXIT_USAGE, what, e.problems)
+    if isinstance(e, ParameterError | UsageError):
+        return fail(args, "invalid", EXIT_USAGE, str(e))
+    if isinstance(e, StoreError):  # found before anything moved: the record cannot be made
+        return fail(args, "error", EXIT_USAGE, str(e))
+    if isinstance(e, RecordError):  # a run that is not there, or a damaged record
+        return fail(args, "invalid", EXIT_USAGE, str(e))
+    if isinstance(e, DeviceFault):
+        return fail(args, "error", EXIT_ABORTED, f"device: {e.reason}")
+    raise e

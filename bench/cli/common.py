@@ -7,11 +7,12 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
-from typing import Any, NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn
 
 from rich.console import Console
 
-from core.yamlspec import Problem, SpecError, parse_value
+if TYPE_CHECKING:
+    from core.yamlspec import Problem
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_ABORTED = 0, 1, 2, 3  # docs/architecture.md §8
 
@@ -67,6 +68,8 @@ def fail(args: Any, status: str, code: int, reason: str, problems: Sequence[Prob
 def parse_sets(items: Sequence[str], option: str = "--twin-set") -> dict[str, Any]:
     """``KEY=VALUE`` pairs; values are read as YAML (numbers, mappings, lists), with the
     same protections as files."""
+    from core.yamlspec import SpecError, parse_value
+
     values: dict[str, Any] = {}
     for item in items:
         key, sep, raw = item.partition("=")
@@ -131,22 +134,83 @@ def db_url(args: argparse.Namespace | None, root: Any) -> Any:
         raise UsageError(str(e)) from None
 
 
-def add_can_args(p: argparse.ArgumentParser) -> None:
-    """python-can's own bus arguments (``can.cli.add_bus_arguments`` with the prefix
-    ``can``: ``--can-interface``, ``--can-channel``, ``--can-bitrate``, ``--can-fd``,
-    ``--can-data-bitrate``, ``--can-timing``, ``--can-bus-kwargs``), our repeatable
-    ``--can-option KEY=VALUE`` (YAML values), and ``--can-trace``."""
-    import can.cli
+def _key_values(option: str, kind: type = str) -> Any:
+    """An argparse ``type`` for one ``KEY=VALUE`` word whose value is of ``kind``."""
 
-    can.cli.add_bus_arguments(p, prefix="can", group_title="CAN bus (python-can)")
-    p.add_argument(
+    def parse(word: str) -> tuple[str, Any]:
+        key, sep, raw = word.partition("=")
+        if not sep or not key.strip():
+            raise argparse.ArgumentTypeError(f"{option} {word!r}: expected KEY=VALUE")
+        try:
+            return key.strip(), kind(raw)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{option} {word!r}: {raw!r} is not {'an integer' if kind is int else kind}"
+            ) from None
+
+    return parse
+
+
+def add_can_args(p: argparse.ArgumentParser) -> None:
+    """The CAN bus of ``--device can``: python-can's bus arguments under the prefix
+    ``can`` (as ``can.cli.add_bus_arguments`` names them, without importing python-can
+    at start: ``--can-interface``, ``--can-channel``, ``--can-bitrate``, ``--can-fd``,
+    ``--can-data-bitrate``, ``--can-timing``, ``--can-bus-kwargs``), our repeatable
+    ``--can-option KEY=VALUE`` (YAML values), and ``--can-trace``. Unset, python-can's
+    own configuration applies (its config file, ``$CAN_INTERFACE``, ``$CAN_CHANNEL``)."""
+    g = p.add_argument_group(
+        "CAN bus (python-can; unset: its config file, $CAN_INTERFACE, $CAN_CHANNEL)"
+    )
+    g.add_argument(
+        "--can-interface",
+        metavar="NAME",
+        default=argparse.SUPPRESS,
+        help="python-can interface: socketcan, socketcand, pcan, kvaser, vector, slcan, "
+        "virtual, … (the HiL server: socketcand)",
+    )
+    g.add_argument(
+        "--can-channel",
+        metavar="CHANNEL",
+        default=argparse.SUPPRESS,
+        help="the interface's channel, e.g. can0 (socketcand, socketcan) or PCAN_USBBUS1",
+    )
+    g.add_argument(
+        "--can-bitrate", type=int, metavar="BIT/S", default=argparse.SUPPRESS,
+        help="nominal bit rate, e.g. 1000000",
+    )  # fmt: skip
+    g.add_argument(
+        "--can-fd", action="store_true", default=argparse.SUPPRESS, help="use CAN FD frames"
+    )
+    g.add_argument(
+        "--can-data-bitrate", type=int, metavar="BIT/S", default=argparse.SUPPRESS,
+        help="CAN FD data-phase bit rate",
+    )  # fmt: skip
+    g.add_argument(
+        "--can-timing",
+        nargs="+",
+        type=_key_values("--can-timing", int),
+        metavar="KEY=INT",
+        default=argparse.SUPPRESS,
+        help="bit timing instead of a bit rate, as python-can's BitTiming (f_clock, brp, "
+        "tseg1, tseg2, sjw, nof_samples) or BitTimingFd (nom_*, data_*) take it",
+    )
+    g.add_argument(
+        "--can-bus-kwargs",
+        nargs="+",
+        type=_key_values("--can-bus-kwargs"),
+        metavar="KEY=VALUE",
+        default=argparse.SUPPRESS,
+        help="further can.Bus keywords, as strings (e.g. receive_own_messages=True)",
+    )
+    g.add_argument(
         "--can-option",
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="a python-can bus option, e.g. host=127.0.0.1 port=29536; repeatable",
+        help="a python-can bus option with a YAML value, e.g. host=127.0.0.1 port=29536; "
+        "repeatable",
     )
-    p.add_argument(
+    g.add_argument(
         "--can-trace",
         choices=("blf", "asc", "none"),
         help="record the bus traffic in the run folder as bus.blf (default) or bus.asc",
@@ -154,7 +218,20 @@ def add_can_args(p: argparse.ArgumentParser) -> None:
 
 
 #: python-can's bus arguments that become can.Bus keywords as they are
-_CAN_BUS_KEYS = ("bitrate", "fd", "data_bitrate", "timing")
+_CAN_BUS_KEYS = ("bitrate", "fd", "data_bitrate")
+
+
+def _bit_timing(values: dict[str, Any]) -> Any:
+    """python-can's ``BitTiming`` (classic CAN) or ``BitTimingFd`` (``nom_*``/``data_*``
+    keys) of ``--can-timing``; UsageError naming what python-can rejects."""
+    import can
+
+    try:
+        if any(k.startswith(("nom_", "data_")) for k in values):
+            return can.BitTimingFd(**values)
+        return can.BitTiming(**values)
+    except (TypeError, ValueError) as e:
+        raise UsageError(f"--can-timing: {e}") from None
 
 
 def can_options(args: argparse.Namespace) -> dict[str, Any]:
@@ -164,10 +241,24 @@ def can_options(args: argparse.Namespace) -> dict[str, Any]:
     options = {
         key: getattr(args, f"can_{key}") for key in _CAN_BUS_KEYS if hasattr(args, f"can_{key}")
     }
-    options.update(getattr(args, "can_bus_kwargs", None) or {})
+    if getattr(args, "can_timing", None):
+        options["timing"] = _bit_timing(dict(args.can_timing))
+    if getattr(args, "can_bus_kwargs", None):
+        from can.util import cast_from_string  # python-can's own reading of these values
+
+        options.update({k: cast_from_string(v) for k, v in args.can_bus_kwargs})
     options.update(parse_sets(getattr(args, "can_option", []) or [], "--can-option"))
+    interface = getattr(args, "can_interface", None)
+    if interface is not None:
+        import can
+
+        if interface not in can.VALID_INTERFACES:
+            raise UsageError(
+                f"--can-interface: invalid choice: {interface!r} (choose from "
+                f"{', '.join(sorted(can.VALID_INTERFACES))})"
+            )
     return {
-        "interface": getattr(args, "can_interface", None),
+        "interface": interface,
         "channel": getattr(args, "can_channel", None),
         "options": options,
         "trace": getattr(args, "can_trace", None),
@@ -188,3 +279,27 @@ def load_twin_params(valve: str, sets: Sequence[str] = ()) -> Any:
     params = from_catalogue(valve)
     overrides = parse_sets(sets)
     return params.replace(**overrides) if overrides else params
+
+
+def prepare_twin(console: Console) -> None:
+    """Make the twin's compiled kernels ready before a run starts, saying what happens:
+    numba compiles them once after install (tens of seconds, silent otherwise) and keeps
+    them in its on-disk cache, from which later runs load them at once."""
+    import time
+
+    with console.status("loading the twin…"):
+        from twin.solver import compile_kernels, kernels_cached
+
+        if kernels_cached():
+            return
+    t0 = time.monotonic()
+    with console.status(
+        "compiling the twin's kernels (numba) — once after install or an update; "
+        "about a minute on two cores…"
+    ):
+        compile_kernels()
+    console.print(
+        f"compiled the twin's kernels in {time.monotonic() - t0:.0f} s; "
+        "later runs load them from numba's cache",
+        highlight=False,
+    )

@@ -5,14 +5,15 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
 from rich.table import Table
 
 from ..limits import Limit, value_with_u
 from ..outcome import Outcome
-from ..record import RunRecord
+
+if TYPE_CHECKING:
+    from ..record import RunRecord
 from .common import (
     EXIT_OK,
     UsageError,
@@ -199,6 +200,8 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 def cmd_trend(args: argparse.Namespace) -> int:
     """One characteristic over time, across runs: a table and a plot."""
+    import numpy as np
+
     from ..record import runs_dir
     from ..ui.plot import braille
 

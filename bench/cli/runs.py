@@ -27,6 +27,7 @@ from .common import (
     exit_code,
     out,
     parse_sets,
+    prepare_twin,
 )
 
 
@@ -164,6 +165,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     from ..runner import execute
 
     recipe = load(args)
+    if args.device == "twin":
+        prepare_twin(err if args.json else out)
     use_ui = args.ui if args.ui is not None else (sys.stdout.isatty() and not args.json)
     if use_ui:
         if args.json:

@@ -21,6 +21,7 @@ from .common import (
     err,
     load_twin_params,
     out,
+    prepare_twin,
 )
 
 
@@ -138,6 +139,7 @@ def cmd_twin_serve(args: argparse.Namespace) -> int:
         raise UsageError(f"--port {args.port}: must be within 0 .. 65535")
     vf = load_valve(args.valve)
     params = load_twin_params(args.valve, args.twin_set)
+    prepare_twin(err)
     if args.protocol == "nidaqmx":
         from .nidaq_serve import serve_nidaqmx
 

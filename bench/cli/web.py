@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import argparse
 import ipaddress
+import json
+import socket
+import sys
 from pathlib import Path
 from typing import Any
 
-from .common import EXIT_OK, UsageError, add_db, add_json, emit_json, err
+from .common import EXIT_OK, UsageError, add_db, add_json, err
 
 
 def is_loopback(host: str) -> bool:
@@ -18,6 +21,22 @@ def is_loopback(host: str) -> bool:
         return ipaddress.ip_address(host.strip("[]")).is_loopback
     except ValueError:
         return False
+
+
+def _listen(host: str, port: int) -> socket.socket:
+    """A listening TCP socket on ``host``:``port`` (0: any free port); UsageError saying
+    why it cannot be had (the address in use, not this machine's)."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host.strip("[]"), port))
+        sock.listen(128)
+    except OSError as e:
+        sock.close()
+        raise UsageError(f"cannot listen on {host} port {port}: {e.strerror or e}") from None
+    sock.set_inheritable(True)
+    return sock
 
 
 def cmd_web(args: argparse.Namespace) -> int:
@@ -39,31 +58,29 @@ def cmd_web(args: argparse.Namespace) -> int:
     roots = [runs_dir(o) for o in (args.out or [None])]
     url = db_url(args, roots[0])
     app = create_app(url, [Path(r) for r in roots], args.token)
-    where = f"http://{args.host}:{args.port}/"
-    if args.json:
-        emit_json(
-            {
-                "url": where,
-                "db": url.masked,
-                "runs": [str(r) for r in roots],
-                "token": bool(args.token),
-            }
-        )
+    sock = _listen(args.host, args.port)  # bound before it is announced: --port 0 works
+    port = sock.getsockname()[1]
+    where = f"http://{args.host if ':' not in args.host else f'[{args.host}]'}:{port}/"
+    if args.json:  # one line once it listens, as every server's
+        doc = {"listening": True, "host": args.host, "port": port, "url": where}
+        doc |= {"db": url.masked, "runs": [str(r) for r in roots], "token": bool(args.token)}
+        sys.stdout.write(json.dumps(doc) + "\n")
+        sys.stdout.flush()
     else:
         err.print(
             f"ValveBench dashboard on {where} — results database {url.masked}; runs folders "
             f"{', '.join(map(str, roots))}" + ("; token required" if args.token else ""),
             soft_wrap=True,
+            markup=False,
         )
-    uvicorn.run(
+    config = uvicorn.Config(
         app,
-        host=args.host,
-        port=args.port,
         log_level="warning",
         access_log=False,
         timeout_graceful_shutdown=2,
         server_header=False,
     )
+    uvicorn.Server(config).run(sockets=[sock])
     return EXIT_OK
 
 

@@ -37,7 +37,6 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any, BinaryIO
 
-import h5py
 import numpy as np
 
 from core.channels import CHANNELS
@@ -223,6 +222,8 @@ def hdf5_image(
     procedure, acquisition, sample rate, recipe hash...); a channel the DAQ did not
     sample (``attrs["not_sampled"]``, all NaN) says so in its ``long_name``."""
     buf = io.BytesIO()
+    import h5py  # loads with the first curve, not with the index
+
     with h5py.File(buf, "w") as f:
         for key, value in attrs.items():
             if value is not None:

@@ -16,7 +16,6 @@ from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import h5py
 import numpy as np
 import yaml
 
@@ -177,6 +176,8 @@ class Acquisition:
     def read(self) -> tuple[dict[str, np.ndarray], dict[str, str], dict[str, Any]]:
         """(columns with ``t`` first, units, file attributes); RecordError if damaged."""
         try:
+            import h5py  # loads with the first curve, not with the index
+
             with h5py.File(self.path, "r") as f:
                 names = ["t", *(k for k in f if k != "t")]
                 cols = {k: f[k][()] for k in names}

@@ -67,6 +67,7 @@ def members(summary: dict) -> list[dict]:
     return table
 
 
+@pytest.mark.slow
 def test_a_known_answer_campaign(tmp_path):
     """Hysteresis spread over 0.6 … 1.4 % across a limit of 1 %: the counts add up to the
     members, every member the bench misjudged lies within U95 of the limit, and the
@@ -90,6 +91,7 @@ def test_a_known_answer_campaign(tmp_path):
     assert "<svg" in html and "false accept rate" in html
 
 
+@pytest.mark.slow
 def test_member_results_are_the_same_on_one_and_two_workers(tmp_path):
     path = campaign_file(
         tmp_path,
@@ -108,6 +110,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.slow
 def test_a_campaign_on_an_existing_dask_cluster(tmp_path):
     """`dask scheduler` and `dask worker` started as a lab would, on 127.0.0.1: the same
     member results as on the local cluster."""
@@ -140,6 +143,7 @@ def test_a_campaign_on_an_existing_dask_cluster(tmp_path):
             p.wait(20)
 
 
+@pytest.mark.slow
 def test_resume_after_kill_9_completes_without_recomputing(tmp_path):
     path = campaign_file(tmp_path, 12)
     out = tmp_path / "runs"
@@ -247,6 +251,7 @@ def test_the_default_flow_recipe_reads_hysteresis_and_overlap_without_bias(tmp_p
         assert abs(s["characteristics"][name]["bias"]) <= 0.03, (name, s["characteristics"][name])
 
 
+@pytest.mark.slow
 def test_the_stated_uncertainty_covers_the_truth_with_real_transducers(tmp_path):
     """40 members of one twin (known parameters), each with its transducers' systematic
     errors drawn within their accuracy (transducer_errors) and its own noise: for each

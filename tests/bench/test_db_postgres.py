@@ -14,11 +14,12 @@ import threading
 import time
 
 import pytest
-from conftest import ROOT, bench
+from conftest import ROOT, bench, need
 from dbruns import SHORT, clone, run
 from dbserver import shared_server, start_cluster
 
 psycopg = pytest.importorskip("psycopg")
+pytestmark = pytest.mark.postgres
 
 from bench.record.db import migrations  # noqa: E402
 
@@ -28,7 +29,11 @@ def server():
     try:
         return shared_server()
     except RuntimeError as e:
-        pytest.skip(f"no PostgreSQL server: {e} (set $VALVEBENCH_TEST_PG, or install postgresql)")
+        need(
+            "postgres",
+            False,
+            f"no PostgreSQL server: {e} (set $VALVEBENCH_TEST_PG, or install postgresql)",
+        )
 
 
 @pytest.fixture
@@ -125,7 +130,7 @@ def restartable(server):
         own.remove()
 
 
-@pytest.mark.slow
+@pytest.mark.realtime
 def test_postgres_stopped_during_a_run(restartable, tmp_path):
     """The run completes and is recorded locally (its own exit code, one line saying the
     database is unreachable); after the restart ``bench db sync`` brings it in once."""

@@ -77,6 +77,7 @@ def accurate(got: dict, true: dict) -> None:
     assert p["leakage_lpm"] == pytest.approx(true["leakage_lpm"], rel=0.05)
 
 
+@pytest.mark.slow
 def test_a_worn_servovalve_is_fitted_within_the_stated_accuracy(servo_fit):
     _, rid, doc = servo_fit
     accurate(doc, WORN_SERVO)
@@ -88,6 +89,7 @@ def test_a_worn_servovalve_is_fitted_within_the_stated_accuracy(servo_fit):
     assert "natural_frequency_hz" not in doc["kept_from_catalogue"]
 
 
+@pytest.mark.slow
 def test_the_fitted_valve_file_is_a_valve_file(servo_fit):
     out, rid, doc = servo_fit
     vf = load_valve(Path(doc["valve_file"]))
@@ -101,6 +103,7 @@ def test_the_fitted_valve_file_is_a_valve_file(servo_fit):
     assert json.loads(r.stdout)["status"] in ("passed", "failed")
 
 
+@pytest.mark.slow
 def test_compare_reproduces_every_characteristic_within_the_instrument_accuracy(servo_fit):
     out, rid, doc = servo_fit
     r = bench("twin", "compare", rid, "--valve", doc["valve_file"], "--out", str(out), "--json")
@@ -112,6 +115,7 @@ def test_compare_reproduces_every_characteristic_within_the_instrument_accuracy(
     assert Path(cmp["page"]).exists() and "<svg" in Path(cmp["page"]).read_text()
 
 
+@pytest.mark.slow
 def test_a_mis_adjusted_lapped_proportional_valve(tmp_path):
     recipe = tmp_path / "prop.yaml"
     recipe.write_text(PROP_RECIPE)

@@ -6,19 +6,15 @@ from __future__ import annotations
 
 import csv
 import json
-import shutil
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, bench
+from conftest import BROWSER, DRIVER, ROOT, bench
 
 from bench.report import QUIET_BROWSER_FLAGS
-
-BROWSER = shutil.which("chromium") or shutil.which("chromium-browser")
-DRIVER = shutil.which("chromedriver")
 
 
 @pytest.fixture(scope="module")
@@ -84,10 +80,7 @@ def test_the_report_opens_with_a_certificate_and_shows_checks_readably(runs):
     assert "-0.001397" not in page
 
 
-@pytest.mark.skipif(
-    not (BROWSER and DRIVER),
-    reason="no Chromium/chromedriver here (Debian: apt install chromium chromium-driver)",
-)
+@pytest.mark.browser
 def test_the_report_in_a_real_browser(runs):
     """Headless Chromium: the page renders without console errors, and printed on A4 the
     certificate is the first page, whole."""
@@ -126,7 +119,7 @@ def test_the_report_in_a_real_browser(runs):
     assert "Checks" in pages[1]
 
 
-@pytest.mark.skipif(not BROWSER, reason="no Chromium here (Debian: apt install chromium)")
+@pytest.mark.browser
 def test_report_pdf(runs, tmp_path):
     import pypdf
 

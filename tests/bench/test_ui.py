@@ -47,6 +47,7 @@ def run(coro):
     asyncio.run(coro)
 
 
+@pytest.mark.realtime
 def test_start_prompt_pause_resume_abort_with_confirmation(tmp_path):
     async def go():
         app = make_app(tmp_path)
@@ -84,6 +85,7 @@ def test_start_prompt_pause_resume_abort_with_confirmation(tmp_path):
     run(go())
 
 
+@pytest.mark.realtime
 def test_emergency_stop_works_whatever_has_focus(tmp_path):
     async def go():
         app = make_app(tmp_path)
@@ -99,6 +101,7 @@ def test_emergency_stop_works_whatever_has_focus(tmp_path):
     run(go())
 
 
+@pytest.mark.realtime
 def test_quit_is_refused_while_running_and_works_when_done(tmp_path):
     async def go():
         app = make_app(tmp_path)
@@ -115,6 +118,7 @@ def test_quit_is_refused_while_running_and_works_when_done(tmp_path):
     run(go())
 
 
+@pytest.mark.realtime
 def test_the_run_aborts_to_safe_when_the_ui_dies(tmp_path):
     async def go():
         app = make_app(tmp_path)
@@ -149,7 +153,7 @@ def test_cancel_and_declined_pressure_start_nothing(tmp_path):
     assert not list(tmp_path.glob("*/run.json"))
 
 
-@pytest.mark.slow
+@pytest.mark.realtime
 def test_a_whole_run_in_the_ui_fills_the_checks(tmp_path):
     recipe = load_recipe(DATA / "can_flow.yaml")
 
@@ -169,6 +173,7 @@ def test_a_whole_run_in_the_ui_fills_the_checks(tmp_path):
     assert app.result.status == "passed"
 
 
+@pytest.mark.realtime
 def test_twin_console_changes_parameters_and_injects_faults_live(realtime_process):
     import can
 
@@ -219,6 +224,7 @@ def test_twin_console_changes_parameters_and_injects_faults_live(realtime_proces
     assert all(line[:2].isdigit() and line[2] == ":" for line in app.changes)  # timed
 
 
+@pytest.mark.realtime
 def test_the_twin_console_during_a_hil_run_changes_what_the_bench_measures(
     tmp_path, realtime_process
 ):

@@ -16,15 +16,13 @@ import sys
 import time
 
 import pytest
-from conftest import ROOT, bench
+from conftest import BROWSER, DRIVER, ROOT, bench
 from dbruns import SHORT, clone, run
-from dbserver import free_port
+from servers import spawn, stop
 
 from bench.record.db import parse
 from bench.report import QUIET_BROWSER_FLAGS
 
-BROWSER = shutil.which("chromium") or shutil.which("chromium-browser")
-DRIVER = shutil.which("chromedriver")
 TOKEN = "t0ken-for-the-tests"
 
 
@@ -174,18 +172,9 @@ def server(shop):
     import httpx
 
     out, db, _, _ = shop
-    port = free_port()
-    p = subprocess.Popen(
-        [
-            *(sys.executable, "-m", "bench.cli", "web", "--db", db, "--out", out),
-            *("--port", str(port), "--token", TOKEN),
-        ],
-        cwd=ROOT,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    url = f"http://127.0.0.1:{port}"
+    p, doc = spawn("web", "--db", db, "--out", str(out), "--token", TOKEN, stderr=subprocess.PIPE)
+    url = doc["url"].rstrip("/")
+    assert doc["host"] == "127.0.0.1" and url == f"http://127.0.0.1:{doc['port']}"
     t0 = time.monotonic()
     while True:
         try:
@@ -196,8 +185,7 @@ def server(shop):
             assert time.monotonic() - t0 < 30
             time.sleep(0.1)
     yield url
-    p.terminate()
-    p.wait(10)
+    stop(p)
 
 
 def start_run(shop, serial: str) -> subprocess.Popen:
@@ -215,7 +203,7 @@ def start_run(shop, serial: str) -> subprocess.Popen:
     )
 
 
-@pytest.mark.slow
+@pytest.mark.realtime
 def test_the_live_stream_follows_a_run_on_another_process(server, shop):
     """Server-sent events carry the run's progress as it goes; the latency from the
     bench's event to the browser's message is logged (measured, not asserted: the
@@ -252,11 +240,7 @@ def test_the_live_stream_follows_a_run_on_another_process(server, shop):
     assert [x["status"] for x in r.json()] == ["passed"]
 
 
-@pytest.mark.skipif(
-    not (BROWSER and DRIVER),
-    reason="no Chromium/chromedriver here (Debian: apt install chromium chromium-driver)",
-)
-@pytest.mark.slow
+@pytest.mark.browser
 def test_the_dashboard_in_a_real_browser(server, shop, tmp_path):
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service

@@ -5,7 +5,6 @@ procedure against the embedded twin, the server killed mid-run."""
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 import sys
 import time
@@ -14,18 +13,13 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+from servers import spawn
 
 ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT / "tests" / "data"
 
 
 # ---- HiL over socketcand, across processes ----------------------------------------------
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _can_run(recipe, port, out):
     """``bench run RECIPE --device can`` over socketcand to ``port``, JSON out."""
     return [
@@ -56,7 +50,7 @@ def _can_args(port):
     ]
 
 
-@pytest.mark.slow
+@pytest.mark.realtime
 def test_hil_run_over_socketcand_with_a_monitor_on_the_same_bus(tmp_path):
     server, port = _serve(tmp_path, seconds=40)
     try:
@@ -120,35 +114,13 @@ def test_serve_refuses_a_non_loopback_address_without_allow_remote():
 
 
 def _serve(tmp_path, valve="example-servo-40", seconds=60):
-    port = _free_port()
-    server = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "bench.cli",
-            "twin",
-            "serve",
-            valve,
-            "--port",
-            str(port),
-            "--seconds",
-            str(seconds),
-        ],
-        cwd=ROOT,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    deadline = time.monotonic() + 20
-    while True:
-        try:
-            socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
-            return server, port
-        except OSError:
-            assert time.monotonic() < deadline, "server did not start"
-            time.sleep(0.1)
+    """``bench twin serve`` in its own process: (process, the port it bound)."""
+    server, doc = spawn("twin", "serve", valve, "--seconds", str(seconds))
+    assert doc["valve"] == valve and doc["host"] == "127.0.0.1" and doc["channel"] == "can0"
+    return server, doc["port"]
 
 
-@pytest.mark.slow
+@pytest.mark.realtime
 def test_every_procedure_in_hil_passes_and_agrees_with_the_embedded_twin(tmp_path):
     """The acceptance sequence, shortened (tests/data/hil_acceptance.yaml), (a) on the
     embedded twin and (b) through the bench's CAN driver over socketcand to a `bench twin
@@ -213,7 +185,7 @@ def test_every_procedure_in_hil_passes_and_agrees_with_the_embedded_twin(tmp_pat
         assert np.isnan(f["p_t"][:]).all() and np.isfinite(f["spool"][:]).all()
 
 
-@pytest.mark.slow
+@pytest.mark.realtime
 def test_killing_the_server_mid_run_faults_to_safe_and_keeps_data(tmp_path):
     import os
     import signal

@@ -1,4 +1,4 @@
-"""The NI-DAQmx rig: the bench's driver (devices/nidaq.py) through nidaqmx's own gRPC
+"""The NI-DAQmx rig: the bench's driver (devices/nidaq/driver.py) through nidaqmx's own gRPC
 client against the twin served as an NI device (devices/hil/nidaq/) — in this
 process for the device-level tests, as ``bench twin serve --protocol nidaqmx`` in its own
 process for the runs through the ``bench`` command line."""
@@ -22,6 +22,7 @@ from conftest import bench, wait_until
 from nidaqmx.constants import AcquisitionType
 from nidaqmx.stream_readers import AnalogMultiChannelReader
 from nidaqmx.stream_writers import AnalogMultiChannelWriter
+from servers import spawn
 
 from core.signals import SignalRange
 from devices.base import Circuit, DeviceFault, record
@@ -70,6 +71,7 @@ def _options(address: str, name: str = "") -> nidaqmx.GrpcSessionOptions:
 
 
 # ---- the served device and nidaqmx's own client ----------------------------------------------
+@pytest.mark.realtime
 def test_the_served_device_answers_nidaqmx_and_refuses_what_it_lacks(served):
     srv, address = served
     opts = _options(address)
@@ -101,6 +103,7 @@ def test_the_served_device_answers_nidaqmx_and_refuses_what_it_lacks(served):
     assert not srv.servicer.tasks
 
 
+@pytest.mark.realtime
 def test_tasks_per_session_are_bounded(served):
     srv, address = served
     channel = grpc.insecure_channel(address)
@@ -118,6 +121,7 @@ def test_tasks_per_session_are_bounded(served):
     assert not srv.servicer.tasks
 
 
+@pytest.mark.realtime
 def test_samples_come_at_the_clocks_pace_and_a_read_for_more_times_out(served):
     """A finite AO task clocks the AI: 200 samples at 1 kHz take 0.2 s of wall clock; a
     read for more than exists at that moment waits its timeout and fails as DAQmx does."""
@@ -148,6 +152,7 @@ def test_samples_come_at_the_clocks_pace_and_a_read_for_more_times_out(served):
 
 
 # ---- the driver -------------------------------------------------------------------------------
+@pytest.mark.realtime
 def test_the_driver_is_a_device_and_measures_known_physics(dev):
     """Blocked ports at 100 bar: a zero-lap valve at null holds both chambers at half the
     supply; full signal into the flow circuit gives the rated flow (40 l/min at 70 bar)."""
@@ -171,6 +176,7 @@ def test_the_driver_is_a_device_and_measures_known_physics(dev):
     dev.safe()  # idempotent
 
 
+@pytest.mark.realtime
 def test_only_what_the_procedure_needs_is_sampled(dev, rig):
     from procedures.base import DYNAMIC_CHANNELS
 
@@ -184,6 +190,7 @@ def test_only_what_the_procedure_needs_is_sampled(dev, rig):
     assert sum(len(c) for c in chunks) == 1001 and len(chunks[0]) == 500  # 50 ms chunks
 
 
+@pytest.mark.realtime
 def test_refused_before_anything_moves(dev, rig):
     dev.open()
     with pytest.raises(DeviceFault, match="before configure"):
@@ -195,6 +202,7 @@ def test_refused_before_anything_moves(dev, rig):
     assert dev.limits.ai_max_rate_hz(12) == pytest.approx(200_000 / 12)
 
 
+@pytest.mark.realtime
 def test_stop_ends_an_acquisition_and_clears_its_tasks(dev, served):
     srv, _ = served
     dev.open()
@@ -206,6 +214,7 @@ def test_stop_ends_an_acquisition_and_clears_its_tasks(dev, served):
     wait_until(lambda: not srv.servicer.tasks, timeout=2, what="the tasks cleared")
 
 
+@pytest.mark.realtime
 def test_an_emergency_stop_mid_acquisition_ends_the_run_aborted_and_safe(served, rig, tmp_path):
     from bench.recipe import load_recipe
     from bench.rigs import with_rig
@@ -238,6 +247,7 @@ def test_an_emergency_stop_mid_acquisition_ends_the_run_aborted_and_safe(served,
     assert not srv.servicer.tasks
 
 
+@pytest.mark.realtime
 def test_a_fault_injected_live_faults_the_run_with_its_reason(served, rig, tmp_path):
     from bench.recipe import load_recipe
     from bench.rigs import with_rig
@@ -265,6 +275,7 @@ def test_a_fault_injected_live_faults_the_run_with_its_reason(served, rig, tmp_p
     assert "supply lost" in result.reason, result.reason
 
 
+@pytest.mark.realtime
 def test_a_silent_device_is_a_device_fault_with_the_daqmx_code(dev, served):
     srv, _ = served
     dev.open()
@@ -277,32 +288,11 @@ def test_a_silent_device_is_a_device_fault_with_the_daqmx_code(dev, served):
 
 # ---- through the command line, the server in its own process -------------------------------------
 def _serve(seconds: float = 120) -> tuple[subprocess.Popen, int]:
-    server = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "bench.cli",
-            "twin",
-            "serve",
-            "example-servo-40",
-            "--protocol",
-            "nidaqmx",
-            "--rig",
-            str(RIG),
-            "--port",
-            "0",
-            "--json",
-            "--seconds",
-            str(seconds),
-        ],
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.DEVNULL,
-        text=True,
+    server, doc = spawn(
+        *("twin", "serve", "example-servo-40", "--protocol", "nidaqmx", "--rig", str(RIG)),
+        *("--seconds", str(seconds)),
     )
-    line = server.stdout.readline()
-    doc = json.loads(line)
-    assert doc["listening"] and doc["protocol"] == "nidaqmx" and doc["device"] == "Dev1"
+    assert doc["protocol"] == "nidaqmx" and doc["device"] == "Dev1"
     assert doc["valve"] == "example-servo-40" and doc["host"] == "127.0.0.1"
     return server, doc["port"]
 
@@ -354,7 +344,7 @@ def test_validate_prints_the_wiring_and_checks_rates_without_a_device():
     assert r.returncode == 2 and "--rig" in json.loads(r.stdout)["problems"][0]["key"]
 
 
-@pytest.mark.slow
+@pytest.mark.realtime
 def test_validate_against_the_device_names_the_rig_files_key(tmp_path):
     text = RIG.read_text()
     bad = tmp_path / "bad.yaml"
@@ -402,7 +392,7 @@ def test_validate_against_the_device_names_the_rig_files_key(tmp_path):
     assert "beyond every range of Dev1/ai0" in problems["channels.spool.physical"]["message"]
 
 
-@pytest.mark.slow
+@pytest.mark.realtime
 def test_killing_the_server_mid_acquisition_faults_to_safe_and_keeps_data(tmp_path):
     import h5py
 
@@ -448,7 +438,7 @@ def test_killing_the_server_mid_acquisition_faults_to_safe_and_keeps_data(tmp_pa
         assert not f.attrs["complete"] and f["flow"].size >= 500
 
 
-@pytest.mark.slow
+@pytest.mark.realtime
 def test_every_procedure_on_the_served_ni_device_agrees_with_the_embedded_twin(tmp_path):
     """Every procedure (tests/data/nidaq_acceptance.yaml: flow, pressure, leakage, step,
     frequency, threshold, flow_load, null_shift) through ``bench run --device nidaq``
@@ -512,6 +502,7 @@ def test_every_procedure_on_the_served_ni_device_agrees_with_the_embedded_twin(t
     assert device["product"].startswith("PCIe-6363")
 
 
+@pytest.mark.realtime
 def test_the_tests_a_rig_adds_through_the_ni_driver_agree_with_the_embedded_twin(
     served, rig, tmp_path
 ):

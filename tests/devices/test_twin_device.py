@@ -101,7 +101,7 @@ def test_configure_reports_pressures_that_never_settle(servo):
             d.configure(Circuit.BLOCKED, 200)
 
 
-@pytest.mark.slow
+@pytest.mark.realtime
 def test_realtime_pacing_tracks_wall_time(servo):
     """2 s of simulated time take 2 s of wall time within 1 %."""
     with TwinDevice(servo, pacing="realtime") as d:

@@ -158,6 +158,7 @@ def test_the_same_record_and_seed_give_the_same_u():
     assert a.expanded == b.expanded and a.trials == b.trials
 
 
+@pytest.mark.slow
 def test_the_worker_pool_gives_the_same_u_and_a_killed_pool_changes_nothing():
     """The trials on the worker processes give exactly this process's U (each trial has
     its own seed); with the workers killed (SIGKILL) the trials go on here and U is the

@@ -19,7 +19,7 @@ import pytest
 
 fmpy = pytest.importorskip("fmpy")
 
-from conftest import ROOT, bench  # noqa: E402
+from conftest import ROOT, bench, need  # noqa: E402
 from fmpy import simulate_fmu  # noqa: E402
 from fmpy.fmi1 import FMICallException  # noqa: E402
 from fmpy.validation import validate_fmu  # noqa: E402
@@ -215,8 +215,7 @@ def test_the_binary_has_no_python_and_only_libc_and_libm(fmus, tmp_path):
 
 def test_the_sources_build_alone_as_a_target_builds_them(fmus, tmp_path):
     """What a real-time target does: compile sources/ with its own compiler (strict C99)."""
-    if not shutil.which("gcc"):
-        pytest.skip("no gcc")
+    need("gcc", shutil.which("gcc"), "no gcc (Debian: apt install gcc)")
     for fmi in (2, 3):
         d = tmp_path / str(fmi)
         with zipfile.ZipFile(fmus["example-servo-40", fmi]) as zf:
