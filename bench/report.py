@@ -210,20 +210,41 @@ def _conditional(checks: list[Any]) -> list[tuple[str, Any]]:
 
 
 def _transducers(meta: dict[str, Any]) -> str:
-    """The transducers the uncertainties assume: range, accuracy, calibration."""
+    """The transducers the uncertainties assume, each with its traceability: range,
+    accuracy, and the calibration certificate (id, laboratory, date, due date, the
+    calibration's own uncertainty) — "not stated" where the rig states none."""
     rows = meta.get("transducers") or {}
     if not rows:
         return ""
+
+    def cells(r: dict[str, Any]) -> str:
+        cert = r.get("certificate")
+        if not isinstance(cert, dict):  # a record from before the certificate's fields
+            cert = {"id": r.get("calibration", "not stated")}
+        keys = ("id", "lab", "date", "due", "uncertainty")
+        return "".join(f"<td>{html.escape(str(cert.get(k, '—')))}</td>" for k in keys)
+
     body = "".join(
         f"<tr><td>{html.escape(name)}</td><td>{html.escape(r.get('range', ''))}</td>"
-        f"<td>{html.escape(r.get('accuracy', ''))}</td>"
-        f"<td>{html.escape(r.get('calibration', '—'))}</td></tr>"
+        f"<td>{html.escape(r.get('accuracy', ''))}</td>{cells(r)}</tr>"
         for name, r in rows.items()
     )
+    check = meta.get("calibration_check") or {}
+    notes = [
+        f"{html.escape(o['channel'])}: calibration {html.escape(o['id'])} expired on "
+        f"{html.escape(o['due'])}; the run was made with --allow-expired-calibration"
+        for o in check.get("overridden", [])
+    ] + [
+        f"{html.escape(o['channel'])}: calibration {html.escape(o['id'])} is due on "
+        f"{html.escape(o['due'])}"
+        for o in check.get("due_soon", [])
+    ]
     return (
-        "<details class='transducers'><summary>Transducers (accuracy and calibration as "
-        "the uncertainties assume them)</summary><table><tr><th>channel</th><th>range</th>"
-        f"<th>accuracy</th><th>calibration</th></tr>{body}</table></details>"
+        "<h3 class='transducers'>Transducers and their calibrations</h3>"
+        "<table class='transducers'><tr><th>channel</th><th>range</th><th>accuracy</th>"
+        "<th>calibration</th><th>laboratory</th><th>calibrated</th><th>due</th>"
+        f"<th>calibration uncertainty</th></tr>{body}</table>"
+        + "".join(f"<p class='note calibration'>{n}</p>" for n in notes)
     )
 
 

@@ -16,6 +16,7 @@ from core.yamlspec import SpecError
 from devices.protocols import Device, Traced
 
 from .budget import DEFAULT_MAX_DURATION_S, budget_problems, device_problems
+from .calibration import OVERRIDE_OPTION, check_calibrations
 from .device_setup import make_device
 from .events import Listener
 from .recipe import Recipe
@@ -56,19 +57,20 @@ class RunHandle:
         return getattr(self.sequencer, name)
 
 
-def transducers(recipe: Recipe) -> dict[str, dict[str, str]]:
+def transducers(recipe: Recipe) -> dict[str, dict[str, Any]]:
     """The rig's transducers as the run's uncertainties assume them: per channel its
     range, stated accuracy and calibration certificate (for the certificate's
     traceability), the command output first."""
     rig = recipe.rig
     out = {}
     for s in rig.transducers:
-        row = {
+        row: dict[str, Any] = {
             "range": f"{s.low:g} … {s.high:g} {s.unit}",
             "accuracy": str(s.accuracy) if s.accuracy is not None else "not stated",
         }
         if s.calibration is not None:
             row["calibration"] = str(s.calibration)
+            row["certificate"] = s.calibration.as_dict()
         out[s.name] = row
     return out
 
@@ -86,6 +88,7 @@ def prepare(
     max_duration_s: float = DEFAULT_MAX_DURATION_S,
     db: str | DbUrl | None = None,
     bench: str = "",
+    allow_expired_calibration: bool = False,
 ) -> RunHandle:
     """Device, run store and sequencer for one run of ``recipe`` (nothing moves yet).
     ``db``: the results database (``--db``; default ``$VALVEBENCH_DB``, else the runs
@@ -94,8 +97,21 @@ def prepare(
 
     Raises SpecError for a plan the device or the limits refuse (sample rates, duration
     over ``max_duration_s``, a record that does not fit the runs folder), StoreError if
-    the record cannot be created."""
+    the record cannot be created. A transducer past its calibration's due date is
+    refused first (SpecError naming it), unless ``allow_expired_calibration``, which the
+    record (and so the certificate) states."""
+    calibrations = check_calibrations(recipe, allow_expired=allow_expired_calibration)
+    if calibrations.problems:
+        raise SpecError(calibrations.problems)
+    for row in calibrations.due_soon:
+        log.warning("%s: calibration %s is due on %s", row["channel"], row["id"], row["due"])
+    for row in calibrations.overridden:
+        log.warning(
+            "%s: calibration %s expired on %s; run with %s",
+            *(row["channel"], row["id"], row["due"], OVERRIDE_OPTION),
+        )
     meta: dict[str, Any] = {"serial": serial, "operator": operator}
+    meta["calibration_check"] = calibrations.as_meta()
     if recipe.conditions:
         meta["conditions"] = dict(recipe.conditions)
     meta["decision_rule"] = recipe.decision_rule

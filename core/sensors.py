@@ -23,11 +23,33 @@ ACCURACY_KEYS = {
     "pct_reading": Key(NUMBER, False, (Range(0, 100, unit="% of reading"),)),
     "offset": Key(NUMBER, False, (non_negative(),)),
 }
-#: a calibration certificate: its id and date (ISO 8601, YYYY-MM-DD)
+#: the longest text a calibration names (its id, its laboratory): a certificate's number and
+#: a laboratory's name, not a document
+CALIBRATION_TEXT_MAX = 200
+
+
+def _short_text(x: Any) -> str | None:
+    if isinstance(x, str) and len(x) > CALIBRATION_TEXT_MAX:
+        return f"{len(x)} characters: at most {CALIBRATION_TEXT_MAX}"
+    if isinstance(x, str) and not x.strip():
+        return "is empty"
+    return None
+
+
+#: a calibration certificate (ISO/IEC 17025 §6.4, §6.5: a transducer traceable through a
+#: calibration): its id, the date it was calibrated and the date the next calibration is
+#: due (ISO 8601, YYYY-MM-DD), the laboratory, and the calibration's own uncertainty as the
+#: certificate states it (a number in the channel's unit, expanded, k = 2; or its text)
 CALIBRATION_KEYS = {
-    "id": Key(str, True),
+    "id": Key(str, True, (_short_text,)),
     "date": Key((str, datetime.date), True),
+    "due": Key((str, datetime.date), False),
+    "lab": Key(str, False, (_short_text,)),
+    "uncertainty": Key((str, *NUMBER), False, (_short_text,)),
 }
+#: the share of a calibration interval, counted back from its due date, in which a run
+#: warns that the calibration is due soon
+DUE_SOON_SHARE = 0.10
 
 
 @dataclass(frozen=True)
@@ -70,28 +92,71 @@ class Accuracy:
 
 @dataclass(frozen=True)
 class Calibration:
-    """The calibration certificate a transducer's accuracy comes from."""
+    """The calibration certificate a transducer's accuracy comes from: ``id``, calibrated
+    on ``date``, next due on ``due`` (None: not stated), by ``lab``, with the
+    certificate's own ``uncertainty`` (as stated)."""
 
     id: str
-    date: str
+    date: datetime.date
+    due: datetime.date | None = None
+    lab: str | None = None
+    uncertainty: str | None = None
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Calibration:
-        return cls(str(d["id"]), str(d["date"]))
+        """A checked CALIBRATION_KEYS mapping (see :func:`calibration_problem`)."""
+        u = d.get("uncertainty")
+        return cls(
+            str(d["id"]),
+            _date(d["date"]),
+            _date(d["due"]) if d.get("due") is not None else None,
+            str(d["lab"]) if d.get("lab") is not None else None,
+            None if u is None else (f"{u:g}" if isinstance(u, int | float) else str(u)),
+        )
+
+    def status(self, today: datetime.date) -> str:
+        """``expired`` past ``due``, ``due soon`` within the last DUE_SOON_SHARE of the
+        interval (``date`` … ``due``), else ``valid`` (also without a due date)."""
+        if self.due is None:
+            return "valid"
+        if today > self.due:
+            return "expired"
+        interval = (self.due - self.date).days
+        return "due soon" if (self.due - today).days <= DUE_SOON_SHARE * interval else "valid"
+
+    def as_dict(self) -> dict[str, str]:
+        """The certificate's fields as the run record keeps them (dates ISO 8601)."""
+        out = {"id": self.id, "date": self.date.isoformat()}
+        if self.due is not None:
+            out["due"] = self.due.isoformat()
+        if self.lab is not None:
+            out["lab"] = self.lab
+        if self.uncertainty is not None:
+            out["uncertainty"] = self.uncertainty
+        return out
 
     def __str__(self) -> str:
-        return f"{self.id} ({self.date})"
+        extra = [f"due {self.due.isoformat()}" if self.due else "", self.lab or ""]
+        return f"{self.id} ({', '.join([self.date.isoformat(), *filter(None, extra)])})"
 
 
-def calibration_problem(d: Any) -> str | None:
-    """Why ``d`` (a checked CALIBRATION_KEYS mapping) is not a calibration, or None."""
-    date = d.get("date")
-    if isinstance(date, datetime.date):
-        return None
-    try:
-        datetime.date.fromisoformat(str(date))
-    except ValueError:
-        return f"date {date!r} is not a date (YYYY-MM-DD)"
+def _date(x: Any) -> datetime.date:
+    return x if isinstance(x, datetime.date) else datetime.date.fromisoformat(str(x))
+
+
+def calibration_problem(d: Any) -> tuple[str, str] | None:
+    """(key, why) when ``d`` (a checked CALIBRATION_KEYS mapping) is not a calibration —
+    a date that is not one, a due date not after the calibration — or None."""
+    dates = {}
+    for key in ("date", "due"):
+        if d.get(key) is None:
+            continue
+        try:
+            dates[key] = _date(d[key])
+        except ValueError:
+            return key, f"{key} {d[key]!r} is not a date (YYYY-MM-DD)"
+    if "due" in dates and dates["due"] <= dates["date"]:
+        return "due", f"due {dates['due']} is not after the calibration date {dates['date']}"
     return None
 
 

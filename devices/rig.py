@@ -188,9 +188,8 @@ def accuracy_problems(doc: Document, path: KeyPath, raw: Mapping[str, Any]) -> l
     if isinstance(raw.get("calibration"), dict):
         cal = raw["calibration"]
         bad = check_mapping(doc, (*path, "calibration"), cal, CALIBRATION_KEYS)
-        if not bad:
-            why = calibration_problem(cal)
-            bad = [doc.problem((*path, "calibration", "date"), why)] if why else []
+        if not bad and (why := calibration_problem(cal)):
+            bad = [doc.problem((*path, "calibration", why[0]), why[1])]
         found += bad
     return found
 

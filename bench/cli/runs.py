@@ -187,6 +187,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         max_duration_s=args.max_duration_s,
         db=db,
         bench=args.bench or "",
+        allow_expired_calibration=args.allow_expired_calibration,
     )
     doc = result.as_dict()
     if args.json:
@@ -222,6 +223,7 @@ def run_with_ui(args: argparse.Namespace, recipe: Any) -> int:
             max_duration_s=args.max_duration_s,
             db=db_url(args, runs_dir(args.out)),
             bench=getattr(args, "bench", None) or "",
+            allow_expired_calibration=getattr(args, "allow_expired_calibration", False),
         ),
         title=recipe.name,
         valve=f"{recipe.valve.manufacturer} {recipe.valve.model}",
@@ -325,6 +327,12 @@ def register(sub: Any) -> None:
     )
     ui.add_argument("--no-ui", dest="ui", action="store_false")
     r.add_argument("--yes", action="store_true", help="skip operator confirmations (twin)")
+    r.add_argument(
+        "--allow-expired-calibration",
+        action="store_true",
+        help="run although a transducer's calibration is past its due date (the "
+        "certificate states it); without it such a run is refused before anything moves",
+    )
     add_can_args(r)
     _rig_args(r)
     r.set_defaults(func=cmd_run)
