@@ -105,7 +105,8 @@ def add_db(p: argparse.ArgumentParser) -> None:
         "--db",
         metavar="URL",
         help="results database: sqlite:///PATH (default: the runs folder's index.sqlite) "
-        "or postgresql://USER[:PASS]@HOST[:PORT]/DB; default $VALVEBENCH_DB",
+        "or postgresql://USER@HOST[:PORT]/DB (the password from ~/.pgpass or $PGPASSWORD); "
+        "default $VALVEBENCH_DB",
     )
 
 

@@ -272,3 +272,45 @@ def test_an_older_index_on_read_only_media_reads_through_views(tmp_path):
     assert [r["run_id"] for r in index.rows()] == ["20260101-000000-v2"]
     index.db.close()
     assert path.read_bytes() == before
+
+
+@pytest.mark.parametrize(
+    "url, secret, shown",
+    [
+        (
+            "postgresql://qa:pa#ss?w0rd@127.0.0.1:1/vb",
+            "pa#ss?w0rd",
+            "postgresql://qa:***@127.0.0.1:1/vb",
+        ),
+        (
+            "postgresql://qa:se@cr/et99@127.0.0.1:1/vb",
+            "se@cr/et99",
+            "postgresql://qa:***@127.0.0.1:1/vb",
+        ),
+    ],
+)
+def test_a_password_with_reserved_characters_is_masked_up_to_the_last_at(url, secret, shown):
+    """Once ``#`` and ``?`` made the address unparsable and it was echoed in clear, and an
+    ``@`` or ``/`` cut the mask short (``qa:***@cr/et99@…``)."""
+    assert mask(url) == shown
+    u = parse(url)
+    assert u.password == secret and u.masked == shown
+    r = bench("history", "--db", url, "--json")
+    assert r.returncode == 2
+    assert shown in json.loads(r.stdout)["reason"]
+    for part in ("pa#ss", "w0rd", "cr/et99", "se@cr"):
+        assert part not in r.stdout + r.stderr
+
+
+def test_an_unparsable_address_never_shows_what_might_be_credentials():
+    for url in ("postgresql://qa:pa#ss@h:x/db", "postgresql://qa:s3cr3t/db"):
+        with pytest.raises(UrlError) as e:
+            parse(url)
+        assert "pa#ss" not in str(e.value) and "s3cr3t" not in str(e.value)
+
+
+def test_an_address_without_password_is_accepted_for_libpq_to_complete():
+    """The password belongs in ~/.pgpass or $PGPASSWORD (libpq reads them), not on the
+    command line where ps shows it."""
+    u = parse("postgresql://qa@db.shop:5433/results")
+    assert u.password == "" and u.text == "postgresql://qa@db.shop:5433/results"

@@ -1,5 +1,6 @@
 """The results database's address: ``sqlite:///PATH`` (the default, the runs folder's own
-``index.sqlite``) or ``postgresql://USER[:PASS]@HOST[:PORT]/DB`` (a shop's server), from
+``index.sqlite``) or ``postgresql://USER@HOST[:PORT]/DB`` (a shop's server; the password from
+``$PGPASSWORD`` or ``~/.pgpass``, as libpq reads them, or ``USER:PASS@``), from
 ``--db``, else ``$VALVEBENCH_DB``, else the default.
 
 A password never leaves this module in clear: :func:`mask` replaces it with ``***`` in
@@ -13,7 +14,7 @@ import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from urllib.parse import quote, unquote, urlsplit, urlunsplit
+from urllib.parse import quote, unquote, urlsplit
 
 from ..format import INDEX
 
@@ -60,29 +61,41 @@ class DbUrl:
     __str__ = __repr__
 
 
+#: ``scheme://user:`` then the password, up to the LAST ``@`` (a password may hold ``@``,
+#: ``/``, ``#``, ``?``: whatever stands between the user's colon and the host is secret)
+_CREDENTIALS = re.compile(r"(?s)^([A-Za-z][A-Za-z0-9+.-]*://)([^:@/?#\[\]]*):(.*)@")
+_QUERY_PASSWORD = re.compile(r"(?i)(password=)[^&#]*")
+
+
 def mask(text: str) -> str:
-    """``text`` (an address) with the password part of its user info replaced by ``***``."""
-    try:
-        parts = urlsplit(text)
-    except ValueError:
-        return re.sub(r"(//[^/:@]*:)[^@/]*@", r"\1***@", text)
-    if parts.password is None:
-        # a password given as a query parameter (libpq allows ?password=...)
-        return re.sub(r"(?i)(password=)[^&]*", r"\1***", text)
-    user = quote(unquote(parts.username or ""), safe="")
-    host = parts.hostname or ""
-    if ":" in host:  # IPv6
-        host = f"[{host}]"
-    netloc = f"{user}:***@{host}" + (f":{parts.port}" if _port(parts) else "")
-    query = re.sub(r"(?i)(password=)[^&]*", r"\1***", parts.query)
-    return urlunsplit((parts.scheme, netloc, parts.path, query, parts.fragment))
+    """``text`` (an address) with everything between the user's ``:`` and the last ``@``
+    (the password, whatever characters it holds) and any ``password=`` option replaced by
+    ``***``."""
+    m = _CREDENTIALS.match(text)
+    if m is not None:
+        text = f"{m.group(1)}{m.group(2)}:***@{text[m.end() :]}"
+    return _QUERY_PASSWORD.sub(r"\1***", text)
 
 
-def _port(parts: object) -> int | None:
-    try:
-        return getattr(parts, "port", None)
-    except ValueError:
-        return None
+def _split(text: str) -> tuple[str, str | None, str]:
+    """``scheme://user:password@rest`` as (user, password, rest), the password as far as
+    the last ``@``; (user, None, rest) for ``scheme://user@rest``; ("", None, rest)
+    without user info. User and password percent-decoded."""
+    rest = text.partition("://")[2]
+    m = _CREDENTIALS.match(text)
+    if m is not None:
+        return unquote(m.group(2)), unquote(m.group(3)), text[m.end() :]
+    user, at, host = rest.partition("@")
+    if at and not any(c in user for c in "/?#[]"):
+        return unquote(user), None, host
+    return "", None, rest
+
+
+def _unparsable(text: str) -> str:
+    """An address that cannot be parsed as may be shown: its scheme, and what follows the
+    last ``@`` if it has one (never what might be credentials)."""
+    scheme, _, rest = text.partition("://")
+    return f"{scheme}://***@{rest.rpartition('@')[2]}" if "@" in rest else f"{scheme}://***"
 
 
 def scrub(text: str, url: DbUrl | None) -> str:
@@ -104,20 +117,30 @@ def parse(text: str) -> DbUrl:
     kind = SCHEMES.get(scheme.lower().split("+")[0]) if sep else None
     if kind is None:
         raise UrlError(
-            f"--db {mask(text)!r}: give sqlite:///PATH or postgresql://USER[:PASS]@HOST[:PORT]/DB"
+            f"--db {mask(text)!r}: give sqlite:///PATH or postgresql://USER@HOST[:PORT]/DB"
         )
     if kind == "sqlite":
         if not rest.startswith("/") or rest == "/":
-            raise UrlError(f"--db {text!r}: a SQLite address is sqlite:///PATH")
+            raise UrlError(f"--db {mask(text)!r}: a SQLite address is sqlite:///PATH")
         return DbUrl("sqlite", text, Path(rest[1:]))
+    user, password, rest = _split(text)
     try:
-        parts = urlsplit(text)
+        parts = urlsplit(f"{scheme}://{rest}")
         parts.port  # noqa: B018 -- raises ValueError for a port that is not a number
-    except ValueError as e:
-        raise UrlError(f"--db {mask(text)!r}: {e}") from None
+    except ValueError:  # its message quotes the address's parts: not shown
+        raise UrlError(
+            f"--db {_unparsable(text)!r}: not a valid address (HOST[:PORT] with a numeric "
+            "port; percent-encode the user, or put the password in ~/.pgpass)"
+        ) from None
     if not parts.path.strip("/"):
         raise UrlError(f"--db {mask(text)!r}: name the database (postgresql://HOST/DB)")
-    return DbUrl("postgresql", text, None, unquote(parts.password or ""))
+    if user or password is not None:
+        # libpq stops user info at the first ``@`` or ``/``: give it the address as parsed
+        # here, user and password percent-encoded (no password: libpq reads $PGPASSWORD
+        # or ~/.pgpass)
+        info = quote(user, safe="") + (f":{quote(password, safe='')}" if password else "")
+        text = f"{scheme}://{info}@{rest}"
+    return DbUrl("postgresql", text, None, password or "")
 
 
 def default(root: Path) -> DbUrl:
