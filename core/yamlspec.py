@@ -120,20 +120,86 @@ def parse_value(text: str, name: str = "<value>") -> Any:
 
 def _parse(text: str, doc: Document) -> tuple[yaml.Node | None, Any]:
     """(root node, Python value) of one YAML document, built by :func:`_build`; every
-    YAML error a SpecError naming the document."""
+    YAML error (a control character, a syntax error, a value that cannot be built) a
+    SpecError naming the document, the line and the key written last before it."""
     name = doc.file
-    loader = yaml.SafeLoader(text)
+    loader = None
     try:
+        loader = yaml.SafeLoader(text)  # the reader refuses control characters here
         node = loader.get_single_node()
         return node, (None if node is None else _build(node, (), doc, loader, [MAX_NODES]))
+    except yaml.reader.ReaderError as e:
+        raise SpecError([_reader_problem(name, text, e)]) from None
     except yaml.MarkedYAMLError as e:
-        raise SpecError([_parse_problem(name, e)]) from None
+        problem = _parse_problem(name, e)
+        key = _key_at(text, problem.line) if problem.line else ""
+        raise SpecError([replace(problem, key=key)]) from None
     except yaml.YAMLError as e:
         raise SpecError([Problem(name, None, "", f"not valid YAML: {e}")]) from None
     except RecursionError:
         raise SpecError([Problem(name, None, "", "not valid YAML: nested too deeply")]) from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
+
+
+#: what YAML's reader refuses (its own test, yaml.reader.Reader.NON_PRINTABLE)
+_NON_PRINTABLE = yaml.reader.Reader.NON_PRINTABLE
+
+
+def _reader_problem(name: str, text: str, e: yaml.reader.ReaderError) -> Problem:
+    """A character YAML does not allow (a NUL, a control character), at its line and
+    column, under the key written last before it."""
+    pos = max(0, min(e.position, len(text)))
+    line = text.count("\n", 0, pos) + 1
+    column = pos - (text.rfind("\n", 0, pos) + 1) + 1
+    return Problem(
+        name,
+        line,
+        _key_at(text, line),
+        f"not valid YAML: the control character U+{e.character:04X} at column {column} is "
+        "not allowed (remove it; tabs and line breaks are fine)",
+    )
+
+
+def _key_at(text: str, line: int) -> str:
+    """The key path written last on or before ``line`` (1-based), as far as ``text``
+    (its control characters taken for spaces) parses; "" if none."""
+    stack: list[list[Any]] = []  # ["map", key, expecting a key] or ["seq", index, False]
+    found = ""
+
+    def path() -> str:
+        return dotted(tuple(f[1] for f in stack if f[1] is not None and f[1] != -1))
+
+    def value_ends() -> None:
+        if stack and stack[-1][0] == "map":
+            stack[-1][2] = True
+
+    try:
+        for ev in yaml.parse(_NON_PRINTABLE.sub(" ", text), Loader=yaml.SafeLoader):
+            if ev.start_mark.line + 1 > line:
+                break
+            if isinstance(ev, (yaml.MappingEndEvent, yaml.SequenceEndEvent)):
+                stack.pop()
+                value_ends()
+            elif stack and stack[-1][0] == "map" and stack[-1][2]:
+                if not isinstance(ev, yaml.ScalarEvent):
+                    break  # a key that is not text: named by the loader
+                stack[-1][1:] = [ev.value, False]
+                found = path()
+            elif isinstance(ev, (yaml.ScalarEvent, yaml.AliasEvent, yaml.CollectionStartEvent)):
+                if stack and stack[-1][0] == "seq":
+                    stack[-1][1] += 1
+                    found = path()
+                if isinstance(ev, yaml.MappingStartEvent):
+                    stack.append(["map", None, True])
+                elif isinstance(ev, yaml.SequenceStartEvent):
+                    stack.append(["seq", -1, False])
+                else:
+                    value_ends()
+    except (yaml.YAMLError, RecursionError):
+        pass  # as far as it parses
+    return found
 
 
 def _too_big(size: int) -> str:
@@ -233,7 +299,7 @@ def _build(
                         )
                     ]
                 )
-            key = _scalar(knode, loader)
+            key = _scalar(knode, loader, doc, path)
             kpath = (*path, key)
             if key in out:
                 raise SpecError(
@@ -257,13 +323,19 @@ def _build(
     bad = _tag_problem(node, SCALAR_TAGS)
     if bad:
         raise SpecError([Problem(doc.file, node.start_mark.line + 1, dotted(path), bad)])
-    return _scalar(node, loader)
+    return _scalar(node, loader, doc, path)
 
 
-def _scalar(node: yaml.ScalarNode, loader: yaml.SafeLoader) -> Any:
+def _scalar(node: yaml.ScalarNode, loader: yaml.SafeLoader, doc: Document, path: KeyPath) -> Any:
     if node.tag == CORE + "timestamp":
         return node.value  # a date is text here (a recipe name, a note)
-    return loader.construct_object(node)
+    try:
+        return loader.construct_object(node)
+    except (yaml.YAMLError, ValueError) as e:  # e.g. !!int abc, !!float x
+        what = getattr(e, "problem", None) or str(e)
+        raise SpecError(
+            [Problem(doc.file, node.start_mark.line + 1, dotted(path), f"not valid YAML: {what}")]
+        ) from None
 
 
 # ---- declarative checks -----------------------------------------------------------------

@@ -507,3 +507,49 @@ def test_numbers_of_the_shared_checker_print_their_limits():
     assert "outside the valid range 0 < x ≤ 100%" in PERCENT.problem(150)
     assert PERCENT.problem(True).startswith("must be a number")
     assert np.isfinite(50.0) and PERCENT.problem(50.0) is None
+
+
+# ---- control characters and every other YAML error -----------------------------------------
+@pytest.mark.parametrize(
+    "option, content, line, key, char",
+    [
+        ("--rig", b"rig: 1\0\n", 1, "rig", "U+0000"),
+        (
+            "recipe",
+            b"recipe: 1\nname: a\x01b\nvalve: example-servo-40\nsteps: [{procedure: flow}]\n",
+            2,
+            "name",
+            "U+0001",
+        ),
+    ],
+)
+def test_a_control_character_in_a_yaml_file_is_a_clear_exit_2(
+    tmp_path, option, content, line, key, char
+):
+    """Once a yaml.reader.ReaderError traceback, exit 1, no JSON."""
+    p = tmp_path / "x.yaml"
+    p.write_bytes(content)
+    args = ("recipes/flow.yaml", "--rig", str(p)) if option == "--rig" else (str(p),)
+    r = bench("validate", *args, "--json")
+    assert r.returncode == 2, r.stderr
+    (problem,) = json.loads(r.stdout)["problems"]
+    assert problem["file"] == str(p) and problem["line"] == line and problem["key"] == key
+    assert char in problem["message"] and "not allowed" in problem["message"]
+    r = bench("validate", *args)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert r.stderr.strip() == f"error: {p}:{line}: {key}: {problem['message']}"
+
+
+def test_a_control_character_in_a_twin_set_value_is_a_clear_exit_2():
+    r = bench(
+        "twin", "verify", "example-servo-40", "--twin-set", "hysteresis_pct=0.2\x01", "--json"
+    )
+    assert r.returncode == 2
+    assert "U+0001" in json.loads(r.stdout)["reason"]
+
+
+def test_a_value_yaml_cannot_build_names_its_key(tmp_path):
+    p = write(tmp_path, "r.yaml", "recipe: 1\nname: !!int abc\nvalve: example-servo-40\n")
+    (problem,) = validate_json(p)["problems"]
+    assert (problem["line"], problem["key"]) == (2, "name")
+    assert "not valid YAML" in problem["message"]

@@ -18,7 +18,8 @@ from typing import TYPE_CHECKING, Any
 
 import h5py
 import numpy as np
-import yaml
+
+from core.yamlspec import SpecError, parse_value
 
 from ..outcome import Outcome
 from .format import (
@@ -417,9 +418,9 @@ class RunRecord:
     @cached_property
     def recipe_doc(self) -> dict[str, Any]:
         try:
-            doc = yaml.safe_load(self.recipe_text) if self.recipe_text else {}
-        except yaml.YAMLError as e:
-            raise RecordError(self.path / RECIPE, f"is damaged ({e})") from None
+            doc = parse_value(self.recipe_text, str(self.path / RECIPE)) if self.recipe_text else {}
+        except SpecError as e:
+            raise RecordError(self.path / RECIPE, f"is damaged ({e.problems[0]})") from None
         return doc if isinstance(doc, dict) else {}
 
     def _recipe_steps(self) -> dict[int, dict[str, Any]]:

@@ -9,7 +9,6 @@ import logging
 import time
 from typing import Any, ClassVar
 
-import yaml
 from rich.text import Text
 from textual import on
 from textual.app import App, ComposeResult
@@ -19,6 +18,7 @@ from textual.css.query import NoMatches
 from textual.widgets import DataTable, Footer, Input, RichLog, Static
 
 from core.validate import ParameterError
+from core.yamlspec import parse_value
 from devices.can.protocol import STATES
 from devices.faults import KINDS, Fault
 
@@ -139,7 +139,7 @@ class TwinConsole(App):
                 line = self._clear(text)
             else:
                 line = self._set(text)
-        except (ValueError, ParameterError, yaml.YAMLError) as e:
+        except (ValueError, ParameterError) as e:  # SpecError is a ValueError
             line = f"rejected {text!r}: {e}"
         stamped = f"{time.strftime('%H:%M:%S')}  {line}"
         self.changes.append(stamped)
@@ -151,7 +151,7 @@ class TwinConsole(App):
         key, sep, raw = text.partition("=")
         if not sep:
             raise ValueError("expected KEY=VALUE or 'fault KIND ...'")
-        value = yaml.safe_load(raw)
+        value = parse_value(raw, f"twin console {key.strip()}")
         dev = self.daq.device
         dev.set_valve(dev.valve.replace(**{key.strip(): value}))
         return f"set {key.strip()} = {value!r} (t = {dev.time_s:.3f} s on the twin)"
