@@ -7,8 +7,10 @@ import time
 from typing import Any
 
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeRemainingColumn
 from rich.table import Table
+from rich.text import Text
 
 from procedures import PROCEDURES
 
@@ -43,7 +45,7 @@ def checks_table(result: dict[str, Any], failed_only: bool = False) -> Table:
             d = proc.describe(c["name"]) if proc else None
             res = d.resolution if d else None
             decision = c.get("decision") or ("pass" if c["passed"] else "fail")
-            ok = "[green]pass[/]" if c["passed"] else f"[bold red]{decision.upper()}[/]"
+            ok = Text("pass", "green") if c["passed"] else Text(decision.upper(), "bold red")
             limit = Limit(c.get("min"), c.get("max"), c.get("nominal"))
             t.add_row(
                 p["name"],
@@ -98,10 +100,10 @@ class ConsoleView(Handlers):
         plans = e.plans
         total = sum(p["duration_s"] for p in plans)
         self.progress.start()
-        self.overall = self.progress.add_task(f"[bold]{e.recipe}", total=total, live="")
+        self.overall = self.progress.add_task(f"[bold]{escape(e.recipe)}", total=total, live="")
         self.steps = [
             self.progress.add_task(
-                f"  {i + 1}. {p['procedure']}", total=max(p["duration_s"], 1e-9), live=""
+                f"  {i + 1}. {escape(p['procedure'])}", total=max(p["duration_s"], 1e-9), live=""
             )
             for i, p in enumerate(plans)
         ]
@@ -159,11 +161,11 @@ class ConsoleView(Handlers):
 
     @handles(InterlockTripped)
     def _interlock(self, e: InterlockTripped) -> None:
-        self.progress.console.print(f"[bold red]interlock:[/] {e.reason}")
+        self.progress.console.print(Text.assemble(("interlock:", "bold red"), " ", e.reason))
 
     @handles(OperatorRequest)
     def _operator(self, e: OperatorRequest) -> None:
-        self.progress.console.print(f"[yellow]operator:[/] {e.request}")
+        self.progress.console.print(Text.assemble(("operator:", "yellow"), " ", e.request))
 
     @handles(RunFinished)
     def _finished(self, e: RunFinished) -> None:
@@ -180,5 +182,5 @@ class ConsoleView(Handlers):
             if r.verdict == "characterised"
             else ""
         )
-        self.console.print(f"[bold {colour}]{r.verdict.upper()}[/]{reason}{note}")
+        self.console.print(Text.assemble((r.verdict.upper(), f"bold {colour}"), reason, note))
         self.console.print(f"record: {r.record_dir}")

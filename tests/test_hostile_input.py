@@ -553,3 +553,29 @@ def test_a_value_yaml_cannot_build_names_its_key(tmp_path):
     (problem,) = validate_json(p)["problems"]
     assert (problem["line"], problem["key"]) == (2, "name")
     assert "not valid YAML" in problem["message"]
+
+
+# ---- user text is printed as written: no markup, no emoji -----------------------------------
+@pytest.mark.parametrize("name", ["recipes/[/x].yaml", "recipes/[red]flow.yaml"])
+def test_a_file_name_with_brackets_is_printed_as_given(name):
+    """``[/x]`` was a MarkupError traceback; ``[red]flow.yaml`` named recipes/flow.yaml."""
+    r = bench("validate", name)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert r.stderr.strip() == f"error: {name}: file not found"
+
+
+def test_line_100_and_a_nan_in_brackets_survive_the_error_line(tmp_path):
+    """``:100:`` was printed as an emoji, ``[nan, 20]`` vanished as if it were markup."""
+    lines = ["recipe: 1", "name: x", "valve: example-servo-40", "steps: [{procedure: flow}]"]
+    p = write(tmp_path, "l100.yaml", "\n".join(lines + ["# -"] * 95 + ["bogus: 1"]) + "\n")
+    r = bench("validate", str(p))
+    assert r.returncode == 2 and f"{p}:100: bogus: unknown key" in r.stderr
+    rig = (
+        (ROOT / "rigs" / "ni-example.yaml")
+        .read_text()
+        .replace("range: [0, 20]", "range: [.nan, 20]", 1)
+    )
+    rig_file = write(tmp_path, "rig.yaml", rig)
+    r = bench("validate", "recipes/flow.yaml", "--device", "nidaq", "--rig", str(rig_file))
+    assert r.returncode == 2
+    assert "must be [min, max] in mA, each within ±60, got [nan, 20]" in r.stderr

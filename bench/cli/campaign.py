@@ -6,6 +6,7 @@ import argparse
 import json
 from typing import Any
 
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
@@ -72,7 +73,7 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     campaign = load_campaign(words[0])
     console = err if args.json else out
     bar = Progress(
-        TextColumn(f"[bold]{campaign.name}"),
+        TextColumn(f"[bold]{escape(campaign.name)}"),
         BarColumn(),
         TextColumn("{task.completed}/{task.total} members"),
         TextColumn("{task.fields[failed]} failed"),

@@ -10,13 +10,22 @@ from collections.abc import Sequence
 from typing import Any, NoReturn
 
 from rich.console import Console
+from rich.text import Text
 
 from core.yamlspec import Problem, SpecError, parse_value
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_ABORTED = 0, 1, 2, 3  # docs/architecture.md §8
 
-out = Console(highlight=False)
-err = Console(stderr=True, highlight=False)
+#: text is printed as written: no markup, no emoji codes (a path ``recipes/[red]x.yaml``, a
+#: ``file:100:`` or a ``[nan, 20]`` in a message stays what it is); intended styling is a
+#: :class:`~rich.text.Text` (:func:`styled`)
+out = Console(highlight=False, markup=False, emoji=False)
+err = Console(stderr=True, highlight=False, markup=False, emoji=False)
+
+
+def styled(markup: str, *text: object) -> Text:
+    """``markup`` (our own, e.g. ``[bold red]error:[/]``) then ``text`` literally."""
+    return Text.from_markup(markup, emoji=False).append(" ".join(str(t) for t in text))
 
 
 class UsageError(Exception):
@@ -58,9 +67,9 @@ def fail(args: Any, status: str, code: int, reason: str, problems: Sequence[Prob
         emit_json(error_doc(status, code, reason, problems))
     elif problems:
         for p in problems:
-            err.print(f"[bold red]error:[/] {p}", markup=True, soft_wrap=True, highlight=False)
+            err.print(styled("[bold red]error:[/] ", p), soft_wrap=True)
     else:
-        err.print(f"[bold red]error:[/] {reason}", markup=True, soft_wrap=True, highlight=False)
+        err.print(styled("[bold red]error:[/] ", reason), soft_wrap=True)
     return code
 
 

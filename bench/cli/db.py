@@ -17,6 +17,7 @@ from .common import (
     db_url,
     emit_json,
     out,
+    styled,
 )
 
 
@@ -84,7 +85,7 @@ def cmd_sync(args: argparse.Namespace) -> int:
             f"{result.failed} failed; {result.campaigns} campaign summaries"
         )
         for p in result.problems:
-            out.print(f"  [red]not synced:[/] {p}", soft_wrap=True)
+            out.print(styled("  [red]not synced:[/] ", p), soft_wrap=True)
     return EXIT_OK if not result.failed else EXIT_FAILED
 
 

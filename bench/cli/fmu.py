@@ -21,6 +21,7 @@ from .common import (
     load_twin_params,
     out,
     parse_sets,
+    styled,
 )
 
 
@@ -111,15 +112,16 @@ def cmd_twin_verify_fmu(args: argparse.Namespace) -> int:
         )
     out.print(t)
     for p in result["validation"]:
-        out.print(f"[red]FMPy validation:[/] {p}", soft_wrap=True)
+        out.print(styled("[red]FMPy validation:[/] ", p), soft_wrap=True)
     limits = result["limits_pct_fs"]
-    verdict = "[green]passed[/]" if result["passed"] else "[red]failed[/]"
+    verdict = styled("[green]passed[/]" if result["passed"] else "[red]failed[/]")
     out.print(
-        f"{verdict}: worst {result['worst_fmu_error_pct_fs']:.4f} % FS against the reference "
+        verdict,
+        f": worst {result['worst_fmu_error_pct_fs']:.4f} % FS against the reference "
         f"(limit {limits['reference']:g}), {result['worst_fmu_vs_python_pct_fs']:.2e} % FS "
         f"against the numba twin (limit {limits['python']:g}); "
         f"FMPy validation {'clean' if not result['validation'] else 'failed'} "
-        f"({result['wall_s']:.1f} s)"
+        f"({result['wall_s']:.1f} s)",
     )
     return EXIT_OK if result["passed"] else EXIT_FAILED
 

@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 from rich.table import Table
+from rich.text import Text
 
 from ..limits import Limit, value_with_u
 from ..outcome import Outcome
@@ -146,7 +147,7 @@ def history_table(rows: list[dict[str, Any]], title: str, width: int) -> Table:
         t.add_row(
             r["id"],
             time.strftime("%Y-%m-%d %H:%M", time.localtime(r["started"])),
-            f"[{colour}]{r['status']}[/]",
+            Text(str(r["status"]), colour),
             r["valve"],
             r["serial"] or "",
             *(values[n] for n in shown),
@@ -162,7 +163,7 @@ def cmd_show(args: argparse.Namespace) -> int:
         return EXIT_OK
     from ..console import checks_table
 
-    out.print(f"[bold]{doc['run_id']}[/]  {doc['status']}  {doc['reason'] or ''}")
+    out.print(Text.assemble((doc["run_id"], "bold"), f"  {doc['status']}  {doc['reason'] or ''}"))
     out.print(
         f"valve {doc['valve']}  serial {doc['serial'] or '—'}  operator "
         f"{doc['operator'] or '—'}  device {doc['device']}  recipe {doc['recipe']}"
@@ -305,7 +306,7 @@ def cmd_trend(args: argparse.Namespace) -> int:
             r["valve"],
             value_with_u(r["value"], v["uncertainty"], resolution),
             lim,
-            "[green]pass[/]" if v["passed"] else f"[red]{v['decision'].upper()}[/]",
+            Text("pass", "green") if v["passed"] else Text(v["decision"].upper(), "red"),
         )
     out.print(t)
     xs = np.arange(len(rows), dtype=float)

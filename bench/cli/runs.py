@@ -7,6 +7,7 @@ import sys
 from typing import Any
 
 from rich.table import Table
+from rich.text import Text
 
 from devices.kinds import KINDS
 
@@ -154,7 +155,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     )
     if args.graph:
         out.print(graph())
-    out.print("[green]recipe is valid[/]")
+    out.print(Text("recipe is valid", "green"))
     return EXIT_OK
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from rich.table import Table
+from rich.text import Text
 
 from .common import (
     EXIT_OK,
@@ -21,6 +22,7 @@ from .common import (
     err,
     load_twin_params,
     out,
+    styled,
 )
 
 
@@ -62,7 +64,7 @@ def cmd_valves(args: argparse.Namespace) -> int:
     out.print(t)
     for b in bad:
         for problem in b["problems"]:
-            err.print(f"[bold red]invalid valve file:[/] {problem}", soft_wrap=True)
+            err.print(styled("[bold red]invalid valve file:[/] ", problem), soft_wrap=True)
     return EXIT_OK
 
 
@@ -119,7 +121,7 @@ def cmd_twin_characterize(args: argparse.Namespace) -> int:
     for r in result["rows"]:
         twin = "not reached" if r["twin"] is None else f"{r['twin']:.4g}"
         e = r["error_pct"]
-        text = "—" if e is None else (f"[green]{e:+.2f}[/]" if abs(e) <= 5 else f"[red]{e:+.2f}[/]")
+        text = Text("—") if e is None else Text(f"{e:+.2f}", "green" if abs(e) <= 5 else "red")
         t.add_row(r["quantity"], f"{r['amplitude_pct']:g}", f"{r['catalogue']:g}", twin, text)
     out.print(t)
     for p in result["plots"]:
@@ -236,7 +238,7 @@ def cmd_twin_fit(args: argparse.Namespace) -> int:
             k,
             f"{v:.5g}" if isinstance(v, float) else str(v),
             "—" if u is None else f"{u:.2g}",
-            fit.sources.get(k, "[dim]kept from the catalogue[/]"),
+            fit.sources.get(k) or Text("kept from the catalogue", "dim"),
         )
     out.print(t)
     if fit.correlations:
@@ -281,7 +283,11 @@ def cmd_twin_compare(args: argparse.Namespace) -> int:
         def f(v: Any) -> str:
             return "—" if v is None else f"{v:.4g}"
 
-        mark = "" if r["within"] is None else ("[green]✓[/]" if r["within"] else "[red]✗[/]")
+        mark = (
+            Text("")
+            if r["within"] is None
+            else (Text("✓", "green") if r["within"] else Text("✗", "red"))
+        )
         t.add_row(
             r["procedure"],
             f"{r['title']} [{r['unit']}]",
