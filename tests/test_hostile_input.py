@@ -579,3 +579,44 @@ def test_line_100_and_a_nan_in_brackets_survive_the_error_line(tmp_path):
     r = bench("validate", "recipes/flow.yaml", "--device", "nidaq", "--rig", str(rig_file))
     assert r.returncode == 2
     assert "must be [min, max] in mA, each within ±60, got [nan, 20]" in r.stderr
+
+
+# ---- an FMU that cannot be written --------------------------------------------------------
+@pytest.mark.parametrize(
+    "where, words",
+    [
+        ("folder", "is a folder"),
+        ("/sys/x.fmu", "cannot be written: Permission denied"),
+        ("/proc/nope/x.fmu", "its folder /proc/nope cannot be made"),
+    ],
+)
+def test_an_fmu_path_that_cannot_be_written_is_refused_before_the_build(tmp_path, where, words):
+    """Once a traceback after the build, exit 1, and a ``.partial`` left behind."""
+    if where == "folder":
+        where = str(tmp_path / "dir.fmu")
+        Path(where).mkdir()
+    t0 = time.monotonic()
+    r = bench("twin", "export", "example-servo-40", "-o", where, "--json")
+    assert r.returncode == 2, r.stderr
+    reason = json.loads(r.stdout)["reason"]
+    assert reason.startswith(f"-o {where}: ") and words in reason
+    assert time.monotonic() - t0 < 5  # refused before gcc is started
+    assert not list(tmp_path.glob("*.partial")) and not Path(where + ".partial").exists()
+
+
+def test_an_fmu_that_fails_while_written_leaves_no_partial(tmp_path, monkeypatch):
+    import zipfile
+
+    from twin.fmu import export
+
+    def full_disk(*_a, **_k):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(export, "compile_binary", lambda src, fmi, lib, cc: lib.write_bytes(b"x"))
+    monkeypatch.setattr(zipfile.ZipFile, "writestr", full_disk)
+    out = tmp_path / "x.fmu"
+    with pytest.raises(export.ExportError, match="No space left on device"):
+        from devices.rig import default_sensors
+
+        export.export_valve("example-servo-40", out, sensors=default_sensors())
+    assert list(tmp_path.iterdir()) == []

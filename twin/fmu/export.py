@@ -427,6 +427,37 @@ def compile_binary(src: Path, fmi: int, target: Path, cc: list[str] | None = Non
         log.warning("compiler warnings:\n%s", done.stderr.strip())
 
 
+def _partial(output: Path) -> Path:
+    return output.with_name(output.name + ".partial")
+
+
+def check_output(output: str | Path) -> Path:
+    """``output`` as the path of an FMU that can be written, checked before the build:
+    it ends in ``.fmu``, is not a folder, and its folder exists (made if it can be) and
+    takes a file; ExportError naming the path and why otherwise. Leaves nothing behind."""
+    output = Path(output)
+    if output.suffix != ".fmu":
+        raise ExportError(f"-o {output}: an FMU file ends in .fmu")
+    if output.is_dir():
+        raise ExportError(f"-o {output}: is a folder; give the FMU file's path")
+    try:
+        output.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ExportError(
+            f"-o {output}: its folder {output.parent} cannot be made: {e.strerror or e}"
+        ) from None
+    partial = _partial(output)
+    try:
+        with open(partial, "xb"):
+            pass
+    except FileExistsError:
+        pass  # a previous export's leftover: replaced by this one
+    except OSError as e:
+        raise ExportError(f"-o {output}: cannot be written: {e.strerror or e}") from None
+    partial.unlink(missing_ok=True)
+    return output
+
+
 def export_fmu(
     valve: ValveParams,
     output: str | Path,
@@ -452,9 +483,7 @@ def export_fmu(
         raise ExportError(f"--fmi {fmi}: FMI 2 or 3")
     if not 1.0 <= step_us <= 10000.0:  # NaN fails too
         raise ExportError(f"--step-us {step_us:g}: must be within 1 .. 10000")
-    output = Path(output)
-    if output.suffix != ".fmu":
-        raise ExportError(f"-o {output}: an FMU file ends in .fmu")
+    output = check_output(output)
     _check_platform()
     cc = find_compiler()
     chosen = fmu_sensors(sensors)
@@ -492,15 +521,19 @@ def export_fmu(
         lib = src / f"{ident}.so"
         compile_binary(src, fmi, lib, cc)
         members[f"{BINARY_DIR[fmi]}/{ident}.so"] = lib.read_bytes()
-    output.parent.mkdir(parents=True, exist_ok=True)
-    partial = output.with_name(output.name + ".partial")
-    with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as zf:
-        for name, data in members.items():
-            info = zipfile.ZipInfo(name, ZIP_TIME)
-            info.compress_type = zipfile.ZIP_DEFLATED
-            info.external_attr = 0o644 << 16
-            zf.writestr(info, data)
-    partial.replace(output)
+    partial = _partial(output)
+    try:
+        with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as zf:
+            for name, data in members.items():
+                info = zipfile.ZipInfo(name, ZIP_TIME)
+                info.compress_type = zipfile.ZIP_DEFLATED
+                info.external_attr = 0o644 << 16
+                zf.writestr(info, data)
+        partial.replace(output)
+    except OSError as e:
+        raise ExportError(f"-o {output}: cannot be written: {e.strerror or e}") from None
+    finally:
+        partial.unlink(missing_ok=True)  # never left behind (gone already once replaced)
     log.info("FMU %s (FMI %d.0, %s): %d variables", output, fmi, guid, len(vs))
     return FmuInfo(str(output), f"{fmi}.0", valve_id, guid)
 
