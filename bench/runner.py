@@ -8,7 +8,7 @@ import signal
 import socket
 import threading
 from collections.abc import Callable, Sequence
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -35,14 +35,28 @@ class RunHandle:
     once the run has ended (the results database's writer)."""
 
     def __init__(
-        self, seq: Sequencer, device: Device, closers: Sequence[Callable[[], None]] = ()
+        self,
+        seq: Sequencer,
+        device: Device,
+        closers: Sequence[Callable[[], None]] = (),
+        store: RunStore | None = None,
     ) -> None:
         self.sequencer, self.device = seq, device
         self.closers = list(closers)
+        self.store = store
 
     def run(self) -> RunResult:
+        """Open the device, run, close it. A device that cannot be opened leaves no run
+        folder: nothing was measured or recorded yet (the empty record and its reserved
+        space are removed) and the error goes to the caller (exit 3)."""
         try:
-            with self.device:
+            with ExitStack() as stack:
+                try:
+                    stack.enter_context(self.device)
+                except BaseException:
+                    if self.store is not None:
+                        self.store.discard()
+                    raise
                 return self.sequencer.run()
         finally:
             self.close()
@@ -131,7 +145,7 @@ def prepare(
     seq.result.record_dir = str(store.root / seq.run_id)
     if isinstance(dev, Traced):  # a bus device records its traffic in the run folder
         dev.trace_into(Path(seq.result.record_dir))
-    return RunHandle(seq, dev, [remote.close])
+    return RunHandle(seq, dev, [remote.close], store)
 
 
 def starter(

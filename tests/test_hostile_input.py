@@ -620,3 +620,26 @@ def test_an_fmu_that_fails_while_written_leaves_no_partial(tmp_path, monkeypatch
 
         export.export_valve("example-servo-40", out, sensors=default_sensors())
     assert list(tmp_path.iterdir()) == []
+
+
+# ---- a device that cannot be opened ---------------------------------------------------------
+def test_a_device_that_cannot_be_opened_leaves_no_empty_record(tmp_path, monkeypatch):
+    """Once ``runs/<id>/`` stayed with a 2 MB ``.reserve`` and no index row. Nothing was
+    measured: the empty record is removed and the error goes to the caller (exit 3)."""
+    from bench.recipe import load_recipe
+    from bench.runner import prepare
+    from devices.base import DeviceFault
+
+    runs = tmp_path / "runs"
+    handle = prepare(load_recipe(ROOT / "recipes" / "flow.yaml"), "twin", out=runs)
+    record = Path(handle.sequencer.result.record_dir)
+    assert (record / ".reserve").exists()
+
+    def refuse() -> None:
+        raise DeviceFault("cannot open the CAN bus: connection refused")
+
+    monkeypatch.setattr(handle.device, "open", refuse)
+    with pytest.raises(DeviceFault):
+        handle.run()
+    assert not record.exists()
+    assert [p.name for p in runs.iterdir()] == ["index.sqlite"]

@@ -125,6 +125,16 @@ class RunStore(Handlers):
                 f"({shutil.disk_usage(self.root).free:,} bytes free)"
             ) from e
 
+    def discard(self) -> None:
+        """Remove the record opened for a run that never started (its device could not
+        be opened): the folder holds nothing but the reserved space, and no index row
+        names it."""
+        self._release_reserve()
+        if self.dir is not None and not self._meta:
+            shutil.rmtree(self.dir, ignore_errors=True)
+            log.info("run %s did not start: its empty record %s removed", self.run_id, self.dir)
+        self._close_index()
+
     def _close_index(self) -> None:
         if self.index is not None and self._own_index:
             self.index.close()
