@@ -19,9 +19,16 @@ from typing import Any
 UNIT_TEXT = {"pct": "%", "lpm": "l/min", "c": "°C", "us": "µs"}
 
 
+#: suffixes of two parts, read before the last part alone
+COMPOUND_UNITS = {"mm2_s": "mm²/s"}
+
+
 def unit_of(key: str) -> str:
     """The unit a unit-suffixed key names: ``supply_pressure_bar`` → ``bar``,
     ``hold_s`` → ``s``, ``overlap_pct`` → ``%``; "" when the key has no known suffix."""
+    for compound, text in COMPOUND_UNITS.items():  # viscosity_mm2_s: mm²/s, not s
+        if key.endswith(f"_{compound}"):
+            return text
     suffix = key.rsplit("_", 1)[-1] if "_" in key else ""
     if suffix in ("bar", "s", "ms", "hz", "pct", "lpm", "c", "us", "mpa", "cm3"):
         return UNIT_TEXT.get(suffix, {"hz": "Hz", "mpa": "MPa", "cm3": "cm³"}.get(suffix, suffix))

@@ -643,3 +643,21 @@ def test_a_device_that_cannot_be_opened_leaves_no_empty_record(tmp_path, monkeyp
         handle.run()
     assert not record.exists()
     assert [p.name for p in runs.iterdir()] == ["index.sqlite"]
+
+
+def test_a_viscosity_out_of_range_is_given_in_mm2_per_s(tmp_path):
+    """Once "-1 s is outside the valid range 0 < x ≤ 100000 s" (the key's last part)."""
+    p = write(
+        tmp_path,
+        "v.yaml",
+        """\
+        recipe: 1
+        name: x
+        valve: example-servo-40
+        conditions: {viscosity_mm2_s: -1}
+        steps: [{procedure: flow}]
+        """,
+    )
+    assert keyed(validate_json(p))["conditions.viscosity_mm2_s"] == (
+        "-1 mm²/s is outside the valid range 0 < x ≤ 100000 mm²/s"
+    )

@@ -195,7 +195,9 @@ def config_header(
     )
     table("unsigned char", "CFG_PARAM_TUNABLE", {p.name: str(int(p.tunable)) for p in PARAMETERS})
     table("char *const", "CFG_PARAM_NAME", {p.name: _c_string(p.name) for p in PARAMETERS})
-    table("char *const", "CFG_PARAM_UNIT", {p.name: _c_string(p.unit) for p in PARAMETERS})
+    # "1" (dimensionless) is not printed after a range: "0 < damping <= 5", not "... 5 1"
+    units = {p.name: _c_string("" if p.unit == "1" else p.unit) for p in PARAMETERS}
+    table("char *const", "CFG_PARAM_UNIT", units)
     curve = list(valve.flow_curve) + [(0.0, 0.0)] * (16 - len(valve.flow_curve))
     lines += [
         f"#define CFG_CURVE_N {len(valve.flow_curve)}",

@@ -353,7 +353,11 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
         if request.sample_mode_raw not in (FINITE, CONTINUOUS):
             raise DaqmxStatus(E_INVALID_ATTRIBUTE_VALUE, f"sample mode {request.sample_mode_raw}")
         channels = max(1, len(task.chans))
-        if n < 1 or n * channels > MAX_BUFFER_VALUES:
+        if n < 1:
+            raise DaqmxStatus(
+                E_INVALID_ATTRIBUTE_VALUE, f"{n} samples per channel: at least 1 is needed"
+            )
+        if n * channels > MAX_BUFFER_VALUES:
             raise DaqmxStatus(
                 E_SAMPS_PER_CHAN_TOO_BIG,
                 f"{n} samples × {channels} channel(s) exceed the twin's buffer of "
@@ -413,8 +417,8 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
             if task.written + n > task.samps_per_chan:
                 raise DaqmxStatus(
                     E_NO_MORE_SPACE,
-                    f"{task.name}: {task.written + n} samples exceed the buffer of "
-                    f"{task.samps_per_chan}",
+                    f"{task.name}: {task.written} samples written and {n} more exceed the "
+                    f"buffer of {task.samps_per_chan}",
                 )
             task.out[:, task.written : task.written + n] = x
             task.written += n
