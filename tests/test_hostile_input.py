@@ -489,3 +489,157 @@ def test_numbers_of_the_shared_checker_print_their_limits():
     assert "outside the valid range 0 < x ≤ 100%" in PERCENT.problem(150)
     assert PERCENT.problem(True).startswith("must be a number")
     assert np.isfinite(50.0) and PERCENT.problem(50.0) is None
+
+
+# ---- control characters and every other YAML error -----------------------------------------
+@pytest.mark.parametrize(
+    "option, content, line, key, char",
+    [
+        ("--rig", b"rig: 1\0\n", 1, "rig", "U+0000"),
+        (
+            "recipe",
+            b"recipe: 1\nname: a\x01b\nvalve: example-servo-40\nsteps: [{procedure: flow}]\n",
+            2,
+            "name",
+            "U+0001",
+        ),
+    ],
+)
+def test_a_control_character_in_a_yaml_file_is_a_clear_exit_2(
+    tmp_path, option, content, line, key, char
+):
+    """Once a yaml.reader.ReaderError traceback, exit 1, no JSON."""
+    p = tmp_path / "x.yaml"
+    p.write_bytes(content)
+    args = ("recipes/flow.yaml", "--rig", str(p)) if option == "--rig" else (str(p),)
+    r = bench("validate", *args, "--json")
+    assert r.returncode == 2, r.stderr
+    (problem,) = json.loads(r.stdout)["problems"]
+    assert problem["file"] == str(p) and problem["line"] == line and problem["key"] == key
+    assert char in problem["message"] and "not allowed" in problem["message"]
+    r = bench("validate", *args)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert r.stderr.strip() == f"error: {p}:{line}: {key}: {problem['message']}"
+
+
+def test_a_control_character_in_a_twin_set_value_is_a_clear_exit_2():
+    r = bench(
+        "twin", "verify", "example-servo-40", "--twin-set", "hysteresis_pct=0.2\x01", "--json"
+    )
+    assert r.returncode == 2
+    assert "U+0001" in json.loads(r.stdout)["reason"]
+
+
+def test_a_value_yaml_cannot_build_names_its_key(tmp_path):
+    p = write(tmp_path, "r.yaml", "recipe: 1\nname: !!int abc\nvalve: example-servo-40\n")
+    (problem,) = validate_json(p)["problems"]
+    assert (problem["line"], problem["key"]) == (2, "name")
+    assert "not valid YAML" in problem["message"]
+
+
+# ---- user text is printed as written: no markup, no emoji -----------------------------------
+@pytest.mark.parametrize("name", ["recipes/[/x].yaml", "recipes/[red]flow.yaml"])
+def test_a_file_name_with_brackets_is_printed_as_given(name):
+    """``[/x]`` was a MarkupError traceback; ``[red]flow.yaml`` named recipes/flow.yaml."""
+    r = bench("validate", name)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert r.stderr.strip() == f"error: {name}: file not found"
+
+
+def test_line_100_and_a_nan_in_brackets_survive_the_error_line(tmp_path):
+    """``:100:`` was printed as an emoji, ``[nan, 20]`` vanished as if it were markup."""
+    lines = ["recipe: 1", "name: x", "valve: example-servo-40", "steps: [{procedure: flow}]"]
+    p = write(tmp_path, "l100.yaml", "\n".join(lines + ["# -"] * 95 + ["bogus: 1"]) + "\n")
+    r = bench("validate", str(p))
+    assert r.returncode == 2 and f"{p}:100: bogus: unknown key" in r.stderr
+    rig = (
+        (ROOT / "rigs" / "ni-example.yaml")
+        .read_text()
+        .replace("range: [0, 20]", "range: [.nan, 20]", 1)
+    )
+    rig_file = write(tmp_path, "rig.yaml", rig)
+    r = bench("validate", "recipes/flow.yaml", "--device", "nidaq", "--rig", str(rig_file))
+    assert r.returncode == 2
+    assert "must be [min, max] in mA, each within ±60, got [nan, 20]" in r.stderr
+
+
+# ---- an FMU that cannot be written --------------------------------------------------------
+@pytest.mark.parametrize(
+    "where, words",
+    [
+        ("folder", "is a folder"),
+        ("/sys/x.fmu", "cannot be written: Permission denied"),
+        ("/proc/nope/x.fmu", "its folder /proc/nope cannot be made"),
+    ],
+)
+def test_an_fmu_path_that_cannot_be_written_is_refused_before_the_build(tmp_path, where, words):
+    """Once a traceback after the build, exit 1, and a ``.partial`` left behind."""
+    if where == "folder":
+        where = str(tmp_path / "dir.fmu")
+        Path(where).mkdir()
+    t0 = time.monotonic()
+    r = bench("twin", "export", "example-servo-40", "-o", where, "--json")
+    assert r.returncode == 2, r.stderr
+    reason = json.loads(r.stdout)["reason"]
+    assert reason.startswith(f"-o {where}: ") and words in reason
+    assert time.monotonic() - t0 < 5  # refused before gcc is started
+    assert not list(tmp_path.glob("*.partial")) and not Path(where + ".partial").exists()
+
+
+def test_an_fmu_that_fails_while_written_leaves_no_partial(tmp_path, monkeypatch):
+    import zipfile
+
+    from twin.fmu import export
+
+    def full_disk(*_a, **_k):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(export, "compile_binary", lambda src, fmi, lib, cc: lib.write_bytes(b"x"))
+    monkeypatch.setattr(zipfile.ZipFile, "writestr", full_disk)
+    out = tmp_path / "x.fmu"
+    with pytest.raises(export.ExportError, match="No space left on device"):
+        from devices.rig import default_sensors
+
+        export.export_valve("example-servo-40", out, sensors=default_sensors())
+    assert list(tmp_path.iterdir()) == []
+
+
+# ---- a device that cannot be opened ---------------------------------------------------------
+def test_a_device_that_cannot_be_opened_leaves_no_empty_record(tmp_path, monkeypatch):
+    """Once ``runs/<id>/`` stayed with a 2 MB ``.reserve`` and no index row. Nothing was
+    measured: the empty record is removed and the error goes to the caller (exit 3)."""
+    from bench.recipe import load_recipe
+    from bench.runner import prepare
+    from devices.base import DeviceFault
+
+    runs = tmp_path / "runs"
+    handle = prepare(load_recipe(ROOT / "recipes" / "flow.yaml"), "twin", out=runs)
+    record = Path(handle.sequencer.result.record_dir)
+    assert (record / ".reserve").exists()
+
+    def refuse() -> None:
+        raise DeviceFault("cannot open the CAN bus: connection refused")
+
+    monkeypatch.setattr(handle.device, "open", refuse)
+    with pytest.raises(DeviceFault):
+        handle.run()
+    assert not record.exists()
+    assert [p.name for p in runs.iterdir()] == ["index.sqlite"]
+
+
+def test_a_viscosity_out_of_range_is_given_in_mm2_per_s(tmp_path):
+    """Once "-1 s is outside the valid range 0 < x ≤ 100000 s" (the key's last part)."""
+    p = write(
+        tmp_path,
+        "v.yaml",
+        """\
+        recipe: 1
+        name: x
+        valve: example-servo-40
+        conditions: {viscosity_mm2_s: -1}
+        steps: [{procedure: flow}]
+        """,
+    )
+    assert keyed(validate_json(p))["conditions.viscosity_mm2_s"] == (
+        "-1 mm²/s is outside the valid range 0 < x ≤ 100000 mm²/s"
+    )
