@@ -1,15 +1,15 @@
-"""Build the device a run uses from a recipe and the command line: the embedded twin, or
-the CAN DAQ (the real rig, or the twin's HiL server)."""
+"""Build the device a run uses from a recipe and the command line: a lookup in the
+device registry (:mod:`devices.registry`) and its kind's builder."""
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Mapping
 from typing import Any
 
-from core.signals import SignalRange
-from devices.kinds import KINDS
 from devices.protocols import Device
-from devices.twin import TwinDevice
-from twin.catalogue import from_catalogue
+from devices.registry import KINDS, DeviceOptions, kind
+from devices.twin import catalogue_params
 from twin.params import ValveParams
 
 from .recipe import Recipe
@@ -19,40 +19,21 @@ DEVICE_KINDS = tuple(KINDS)
 
 def twin_params(recipe: Recipe) -> ValveParams:
     """The catalogue twin with the recipe's ``twin:`` block and ``--twin-set`` applied."""
-    params = from_catalogue(recipe.valve)
-    return params.replace(**recipe.twin_overrides) if recipe.twin_overrides else params
+    return catalogue_params(recipe)
 
 
 def make_device(
     recipe: Recipe,
-    kind: str = "twin",
+    kind_name: str = "twin",
     realtime: bool = False,
-    options: dict[str, Any] | None = None,
+    options: DeviceOptions | Mapping[str, Any] | None = None,
 ) -> Device:
-    """The device of a run: the embedded twin (``options["twin"]``: other twin
-    parameters than the recipe's valve implies, e.g. a fitted valve's), or the CAN DAQ
-    (``options``: the CLI's CAN settings)."""
-    if kind == "twin":
-        return TwinDevice(
-            (options or {}).get("twin") or twin_params(recipe),
-            recipe.rig,
-            signal=SignalRange.from_dict(recipe.valve.signal),
-            pacing="realtime" if realtime else "fast",
-            faults=recipe.faults,
-            identity={"valve_id": recipe.valve.id},
-        )
-    if kind == "can":
-        from devices.can.driver import CanDaq
-
-        return CanDaq.from_config(
-            recipe.rig.can,
-            options or {},
-            signal=SignalRange.from_dict(recipe.valve.signal),
-            rig={"meter_lag_ms": recipe.rig.hydraulics.meter_lag_ms},
-        )
-    if kind == "nidaq":
-        from .rigs import nidaq_device
-
-        opts = options or {}
-        return nidaq_device(recipe, opts.get("rig"), opts.get("nidaq_grpc"))
-    raise ValueError(f"unknown device {kind!r}; devices: {', '.join(DEVICE_KINDS)}")
+    """The device of a run on the kind named ``kind_name`` (or an alias): ``options``
+    typed, or the flat mapping of ``bench.runner`` (the CLI's CAN settings beside
+    ``rig``, ``nidaq_grpc`` and ``twin``: other twin parameters than the recipe's valve
+    implies, e.g. a fitted valve's). ValueError naming the kinds for an unknown one."""
+    if not isinstance(options, DeviceOptions):
+        options = DeviceOptions.of(options, realtime)
+    elif realtime and not options.realtime:
+        options = dataclasses.replace(options, realtime=True)
+    return kind(kind_name).build(recipe, options)

@@ -1,5 +1,5 @@
 """A recipe on a bench described by a rig file (``--rig FILE`` / ``$BENCH_RIG``), and the
-NI-DAQmx device of ``--device nidaq`` (docs/nidaq.md).
+checks of ``--device nidaq`` against its NI-DAQmx device (docs/nidaq.md).
 
 The rig file supplies the bench's sensors, hydraulics and settling; the recipe's own
 ``rig:`` block (test conditions: supply, oil temperature; and any override) is applied on
@@ -13,14 +13,12 @@ import logging
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from core.signals import SignalRange
 from core.yamlspec import Problem, SpecError
 from devices.rigfile import RigFile, load_rig
 
 from .recipe import Recipe
 
 if TYPE_CHECKING:
-    from devices.nidaq.driver import NidaqDevice
     from devices.nidaq.planning import DeviceLimits
 
 log = logging.getLogger(__name__)
@@ -40,32 +38,6 @@ def rig_for(recipe: Recipe, path: str | Path | None) -> tuple[Recipe, RigFile | 
     return with_rig(recipe, rig), rig
 
 
-def nidaq_rig(recipe: Recipe, rig: RigFile | None) -> RigFile:
-    """The rig file of ``--device nidaq``: given, and for an NI-DAQmx card (SpecError
-    naming the option or the rig file's key otherwise)."""
-    if rig is None:
-        raise SpecError(
-            [Problem(str(recipe.path), None, "--rig", "--device nidaq needs a rig file (--rig)")]
-        )
-    if rig.daq_kind != "nidaqmx":
-        raise SpecError(
-            [Problem(rig.path, None, "daq.kind", f"{rig.daq_kind}: --device nidaq needs nidaqmx")]
-        )
-    return rig
-
-
-def nidaq_device(recipe: Recipe, rig: RigFile | None, grpc_address: str | None) -> NidaqDevice:
-    """The NI-DAQmx device of a run: the rig file's wiring, the recipe's rig profile."""
-    from devices.nidaq.driver import NidaqDevice
-
-    return NidaqDevice(
-        nidaq_rig(recipe, rig),
-        recipe.rig,
-        signal=SignalRange.from_dict(recipe.valve.signal),
-        grpc_address=grpc_address,
-    )
-
-
 def check_on_device(rig: RigFile, grpc_address: str | None) -> DeviceLimits:
     """The device's timing limits, after checking the rig file against the device (its
     physical channels, ranges, terminal configurations); SpecError naming the rig file's
@@ -73,7 +45,7 @@ def check_on_device(rig: RigFile, grpc_address: str | None) -> DeviceLimits:
     import nidaqmx
     import nidaqmx.system
 
-    from devices.base import DeviceFault
+    from devices.base import DeviceFault, FaultCode
     from devices.nidaq.driver import NidaqDevice
     from devices.nidaq.planning import device_limits, device_problems
 
@@ -91,7 +63,7 @@ def check_on_device(rig: RigFile, grpc_address: str | None) -> DeviceLimits:
             problems = device_problems(rig, dev)
             limits = device_limits(dev)
     except DeviceFault as e:
-        if e.code == "daqmx-200220":  # -200220: no such device
+        if e.code is FaultCode.DAQMX and e.daqmx_code == -200220:  # no such device
             raise SpecError(
                 [Problem(rig.path, None, "daq.device", f"{rig.device}: {e.reason}")]
             ) from None

@@ -10,7 +10,9 @@ The channels and their units are :mod:`core.channels`.
 from __future__ import annotations
 
 import dataclasses
+import enum
 import time
+from abc import ABC, abstractmethod
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from types import TracebackType
@@ -36,6 +38,7 @@ __all__ = [
     "Circuit",
     "Collector",
     "DeviceFault",
+    "FaultCode",
     "Health",
     "Recording",
     "Sample",
@@ -44,13 +47,49 @@ __all__ = [
 ]
 
 
-class DeviceFault(Exception):
-    """The rig reports (or the driver detects) a fault; ``reason`` is for a person."""
+class FaultCode(enum.StrEnum):
+    """What kind of fault a :class:`DeviceFault` is, for code that reacts to it (a person
+    reads its ``reason``). The value is the text records and JSON carry."""
 
-    def __init__(self, reason: str, code: str = "fault") -> None:
+    FAULT = "fault"  #: unspecified
+    CLOSED = "closed"  #: the device is not open
+    NO_ANSWER = "no_answer"  #: the DAQ (or its server) does not answer: stale heartbeat
+    NO_DRIVER = "no_driver"  #: no driver for the device on this machine
+    BUS = "bus"  #: the bus cannot be opened, or a send fails
+    DAQ_FAULT = "daq_fault"  #: the DAQ reports fault bits
+    NOT_CONFIGURED = "not_configured"  #: acquire before configure
+    NOT_SETTLED = "not_settled"  #: the pressures never settled
+    SUPPLY = "supply"  #: the supply does not reach its setpoint
+    CIRCUIT = "circuit"  #: the rig has no such circuit, load valve or tank setpoint
+    RATE = "rate"  #: a sample rate the device cannot take
+    BUFFER = "buffer"  #: an acquisition larger than the DAQ's buffer
+    RIG = "rig"  #: the rig file's wiring cannot take the acquisition
+    SEQUENCE = "sequence"  #: frames lost or out of order
+    TRANSFER = "transfer"  #: a buffered transfer that cannot be completed
+    RANGE = "range"  #: a reading at the end of its signal's range
+    DAQMX = "daqmx"  #: an NI-DAQmx error; its number is :attr:`DeviceFault.daqmx_code`
+
+
+class DeviceFault(Exception):
+    """The rig reports (or the driver detects) a fault; ``reason`` is for a person,
+    ``code`` for code; ``daqmx_code`` the NI-DAQmx error number of a
+    :attr:`FaultCode.DAQMX`."""
+
+    def __init__(
+        self, reason: str, code: FaultCode = FaultCode.FAULT, daqmx_code: int | None = None
+    ) -> None:
         super().__init__(reason)
         self.reason = reason
-        self.code = code
+        self.code = FaultCode(code)
+        self.daqmx_code = daqmx_code
+
+    @property
+    def tag(self) -> str:
+        """The code as records and the HiL's fault flags show it: ``daqmx-200284`` for
+        an NI-DAQmx error, the code's value otherwise."""
+        if self.code is FaultCode.DAQMX and self.daqmx_code is not None:
+            return f"{self.code}{self.daqmx_code}"
+        return str(self.code)
 
 
 @dataclass(frozen=True)
@@ -141,7 +180,7 @@ def supply_reached(actual_bar: float, setpoint_bar: float) -> bool:
     return abs(actual_bar - setpoint_bar) <= max(0.02 * setpoint_bar, 0.5)
 
 
-class BaseDevice:
+class BaseDevice(ABC):
     """What every implementation shares (python-can's ``BusABC.recv`` →
     ``_recv_internal``: the public method does the shared work). ``with device:`` opens it
     and always closes it (which drives the rig safe first); :meth:`configure` checks the
@@ -149,19 +188,42 @@ class BaseDevice:
     :meth:`_configure`; :meth:`acquire` checks that the device is usable and configured
     and that its capabilities take the acquisition, then hands over to :meth:`_acquire`.
 
-    Subclasses set ``kind`` and ``capabilities`` and implement ``open``, ``close``,
-    ``_configure``, ``_acquire``, ``read``, ``stop``, ``safe``, ``health`` and
-    ``describe``."""
+    Subclasses set ``kind`` and ``capabilities`` and implement the abstract methods
+    (``open``, ``close``, ``_configure``, ``_acquire``, ``read``, ``stop``, ``safe``,
+    ``health``, ``describe``: one missing is a TypeError at construction); a rig with
+    ``capabilities.tank_pressure`` implements ``_set_tank`` too."""
 
     kind: ClassVar[str] = "device"
     capabilities: Capabilities = Capabilities("device")
     _configured: bool = False
 
-    def open(self) -> None:  # pragma: no cover - implemented by the device
-        raise NotImplementedError
+    @abstractmethod
+    def open(self) -> None:
+        """Connect to the rig (bus, card, or the twin's state); the manifold isolated."""
 
-    def close(self) -> None:  # pragma: no cover - implemented by the device
-        raise NotImplementedError
+    @abstractmethod
+    def close(self) -> None:
+        """Drive the rig safe and release it; idempotent."""
+
+    @abstractmethod
+    def read(self) -> Sample:
+        """One instantaneous sample of every channel."""
+
+    @abstractmethod
+    def stop(self) -> None:
+        """Thread-safe: end the acquisition in progress soon."""
+
+    @abstractmethod
+    def safe(self) -> None:
+        """Command zero, depressurise, isolate. Idempotent, never raises, fast."""
+
+    @abstractmethod
+    def health(self) -> Health:
+        """Heartbeat age and fault flags."""
+
+    @abstractmethod
+    def describe(self) -> dict[str, Any]:
+        """What the device is, for the record."""
 
     def __enter__(self) -> Self:
         self.open()
@@ -175,14 +237,15 @@ class BaseDevice:
     ) -> None:
         self.close()
 
-    def _check_usable(self) -> None:
+    def _check_usable(self) -> None:  # noqa: B027 - a hook: most devices are always usable
         """DeviceFault when the device cannot be used at all now (closed, silent)."""
 
     def require_configured(self) -> None:
         """DeviceFault unless a configure has connected a circuit since the last safe()."""
         if not self._configured:
             raise DeviceFault(
-                "acquire before configure: the manifold is isolated", code="not_configured"
+                "acquire before configure: the manifold is isolated",
+                code=FaultCode.NOT_CONFIGURED,
             )
 
     def configure(
@@ -199,7 +262,9 @@ class BaseDevice:
         if problem:
             raise DeviceFault(problem.reason, code=problem.code)
         if tank_pressure_bar is not None and not self.capabilities.tank_pressure:
-            raise DeviceFault(f"the {self.kind} rig cannot set the tank pressure", code="circuit")
+            raise DeviceFault(
+                f"the {self.kind} rig cannot set the tank pressure", code=FaultCode.CIRCUIT
+            )
         self._check_usable()
         if self.capabilities.tank_pressure:  # every step sets it: None is the rig's own
             self._set_tank(None if tank_pressure_bar is None else float(tank_pressure_bar))
@@ -229,9 +294,11 @@ class BaseDevice:
             raise DeviceFault(problem.reason, code=problem.code)
         return self._acquire(waveform, sample_rate_hz, load, channels)
 
+    @abstractmethod
     def _configure(self, circuit: Circuit, supply_pressure_bar: float) -> None:
-        raise NotImplementedError  # pragma: no cover - implemented by the device
+        """The device's own configure, after the shared checks."""
 
+    @abstractmethod
     def _acquire(
         self,
         waveform: Waveform,
@@ -239,7 +306,7 @@ class BaseDevice:
         load: Waveform | None,
         channels: tuple[str, ...] | None,
     ) -> Iterator[Chunk]:
-        raise NotImplementedError  # pragma: no cover - implemented by the device
+        """The device's own acquire, after the shared checks."""
 
 
 def record(

@@ -10,9 +10,12 @@ moves anything, so a plan the device cannot take is refused the same way in both
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 from core.channels import DAQ_MAX_RATE_HZ, Circuit
+
+if TYPE_CHECKING:
+    from .base import FaultCode
 
 
 class AcquisitionSpec(Protocol):
@@ -33,10 +36,10 @@ class AcquisitionSpec(Protocol):
 
 @dataclass(frozen=True)
 class Problem:
-    """Why a device cannot take an acquisition: a ``code`` (as in
-    :class:`~devices.base.DeviceFault`) and a reason for a person."""
+    """Why a device cannot take an acquisition: a ``code`` (that of the
+    :class:`~devices.base.DeviceFault` it becomes) and a reason for a person."""
 
-    code: str
+    code: FaultCode
     reason: str
 
 
@@ -62,9 +65,13 @@ class Capabilities:
         return self.max_rate_hz
 
     def circuit_problem(self, circuit: Circuit) -> Problem | None:
+        from .base import FaultCode  # base builds on this module
+
         if Circuit(circuit) not in self.circuits:
             names = ", ".join(sorted(str(c) for c in self.circuits))
-            return Problem("circuit", f"the {self.kind} rig has no {circuit} circuit ({names})")
+            return Problem(
+                FaultCode.CIRCUIT, f"the {self.kind} rig has no {circuit} circuit ({names})"
+            )
         return None
 
     def take_problem(
@@ -76,14 +83,16 @@ class Capabilities:
     ) -> Problem | None:
         """Why the device cannot take an acquisition of ``duration_s`` at ``rate_hz``
         (``load``: a load waveform; ``channels``: those needed, None for all), or None."""
+        from .base import FaultCode  # base builds on this module
+
         n = len(channels) if channels is not None else 0
         top = self.rate_limit_hz(n)
         if not 0 < rate_hz <= top:
             return Problem(
-                "rate", f"{rate_hz:g} Hz is outside the {self.kind} DAQ's 0 … {top:g} Hz"
+                FaultCode.RATE, f"{rate_hz:g} Hz is outside the {self.kind} DAQ's 0 … {top:g} Hz"
             )
         if load is not None and not self.load_valve:
-            return Problem("circuit", f"the {self.kind} rig has no load valve")
+            return Problem(FaultCode.CIRCUIT, f"the {self.kind} rig has no load valve")
         return self._more_problems(duration_s, rate_hz, load, channels)
 
     def _more_problems(

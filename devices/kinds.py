@@ -1,38 +1,20 @@
-"""The kinds of device a run can use, by their command-line name (``--device``), and what
-each can do — its :class:`~devices.capabilities.Capabilities`, read without opening a bus
-or a card and without loading the twin (``bench validate`` uses them)."""
+"""The kinds of device, as :mod:`devices.registry` has them (kept for its callers):
+:data:`KINDS` by name, and :func:`capabilities`."""
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-from .capabilities import TWIN, Capabilities
+from .registry import KINDS, DeviceKind, kind
 
 if TYPE_CHECKING:
+    from .capabilities import Capabilities
     from .rigfile import RigFile
 
-#: every kind, with what it is
-KINDS: dict[str, str] = {
-    "twin": "the embedded digital twin of the valve and the rig",
-    "can": "the rig's CAN DAQ (devices/can/rig.dbc): a real rig, or the twin's HiL server",
-    "nidaq": "an NI-DAQmx card or chassis wired as a rig file says (local driver or gRPC)",
-}
+__all__ = ["KINDS", "DeviceKind", "capabilities", "kind"]
 
 
-def capabilities(kind: str, rig: RigFile | None = None, limits: Any = None) -> Capabilities:
-    """What a device of ``kind`` can take — for ``nidaq``, the rig file's wiring (and
-    the card's own ``limits`` when it has been asked: :class:`~devices.nidaq.planning.
-    DeviceLimits`); ValueError naming the kinds for another, or a nidaq without a rig."""
-    if kind == "twin":
-        return TWIN
-    if kind == "can":
-        from .can.planning import CAN
-
-        return CAN
-    if kind == "nidaq":
-        from .nidaq.planning import NidaqCapabilities
-
-        if rig is None:
-            raise ValueError("the capabilities of an NI-DAQmx rig are in its rig file (--rig)")
-        return NidaqCapabilities.of(rig, limits)
-    raise ValueError(f"unknown device {kind!r}; devices: {', '.join(KINDS)}")
+def capabilities(name: str, rig: RigFile | None = None, limits: Any = None) -> Capabilities:
+    """What a device of kind ``name`` can take (:meth:`DeviceKind.capabilities_of`);
+    ValueError naming the kinds for an unknown one, or one that needs a rig without it."""
+    return kind(name).capabilities_of(rig, limits)

@@ -44,6 +44,7 @@ from core.yamlspec import (
 )
 from twin.params import RigHydraulics
 
+from .registry import KINDS, DeviceKind, rig_kind
 from .rig import (
     CAN_KEYS,
     COMMAND_SENSOR_KEYS,
@@ -57,7 +58,8 @@ from .rig import (
 
 #: the environment variable naming the rig file when ``--rig`` is not given
 RIG_ENV = "BENCH_RIG"
-DAQ_KINDS = ("nidaqmx", "can")
+#: the rig files' ``daq.kind``s, one per device kind that reads a rig file (devices.registry)
+DAQ_KINDS = tuple(k.rig_kind for k in KINDS.values() if k.rig_kind)
 #: the bench channels a sensor measures (devices.twin.SENSED), and the command output
 SENSED = ("spool", "flow", "p_a", "p_b", "p_p", "p_t", "tank_flow", "oil_temp")
 BENCH_CHANNELS = ("command", *SENSED)
@@ -329,7 +331,7 @@ class RigFile:
             own["sensors"] = self.sensor_overrides
         if self.hydraulics:
             own["hydraulics"] = self.hydraulics
-        if self.daq_kind == "can":
+        if not rig_kind(self.daq_kind).wired:  # a CAN DAQ: its bus settings
             own["can"] = dict(self.can)
         profile = base.with_overrides(own) if own else base
         return profile.with_overrides(dict(overrides)) if overrides else profile
@@ -414,6 +416,14 @@ def rig_path(arg: str | None) -> str | None:
     return arg or os.environ.get(RIG_ENV) or None
 
 
+def _rig_kind(name: Any) -> DeviceKind | None:
+    """The device kind of a rig file's ``daq.kind`` (its name or an alias, any case)."""
+    try:
+        return rig_kind(name) if isinstance(name, str) else None
+    except ValueError:
+        return None
+
+
 def load_rig(path: str | Path) -> RigFile:
     """Load and validate a rig file; SpecError listing every problem (file, line, key)."""
     doc = load(path)
@@ -421,8 +431,9 @@ def load_rig(path: str | Path) -> RigFile:
     d = doc.data
     daq = d.get("daq")
     kind = daq.get("kind") if isinstance(daq, dict) else None
+    entry = _rig_kind(kind)
     if isinstance(daq, dict):
-        if kind not in DAQ_KINDS:
+        if entry is None:
             problems.append(
                 doc.problem(
                     ("daq", "kind"),
@@ -431,14 +442,14 @@ def load_rig(path: str | Path) -> RigFile:
             )
         else:
             problems += check_mapping(
-                doc, ("daq",), daq, DAQ_NI_KEYS if kind == "nidaqmx" else DAQ_CAN_KEYS
+                doc, ("daq",), daq, DAQ_NI_KEYS if entry.wired else DAQ_CAN_KEYS
             )
-            if kind == "nidaqmx" and isinstance(daq.get("device"), str):
+            if entry.wired and isinstance(daq.get("device"), str):
                 if not DEVICE_NAME.match(daq["device"]):
                     problems.append(
                         doc.problem(("daq", "device"), f"{daq['device']!r} is not a device name")
                     )
-    if kind == "can":
+    if entry is not None and not entry.wired:
         for key in ("channels", "manifold", "supply", "tank", "load_valve"):
             if key in d:
                 problems.append(
@@ -456,23 +467,24 @@ def load_rig(path: str | Path) -> RigFile:
             RigHydraulics().replace(**d["hydraulics"])
         except ParameterError as e:
             problems.append(doc.problem(("hydraulics", e.key), str(e).split(": ", 1)[1]))
-    if problems or kind != "nidaqmx":
-        if problems:
-            raise SpecError(problems)
+    daq_kind = entry.rig_kind if entry else None
+    if problems or daq_kind is None:
+        raise SpecError(problems)
+    if not entry or not entry.wired:
         return RigFile(
             str(path),
             d["name"],
-            "can",
+            daq_kind,
             can={k: v for k, v in daq.items() if k != "kind"},
             sensor_overrides=dict(d.get("sensors") or {}),
             hydraulics=dict(d.get("hydraulics") or {}),
             settle_timeout_s=d.get("settle_timeout_s"),
             supply_ramp_bar_per_s=d.get("supply_ramp_bar_per_s"),
         )
-    return _nidaqmx(doc, problems)
+    return _nidaqmx(doc, problems, daq_kind)
 
 
-def _nidaqmx(doc: Document, problems: list[Problem]) -> RigFile:
+def _nidaqmx(doc: Document, problems: list[Problem], daq_kind: str) -> RigFile:
     d = doc.data
     if "sensors" in d:
         problems.append(
@@ -560,7 +572,7 @@ def _nidaqmx(doc: Document, problems: list[Problem]) -> RigFile:
     return RigFile(
         doc.file,
         d["name"],
-        "nidaqmx",
+        daq_kind,
         device=daq["device"],
         max_rate_hz=float(daq.get("max_rate_hz", DAQ_MAX_RATE_HZ)),
         channels=channels,

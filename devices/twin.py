@@ -15,7 +15,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -32,6 +32,7 @@ from .base import (
     BaseDevice,
     Chunk,
     DeviceFault,
+    FaultCode,
     Health,
     Sample,
     supply_reached,
@@ -40,6 +41,9 @@ from .capabilities import TWIN
 from .faults import Fault, FaultSchedule
 from .rig import RigProfile
 from .waveforms import Waveform, sample_count
+
+if TYPE_CHECKING:
+    from .registry import DeviceOptions, RunSetup
 
 log = logging.getLogger(__name__)
 
@@ -185,7 +189,7 @@ class TwinDevice(BaseDevice):
                     f"pressures did not settle within {self.rig.settle_timeout_s:g} s after "
                     f"configuring {circuit} at {supply_pressure_bar:g} bar (still moving "
                     f"{rate:.1f} bar/s)",
-                    code="not_settled",
+                    code=FaultCode.NOT_SETTLED,
                 )
             self._hold(SETTLE_CHECK_S)
             waited += SETTLE_CHECK_S
@@ -198,7 +202,7 @@ class TwinDevice(BaseDevice):
             raise DeviceFault(
                 f"supply pressure {supply_bar:.1f} bar does not reach the "
                 f"setpoint {supply_pressure_bar:g} bar",
-                code="supply",
+                code=FaultCode.SUPPLY,
             )
         self._configured = True
         log.info(
@@ -369,12 +373,12 @@ class TwinDevice(BaseDevice):
     # ---- internals ---------------------------------------------------------------------
     def _check_usable(self) -> None:
         if not self._open:
-            raise DeviceFault("device is not open", code="closed")
+            raise DeviceFault("device is not open", code=FaultCode.CLOSED)
         if not self._answering:
             raise DeviceFault(
                 f"no data from the twin for more than "
                 f"{HEARTBEAT_LIMIT_S * 1e3:.0f} ms (heartbeat stale)",
-                code="no_answer",
+                code=FaultCode.NO_ANSWER,
             )
 
     def _pressures(self) -> np.ndarray:
@@ -494,7 +498,7 @@ class TwinDevice(BaseDevice):
             raise DeviceFault(
                 f"no data from the twin for more than "
                 f"{HEARTBEAT_LIMIT_S * 1e3:.0f} ms (heartbeat stale)",
-                code="no_answer",
+                code=FaultCode.NO_ANSWER,
             )
         return (
             np.vstack([r if r.ndim == 2 else r[None, :] for r in rows])
@@ -551,3 +555,25 @@ class TwinDevice(BaseDevice):
             else:
                 data[name] = measured[i]
         return {k: data[k] for k in CHANNELS}
+
+
+def catalogue_params(setup: RunSetup) -> ValveParams:
+    """The catalogue twin of the run's valve with its ``twin:`` block (and ``--twin-set``)
+    applied."""
+    from twin.catalogue import from_catalogue
+
+    params = from_catalogue(setup.valve)
+    return params.replace(**setup.twin_overrides) if setup.twin_overrides else params
+
+
+def build(setup: RunSetup, options: DeviceOptions) -> TwinDevice:
+    """The twin of a run (:data:`devices.registry.KINDS`): the catalogue twin of its valve,
+    or ``options.twin``; paced to the wall clock with ``options.realtime``."""
+    return TwinDevice(
+        options.twin or catalogue_params(setup),
+        setup.rig,
+        signal=SignalRange.from_dict(setup.valve.signal),
+        pacing="realtime" if options.realtime else "fast",
+        faults=setup.faults,
+        identity={"valve_id": setup.valve.id},
+    )

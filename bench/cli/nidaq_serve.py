@@ -20,17 +20,19 @@ def serve_nidaqmx(args: argparse.Namespace, vf: Any, params: Any) -> int:
     from core.yamlspec import Problem, SpecError
     from devices.hil.can_server import realtime_process
     from devices.hil.nidaq.server import NidaqHilServer
+    from devices.registry import kind
     from devices.rigfile import load_rig, rig_path
 
     path = rig_path(args.rig)
     if not path:
         raise UsageError("--protocol nidaqmx needs a rig file: --rig FILE (or $BENCH_RIG)")
     rig = load_rig(path)
-    if rig.daq_kind != "nidaqmx":
+    need = kind("nidaq").rig_kind
+    if rig.daq_kind != need:
         raise SpecError(
             [
                 Problem(
-                    rig.path, None, "daq.kind", f"{rig.daq_kind}: --protocol nidaqmx needs nidaqmx"
+                    rig.path, None, "daq.kind", f"{rig.daq_kind}: --protocol nidaqmx needs {need}"
                 )
             ]
         )

@@ -8,7 +8,8 @@ from typing import Any
 
 from rich.table import Table
 
-from devices.kinds import KINDS
+from core.net import is_loopback
+from devices.registry import KINDS, kind
 
 from .common import (
     EXIT_ABORTED,
@@ -61,7 +62,6 @@ def device_options(args: argparse.Namespace) -> dict[str, Any]:
 
 def cmd_validate(args: argparse.Namespace) -> int:
     from core.yamlspec import SpecError
-    from devices.kinds import capabilities
 
     from ..budget import budget_problems, cost, device_problems, human_bytes, human_duration
     from ..sequencer import graph
@@ -73,20 +73,20 @@ def cmd_validate(args: argparse.Namespace) -> int:
         raise UsageError("bench validate: give a recipe (or --graph alone)")
     recipe = load(args)
     plans = recipe.plans()
-    rig = getattr(args, "rig_file", None)
+    device = kind(args.device)
+    rig = device.rig_file(recipe.path, getattr(args, "rig_file", None))
     limits = None
-    if args.device == "nidaq":
-        from ..rigs import check_on_device, nidaq_rig
+    if device.wired and rig is not None and args.nidaq_grpc:
+        from ..rigs import check_on_device
 
-        rig = nidaq_rig(recipe, rig)  # a nidaqmx rig file is given
-        limits = check_on_device(rig, args.nidaq_grpc) if args.nidaq_grpc else None
-    caps = capabilities(args.device, rig, limits)
+        limits = check_on_device(rig, args.nidaq_grpc)
+    caps = device.capabilities_of(rig, limits)
     # seconds of block transfer per step (a DAQ that buffers and transfers after)
     transfer = [sum(caps.transfer_time_s(a) for a in p.actions) for p in plans]
     problems = device_problems(recipe, caps)
     problems += budget_problems(recipe, None, args.max_duration_s)
     wiring = None
-    if args.device == "nidaq" and rig is not None and not problems:
+    if device.wired and rig is not None and not problems:
         from ..rigs import nidaq_plan
 
         wiring = nidaq_plan(recipe, rig, limits)
@@ -99,7 +99,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
                 "valid": True,
                 "recipe": recipe.name,
                 "valve": recipe.valve.id,
-                "device": args.device,
+                "device": device.name,
                 "duration_s": c.duration_s,
                 "record_bytes": c.record_bytes,
                 **({} if wiring is None else {"rig": args.rig_file.name, "nidaq": wiring}),
@@ -125,7 +125,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
         "supply",
         "acquisitions",
         "duration",
-        *(["CAN transfer"] if args.device == "can" else []),
+        *([device.transfer_column] if device.transfer_column else []),
         "record",
         "limits",
     ):
@@ -140,7 +140,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
             f"{st.supply_pressure_bar:g} bar",
             str(len(p.actions)),
             human_duration(p.duration_s),
-            *([human_duration(tr) if tr else "streamed"] if args.device == "can" else []),
+            *([human_duration(tr) if tr else "streamed"] if device.transfer_column else []),
             human_bytes(sc.record_bytes),
             ", ".join(f"{k} {v}" for k, v in st.limits.items()),
         )
@@ -194,14 +194,16 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def device_label(args: argparse.Namespace) -> str:
-    """twin, HiL (the twin's server over socketcand on this machine) or CAN."""
-    if args.device in ("twin", "nidaq"):
-        return args.device
+    """The kind's name, or ``hil``: a CAN bus over the twin's HiL server's own protocol
+    (socketcand) to this machine."""
+    device = kind(args.device)
+    if device.server is None:
+        return device.name
     opts = can_options(args)
     host = str(opts["options"].get("host", ""))
-    if opts["interface"] == "socketcand" and host in ("127.0.0.1", "localhost", "::1"):
-        return "hil"
-    return "can"
+    return (
+        "hil" if opts["interface"] == device.server.protocol and is_loopback(host) else device.name
+    )
 
 
 def run_with_ui(args: argparse.Namespace, recipe: Any) -> int:
@@ -225,7 +227,7 @@ def run_with_ui(args: argparse.Namespace, recipe: Any) -> int:
         serial=args.serial or "",
         operator=args.operator or "",
         device=device_label(args),
-        confirm_pressure=args.device != "twin" and not args.yes,
+        confirm_pressure=kind(args.device).real_rig and not args.yes,
     )
     result = app.run() or app.result
     if result is None:
@@ -270,6 +272,30 @@ def print_wiring(rig: Any, steps: list[dict[str, Any]]) -> None:
     out.print(s)
 
 
+def _kind_name(name: str) -> str:
+    """The kind's own name for ``name`` or an alias (any case); ``name`` as given when it
+    names none, for argparse's ``invalid choice`` to list the kinds."""
+    try:
+        return kind(name).name
+    except ValueError:
+        return name
+
+
+def add_device(p: argparse.ArgumentParser, help: str | None = None) -> None:
+    """``--device KIND``: a kind of :data:`devices.registry.KINDS` by name or alias."""
+    kinds = "; ".join(
+        f"{k.name}{' (' + ', '.join(k.aliases) + ')' if k.aliases else ''}: {k.summary}"
+        for k in KINDS.values()
+    )
+    p.add_argument(
+        "--device",
+        type=_kind_name,
+        choices=tuple(KINDS),
+        default="twin",
+        help=f"{help} — {kinds}" if help else kinds,
+    )
+
+
 def _rig_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rig", metavar="FILE", help="the bench's rig file (default $BENCH_RIG)")
     p.add_argument(
@@ -302,7 +328,7 @@ def register(sub: Any) -> None:
     r = sub.add_parser("run", help="run a recipe")
     _entries(r)
     r.add_argument("recipe")
-    r.add_argument("--device", choices=tuple(KINDS), default="twin")
+    add_device(r)
     r.add_argument("--valve", help="catalogue id or valve file (overrides the recipe's)")
     add_twin_set(r)
     r.add_argument("--realtime", action="store_true", help="pace the twin to the wall clock")
@@ -331,11 +357,9 @@ def register(sub: Any) -> None:
     va.add_argument("recipe", nargs="?")
     va.add_argument("--valve")
     add_twin_set(va)
-    va.add_argument(
-        "--device",
-        choices=tuple(KINDS),
-        default="twin",
-        help="check sample rates against this device (can: the CAN DAQ's limits; nidaq: "
+    add_device(
+        va,
+        "check sample rates against this device (can: the CAN DAQ's limits; nidaq: "
         "the rig file's wiring, and the device's with --nidaq-grpc)",
     )
     _rig_args(va)

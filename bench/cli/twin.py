@@ -11,6 +11,8 @@ from typing import Any
 
 from rich.table import Table
 
+from devices.registry import KINDS
+
 from .common import (
     EXIT_OK,
     UsageError,
@@ -130,18 +132,23 @@ def cmd_twin_characterize(args: argparse.Namespace) -> int:
 
 def cmd_twin_serve(args: argparse.Namespace) -> int:
     """The HiL server in the foreground, or under the twin console with ``--ui``."""
-    from core.signals import SignalRange
-    from devices.hil.can_server import HilServer, realtime_process
+    from devices.registry import server
     from twin.valvefile import load_valve
 
     if not 0 <= args.port <= 65535:
         raise UsageError(f"--port {args.port}: must be within 0 .. 65535")
+    served = server(args.protocol).server
+    assert served is not None  # --protocol takes the kinds with a server only
     vf = load_valve(args.valve)
     params = load_twin_params(args.valve, args.twin_set)
-    if args.protocol == "nidaqmx":
-        from .nidaq_serve import serve_nidaqmx
+    return served.serve_function()(args, vf, params)
 
-        return serve_nidaqmx(args, vf, params)
+
+def serve_socketcand(args: argparse.Namespace, vf: Any, params: Any) -> int:
+    """``--protocol socketcand``: the twin as the rig's CAN DAQ over socketcand."""
+    from core.signals import SignalRange
+    from devices.hil.can_server import HilServer, realtime_process
+
     try:
         hil = HilServer(
             params,
@@ -190,6 +197,18 @@ def cmd_twin_serve(args: argparse.Namespace) -> int:
     if args.stats:
         Path(args.stats).write_text(json.dumps(hil.stats(), indent=1))
     return EXIT_OK
+
+
+def _protocol_name(name: str) -> str:
+    """The server protocol of ``name`` (a protocol, or its kind's name or alias, any case);
+    ``name`` as given when it names none, for argparse's ``invalid choice``."""
+    from devices.registry import server
+
+    try:
+        served = server(name).server
+    except ValueError:
+        return name
+    return served.protocol if served else name
 
 
 def _records(args: argparse.Namespace, refs: list[str]) -> list[Any]:
@@ -351,7 +370,8 @@ def register(sub: Any) -> None:
     sv.add_argument("--port", type=int, default=29536, help="0: any free port (--json tells)")
     sv.add_argument(
         "--protocol",
-        choices=("socketcand", "nidaqmx"),
+        type=_protocol_name,
+        choices=tuple(k.server.protocol for k in KINDS.values() if k.server),
         default="socketcand",
         help="the rig's CAN DAQ over socketcand (default), or an NI-DAQmx device on NI's "
         "gRPC device API behind the rig file's channels (--rig)",

@@ -20,7 +20,7 @@ import time
 from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 import numpy as np
@@ -33,6 +33,7 @@ from ..base import (
     BaseDevice,
     Chunk,
     DeviceFault,
+    FaultCode,
     Health,
     Sample,
     supply_reached,
@@ -56,6 +57,9 @@ from .protocol import (
     faults_of,
     message,
 )
+
+if TYPE_CHECKING:
+    from ..registry import DeviceOptions, RunSetup
 
 log = logging.getLogger(__name__)
 
@@ -168,7 +172,7 @@ class CanDaq(BaseDevice):
         try:
             self.bus = can.Bus(**kw)
         except Exception as e:
-            raise DeviceFault(f"cannot open the CAN bus {kw}: {e}", code="bus") from e
+            raise DeviceFault(f"cannot open the CAN bus {kw}: {e}", code=FaultCode.BUS) from e
         self.bus_config = resolved_bus_config(kw, self.bus)
         self.trace.start()
         self._halt.clear()
@@ -179,7 +183,7 @@ class CanDaq(BaseDevice):
             if time.monotonic() > deadline:
                 self.close()
                 raise DeviceFault(
-                    f"no DAQ answering on the CAN bus ({self._where()})", code="no_answer"
+                    f"no DAQ answering on the CAN bus ({self._where()})", code=FaultCode.NO_ANSWER
                 )
             time.sleep(0.01)
         if "estop" in faults_of(int(self.status.get("ST_FAULTS", 0))):
@@ -253,13 +257,14 @@ class CanDaq(BaseDevice):
 
     def _send(self, msg: can.Message) -> None:
         if self.bus is None:
-            raise DeviceFault("CAN bus not open", code="closed")
+            raise DeviceFault("CAN bus not open", code=FaultCode.CLOSED)
         try:
             self.bus.send(msg)
             self.trace.add(msg, sent=True)
         except (can.CanError, OSError) as e:  # e.g. the socketcand peer went away
             raise DeviceFault(
-                f"CAN send failed ({type(e).__name__}: {e}); the DAQ connection is lost", code="bus"
+                f"CAN send failed ({type(e).__name__}: {e}); the DAQ connection is lost",
+                code=FaultCode.BUS,
             ) from e
 
     def status_age(self) -> float:
@@ -278,11 +283,11 @@ class CanDaq(BaseDevice):
         age = self.status_age()
         if age > HEARTBEAT_LIMIT_S:
             raise DeviceFault(
-                f"DAQ heartbeat stale: no status for {age * 1e3:.0f} ms", code="no_answer"
+                f"DAQ heartbeat stale: no status for {age * 1e3:.0f} ms", code=FaultCode.NO_ANSWER
             )
         bits = self._fault_bits()
         if bits:
-            raise DeviceFault(f"DAQ reports {', '.join(bits)}", code="daq_fault")
+            raise DeviceFault(f"DAQ reports {', '.join(bits)}", code=FaultCode.DAQ_FAULT)
 
     def _fault_bits(self) -> tuple[str, ...]:
         """The DAQ's fault bits, less the e-stop this driver latched itself in safe()."""
@@ -312,7 +317,7 @@ class CanDaq(BaseDevice):
                     f"DAQ did not settle {circuit} at {supply_pressure_bar:g} bar "
                     f"within {self.settle_timeout_s:g} s (state "
                     f"{self.status_state}, supply {s.get('ST_SUPPLY', 0):.1f} bar)",
-                    code="not_settled",
+                    code=FaultCode.NOT_SETTLED,
                 )
             time.sleep(0.01)
         self._configured = True
@@ -381,7 +386,7 @@ class CanDaq(BaseDevice):
                     self.counters["sequence_gaps"] += 1
                     raise DeviceFault(
                         f"measurement sequence gap: samples {next_index}–{index - 1} missing",
-                        code="sequence",
+                        code=FaultCode.SEQUENCE,
                     )
                 done.append(parts.pop(index))
                 next_index += 1
@@ -421,7 +426,7 @@ class CanDaq(BaseDevice):
                     raise DeviceFault(
                         f"block transfer incomplete after {now - deadline:.0f} s past its "
                         f"{cost['transfer_s']:.1f} s: blocks {_ranges(asm.missing())} missing",
-                        code="transfer",
+                        code=FaultCode.TRANSFER,
                     )
             if self._stop.is_set():
                 break
@@ -468,7 +473,7 @@ class CanDaq(BaseDevice):
             raise DeviceFault(
                 f"blocks {_ranges(failed)} of the acquisition could not be had in "
                 f"{RESEND_ATTEMPTS} requests ({asm.bad_blocks} bad blocks): data incomplete",
-                code="transfer",
+                code=FaultCode.TRANSFER,
             )
         for first, count in _runs(due):
             self._send(
@@ -487,7 +492,7 @@ class CanDaq(BaseDevice):
                 raise DeviceFault(
                     f"{key} = {value:g} at the end of its range {lo:g} … {hi:g}: "
                     "the DAQ reports a value out of range",
-                    code="range",
+                    code=FaultCode.RANGE,
                 )
         return {ch: float(sig[k]) for k, ch in MEASUREMENT_SIGNALS[name].items()}
 
@@ -502,7 +507,7 @@ class CanDaq(BaseDevice):
             raise DeviceFault(
                 f"{channel} ({key} scaling) = {value:g} at the end of its range {lo:g} … "
                 f"{hi:g}: the DAQ reports a value out of range",
-                code="range",
+                code=FaultCode.RANGE,
             )
 
     def _stream_chunk(self, samples: list[dict[str, float]], index: int, rate: float) -> Chunk:
@@ -616,3 +621,14 @@ def _runs(blocks: list[int]) -> list[tuple[int, int]]:
 
 def _ranges(blocks: list[int]) -> str:
     return ", ".join(f"{a}" if n == 1 else f"{a}–{a + n - 1}" for a, n in _runs(blocks)) or "none"
+
+
+def build(setup: RunSetup, options: DeviceOptions) -> CanDaq:
+    """The CAN DAQ of a run (:data:`devices.registry.KINDS`): the rig profile's CAN
+    settings overridden by ``options.can`` (the command line's)."""
+    return CanDaq.from_config(
+        setup.rig.can,
+        dict(options.can),
+        signal=SignalRange.from_dict(setup.valve.signal),
+        rig={"meter_lag_ms": setup.rig.hydraulics.meter_lag_ms},
+    )

@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 
 from core.channels import Circuit
 
+from ..base import FaultCode
 from ..capabilities import AcquisitionSpec, Capabilities, Problem
 from ..waveforms import sample_count
 from .blocks import ALWAYS_SAMPLED, MASK_CHANNELS, buffer_problem, buffered_transfer
@@ -51,7 +52,7 @@ class CanCapabilities(Capabilities):
             return None
         n = sample_count(duration_s, rate_hz)
         problem = buffer_problem(n, len(buffered_channels(channels)))
-        return Problem("buffer", problem) if problem else None
+        return Problem(FaultCode.BUFFER, problem) if problem else None
 
     def transfer_time_s(self, action: AcquisitionSpec) -> float:
         if not self.buffered(action.sample_rate_hz):

@@ -10,7 +10,6 @@ spaces and standard ids as exactly 3 hex digits; TCP_NODELAY on every connection
 
 from __future__ import annotations
 
-import ipaddress
 import logging
 import queue
 import socket
@@ -19,6 +18,8 @@ import time
 from collections.abc import Callable
 
 import can
+
+from core.net import is_loopback
 
 log = logging.getLogger(__name__)
 
@@ -176,7 +177,7 @@ class SocketcandServer:
         allow_remote: bool = False,
         channel: str = CHANNEL,
     ) -> None:
-        if not allow_remote and not _is_loopback(host):
+        if not allow_remote and not is_loopback(host):
             raise ValueError(
                 f"{host} is not a loopback address: binding it exposes the "
                 "rig's bus; pass --allow-remote to do so on purpose"
@@ -278,12 +279,3 @@ class SocketcandServer:
                     c.conn.shutdown(socket.SHUT_RDWR)
                 except OSError:
                     pass
-
-
-def _is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False

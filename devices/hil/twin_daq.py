@@ -21,7 +21,7 @@ import numpy as np
 
 from core.channels import Circuit
 
-from ..base import DeviceFault
+from ..base import DeviceFault, FaultCode
 from ..can.blocks import BlockSender, buffer_problem, channels_of, to_counts
 from ..can.generator import GeneratorSetup
 from ..can.protocol import (
@@ -175,11 +175,13 @@ class TwinDaq:
                 self._busy.clear()
 
     def _on_fault(self, e: DeviceFault) -> None:
-        if e.code == "no_answer":
+        if e.code is FaultCode.NO_ANSWER:
             log.warning("twin DAQ goes silent: %s", e.reason)
             self._silent = True
             return
-        bit = {"not_settled": "not_settled", "supply": "supply_low"}.get(e.code, "generator")
+        bit = {FaultCode.NOT_SETTLED: "not_settled", FaultCode.SUPPLY: "supply_low"}.get(
+            e.code, "generator"
+        )
         self.faults.add(bit)
         self.state = "fault"
         log.warning("twin DAQ fault: %s", e.reason)

@@ -32,7 +32,7 @@ import math
 import threading
 import time
 from collections.abc import Callable, Iterator
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -43,10 +43,12 @@ from ..base import (
     BaseDevice,
     Chunk,
     DeviceFault,
+    FaultCode,
     Health,
     Sample,
     supply_reached,
 )
+from ..registry import KINDS
 from ..rig import RigProfile
 from ..rigfile import AnalogWiring, CounterWiring, RigFile
 from ..waveforms import Waveform, sample_count
@@ -58,6 +60,11 @@ from .planning import (
     device_limits,
     device_problems,
 )
+
+if TYPE_CHECKING:
+    from ..registry import DeviceOptions, RunSetup
+
+NIDAQ = KINDS["nidaq"]
 
 log = logging.getLogger(__name__)
 
@@ -145,8 +152,8 @@ class NidaqDevice(BaseDevice):
         grpc_address: str | None = None,
         chunk_s: float = 0.05,
     ) -> None:
-        if rig.daq_kind != "nidaqmx":
-            raise ValueError(f"{rig.path}: daq.kind is {rig.daq_kind}, not nidaqmx")
+        if rig.daq_kind != NIDAQ.rig_kind:
+            raise ValueError(f"{rig.path}: daq.kind is {rig.daq_kind}, not {NIDAQ.rig_kind}")
         self.rig = rig
         self.profile = profile or rig.profile()
         self.signal = signal or SignalRange()
@@ -193,7 +200,7 @@ class NidaqDevice(BaseDevice):
             self._close_channel()
             raise DeviceFault(
                 "the rig file does not fit the device: " + "; ".join(map(str, problems)),
-                code="rig",
+                code=FaultCode.RIG,
             )
         self._open = True
         self._is_safe = False
@@ -201,7 +208,9 @@ class NidaqDevice(BaseDevice):
         if self._gone:
             self._open = False
             self._close_channel()
-            raise DeviceFault(f"the NI-DAQmx device {self._where()} does not answer", "no_answer")
+            raise DeviceFault(
+                f"the NI-DAQmx device {self._where()} does not answer", FaultCode.NO_ANSWER
+            )
         log.info("NI-DAQmx %s (%s) open", self._where(), self.limits.product)
 
     def close(self) -> None:
@@ -237,22 +246,28 @@ class NidaqDevice(BaseDevice):
             self.counters["daq_errors"] += 1
             first = str(e.args[0] if e.args else e).strip().splitlines()[0]
             raise DeviceFault(
-                f"NI-DAQmx error {e.error_code} while {what}: {first}", code=f"daqmx{e.error_code}"
+                f"NI-DAQmx error {e.error_code} while {what}: {first}",
+                code=FaultCode.DAQMX,
+                daqmx_code=e.error_code,
             ) from e
         except nidaqmx.errors.RpcError as e:
             self._gone = True
             raise DeviceFault(
                 f"the NI gRPC device server at {self.grpc_address} does not answer while "
                 f"{what} ({e.rpc_code.name}: {e})",
-                code="no_answer",
+                code=FaultCode.NO_ANSWER,
             ) from e
         except (OSError, RuntimeError) as e:
             if "DaqNotFound" in type(e).__name__ or "nicaiu" in str(e) or "nidaqmx" in str(e):
-                raise DeviceFault(f"no NI-DAQmx driver on this machine: {e}", "no_driver") from e
+                raise DeviceFault(
+                    f"no NI-DAQmx driver on this machine: {e}", FaultCode.NO_DRIVER
+                ) from e
             raise
         except Exception as e:
             if type(e).__name__ == "DaqNotFoundError":
-                raise DeviceFault(f"no NI-DAQmx driver on this machine: {e}", "no_driver") from e
+                raise DeviceFault(
+                    f"no NI-DAQmx driver on this machine: {e}", FaultCode.NO_DRIVER
+                ) from e
             raise
 
     def _task(self, purpose: str) -> Any:
@@ -424,7 +439,7 @@ class NidaqDevice(BaseDevice):
                     f"pressures did not settle within {timeout:g} s after configuring "
                     f"{circuit} at {supply_bar:g} bar (supply {s['p_p']:.1f} bar, A "
                     f"{s['p_a']:.1f} bar, B {s['p_b']:.1f} bar)",
-                    code="not_settled",
+                    code=FaultCode.NOT_SETTLED,
                 )
 
     def _acquire(
@@ -691,7 +706,7 @@ class NidaqDevice(BaseDevice):
 
     def _check_open(self) -> None:
         if not self._open:
-            raise DeviceFault("the NI-DAQmx device is not open", code="closed")
+            raise DeviceFault("the NI-DAQmx device is not open", code=FaultCode.CLOSED)
 
 
 def _deadline_channel_with_base(address: str) -> tuple[Any, _Deadlines]:
@@ -745,3 +760,17 @@ class _CountedFlow:
 
 
 __all__ = ["NidaqDevice"]
+
+
+def build(setup: RunSetup, options: DeviceOptions) -> NidaqDevice:
+    """The NI-DAQmx device of a run (:data:`devices.registry.KINDS`): the rig file's
+    wiring (checked by the registry: given, for nidaqmx), the run's rig profile, through
+    ``options.nidaq_grpc`` when given."""
+    if options.rig is None:  # pragma: no cover - the registry refuses it first
+        raise ValueError("an NI-DAQmx device needs its rig file")
+    return NidaqDevice(
+        options.rig,
+        setup.rig,
+        signal=SignalRange.from_dict(setup.valve.signal),
+        grpc_address=options.nidaq_grpc,
+    )

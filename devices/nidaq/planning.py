@@ -12,6 +12,7 @@ from typing import Any
 from core.channels import SENSED, Circuit
 from core.yamlspec import Problem
 
+from ..base import FaultCode
 from ..capabilities import Capabilities
 from ..capabilities import Problem as TakeProblem
 from ..rigfile import AnalogWiring, CounterWiring, RigFile
@@ -275,4 +276,5 @@ class NidaqCapabilities(Capabilities):
         needs = acquisition_needs(self.rig, None, rate_hz, load is not None, channels, self.limits)
         if needs.problem is None:
             return None
-        return TakeProblem("rate" if "Hz" in needs.problem else "rig", needs.problem)
+        code = FaultCode.RATE if "Hz" in needs.problem else FaultCode.RIG
+        return TakeProblem(code, needs.problem)

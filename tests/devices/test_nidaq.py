@@ -24,7 +24,7 @@ from nidaqmx.stream_readers import AnalogMultiChannelReader
 from nidaqmx.stream_writers import AnalogMultiChannelWriter
 
 from core.signals import SignalRange
-from devices.base import Circuit, DeviceFault, record
+from devices.base import Circuit, DeviceFault, FaultCode, record
 from devices.faults import Fault
 from devices.hil.nidaq.server import NidaqHilServer
 from devices.hil.nidaq.servicer import implemented_rpcs
@@ -272,7 +272,8 @@ def test_a_silent_device_is_a_device_fault_with_the_daqmx_code(dev, served):
     srv.device.inject(Fault("no_answer", 0.0))
     with pytest.raises(DeviceFault, match="NI-DAQmx error -200284") as e:
         record(dev, triangle(0.5, 1.0), 1000.0)
-    assert e.value.code == "daqmx-200284"
+    assert e.value.code is FaultCode.DAQMX and e.value.daqmx_code == -200284
+    assert e.value.tag == "daqmx-200284"
 
 
 # ---- through the command line, the server in its own process -------------------------------------

@@ -17,6 +17,14 @@ ROOT = Path(__file__).resolve().parents[2]
 NI = (ROOT / "rigs" / "ni-example.yaml").read_text()
 
 
+@pytest.mark.parametrize("spelling", ["nidaq", "NIDAQmx"])
+def test_a_rig_file_may_name_the_ni_kind_by_the_device_name(tmp_path, spelling):
+    """``daq: {kind: nidaq}`` (the ``--device`` name) is the kind ``nidaqmx`` names."""
+    path = tmp_path / "ni.yaml"
+    path.write_text(NI.replace("kind: nidaqmx", f"kind: {spelling}"))
+    assert load_rig(path).daq_kind == "nidaqmx"
+
+
 def test_the_ni_example_wires_every_channel_and_circuit():
     rig = load_rig(ROOT / "rigs" / "ni-example.yaml")
     assert rig.daq_kind == "nidaqmx" and rig.device == "Dev1"
@@ -126,7 +134,7 @@ def _problems(tmp_path, text):
         ("  p_t:", "  p_x:", "channels.p_x", "not a bench channel"),
         (
             "daq: {kind: nidaqmx, device: Dev1}",
-            "daq: {kind: nidaq, device: Dev1}",
+            "daq: {kind: nidaqxm, device: Dev1}",
             "daq.kind",
             "did you mean 'nidaqmx'",
         ),

@@ -13,7 +13,7 @@ import numpy as np
 
 from core.channels import Circuit
 
-from ...base import DeviceFault
+from ...base import DeviceFault, FaultCode
 from ...rigfile import AnalogWiring, CounterWiring, RigFile
 from ...twin import TwinDevice
 from .status import E_INVALID_ATTRIBUTE_VALUE, E_RESOURCE_RESERVED, IDLE_S, DaqmxStatus
@@ -164,12 +164,12 @@ class TwinRig:
                 time.sleep(IDLE_S)
 
     def _on_fault(self, e: DeviceFault) -> None:
-        if e.code == "no_answer":
+        if e.code is FaultCode.NO_ANSWER:
             self.state = "fault"
-            self.faults.add("no_answer")
+            self.faults.add(FaultCode.NO_ANSWER)
             time.sleep(IDLE_S)  # silent: reads wait for their timeouts
             return
-        self.faults.add(e.code)
+        self.faults.add(e.tag)
         log.warning("twin rig: %s", e.reason)
         time.sleep(IDLE_S)
 
@@ -179,12 +179,12 @@ class TwinRig:
         log.info("manifold %s, supply %g bar, tank %s bar", circuit, supply_bar, tank_bar)
         try:
             self.device.configure(circuit, supply_bar, tank_bar)
-            self.faults -= {"not_settled", "supply"}
+            self.faults -= {FaultCode.NOT_SETTLED, FaultCode.SUPPLY}
             self.state = "settled" if supply_bar > 0 else "idle"
         except DeviceFault as e:
-            if e.code == "no_answer":
+            if e.code is FaultCode.NO_ANSWER:
                 raise
-            self.faults.add(e.code)
+            self.faults.add(e.tag)
             self.state = "fault"
             log.warning("twin rig: %s", e.reason)
 
@@ -231,7 +231,7 @@ class TwinRig:
             self.pacing.append(self.device.pacing_stats)
             self.pacing[:] = self.pacing[-100:]
         except DeviceFault as e:
-            if e.code != "no_answer":
+            if e.code is not FaultCode.NO_ANSWER:
                 log.warning("twin rig: acquisition: %s", e.reason)
             self._on_fault(e)
         except DaqmxStatus as e:

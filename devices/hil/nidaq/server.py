@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import ipaddress
 import logging
 from collections.abc import Iterable
 from concurrent import futures
@@ -12,10 +11,12 @@ from typing import Any
 
 import grpc
 
+from core.net import is_loopback
 from core.signals import SignalRange
 from twin.params import ValveParams
 
 from ...faults import Fault
+from ...registry import KINDS
 from ...rigfile import RigFile
 from ...twin import TwinDevice
 from .device import ServedDevice
@@ -27,15 +28,6 @@ log = logging.getLogger(__name__)
 
 
 # ---- the server ---------------------------------------------------------------------------------
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
-    except ValueError:
-        return False
-
-
 class NidaqHilServer:
     """The twin of ``valve`` (parameters, command ``signal``) as an NI-DAQmx device named
     by ``rig`` (a nidaqmx rig file), on NI's gRPC device API at ``host:port``.
@@ -54,8 +46,9 @@ class NidaqHilServer:
         identity: dict[str, Any] | None = None,
         overrides: dict[str, Any] | None = None,
     ) -> None:
-        if rig.daq_kind != "nidaqmx":
-            raise ValueError(f"{rig.path}: daq.kind is {rig.daq_kind}; the server needs nidaqmx")
+        need = KINDS["nidaq"].rig_kind
+        if rig.daq_kind != need:
+            raise ValueError(f"{rig.path}: daq.kind is {rig.daq_kind}; the server needs {need}")
         if not allow_remote and not is_loopback(host):
             raise ValueError(
                 f"{host} is not a loopback address: the twin's NI device serves this "
