@@ -141,7 +141,7 @@ def _certificate(record: RunRecord) -> str:
         + (
             "<p class='twin'>Measured on the digital twin of the valve type, not on a "
             "physical valve.</p>"
-            if kind == "twin"
+            if record.is_twin
             else ""
         )
         + f"<p>Verdict: <span class='badge {status}' id='verdict'>{word}</span> "

@@ -24,7 +24,7 @@ from .waveforms import Waveform
 @runtime_checkable
 class Device(Protocol):
     """The rig as the bench sees it. Implementations: the embedded twin, the CAN DAQ,
-    the NI-DAQmx rig (:mod:`devices.kinds` lists them)."""
+    the NI-DAQmx rig (:data:`devices.registry.KINDS` lists them)."""
 
     @property
     def kind(self) -> str:

@@ -254,8 +254,14 @@ class RunRecord:
 
     @property
     def is_twin(self) -> bool:
-        """Measured on the embedded twin (not a physical valve)."""
-        return self.device_kind == "twin"
+        """Measured on the embedded twin (not a physical valve): a kind that is no real
+        rig (devices.registry); a kind this version does not know is taken for a rig."""
+        from devices.registry import kind
+
+        try:
+            return not kind(self.device_kind).real_rig
+        except ValueError:
+            return False
 
     @property
     def valve_figures(self) -> dict[str, Any]:

@@ -10,8 +10,8 @@ from devices.base import DeviceFault
 from devices.can.blocks import DAQ_BUFFER_WORDS
 from devices.can.planning import CAN
 from devices.capabilities import TWIN, Capabilities
-from devices.kinds import KINDS, capabilities
 from devices.protocols import Device, Traced, Tunable
+from devices.registry import KINDS, kind
 from devices.rig import RigProfile
 from devices.waveforms import Hold
 
@@ -22,14 +22,14 @@ def test_every_kind_has_capabilities_without_opening_anything(tmp_path):
     from devices.rigfile import load_rig
 
     rig = load_rig(ROOT / "rigs" / "ni-example.yaml")
-    for kind in KINDS:
-        caps = capabilities(kind, rig if kind == "nidaq" else None)
-        assert isinstance(caps, Capabilities) and caps.kind == kind
-    assert capabilities("nidaq", rig).load_valve  # the example rig has a load valve
+    for entry in KINDS.values():
+        caps = entry.capabilities_of(rig if entry.needs_rig else None)
+        assert isinstance(caps, Capabilities) and caps.kind == entry.name
+    assert kind("nidaq").capabilities_of(rig).load_valve  # the example rig has a load valve
     with pytest.raises(ValueError, match="rig file"):
-        capabilities("nidaq")
+        kind("nidaq").capabilities_of()
     with pytest.raises(ValueError, match="devices: twin, can, nidaq"):
-        capabilities("pxi")
+        kind("pxi")
 
 
 def test_the_can_daq_limits_rate_circuits_load_and_buffer():

@@ -38,7 +38,12 @@ def _loaded(*modules: str) -> list[str]:
 @pytest.mark.parametrize(
     "modules",
     [
-        ("devices.protocols", "devices.base", "devices.capabilities", "devices.kinds"),
+        (
+            "devices.protocols",
+            "devices.base",
+            "devices.capabilities",
+            "devices.registry",
+        ),
         ("devices.can.driver", "devices.can.planning"),
         ("devices.nidaq.driver", "devices.nidaq.planning", "devices.rigfile"),
         ("core.yamlspec", "core.validate", "core.channels", "core.signals", "core.sensors"),
