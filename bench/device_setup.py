@@ -8,17 +8,16 @@ from collections.abc import Mapping
 from typing import Any
 
 from devices.protocols import Device
-from devices.registry import KINDS, DeviceOptions, kind
-from devices.twin import catalogue_params
+from devices.registry import DeviceOptions, kind
 from twin.params import ValveParams
 
 from .recipe import Recipe
 
-DEVICE_KINDS = tuple(KINDS)
-
 
 def twin_params(recipe: Recipe) -> ValveParams:
     """The catalogue twin with the recipe's ``twin:`` block and ``--twin-set`` applied."""
+    from devices.twin import catalogue_params
+
     return catalogue_params(recipe)
 
 
