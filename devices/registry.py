@@ -17,7 +17,7 @@ import importlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol
 
 from core.yamlspec import Problem, SpecError
 
@@ -75,7 +75,7 @@ class DeviceOptions:
     realtime: bool = False
 
     #: the keys of :meth:`of` that are not CAN settings
-    OWN_KEYS = ("rig", "nidaq_grpc", "twin", "realtime")
+    OWN_KEYS: ClassVar[tuple[str, ...]] = ("rig", "nidaq_grpc", "twin", "realtime")
 
     @classmethod
     def of(cls, options: Mapping[str, Any] | None = None, realtime: bool = False) -> DeviceOptions:
@@ -91,7 +91,8 @@ class DeviceOptions:
 class HilServer:
     """The twin served behind this kind's protocol (``bench twin serve --protocol``):
     ``protocol`` its name there, ``serve`` the command's ``(args, valve_file, params) ->
-    exit code`` as ``"module:function"`` (resolved by the command line only)."""
+    exit code`` as ``"module:function"`` (resolved by ``bench twin serve`` only: the
+    device side never imports it)."""
 
     protocol: str
     serve: str
@@ -233,15 +234,14 @@ def kind(name: str) -> DeviceKind:
 
 
 def rig_kind(name: str) -> DeviceKind:
-    """The kind of a rig file's ``daq.kind`` (its ``rig_kind``, name or an alias, any
-    case); ValueError naming the rig files' kinds otherwise."""
-    rigs = {k.rig_kind: k for k in KINDS.values() if k.rig_kind}
-    found = rigs.get(str(name).strip().lower()) if isinstance(name, str) else None
-    if found is None and isinstance(name, str):
-        found = _BY_NAME.get(name.strip().lower())
-    if found is None or found.rig_kind is None:
-        raise ValueError(f"{name!r} is not a DAQ kind; kinds: {', '.join(rigs)}")
-    return found
+    """The kind of a rig file's ``daq.kind`` (its ``rig_kind``, or the kind's name or an
+    alias, any case); ValueError naming the rig files' kinds otherwise."""
+    key = name.strip().lower() if isinstance(name, str) else ""
+    for k in KINDS.values():
+        if k.rig_kind and key in (k.rig_kind, *(n.lower() for n in k.names)):
+            return k
+    kinds = ", ".join(k.rig_kind for k in KINDS.values() if k.rig_kind)
+    raise ValueError(f"{name!r} is not a DAQ kind; kinds: {kinds}")
 
 
 def server(protocol: str) -> DeviceKind:
