@@ -68,3 +68,19 @@ def test_importing_the_registry_loads_no_heavy_library():
     )
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout) == []
+
+
+@pytest.mark.parametrize(
+    ("argv", "attr", "expected"),
+    [
+        (["run", "r.yaml", "--device", "NIDAQMX"], "device", "nidaq"),
+        (["validate", "r.yaml", "--device", "Can"], "device", "can"),
+        (["twin", "serve", "v", "--protocol", "nidaq"], "protocol", "nidaqmx"),
+        (["twin", "serve", "v", "--protocol", "can"], "protocol", "socketcand"),
+        (["twin", "serve", "v"], "protocol", "socketcand"),
+    ],
+)
+def test_the_command_line_takes_every_spelling(argv, attr, expected):
+    from bench.cli import build_parser
+
+    assert getattr(build_parser().parse_args(argv), attr) == expected
