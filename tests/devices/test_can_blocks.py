@@ -143,6 +143,7 @@ def _buffered_hil(channel, valve, lossy, deaf=False):
     return bus, daq, stop
 
 
+@pytest.mark.realtime
 def test_a_buffered_10_khz_acquisition_survives_lost_and_corrupted_frames(servo, realtime_process):
     """A step acquisition at 10 kHz through a bus that loses one block frame in 700 and
     corrupts one in 1111: every block arrives in the end (asked for again), the samples
@@ -184,6 +185,7 @@ def test_a_buffered_10_khz_acquisition_survives_lost_and_corrupted_frames(servo,
         assert np.max(np.abs(rec[ch] - ref[ch])) <= CHANNEL_SCALE[ch] / 2 + 1e-9, ch
 
 
+@pytest.mark.realtime
 def test_blocks_that_never_come_fault_the_acquisition(servo, realtime_process):
     """A DAQ that does not answer resend requests: after 3 requests the acquisition is
     a DeviceFault naming the blocks, never short data."""

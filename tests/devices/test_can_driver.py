@@ -53,6 +53,7 @@ def hil(servo, request, realtime_process):
         bus.shutdown()
 
 
+@pytest.mark.realtime
 def test_candaq_is_a_device_and_measures(hil):
     dev, _daq, _ = hil
     assert isinstance(dev, Device)
@@ -71,6 +72,7 @@ def test_candaq_is_a_device_and_measures(hil):
     dev.safe()  # idempotent
 
 
+@pytest.mark.realtime
 def test_garbage_unknown_ids_and_wrong_dlc_are_counted_not_fatal(hil):
     dev, _, channel = hil
     dev.open()
@@ -88,6 +90,7 @@ def test_garbage_unknown_ids_and_wrong_dlc_are_counted_not_fatal(hil):
     assert dev.counters["bad_frame"] == 20
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("hil", [(Fault("no_answer", at_s=1.0),)], indirect=True)
 def test_a_silent_daq_is_a_stale_heartbeat(hil):
     dev, _, _ = hil
@@ -106,6 +109,7 @@ def _ages_while(dev: CanDaq, duration_s: float) -> list[float]:
     return ages
 
 
+@pytest.mark.realtime
 def test_statuses_queued_behind_a_busy_receiver_are_not_a_stale_heartbeat(monkeypatch):
     """The receiver held up for 70 ms (a collector pause, a slow host): the statuses the
     DAQ sent meanwhile are queued, so the heartbeat is not stale. Held up for longer than
@@ -163,6 +167,7 @@ def test_statuses_queued_behind_a_busy_receiver_are_not_a_stale_heartbeat(monkey
         daq_bus.shutdown()
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("hil", [(Fault("overpressure", at_s=1.0, value_bar=150),)], indirect=True)
 def test_daq_fault_bits_raise(hil):
     dev, _, _ = hil
@@ -172,6 +177,7 @@ def test_daq_fault_bits_raise(hil):
         record(dev, Hold(0.2, 3.0), 1000.0)
 
 
+@pytest.mark.realtime
 def test_stop_ends_a_can_acquisition(hil):
     import threading
 
@@ -184,6 +190,7 @@ def test_stop_ends_a_can_acquisition(hil):
     assert time.monotonic() - t0 < 1.0 and n < 1000
 
 
+@pytest.mark.realtime
 def test_acquisitions_beyond_the_daq_are_refused_before_anything_moves(hil, tmp_path):
     from bench.recipe import load_recipe
     from bench.runner import execute
@@ -197,6 +204,7 @@ def test_acquisitions_beyond_the_daq_are_refused_before_anything_moves(hil, tmp_
         )
 
 
+@pytest.mark.realtime
 def test_a_recipe_runs_unchanged_on_the_can_device(hil, tmp_path):
     from bench.recipe import load_recipe
     from bench.runner import execute
@@ -260,6 +268,7 @@ def test_the_can_options_are_python_cans_own_bus_arguments():
     assert bad.returncode == 2 and "invalid choice: 'nonsense'" in reason and "socketcand" in reason
 
 
+@pytest.mark.realtime
 def test_a_new_session_takes_over_the_estop_an_earlier_one_latched(hil):
     """Two `bench run`s in a row on one rig: the first ends through safe() (e-stop
     latched on the DAQ), the second opens, sees the DAQ in its safe state, and its
@@ -277,6 +286,7 @@ def test_a_new_session_takes_over_the_estop_an_earlier_one_latched(hil):
         assert second.read()["p_p"] > 60.0
 
 
+@pytest.mark.realtime
 def test_reading_after_safe_is_no_fault_but_a_foreign_estop_is(hil):
     dev, _, channel = hil
     dev.open()
