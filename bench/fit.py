@@ -7,15 +7,17 @@ flows; hysteresis and null bias from the flow test (the pressure test's null bia
 there is no flow test); threshold from the threshold test; leakage and pilot flow from
 the leakage test (two-stage valves: the pilot is the tank flow at full signal, where the
 spool's lands cover the ports; the internal leakage is the rest at null); the lap per
-side by inverting the twin's own flow curve (:func:`procedures.flow.static_characteristics`)
-so that it shows the measured gain-line intercepts — clearance leakage makes a flow curve
-show more lap than the spool has, and the inversion removes it. Dynamic parameters (f_n,
-ξ, stroke time) by least squares on the twin's model (:mod:`twin.identify`) from the raw
-step acquisitions and the frequency responses. Each procedure says what its steps tell
-the fit (:meth:`procedures.base.Procedure.fit_evidence`); the valve is the one the runs
-measured, from their records (a user's own valve file too). Several runs of one valve
-combine (the mean of a static figure; all dynamic data together). A parameter no
-acquisition informs keeps its catalogue value and is listed as kept.
+side by inverting the twin's own flow curve, read as the flow procedure reads a measured
+one (``FitEvidence.twin_gain_lines``), so that it shows the measured gain-line
+intercepts — clearance leakage makes a flow curve show more lap than the spool has, and
+the inversion removes it. Dynamic parameters (f_n, ξ, stroke time) by least squares on
+the twin's model (:mod:`twin.identify`) from the raw step acquisitions and the frequency
+responses. Each procedure says what its steps tell the fit
+(:meth:`procedures.base.Procedure.fit_evidence`): the fit names no procedure and imports
+none of their modules. The valve is the one the runs measured, from their records (a
+user's own valve file too). Several runs of one valve combine (the mean of a static
+figure; all dynamic data together). A parameter no acquisition informs keeps its
+catalogue value and is listed as kept.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ import json
 import logging
 import math
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,15 +37,18 @@ from scipy.optimize import least_squares
 
 from procedures import PROCEDURES
 from procedures.base import FitEvidence
-from procedures.flow import static_characteristics
 from twin.catalogue import from_catalogue
 from twin.identify import BodeData, StepData, fit_dynamics, strong
 from twin.params import ValveParams
+from twin.truth import covered_share, full_signal_share
 from twin.valvefile import load_valve
 
 from .record import RunRecord
 
 log = logging.getLogger(__name__)
+
+#: the gain lines a procedure reads off the twin of given parameters at a supply [bar]
+TwinGainLines = Callable[[ValveParams, float], Mapping[str, Any] | None]
 
 STATIC = (
     "rated_flow_lpm",
@@ -128,7 +133,7 @@ def fit_runs(records: list[RunRecord]) -> Fit:
     steps: list[StepData] = []
     bodes: list[BodeData] = []
     figures: dict[str, list[dict[str, float]]] = {}
-    gain_lines: tuple[dict[str, Any], float, str] | None = None
+    gain_lines: tuple[dict[str, Any], float, str, TwinGainLines] | None = None
     stated: dict[str, float] = {}
     for run in runs:
         for label, ev in _evidence(run):
@@ -142,8 +147,8 @@ def fit_runs(records: list[RunRecord]) -> Fit:
             steps += ev.steps
             bodes += ev.bodes
             figures.update(ev.figures)  # the latest run's figures
-            if ev.gain_lines:
-                gain_lines = (ev.gain_lines, ev.supply_bar or 70.0, label)
+            if ev.gain_lines and ev.twin_gain_lines is not None:
+                gain_lines = (ev.gain_lines, ev.supply_bar or 70.0, label, ev.twin_gain_lines)
             if ev.uncertainty:
                 stated = ev.uncertainty
     for key, (value, label) in fallback.items():
@@ -197,13 +202,10 @@ def _flows(
     params: ValveParams, derived: dict[str, float], kind: str, sources: dict[str, str]
 ) -> tuple[ValveParams, dict[str, float]]:
     """Rated flow and B-side ratio from the rated flows at full signal (the input side
-    keeps the spool short of full stroke: :func:`procedures.flow.full_signal_share`);
+    keeps the spool short of full stroke: :func:`twin.truth.full_signal_share`);
     internal leakage and pilot flow from the tank flow at null and at full signal (what
-    still leaks over the covered lands there: :func:`procedures.leakage.covered_share`;
+    still leaks over the covered lands there: :func:`twin.truth.covered_share`;
     a direct-operated valve has no pilot)."""
-    from procedures.flow import full_signal_share
-    from procedures.leakage import covered_share
-
     out: dict[str, float] = {}
     if "rated_flow_pos" in derived:
         out["rated_flow_lpm"] = derived["rated_flow_pos"] / full_signal_share(params, 1.0)
@@ -232,10 +234,15 @@ def _flows(
 
 
 def _laps(
-    params: ValveParams, lines: dict[str, Any], supply: float, label: str
+    params: ValveParams,
+    lines: dict[str, Any],
+    supply: float,
+    label: str,
+    twin_lines: TwinGainLines,
 ) -> tuple[ValveParams, dict[str, str]]:
     """The lap per side whose twin flow curve has the measured gain-line intercepts
-    (``lines``, measured at ``supply`` bar)."""
+    (``lines``, measured at ``supply`` bar), the twin's lines read by ``twin_lines``
+    (the measuring procedure's own reading, ``FitEvidence.twin_gain_lines``)."""
     bias = params.null_bias_pct
     target = np.array([lines["pos"][1] - bias, -(lines["neg"][1] - bias)])
 
@@ -243,10 +250,10 @@ def _laps(
         return params.replace(overlap_pct={"pa": x[0], "bt": x[0], "pb": x[1], "at": x[1]})
 
     def residual(x: np.ndarray) -> np.ndarray:
-        out = static_characteristics(laps(x).replace(null_bias_pct=0.0), supply)
-        if "lines" not in out:
+        out = twin_lines(laps(x).replace(null_bias_pct=0.0), supply)
+        if out is None:
             return np.array([10.0, 10.0])
-        return np.array([out["lines"]["pos"][1], -out["lines"]["neg"][1]]) - target
+        return np.array([out["pos"][1], -out["neg"][1]]) - target
 
     sol = least_squares(residual, target, bounds=(-49, 99), diff_step=1e-2, xtol=1e-6)
     src = f"{label} (gain-line intercepts, through the twin's own flow curve)"
@@ -258,8 +265,6 @@ def _evaluation_uncertainty(u: dict[str, float], params: ValveParams) -> dict[st
     """Standard uncertainties the flow evaluation states from its own scatter (gain-line
     regressions, loop width, rated-flow samples), carried to the parameters: the lap's to
     every edge, the rated flow's through the full-signal share."""
-    from procedures.flow import full_signal_share
-
     out = {k: u[k] for k in ("null_bias_pct", "hysteresis_pct") if u.get(k) is not None}
     if u.get("overlap_pct") is not None:
         out.update(

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from twin.response import first_crossing, harmonic, harmonics
+from twin.phasors import first_crossing, harmonic, harmonics
 
 __all__ = [
     "branch_curves",

@@ -280,9 +280,13 @@ class FitEvidence:
     beside a flow test's); ``steps``/``bodes``: raw step responses and frequency responses
     of the spool for the identification of f_n, ξ and stroke time; ``gain_lines``: the
     flow curve's gain lines (slope, intercept) per side for the lap, measured at
-    ``supply_bar``; ``uncertainty``: standard uncertainties the evaluation states of its
-    own figures; ``figures``: catalogue-style figures (``step_response``,
-    ``frequency_response``) for the fitted valve file."""
+    ``supply_bar``; ``twin_gain_lines``: the same lines as the procedure reads them off the
+    twin of given parameters at a supply [bar] (``{"pos": [slope, intercept], "neg": …}``,
+    slopes in l/min per %, intercepts in % of rated signal; None where the twin's curve
+    has none) — what the fit inverts for the lap that shows the measured intercepts;
+    ``uncertainty``: standard uncertainties the evaluation states of its own figures;
+    ``figures``: catalogue-style figures (``step_response``, ``frequency_response``) for
+    the fitted valve file."""
 
     values: dict[str, float] = field(default_factory=dict)
     fallback: dict[str, float] = field(default_factory=dict)
@@ -290,6 +294,7 @@ class FitEvidence:
     bodes: list[Any] = field(default_factory=list)
     gain_lines: dict[str, Any] | None = None
     supply_bar: float | None = None
+    twin_gain_lines: Callable[[Any, float], Mapping[str, Any] | None] | None = None
     uncertainty: dict[str, float] = field(default_factory=dict)
     figures: dict[str, list[dict[str, float]]] = field(default_factory=dict)
 

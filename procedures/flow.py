@@ -32,10 +32,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from devices.base import Circuit, Recording
-from twin import model as m
-from twin.model import BAR, LPM
 from twin.params import ValveParams
-from twin.solver import Twin
 
 from . import plots
 from .analysis import branch_curves, invert, smooth
@@ -223,36 +220,20 @@ def flow_band(levels: np.ndarray, q_pos: float, q_neg: float) -> np.ndarray:
     )
 
 
-def full_signal_share(params: ValveParams, sign: float) -> float:
-    """The share of its rated flow a twin passes at full signal on one side (+1: P→A,
-    −1: P→B): the input side keeps the spool short of full stroke on the branch that
-    reaches the end (null bias and half the hysteresis), so the opening is
-    ``y − o`` of ``1 − o``; through the valve's flow curve."""
-    b, h = params.null_bias_pct / 100, params.hysteresis_pct / 100
-    y = min(1.0, 1.0 - sign * b - h / 2)
-    lap = params.overlap_pa_pct if sign > 0 else params.overlap_pb_pct
-    curve = m.curve_points(params)
-    full = m.curve_area(1.0 - lap / 100, curve)
-    return m.curve_area(max(0.0, y - lap / 100), curve) / full if full > 0 else 0.0
-
-
 @functools.lru_cache(maxsize=16)
 def static_characteristics(params: ValveParams, supply_bar: float) -> dict[str, Any]:
     """What a twin's flow curve is by construction: its steady-state meter flow at 81
     commands over ±100 % (no play, no bias, no noise, no lag: each held until settled),
-    normalised to the rated drop like a measurement, through :func:`gain_lines`; the null
-    bias adds the twin's own. The truth of the flow characteristics the parameters do not
-    state one-to-one (lap as the flow shows it — clearance leakage through the covered
-    edges makes a zero-lap spool read a little lap —, gains, symmetry, linearity)."""
+    normalised to the rated drop like a measurement (:func:`twin.truth.steady_flow`),
+    through :func:`gain_lines`; the null bias adds the twin's own. The truth of the flow
+    characteristics the parameters do not state one-to-one (lap as the flow shows it —
+    clearance leakage through the covered edges makes a zero-lap spool read a little
+    lap —, gains, symmetry, linearity)."""
+    from twin.truth import steady_flow
+
     plain = params.replace(hysteresis_pct=0.0, threshold_pct=0.0, null_bias_pct=0.0)
-    tw = Twin(plain, Circuit.FLOW)
     commands = np.linspace(-100.0, 100.0, 81)
-    q = np.empty(commands.size)
-    for i, c in enumerate(commands):
-        tw.reset(c / 100, supply_bar * BAR, 0.0)
-        S = tw.S
-        dp_v = supply_bar - abs(S[m.PA] - S[m.PB]) / BAR
-        q[i] = S[m.QM] / LPM * np.sqrt(params.rated_dp_bar / dp_v)
+    q = steady_flow(plain, commands, supply_bar)
     q_pos, q_neg = float(q[-1]), float(-q[0])
     levels = np.linspace(-0.97 * q_neg, 0.97 * q_pos, 500)
     mid = invert(commands, q, levels)
@@ -265,6 +246,14 @@ def static_characteristics(params: ValveParams, supply_bar: float) -> dict[str, 
             band = flow_band(levels, q_pos, q_neg) & np.isfinite(mid)
             out["linearity_pct"] = float(np.max(np.abs(mid - nominal)[band]))
     return out
+
+
+def twin_gain_lines(params: ValveParams, supply_bar: float) -> Mapping[str, Any] | None:
+    """The flow-gain lines ``{"pos": [g, u0], "neg": [g, u0]}`` (slope [l/min per %],
+    zero-flow intercept [% of rated signal]) of the twin of ``params`` at ``supply_bar``
+    [bar], read by :func:`gain_lines` from :func:`static_characteristics`; None where its
+    flow curve does not cover a side's fitting range."""
+    return static_characteristics(params, supply_bar).get("lines")
 
 
 def flat_zone(
@@ -408,9 +397,11 @@ class Flow(RampProcedure):
 
     def true_value(self, name: str, params: ValveParams, supply_bar: float) -> float | None:
         """The member's truth: hysteresis, rated flows (full stroke carries the rated
-        flow, the B side times ``flow_ratio_b``, full signal :func:`full_signal_share` of
-        it) and polarity from the parameters, the rest from
-        :func:`static_characteristics`."""
+        flow, the B side times ``flow_ratio_b``, full signal
+        :func:`twin.truth.full_signal_share` of it) and polarity from the parameters, the
+        rest from :func:`static_characteristics`."""
+        from twin.truth import full_signal_share
+
         rated = params.rated_flow_lpm
         direct = {
             "hysteresis_pct": params.hysteresis_pct,
@@ -598,9 +589,12 @@ class Flow(RampProcedure):
         label: str,
     ) -> FitEvidence:
         """Rated flows per side at full signal, hysteresis and null bias as evaluated,
-        the gain lines for the lap, and the evaluation's own uncertainties."""
+        the gain lines for the lap (and how this evaluation reads them off a twin:
+        :func:`twin_gain_lines`), and the evaluation's own uncertainties."""
         ev = FitEvidence(
-            gain_lines=curves.get("gain_lines") or None, supply_bar=step.supply_pressure_bar
+            gain_lines=curves.get("gain_lines") or None,
+            supply_bar=step.supply_pressure_bar,
+            twin_gain_lines=twin_gain_lines,
         )
         for key, name in (
             ("rated_flow_pos", "rated_flow_pos_lpm"),

@@ -38,8 +38,6 @@ import numpy as np
 from core.validate import Range
 from devices.base import Circuit, Recording
 from devices.waveforms import Sine
-from twin.model import pack
-from twin.response import bode_figures
 
 from . import plots
 from .analysis import crossing_log, crossing_log_spread, harmonics
@@ -148,11 +146,13 @@ class Frequency(PerAmplitude):
     def true_value(self, name: str, params: Any, supply_bar: float) -> float | None:
         """The twin's own noise-free Bode figures at that amplitude (spool model, input
         side included), searched from a tenth of f_n to four times it."""
+        from twin.truth import bode_figures
+
         base, _, amp = name.rpartition("_a")
         if base not in QUANTITIES:
             return None
         fn = params.natural_frequency_hz
-        f3, f90 = bode_figures(pack(params, Circuit.FLOW), float(amp) / 100, fn / 10, fn * 4)
+        f3, f90 = bode_figures(params, float(amp) / 100, fn / 10, fn * 4)
         value = f3 if base == "f_minus3db_hz" else f90
         return float(value) if math.isfinite(value) else None
 

@@ -19,7 +19,6 @@ flow, as a rig measures it), binned over the command and averaged over both dire
 
 from __future__ import annotations
 
-import functools
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, ClassVar
@@ -29,9 +28,6 @@ import numpy as np
 from core.validate import Range
 from devices.base import Circuit, Recording
 from devices.waveforms import Hold
-from twin import model as m
-from twin.model import BAR, LPM
-from twin.solver import Twin
 
 from .analysis import branch_curves, smooth
 from .base import (
@@ -109,39 +105,6 @@ EXPONENT = Quantity(
 )
 
 
-@functools.lru_cache(maxsize=64)
-def zero_command_leakage(params: Any, supply_bar: float) -> float:
-    """The twin's steady tank-line flow [l/min] in the leakage circuit at zero command:
-    the mean over the two spool positions −b ± h/2 of a slow cycle."""
-    plain = params.replace(hysteresis_pct=0.0, threshold_pct=0.0, null_bias_pct=0.0)
-    tw = Twin(plain, Circuit.LEAKAGE)
-    b, h = params.null_bias_pct / 100, params.hysteresis_pct / 100
-    flows = []
-    for y in (-b + h / 2, -b - h / 2):
-        tw.reset(y, supply_bar * BAR, 0.0)
-        flows.append(float(tw.S[m.QT]) / LPM)
-    return 0.5 * (flows[0] + flows[1])
-
-
-def covered_share(params: Any, supply_bar: float) -> float:
-    """Internal leakage at full signal as a share of that at null, for the twin of
-    ``params`` at ``supply_bar``: with the spool at its stops the ports are held open to
-    P and T, and what leaks to tank crosses the covered lands at full drop. From the twin
-    in the leakage circuit, pilot flow off, settled at 0 and at ±100 %."""
-    from core.channels import Circuit
-    from twin.model import BAR, LPM, QT
-    from twin.solver import Twin
-
-    plain = params.replace(pilot_flow_lpm=0.0, hysteresis_pct=0.0, threshold_pct=0.0)
-    tw = Twin(plain, Circuit.LEAKAGE)
-    flows = []
-    for u in (0.0, 1.0, -1.0):
-        tw.reset(u, supply_bar * BAR, 0.0)
-        tw.hold(0.05, u, supply_bar * BAR)
-        flows.append(tw.S[QT] / LPM)
-    return 0.5 * (flows[1] + flows[2]) / flows[0] if flows[0] > 0 else 0.0
-
-
 class Leakage(RampProcedure):
     name = "leakage"
     title = "Internal leakage"
@@ -213,6 +176,8 @@ class Leakage(RampProcedure):
         with the spool where zero command puts it on each branch of a slow cycle
         (−b ± h/2: the input side's null bias and half its play), averaged — a servovalve's
         leakage peaks in a cusp at the centred spool, so the play lowers it."""
+        from twin.truth import zero_command_leakage
+
         if name != "leakage_null_lpm":
             return None
         return zero_command_leakage(params, float(supply_bar))

@@ -1,24 +1,33 @@
 """Catalogue-style plots the procedures draw (matplotlib, headless): Bode, step
 responses, characteristic curves. Each function returns an SVG string, for files and for
-self-contained HTML."""
+self-contained HTML. matplotlib is loaded by the first plot, not by importing this
+module (the procedures import it; a run that draws nothing never loads it)."""
 
 from __future__ import annotations
 
+import functools
 import io
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
+
+
+@functools.cache
+def _pyplot() -> Any:
+    """matplotlib's pyplot on the headless Agg backend, loaded on first use."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
 
 
 def to_svg(fig: Any) -> str:
     buf = io.StringIO()
     fig.savefig(buf, format="svg", bbox_inches="tight")
-    plt.close(fig)
+    _pyplot().close(fig)
     text = buf.getvalue()
     return text[text.find("<svg") :]
 
@@ -67,6 +76,7 @@ def bode(
 ) -> str:
     """Magnitude and phase per amplitude; catalogue −3 dB / −90° figures marked (○), the
     checked tolerance on each drawn as a bar along the frequency axis."""
+    plt = _pyplot()
     fig, (ax_m, ax_p) = plt.subplots(2, 1, sharex=True, figsize=(7, 6))
     for key, c in curves.items():
         (line,) = ax_m.semilogx(c["f_hz"], c["magnitude_db"], label=f"±{key[1:]} %")
@@ -104,6 +114,7 @@ def steps(
 ) -> str:
     """Step responses out of null overlaid by amplitude, normalised to the command; the
     checked t90 tolerance drawn as a bar at 90 %."""
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 3.6))
     for key, c in curves.items():
         t = np.asarray(c["t"])
@@ -141,6 +152,7 @@ def xy(
 ) -> str:
     """Characteristic curves (Q(u), p(u), leakage(u)) with optional straight lines;
     ``markers``: points joined (few measured values) rather than a dense curve."""
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))
     for x, y, label in series:
         ax.plot(x, y, "o-" if markers else "-", lw=0.8, label=label)
@@ -166,6 +178,7 @@ def truth_scatter(
 ) -> str:
     """Measured over true values with the identity, the limits (solid) and the
     guard-banded limits (dashed) on the measured axis."""
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(4.6, 4))
     ax.plot(true, measured, ".", ms=3)
     lo, hi = float(min(true.min(), measured.min())), float(max(true.max(), measured.max()))
@@ -185,6 +198,7 @@ def truth_scatter(
 
 
 def histogram(values: np.ndarray, title: str) -> str:
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(4.6, 4))
     ax.hist(values, bins=min(40, max(5, values.size // 5)))
     ax.axvline(0, color="0.3", lw=0.8)

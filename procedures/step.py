@@ -32,8 +32,6 @@ import numpy as np
 from core.validate import Range
 from devices.base import Circuit, Recording
 from devices.waveforms import Steps
-from twin.model import BAR
-from twin.solver import DEFAULT_STEP_S, Twin
 
 from . import plots
 from .analysis import first_crossing
@@ -111,17 +109,13 @@ OUT_OF_NULL = (3, 5)
 
 
 def realised_steps(params: Any, amplitude: float, supply_bar: float) -> tuple[Any, Any]:
-    """(t [s], spool) of the twin from rest at zero command through the plan's levels
-    (LEVELS × ``amplitude``, relative) up to the last step out of null's, each held
-    TRUTH_HORIZON_S, as the twin device
-    applies a command (each solver step integrates the command at its end: the step ending
-    at an edge already sees the new level), at DEFAULT_STEP_S."""
-    tw = Twin(params, Circuit.FLOW)
-    tw.reset(0.0, supply_bar * BAR, 0.0)
-    n = max(2, round(TRUTH_HORIZON_S / DEFAULT_STEP_S))
-    u = np.repeat(np.asarray(LEVELS[: max(OUT_OF_NULL) + 1]) * float(amplitude), n)
-    out = tw.advance(u, supply_bar * BAR)
-    return np.arange(u.size) * DEFAULT_STEP_S, out[:, 0]
+    """(t [s], spool, relative) of the twin from rest at zero command through the plan's
+    levels (LEVELS × ``amplitude``, relative) up to the last step out of null's, each held
+    TRUTH_HORIZON_S: :func:`twin.truth.spool_steps`."""
+    from twin.truth import spool_steps
+
+    levels = np.asarray(LEVELS[: max(OUT_OF_NULL) + 1]) * float(amplitude)
+    return spool_steps(params, levels, TRUTH_HORIZON_S, supply_bar)
 
 
 class Step(PerAmplitude):

@@ -60,7 +60,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.signal import savgol_filter
 
 from core.sensors import Accuracy, Sensor
 from devices.base import Recording
@@ -119,6 +118,8 @@ def noise_rms(x: np.ndarray) -> float:
     residual of a local cubic smoothing over 7 samples, scaled for the share of the noise
     the residual keeps; signals well below a seventh of the sample rate (ramps, steps
     apart from their edges, sines to ~fs/20) leave no residual of their own."""
+    from scipy.signal import savgol_filter
+
     x = np.asarray(x, dtype=float)
     if x.size < 4 * SG_WINDOW or not np.all(np.isfinite(x)):
         return 0.0

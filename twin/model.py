@@ -31,9 +31,7 @@ from numba import njit
 from core.channels import Circuit
 
 from .params import EDGES, RigHydraulics, ValveParams
-
-BAR = 1e5
-LPM = 1e-3 / 60.0
+from .units import BAR, LPM
 
 # ---- parameter array layout ------------------------------------------------------------
 OMEGA, ZETA, VMAX, BIAS, PLAY, SOFT, SOFT_LAMBDA = 0, 1, 2, 3, 4, 5, 6

@@ -1,5 +1,5 @@
-"""Spool step and frequency response of the twin, and the signal-analysis helpers they
-share with the measurement procedures.
+"""Spool step and frequency response of the twin (the signal-analysis helpers it shares
+with the measurement procedures are in :mod:`twin.phasors`, numba-free).
 
 These run the spool part of the twin alone (no hydraulics), which is what catalogue
 step-response and Bode figures describe (spool position, or no-load flow, which is
@@ -15,43 +15,10 @@ import numpy as np
 from scipy.optimize import brentq
 
 from . import model as m
+from .phasors import first_crossing, harmonic, harmonics  # noqa: F401 (re-exported)
 
 #: −3 dB as an amplitude ratio
 MINUS_3DB = 10 ** (-3 / 20)
-
-
-def harmonic(t: np.ndarray, x: np.ndarray, f: float) -> complex:
-    """Least-squares phasor of ``x`` at frequency ``f`` [Hz]: x ≈ c + d·t + Re/Im parts.
-
-    Returns X such that ``x(t) ≈ |X|·sin(2πft + arg X)`` (sine reference, as the command).
-    A mean and a linear drift are fitted alongside so offsets and slow drift do not leak
-    into the phasor; over an integer number of periods this equals a single-bin DFT.
-    """
-    return complex(harmonics(t, np.asarray(x)[:, None], f)[0])
-
-
-def harmonics(t: np.ndarray, xs: np.ndarray, f: float) -> np.ndarray:
-    """:func:`harmonic` of each column of ``xs`` (samples × signals), in one least-squares
-    solve: the phasors, complex, one per column."""
-    w = 2 * math.pi * f
-    tc = t - t.mean()
-    A = np.column_stack([np.sin(w * t), np.cos(w * t), np.ones_like(t), tc])
-    coef, *_ = np.linalg.lstsq(A, xs, rcond=None)
-    return np.asarray(coef[0] + 1j * coef[1])
-
-
-def first_crossing(t: np.ndarray, x: np.ndarray, level: float) -> float:
-    """Time at which ``x`` first reaches ``level`` (rising if level > x[0]), linearly
-    interpolated; NaN if it never does."""
-    rising = level >= x[0]
-    hit = np.nonzero(x >= level if rising else x <= level)[0]
-    if hit.size == 0:
-        return math.nan
-    i = int(hit[0])
-    if i == 0:
-        return float(t[0])
-    x0, x1 = x[i - 1], x[i]
-    return float(t[i - 1] + (level - x0) / (x1 - x0) * (t[i] - t[i - 1]))
 
 
 def _fresh_state(P: np.ndarray) -> np.ndarray:
