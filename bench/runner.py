@@ -3,6 +3,7 @@ plugin and the operator UI."""
 
 from __future__ import annotations
 
+import functools
 import logging
 import signal
 import socket
@@ -14,6 +15,7 @@ from typing import Any
 
 from core.yamlspec import SpecError
 from devices.protocols import Device, Traced
+from procedures.uncertainty import worker_pool
 
 from .budget import DEFAULT_MAX_DURATION_S, budget_problems, device_problems
 from .device_setup import make_device
@@ -86,11 +88,16 @@ def prepare(
     max_duration_s: float = DEFAULT_MAX_DURATION_S,
     db: str | DbUrl | None = None,
     bench: str = "",
+    uncertainty_workers: int = 1,
 ) -> RunHandle:
     """Device, run store and sequencer for one run of ``recipe`` (nothing moves yet).
     ``db``: the results database (``--db``; default ``$VALVEBENCH_DB``, else the runs
     folder's index; UrlError for an address that is not a database's); ``bench``: the
-    bench's name recorded with the run (default the host name).
+    bench's name recorded with the run (default the host name); ``uncertainty_workers``:
+    processes for the steps' uncertainty trials — 1 (the default) computes them in this
+    process, as a run on two cores must (a pool takes the CPU from a real-time device);
+    more start a pool of them (:func:`procedures.uncertainty.worker_pool`), owned by the
+    run and shut down when it ends.
 
     Raises SpecError for a plan the device or the limits refuse (sample rates, duration
     over ``max_duration_s``, a record that does not fit the runs folder), StoreError if
@@ -121,17 +128,28 @@ def prepare(
         assert local is not None
         store.index = MirrorIndex(local, remote)
     publisher = LivePublisher(remote, meta["bench"], recipe.valve.id)
-    seq = Sequencer(recipe, dev, [store, ReportWriter(store), *listeners, publisher], meta=meta)
+    pool = worker_pool(uncertainty_workers) if uncertainty_workers > 1 else None
+    closers: list[Callable[[], None]] = [remote.close]
+    if pool is not None:
+        closers.append(functools.partial(pool.shutdown, wait=True, cancel_futures=True))
+    seq = Sequencer(
+        recipe,
+        dev,
+        [store, ReportWriter(store), *listeners, publisher],
+        meta=meta,
+        executor=pool,
+    )
     try:
         store.open(seq.run_id)
     except BaseException:
-        remote.close()
+        for close in reversed(closers):
+            close()
         raise
     publisher.folder = store.folder
     seq.result.record_dir = str(store.root / seq.run_id)
     if isinstance(dev, Traced):  # a bus device records its traffic in the run folder
         dev.trace_into(Path(seq.result.record_dir))
-    return RunHandle(seq, dev, [remote.close])
+    return RunHandle(seq, dev, closers)
 
 
 def starter(

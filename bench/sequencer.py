@@ -15,6 +15,7 @@ import threading
 import time
 import uuid
 from collections.abc import Sequence
+from concurrent.futures import Executor
 from typing import TYPE_CHECKING, Any
 
 from transitions import Machine, MachineError
@@ -121,11 +122,14 @@ class Sequencer:
         run_id: str | None = None,
         meta: dict[str, Any] | None = None,
         uncertainty: bool = True,
+        executor: Executor | None = None,
     ) -> None:
         """``uncertainty``: compute each step's U (a campaign that asks nothing of U
-        leaves it out; every run a bench records has it)."""
+        leaves it out; every run a bench records has it); ``executor``: where its trials
+        run (None: in this process; the caller's, which it shuts down)."""
         self.recipe = recipe
         self.with_uncertainty = uncertainty
+        self.executor = executor
         self.device = device
         self.run_id = run_id or new_run_id(recipe.valve.id)
         self.meta = meta or {}
@@ -354,6 +358,7 @@ class Sequencer:
                 rig.command,
                 seed=index,
                 method=method,
+                executor=self.executor,
             )
         except Exception:
             log.exception("run %s: the uncertainty of step %d failed", self.run_id, index)

@@ -2,7 +2,8 @@
 acquired once on the embedded twin (noise on, the default bench's transducers), then
 every step's Monte Carlo (procedures.uncertainty) is timed on those recordings — the
 time a run spends on its uncertainties, beside the time the evaluation itself takes.
-``uncertainty_s``: on the worker processes (started while the twin acquires);
+``uncertainty_s``: on a pool of worker processes this benchmark owns (started while the
+twin acquires, shut down at the end);
 ``single_process_s``: the same trials in this process alone, as a run computes them,
 and the ratio.
 
@@ -15,6 +16,7 @@ import argparse
 import json
 import statistics
 import time
+from concurrent.futures import Executor
 from pathlib import Path
 
 from bench.recipe import load_recipe
@@ -22,7 +24,7 @@ from devices.rig import RigProfile
 from devices.twin import TwinDevice
 from procedures import PROCEDURES
 from procedures.base import acquire, with_defaults
-from procedures.uncertainty import step_uncertainty, warm_up
+from procedures.uncertainty import start_workers, step_uncertainty, worker_pool
 from twin.catalogue import from_catalogue
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -49,14 +51,30 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    warm_up()  # the worker processes, started while the twin acquires
-    recipe, steps = acquire_recipe(Path(args.recipe))
+    pool = worker_pool()  # None on one core: then both timings are of this process
+    if pool is not None:
+        start_workers(pool)  # the worker processes, started while the twin acquires
+    try:
+        doc = measure(Path(args.recipe), args.repeat, pool)
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+    if args.json:
+        print(json.dumps(doc, indent=1))
+    else:
+        for k, v in doc.items():
+            print(f"{k}: {v}")
+
+
+def measure(recipe_path: Path, repeat: int, pool: Executor | None) -> dict[str, object]:
+    """The timings of every step's uncertainty on ``pool`` and in this process."""
+    recipe, steps = acquire_recipe(recipe_path)
     rig = RigProfile()
     per_step: dict[str, list[float]] = {}
     evaluation: dict[str, float] = {}
     trials: dict[str, int] = {}
 
-    def once(workers: int | None) -> float:
+    def once(executor: Executor | None, pooled: bool) -> float:
         total = 0.0
         for i, (name, plan, recs) in enumerate(steps):
             proc = PROCEDURES[name]
@@ -74,19 +92,19 @@ def main() -> None:
                 rig.command,
                 seed=i,
                 method=res.method_u,
-                workers=workers,
+                executor=executor,
             )
             dt = time.perf_counter() - t0
-            if workers is None:
+            if pooled:
                 per_step.setdefault(name, []).append(dt)
             trials[name] = u.trials
             total += dt
         return total
 
-    totals = [once(None) for _ in range(args.repeat)]
-    single = [once(1) for _ in range(args.repeat)]
-    doc = {
-        "recipe": str(args.recipe),
+    totals = [once(pool, True) for _ in range(repeat)]
+    single = [once(None, False) for _ in range(repeat)]
+    return {
+        "recipe": str(recipe_path),
         "uncertainty_s": statistics.median(totals),
         "uncertainty_s_all": totals,
         "single_process_s": statistics.median(single),
@@ -96,11 +114,6 @@ def main() -> None:
         "trials": trials,
         "ratio_to_evaluation": statistics.median(totals) / max(sum(evaluation.values()), 1e-9),
     }
-    if args.json:
-        print(json.dumps(doc, indent=1))
-    else:
-        for k, v in doc.items():
-            print(f"{k}: {v}")
 
 
 if __name__ == "__main__":

@@ -32,14 +32,15 @@ values that the channel's drawn errors explain (least squares of the trial value
 drawn errors), the rest is the repeatability's. Needs only the recordings, the plan and
 the rig's sensor description: a real rig's records are evaluated as a twin's are.
 
-A batch's trials run on one worker process per core once a pool runs (a process pool
-forked from a server that has the procedures imported, started by :func:`warm_up` or by
-a call for more than one worker; the
-step's recordings go to each worker once, as a temporary file): the evaluations are
-Python and numpy in about equal parts, so threads would share one core. Each trial has
-its own seed, so a pool gives the same U as one process; where no pool runs (one core, a
-process that is itself a worker — a campaign's members are the parallelism there — a pool
-that failed, or none started) the trials run in the calling process.
+A batch's trials run on the executor the caller passes (``executor``: a process pool
+from :func:`worker_pool`, whose workers import the procedures once; the step's recordings
+go to each worker once, as a temporary file): the evaluations are Python and numpy in
+about equal parts, so threads would share one core. The caller owns the executor — it
+starts it, may start its processes early (:func:`start_workers`) and shuts it down; this
+module keeps none. Each trial has its own seed, so an executor gives the same U as one
+process; without one (the default: a run computes its uncertainty in its own process), for
+a step too small to be worth the hand-over, or once the executor fails, the trials run in
+the calling process.
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ import signal
 import tempfile
 import threading
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Executor, ProcessPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
@@ -176,8 +177,6 @@ class _Trials:
             return drawn, {}
 
 
-_POOL: ProcessPoolExecutor | None = None
-_POOL_FAILED = False
 #: in a worker: the step whose trials it runs (the latest only), by its file
 _LOADED: dict[str, _Trials] = {}
 
@@ -187,55 +186,46 @@ def _worker_started() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-#: the least work (samples × channels the evaluation reads, in all) worth a pool: below it
-#: a step's trials take less than a pool's hand-over costs
+#: the least work (samples × channels the evaluation reads, in all) worth an executor:
+#: below it a step's trials take less than the hand-over to its workers costs
 POOL_MIN_SAMPLES = 100_000
 
 
-def warm_up() -> None:
-    """Start the worker processes now, on a thread of their own, so that later
-    uncertainties (``workers=None``) run on them. A run does not: starting them during its
-    first acquisition took the CPU from a real-time device on two cores, and starting them
-    after costs one run more than they save it."""
+def worker_pool(workers: int | None = None) -> ProcessPoolExecutor | None:
+    """A new pool of ``workers`` processes (None: one per core) for
+    :func:`step_uncertainty`, forked from a server that has the procedures imported;
+    None where a pool is of no use: fewer than two workers or cores, or a process that is
+    itself a worker (a campaign's members are the parallelism there) — or where it cannot
+    start (logged). The caller owns it and shuts it down."""
+    n = workers or os.cpu_count() or 1
+    if n < 2 or (os.cpu_count() or 1) < 2 or multiprocessing.parent_process() is not None:
+        return None
+    try:
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(["procedures"])
+        return ProcessPoolExecutor(n, mp_context=ctx, initializer=_worker_started)
+    except Exception as e:  # a pool that cannot start: the trials run in the caller
+        log.warning("uncertainty: no worker processes (%s); trials run in this one", e)
+        return None
+
+
+def start_workers(executor: Executor, count: int | None = None) -> threading.Thread:
+    """Start the processes of ``executor`` now, on a thread of their own (one task a
+    worker: a process pool starts one process a task), so that the first step's trials
+    do not wait for them; the thread is returned, already started. A run does not: starting
+    them during its first acquisition took the CPU from a real-time device on two cores.
+    A pool that cannot start is logged; the trials then run in the caller."""
 
     def start() -> None:
-        pool = _pool()
-        if pool is None:
-            return
-        try:  # a pool starts one process a task: one task a core
-            for f in [pool.submit(os.getpid) for _ in range(os.cpu_count() or 1)]:
-                f.result()
-        except Exception as e:  # a pool that cannot start: the trials run here
-            _pool_failed(e)
-
-    threading.Thread(target=start, name="uncertainty-workers", daemon=True).start()
-
-
-def _pool() -> ProcessPoolExecutor | None:
-    """The worker processes (one per core, kept for the process's life), or None where
-    they are of no use: one core, a process that is itself a worker (a campaign's Dask
-    worker), or after a pool failed (to start, too)."""
-    global _POOL
-    cores = os.cpu_count() or 1
-    if _POOL_FAILED or cores < 2 or multiprocessing.parent_process() is not None:
-        return None
-    if _POOL is None:
         try:
-            ctx = multiprocessing.get_context("forkserver")
-            ctx.set_forkserver_preload(["procedures"])
-            _POOL = ProcessPoolExecutor(cores, mp_context=ctx, initializer=_worker_started)
-        except Exception as e:  # a pool that cannot start: the trials run here
-            _pool_failed(e)
-    return _POOL
+            for f in [executor.submit(os.getpid) for _ in range(count or os.cpu_count() or 1)]:
+                f.result()
+        except Exception as e:
+            log.warning("uncertainty: the worker processes failed to start (%s)", e)
 
-
-def _pool_failed(why: BaseException) -> None:
-    global _POOL, _POOL_FAILED
-    log.warning("uncertainty: the worker processes failed (%s); trials run in this one", why)
-    _POOL_FAILED = True
-    if _POOL is not None:
-        _POOL.shutdown(wait=False, cancel_futures=True)
-        _POOL = None
+    thread = threading.Thread(target=start, name="uncertainty-workers", daemon=True)
+    thread.start()
+    return thread
 
 
 def _remote_trial(path: str, seed: np.random.SeedSequence, noise_factor: float) -> TrialResult:
@@ -251,18 +241,15 @@ def _remote_trial(path: str, seed: np.random.SeedSequence, noise_factor: float) 
 
 @contextmanager
 def _batches(
-    state: _Trials, workers: int | None
+    state: _Trials, executor: Executor | None
 ) -> Iterator[Callable[[list[np.random.SeedSequence], float], list[TrialResult]]]:
-    """A runner of trials (their seeds, a noise factor → their results, in order): on the
-    worker pool where one can be used, else (or once it fails) in this process. The
-    step's file for the workers is removed on leaving."""
+    """A runner of trials (their seeds, a noise factor → their results, in order): on
+    ``executor`` where the step is worth it (POOL_MIN_SAMPLES), else (or once it fails)
+    in this process. The step's file for the workers is removed on leaving; the executor
+    is the caller's and stays open."""
     # the work: samples × channels the evaluation reads (the channels with a noise level)
     work = sum(len(r) * len(n) for r, n in zip(state.recordings, state.noise, strict=True))
-    big = work >= POOL_MIN_SAMPLES
-    if workers is None:  # the pool where one runs (warm_up starts it)
-        pool = _POOL if big and not _POOL_FAILED else None
-    else:
-        pool = _pool() if workers > 1 else None
+    pool = executor if work >= POOL_MIN_SAMPLES else None
     path: str | None = None
     if pool is not None:
         try:
@@ -280,7 +267,7 @@ def _batches(
                 n = len(seeds)
                 return list(pool.map(_remote_trial, [path] * n, seeds, [noise_factor] * n))
             except Exception as e:  # a worker killed, the pool broken: go on here
-                _pool_failed(e)
+                log.warning("uncertainty: the worker processes failed (%s); trials run here", e)
                 pool = None
         return [state.run(sq, noise_factor) for sq in seeds]
 
@@ -307,13 +294,12 @@ def step_uncertainty(
     max_trials: int = MAX_TRIALS,
     min_trials: int = MIN_TRIALS,
     method: Mapping[str, float] | None = None,
-    workers: int | None = None,
+    executor: Executor | None = None,
 ) -> StepUncertainty:
     """U of every characteristic in ``values`` (the step's own evaluation) by Monte Carlo
-    through ``proc.evaluate`` (see the module), the trials on the worker processes
-    (``workers``: None for the pool where one runs — :func:`warm_up` starts it — and the
-    step is worth it, 1 for this process alone, more for the pool, started if need be,
-    whatever the size). Deterministic for a seed, on any number of processes."""
+    through ``proc.evaluate`` (see the module), the trials on ``executor`` (the caller's,
+    e.g. :func:`worker_pool`; left open) where the step is worth it, else in this
+    process. Deterministic for a seed, on any number of processes."""
     out = StepUncertainty()
     described = {n: proc.describe(n, plan.params) for n in values}
     # a sign or a place (polarity, where a loop is widest) has no uncertainty
@@ -330,7 +316,7 @@ def step_uncertainty(
     noise = [{c: noise_rms(r.data[c]) for c in r.data if c in read} for r in recordings]
     seeds = np.random.SeedSequence(seed)
     state = _Trials(proc.name, list(recordings), plan, valve, errors, noise)
-    with _batches(state, workers) as run:
+    with _batches(state, executor) as run:
 
         def batch(count: int, noise_factor: float) -> list[TrialResult]:
             return run(seeds.spawn(count), noise_factor)

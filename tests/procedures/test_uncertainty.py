@@ -161,30 +161,38 @@ def test_the_same_record_and_seed_give_the_same_u():
 def test_the_worker_pool_gives_the_same_u_and_a_killed_pool_changes_nothing():
     """The trials on the worker processes give exactly this process's U (each trial has
     its own seed); with the workers killed (SIGKILL) the trials go on here and U is the
-    same again."""
+    same again. The test owns its executor, as every caller does."""
     import os
     import signal
 
     from procedures import uncertainty
 
-    if (os.cpu_count() or 1) < 2:
+    pool = uncertainty.worker_pool(2)
+    if pool is None:
         pytest.skip("one core: no worker pool")
     plan = flow.plan({"ramp_time_s": 10}, INFO, 70)
     rec = recording(plan.actions[0], flow=lambda t, u: 40.0 * u + RNG.normal(0, 0.02, t.size))
     value = flow.evaluate([rec], plan, INFO).characteristics
     args = (flow, [rec], plan, INFO, value, RigProfile().sensors, command_sensor())
-    here = step_uncertainty(*args, seed=4, workers=1)
-    pooled = step_uncertainty(*args, seed=4, workers=2)
-    assert pooled.as_dict() == here.as_dict()
-    pool = uncertainty._pool()
-    assert pool is not None and pool._processes  # the workers ran them
     try:
+        here = step_uncertainty(*args, seed=4)
+        pooled = step_uncertainty(*args, seed=4, executor=pool)
+        assert pooled.as_dict() == here.as_dict()
+        assert pool._processes  # the workers ran them
         for p in list(pool._processes.values()):
             os.kill(p.pid, signal.SIGKILL)
         for p in list(pool._processes.values()):
             p.join(10)
-        again = step_uncertainty(*args, seed=4, workers=2)
+        again = step_uncertainty(*args, seed=4, executor=pool)
         assert again.as_dict() == here.as_dict()
-        assert uncertainty._POOL_FAILED and uncertainty._POOL is None
-    finally:  # the other tests get a pool again
-        uncertainty._POOL_FAILED = False
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
+
+
+def test_the_module_keeps_no_pool_of_its_own():
+    """The executor is the caller's: the module holds no pool between calls."""
+    from concurrent.futures import Executor
+
+    from procedures import uncertainty
+
+    assert not [n for n, v in vars(uncertainty).items() if isinstance(v, Executor)]
