@@ -48,7 +48,13 @@ def checks_table(result: dict[str, Any], failed_only: bool = False) -> Table:
             t.add_row(
                 p["name"],
                 d.title if d else c["name"],
-                value_with_u(c["value"], c.get("uncertainty"), res),
+                value_with_u(
+                    c["value"],
+                    c.get("uncertainty"),
+                    res,
+                    c.get("coverage_factor"),
+                    c.get("uncertainty_interval"),
+                ),
                 d.unit if d else "",
                 limit_text(limit, res, c.get("limit")),
                 ok,

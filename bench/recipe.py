@@ -65,7 +65,10 @@ TOP = {
     "twin": Key(dict, False),
     "conditions": Key(dict, False),
     "decision_rule": Key(
-        str, False, (one_of(*RULES),), doc="simple (default) or guarded, for every limit"
+        str,
+        False,
+        (one_of(*RULES),),
+        doc="simple (default), guarded or guarded_binary, for every limit",
     ),
     "steps": Key(list, True),
 }

@@ -157,10 +157,13 @@ def _certificate(record: RunRecord) -> str:
         + "</table><p class='note'>Tested to the recipe's procedures after ISO 10770-1:2009 "
         "(clause 7 electrical, clause 8 performance tests); "
         "each characteristic's definition is given with the checks. Every measured value "
-        "is stated as value ± U, U the expanded uncertainty with coverage factor k = 2 "
-        "(about 95 %), evaluated by Monte Carlo through the evaluation (JCGM 101) from the "
-        "transducers' stated accuracies and the record's own scatter; values entered by "
-        "the operator carry none.</p>"
+        "is stated as value ± U, U the expanded uncertainty for a 95.45 % coverage "
+        "probability (k from the t-distribution at the effective degrees of freedom; k = 2 "
+        "where they are infinite), evaluated by the law of propagation of uncertainty "
+        "(JCGM 100:2008) through the evaluation from the transducers' stated accuracies "
+        "and the record's own scatter; a result that is discrete, censored or folded at "
+        "zero is stated as an interval or a bound. Values entered by the operator carry "
+        "none.</p>"
         + _transducers(meta)
         + "<div class='signatures'><div>Tested by (name, signature)</div>"
         "<div>Approved by (name, signature)</div><div>Date</div></div></section>"
@@ -191,9 +194,13 @@ def _conditions(meta: dict[str, Any]) -> list[tuple[str, Any]]:
 RULE_TEXT = {
     "simple": "simple acceptance (ILAC-G8:09/2019): the value against its limit; the "
     "uncertainty is stated, not used in the decision",
-    "guarded": "guarded acceptance (ILAC-G8:09/2019, ISO 14253-1): a pass only where "
-    "value ± U lies within the limits, a fail only where it lies outside; otherwise a "
-    "conditional result, which is not a pass",
+    "guarded": "non-binary statement with guard band w = U (ILAC G8:09/2019 §4.2.3): a "
+    "pass only where value ± U (or the stated interval) lies within the limits, a fail "
+    "only where it lies outside; otherwise a conditional pass or conditional fail, which "
+    "is not a pass; a check without U is undetermined",
+    "guarded_binary": "binary guarded acceptance, w = U (ILAC G8:09/2019 §4.2.2): "
+    "accepted only where value ± U (or the stated interval) lies within the limits, "
+    "otherwise rejected; a check without U is undetermined",
 }
 
 
@@ -237,10 +244,27 @@ def _budget(step: StepRecord, name: str) -> str:
         for src, v in budget.items()
         if v is not None
     )
+    k, nu = step.coverage_factor.get(name), step.dof.get(name)
+    stated = (
+        f"k = {k:.2f} at ν_eff = {'∞' if nu is None else f'{nu:.0f}'} (95.45 %)"
+        if k is not None
+        else ""
+    )
     return (
-        "<details class='budget'><summary>uncertainty budget</summary><table><tr><th>source"
-        f"</th><th>contribution (k = 2)</th></tr>{rows}</table><div class='note'>"
-        f"{step.trials} Monte Carlo trials</div></details>"
+        "<details class='budget'><summary>uncertainty budget</summary><table><tr><th>input"
+        f"</th><th>contribution c·u (standard)</th></tr>{rows}</table><div class='note'>"
+        f"GUM (JCGM 100), {stated}; {step.trials} evaluations</div></details>"
+    )
+
+
+def _with_u(step: StepRecord, name: str, value: Any, resolution: float | None) -> str:
+    """value ± U (with k where it is not 2), or the interval of a result stated so."""
+    return value_with_u(
+        value,
+        step.uncertainty.get(name),
+        resolution,
+        step.coverage_factor.get(name),
+        step.interval.get(name),
     )
 
 
@@ -280,7 +304,7 @@ def _checks_table(record: RunRecord) -> str:
                 f"<tr class='check' data-name='{html.escape(c['name'])}'>"
                 f"<td>{html.escape(p.procedure)}</td><td>{definition}</td><td>{html.escape(unit)}</td>"
                 f"<td class='num'>{fmt(c.get('nominal'), res)}</td><td class='num'>{limits}</td>"
-                f"<td class='num'>{value_with_u(c['value'], c.get('uncertainty'), res)}{note}"
+                f"<td class='num'>{_with_u(p, c['name'], c['value'], res)}{note}"
                 f"{_budget(p, c['name'])}</td>"
                 f"<td class='num'>{fmt(margin, res)}</td><td>{ok}</td></tr>"
             )
@@ -288,8 +312,8 @@ def _checks_table(record: RunRecord) -> str:
         return ""
     return (
         "<h2>Checks</h2><table class='checks'><tr><th>procedure</th><th>characteristic</th>"
-        "<th>unit</th><th>nominal</th><th>limits</th><th>measured ± U (k = 2)</th><th>margin</th>"
-        "<th>result</th></tr>" + "".join(rows) + "</table>"
+        "<th>unit</th><th>nominal</th><th>limits</th><th>measured ± U (or interval)</th>"
+        "<th>margin</th><th>result</th></tr>" + "".join(rows) + "</table>"
     )
 
 
@@ -302,7 +326,7 @@ def _characteristics_table(p: StepRecord) -> str:
         rows.append(
             f"<tr><td title='{html.escape(d.definition) if d else ''}'>"
             f"{html.escape(d.title if d else k)}</td><td>{html.escape(d.unit if d else '')}</td>"
-            f"<td class='num'>{value_with_u(v, p.uncertainty.get(k), d.resolution if d else None)}"
+            f"<td class='num'>{_with_u(p, k, v, d.resolution if d else None)}"
             f"{extra}{_budget(p, k)}</td></tr>"
         )
     # the step's own notes (not of one characteristic): the uncertainty analysis, a
@@ -313,7 +337,7 @@ def _characteristics_table(p: StepRecord) -> str:
         if k not in p.characteristics and v
     ]
     return (
-        "<table><tr><th>characteristic</th><th>unit</th><th>value ± U (k = 2)</th></tr>"
+        "<table><tr><th>characteristic</th><th>unit</th><th>value ± U (or interval)</th></tr>"
         + "".join(rows)
         + "</table>"
         + "".join(general)

@@ -26,11 +26,17 @@ class StepResult:
     notes: dict[str, str] = field(default_factory=dict)
     checks: list[Check] = field(default_factory=list)
     curves: dict[str, Any] = field(default_factory=dict)
-    #: each characteristic's expanded uncertainty (k = 2, same unit; None: not
-    #: determined) and its budget (contributions by source, largest first)
+    #: each characteristic's expanded uncertainty U = k·u_c (same unit; None: not
+    #: determined, or stated as an interval), its coverage factor k and effective degrees
+    #: of freedom (None: infinite), its budget (the signed contributions c_i·u_i by
+    #: input, largest first: k·√Σ c_i·u_i² = U) and, for a result that is not
+    #: symmetric, its coverage interval [low, high] (procedures.uncertainty)
     uncertainty: dict[str, float | None] = field(default_factory=dict)
     budget: dict[str, dict[str, float]] = field(default_factory=dict)
-    #: the Monte Carlo trials the uncertainty took (0: none computed)
+    coverage_factor: dict[str, float] = field(default_factory=dict)
+    dof: dict[str, float | None] = field(default_factory=dict)
+    interval: dict[str, tuple[float, float]] = field(default_factory=dict)
+    #: the evaluations the uncertainty took (0: none computed)
     trials: int = 0
 
     def as_dict(self) -> dict[str, Any]:
@@ -41,6 +47,9 @@ class StepResult:
             "characteristics": self.characteristics,
             "uncertainty": self.uncertainty,
             "uncertainty_budget": self.budget,
+            "coverage_factor": self.coverage_factor,
+            "dof": self.dof,
+            "uncertainty_interval": {k: list(v) for k, v in self.interval.items()},
             "uncertainty_trials": self.trials,
             "notes": self.notes,
             "checks": [c.as_dict() for c in self.checks],

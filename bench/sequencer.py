@@ -11,6 +11,7 @@ Every run ends through ``device.safe()`` before the record is closed.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 import uuid
@@ -44,7 +45,7 @@ from .events import (
     StoreError,
 )
 from .interlocks import Interlock, Interlocks
-from .limits import Check, Limit
+from .limits import GUARDED, Check, Limit
 from .outcome import Outcome
 from .recipe import Recipe, Step
 from .results import RunResult, StepResult
@@ -292,6 +293,20 @@ class Sequencer:
             log.warning("run %s, step %d: %s", self.run_id, index, clipped)
         unc = self._uncertainty(index, proc, recs, plan, res.characteristics, res.method_u)
         sr.uncertainty, sr.budget, sr.trials = unc.expanded, unc.budget, unc.trials
+        sr.coverage_factor, sr.interval = unc.coverage_factor, unc.interval
+        sr.dof = {n: None if math.isinf(v) else v for n, v in unc.dof.items()}
+        for name, correction in unc.corrections.items():  # a known bias, corrected
+            value = res.characteristics.get(name)
+            if value is not None:
+                res.characteristics[name] = value + correction
+                sr.notes[name] = _joined(
+                    res.notes.get(name, ""),
+                    f"corrected by {correction:+.4g} for the bias the record's noise gives "
+                    f"it (read {value:.4g})",
+                )
+        for name, note in unc.notes.items():
+            if name:
+                sr.notes[name] = _joined(sr.notes.get(name, res.notes.get(name, "")), note)
         if unc.notes.get(""):
             sr.notes["uncertainty"] = unc.notes[""]
         sr.checks = [
@@ -299,8 +314,12 @@ class Sequencer:
                 name,
                 res.characteristics.get(name),
                 lim,
-                _check_note(res.notes.get(name, ""), lim, unc.expanded.get(name)),
+                _check_note(
+                    res.notes.get(name, ""), lim, unc.expanded.get(name), unc.interval.get(name)
+                ),
                 unc.expanded.get(name),
+                unc.interval.get(name),
+                unc.coverage_factor.get(name),
             )
             for name, lim in step.limits.items()
         ]
@@ -444,10 +463,16 @@ def graph() -> str:
     return "\n".join(lines)
 
 
-def _check_note(note: str, limit: Limit, uncertainty: float | None) -> str:
-    """The check's note, and under the guarded rule where no U was determined, that the
-    decision went by the value alone."""
-    if limit.rule == "guarded" and uncertainty is None:
-        extra = "no uncertainty determined: decided by the value"
+def _joined(a: str, b: str) -> str:
+    return f"{a}; {b}" if a and b else a or b
+
+
+def _check_note(
+    note: str, limit: Limit, uncertainty: float | None, interval: tuple[float, float] | None
+) -> str:
+    """The check's note, and under a guarded rule where no U was determined, that no
+    decision could be made (the check is undetermined, not a pass)."""
+    if limit.rule in GUARDED and uncertainty is None and interval is None:
+        extra = "no uncertainty determined: a guarded rule cannot decide (undetermined)"
         return f"{note}; {extra}" if note else extra
     return note

@@ -1,10 +1,10 @@
 """The measurement uncertainty's cost: the acceptance recipe (recipes/acceptance.yaml) is
 acquired once on the embedded twin (noise on, the default bench's transducers), then
-every step's Monte Carlo (procedures.uncertainty) is timed on those recordings — the
-time a run spends on its uncertainties, beside the time the evaluation itself takes.
-``uncertainty_s``: on the worker processes (started while the twin acquires);
-``single_process_s``: the same trials in this process alone, as a run computes them,
-and the ratio.
+every step's GUM uncertainty (procedures.uncertainty: two evaluations a transducer
+error, ten for the repeatability) is timed on those recordings — the time a run spends
+on its uncertainties, beside the time the evaluation itself takes. ``uncertainty_s``: on
+a caller-owned pool of two worker processes; ``single_process_s``: the same evaluations
+in this process alone, as a run computes them, and the ratio.
 
     python benchmarks/uncertainty_speed.py --json [--repeat 3]
 """
@@ -15,6 +15,7 @@ import argparse
 import json
 import statistics
 import time
+from concurrent.futures import Executor, ProcessPoolExecutor
 from pathlib import Path
 
 from bench.recipe import load_recipe
@@ -22,7 +23,7 @@ from devices.rig import RigProfile
 from devices.twin import TwinDevice
 from procedures import PROCEDURES
 from procedures.base import acquire, with_defaults
-from procedures.uncertainty import step_uncertainty, warm_up
+from procedures.uncertainty import step_uncertainty
 from twin.catalogue import from_catalogue
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -49,14 +50,13 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    warm_up()  # the worker processes, started while the twin acquires
     recipe, steps = acquire_recipe(Path(args.recipe))
     rig = RigProfile()
     per_step: dict[str, list[float]] = {}
     evaluation: dict[str, float] = {}
     trials: dict[str, int] = {}
 
-    def once(workers: int | None) -> float:
+    def once(executor: Executor | None) -> float:
         total = 0.0
         for i, (name, plan, recs) in enumerate(steps):
             proc = PROCEDURES[name]
@@ -74,17 +74,18 @@ def main() -> None:
                 rig.command,
                 seed=i,
                 method=res.method_u,
-                workers=workers,
+                executor=executor,
             )
             dt = time.perf_counter() - t0
-            if workers is None:
+            if executor is not None:
                 per_step.setdefault(name, []).append(dt)
             trials[name] = u.trials
             total += dt
         return total
 
-    totals = [once(None) for _ in range(args.repeat)]
-    single = [once(1) for _ in range(args.repeat)]
+    with ProcessPoolExecutor(2) as pool:
+        totals = [once(pool) for _ in range(args.repeat)]
+    single = [once(None) for _ in range(args.repeat)]
     doc = {
         "recipe": str(args.recipe),
         "uncertainty_s": statistics.median(totals),

@@ -413,6 +413,12 @@ class Procedure:
     #: the recorded channels its evaluation reads (the command included): what the
     #: uncertainty analysis perturbs (procedures.uncertainty)
     reads: ClassVar[tuple[str, ...]] = ("command", *SENSED)
+    #: quantities (keys) that are a maximum over noisy values, which noise biases high:
+    #: their noise bias is corrected in the value (procedures.uncertainty)
+    noise_biased: ClassVar[tuple[str, ...]] = ()
+    #: quantities (keys) that are an absolute value or a maximum bounded below by 0 (a
+    #: fold): near 0 they are stated as a bound, never ± U
+    folded: ClassVar[tuple[str, ...]] = ()
 
     def channels_read(self, params: Mapping[str, Any]) -> tuple[str, ...]:
         """The channels a step with ``params`` evaluates (default :attr:`reads`; the
@@ -527,6 +533,15 @@ class Procedure:
     def catalogue_comparison(self, valve: ValveInfo) -> dict[str, Any] | None:
         """Parameters that measure this valve's catalogue figures on the twin (``bench
         twin characterize``), or None when it has none to compare."""
+        return None
+
+    def tested_interval(
+        self, name: str, value: float, params: Mapping[str, Any]
+    ) -> tuple[float, float] | None:
+        """For a characteristic whose value is one of the levels the step tested (a
+        discrete result, censored at the smallest level), the interval of true values that
+        give it, [low, high]; None for a continuous result (the default). Its uncertainty
+        is stated as that interval, never ± U (procedures.uncertainty)."""
         return None
 
     # -- the twin of one valve

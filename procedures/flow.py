@@ -380,6 +380,8 @@ def gain_lines(
 
 class Flow(RampProcedure):
     name = "flow"
+    noise_biased = ("hysteresis_pct", "linearity_pct")
+    folded = ("symmetry_pct", "hysteresis_pct", "linearity_pct")
     title = "Flow–signal characteristic"
     circuit = Circuit.FLOW
     reads = ("command", "flow", "p_p", "p_t", "p_a", "p_b", "spool")

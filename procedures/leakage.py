@@ -144,6 +144,7 @@ def covered_share(params: Any, supply_bar: float) -> float:
 
 class Leakage(RampProcedure):
     name = "leakage"
+    noise_biased = ("leakage_max_lpm",)
     title = "Internal leakage"
     circuit = Circuit.LEAKAGE
     reads = ("command", "tank_flow", "p_p")

@@ -126,6 +126,8 @@ def realised_steps(params: Any, amplitude: float, supply_bar: float) -> tuple[An
 
 class Step(PerAmplitude):
     name = "step"
+    noise_biased = ("overshoot_pct",)
+    folded = ("overshoot_pct",)
     title = "Step response"
     circuit = Circuit.FLOW
     params: ClassVar[Mapping[str, Param]] = {

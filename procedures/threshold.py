@@ -189,6 +189,21 @@ class Threshold(Procedure):
             ("onward down", -1, False, same),
         ]
 
+    def tested_interval(
+        self, name: str, value: float, params: Mapping[str, Any]
+    ) -> tuple[float, float] | None:
+        """The threshold and the response sensitivity are the first increment tested that
+        moved the output (ISO 10770-1 clause 8: the increment "required to produce" a
+        change): the true one lies above the increment tested before it (0 below the
+        first: censored) and at most at this one."""
+        if name not in ("threshold_pct", "response_sensitivity_pct"):
+            return None
+        p = with_defaults(params, self.params)
+        top = p["max_step_pct"] if name == "threshold_pct" else p["sensitivity_max_pct"]
+        below = increments(top, p)
+        below = below[below < value - 1e-9]
+        return (float(below[-1]) if below.size else 0.0, float(value))
+
     def plan(self, params: Mapping[str, Any], valve: ValveInfo, supply_bar: float) -> Plan:
         p = with_defaults(params, self.params)
         u0, travel, step = p["at_pct"] / 100, p["approach_pct"] / 100, p["step_s"]

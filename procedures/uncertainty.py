@@ -1,45 +1,54 @@
-"""The measurement uncertainty of a step's characteristics: Monte Carlo through the
-procedure's own evaluation (JCGM 101:2008, propagation of distributions).
+"""The measurement uncertainty of a step's characteristics, evaluated as the GUM does
+(JCGM 100:2008 §5, the law of propagation of uncertainty, and annex G, the effective
+degrees of freedom), through the procedure's own evaluation.
 
-Each trial re-evaluates the step's recordings as the rig might have recorded them:
+The measurement model is the evaluation itself, ``y = f(recordings)``, with the
+recordings read through each transducer as ``x·(1 + gain) + offset``. Its inputs:
 
-- every channel with a stated accuracy (:class:`core.sensors.Accuracy`; the command
-  output too) gets one draw of its systematic errors — a gain error within
-  ± ``pct_reading`` and an offset within ± ``pct_fs`` of the span and ± ``offset``, each
-  rectangular — applied to the whole record, ``x·(1 + gain) + offset``;
-- every recorded channel gets fresh white noise of the noise the data itself shows
-  (:func:`noise_rms`): the repeatability of the evaluation on that record (a parametric
-  bootstrap: the spread of the regressions, the loops, the phasors under noise as large
-  as the record's).
+- **Type B, the transducers** (JCGM 100 §4.3.7): each channel the evaluation reads
+  (:meth:`Procedure.channels_read`, the command output included) with a stated accuracy
+  (:class:`core.sensors.Accuracy`) has a gain error within ± ``pct_reading`` and an offset
+  within ± ``pct_fs``·span and ± ``offset``, each rectangular, ``u = a/√3`` (the two
+  offsets add, ``u = √(a_fs² + a_off²)/√3``); ν = ∞.
+- **Type B, the method**: what the evaluation states of its own method
+  (``Result.method_u``: the interpolation between swept frequencies); ν = ∞.
+- **Type A, the repeatability** (JCGM 100 §4.2): the record's own noise
+  (:func:`noise_rms`) drawn afresh REPEATS times (seeded) and the step re-evaluated; the
+  standard deviation s of those values is the repeatability of one evaluation on that
+  record, ν = REPEATS − 1.
 
-The characteristic's standard uncertainty is the standard deviation of its trial values;
-U = k·u with k = 2 (≈ 95 % for the near-normal outcomes here); what the evaluation knows of
-its own method (``Result.method_u``: the interpolation between swept frequencies) adds in
-quadrature as ``interpolation``. An evaluation that noise
-biases (a maximum over noisy values — the hysteresis, the largest width of a loop — reads
-high by an amount b proportional to the noise) shows it: BIAS_TRIALS more trials at
-LOUDER² = nine times the record's noise variance read (3 − √2)·b above the main ones (at
-twice it) — the record's own draw of the noise does not enter. Where that difference exceeds
-two of its standard errors, |b| is added to U (not corrected: the value stays what its
-definition gives; Synek's SUMU, an uncorrected bias stated within U) and named in the
-budget as ``noise bias``.
+Sensitivity coefficients are central finite differences of the evaluation, one input at a
+time, each perturbed by ± its standard uncertainty: the contribution
+``c_i·u_i = (f(x_i + u_i) − f(x_i − u_i))/2`` (signed). ``u_c = √Σ(c_i·u_i)²``
+(JCGM 100 eq. 10, the inputs uncorrelated), ν_eff by Welch–Satterthwaite (G.4.1), k the
+t-distribution's 97.725 % point at ν_eff (G.3, a 95.45 % coverage; 2 for ν_eff = ∞), and
+U = k·u_c. The budget is the signed contributions ``c_i·u_i``, keyed by input, so that
+``k·√Σ budget² = U``.
 
-Trials run in batches of BATCH until every U changes by less than STABLE (5 %) from one
-batch to the next, or by less than the resolution the value is stated to (JCGM 101 §7.9,
-adaptive), at most MAX_TRIALS. The budget: each
-channel's contribution is k times the standard deviation of the part of the trial
-values that the channel's drawn errors explain (least squares of the trial values on all
-drawn errors), the rest is the repeatability's. Needs only the recordings, the plan and
-the rig's sensor description: a real rig's records are evaluated as a twin's are.
+**Known bias** (JCGM 100 §3.2.4: corrected): a maximum over noisy values — the hysteresis,
+the widest point of a loop (:attr:`Procedure.noise_biased`) — reads high by b ∝ σ. Where
+the repeatability trials' mean lies more than two standard errors from the value, REPEATS
+more at LOUDER times the record's noise find it: the two means lie (LOUDER − √2)·b
+apart. For a quantity the procedure names noise-biased, a significant b (beyond two of its
+standard uncertainties) is corrected in the value (−b) and ``u(b)`` (its
+Welch–Satterthwaite ν) enters u_c as ``noise bias correction``. Any other shift found —
+not significant, or of a quantity not known to be biased — is not corrected (the value
+stays what its definition gives); it enters u_c as a bound, ``√(b² + u(b)²)``.
 
-A batch's trials run on one worker process per core once a pool runs (a process pool
-forked from a server that has the procedures imported, started by :func:`warm_up` or by
-a call for more than one worker; the
-step's recordings go to each worker once, as a temporary file): the evaluations are
-Python and numpy in about equal parts, so threads would share one core. Each trial has
-its own seed, so a pool gives the same U as one process; where no pool runs (one core, a
-process that is itself a worker — a campaign's members are the parallelism there — a pool
-that failed, or none started) the trials run in the calling process.
+**Results that are not symmetric** are stated as a coverage interval, never ± U:
+
+- discrete or censored ones (a threshold read as the first increment tested that moved
+  the output; the smallest one tested when the first moved it): the procedure's
+  :meth:`Procedure.tested_interval`, widened to cover what the repeatability trials gave;
+- folded ones (:attr:`Procedure.folded`: an absolute value, a maximum bounded by 0; near
+  the fold both finite differences of an input move the value the same way, and the
+  larger one-sided change is that input's contribution): where y − U < 0, the interval
+  [0, y + U].
+
+Cost: 2 evaluations a Type B input, REPEATS for the repeatability (and REPEATS more where
+a bias is looked for). Deterministic: every noise draw has its own seed, spawned from the
+step's. The evaluations may run on an executor the caller owns (``executor``); the
+module keeps no process pool.
 """
 
 from __future__ import annotations
@@ -47,19 +56,13 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-import multiprocessing
-import os
-import pickle
-import signal
-import tempfile
-import threading
-from collections.abc import Callable, Iterator, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
-from contextlib import contextmanager
+from collections.abc import Mapping, Sequence
+from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy import stats
 from scipy.signal import savgol_filter
 
 from core.sensors import Accuracy, Sensor
@@ -69,22 +72,19 @@ from .base import Plan, Procedure, ValveInfo
 
 log = logging.getLogger(__name__)
 
-#: coverage factor of the expanded uncertainty
-K = 2.0
-#: trials per batch, the fewest and the most trials
-BATCH = 10
-MIN_TRIALS = 20
-MAX_TRIALS = 50
-#: the adaptive stop: every U within this share of its value a batch earlier
-STABLE = 0.05
-#: trials at a louder noise, for the bias noise gives an evaluation, and their noise (its
-#: standard deviation, in the record's): three times sets the two means (3 − √2)·b apart,
-#: and half the trials at it find a bias b as surely as twenty at twice the variance
-BIAS_TRIALS = 10
+#: coverage probability of the expanded uncertainty (JCGM 100 G.3: k = 2 for ν = ∞)
+COVERAGE = 0.9545
+#: the t quantile for it: two-sided 95.45 %, i.e. the 97.725 % point
+T_QUANTILE = 0.97725
+#: the coverage factor for infinite degrees of freedom
+K_INFINITE = 2.0
+#: re-evaluations with fresh noise for the repeatability (ν = REPEATS − 1)
+REPEATS = 10
+#: the louder noise (its standard deviation, in the record's) the noise bias is read at
 LOUDER = 3.0
-#: the budget's names for the record's own scatter and the bias noise gives an evaluation
+#: the budget's names for the record's scatter and the correction of the noise bias
 REPEATABILITY = "repeatability"
-NOISE_BIAS = "noise bias"
+NOISE_BIAS = "noise bias correction"
 #: and for what the evaluation states of its own method (Result.method_u)
 METHOD = "interpolation"
 #: the noise estimate: residual of a Savitzky–Golay smoothing (window, order); its central
@@ -93,23 +93,52 @@ SG_WINDOW, SG_ORDER = 7, 3
 SG_KEEP = 1.0 - 1.0 / 3.0
 
 
+@dataclass(frozen=True)
+class Input:
+    """One input quantity of the measurement model: a transducer error of ``channel``
+    (``kind`` ``gain``: relative; ``offset``: in the channel's unit) with standard
+    uncertainty ``u`` (rectangular: half-width/√3) and infinite degrees of freedom."""
+
+    name: str
+    channel: str
+    kind: str
+    u: float
+
+
 @dataclass
 class StepUncertainty:
-    """The expanded uncertainties (k = 2) of one step's characteristics, same unit as the
-    value (None: not determined in enough trials), with each one's budget (contributions,
-    each k times a standard deviation, largest first) and the trials run."""
+    """The uncertainty of one step's characteristics (same unit as each value).
+
+    ``expanded``: U = k·u_c (None: not determined, or a result stated as an interval —
+    then ``interval`` holds it); ``coverage_factor``: k; ``dof``: ν_eff (math.inf for
+    infinite); ``budget``: the signed contributions c_i·u_i by input, largest magnitude
+    first, with k·√Σ c_i·u_i² = U; ``interval``: [low, high] of a result that is not
+    symmetric; ``corrections``: the correction added to a value (−b of a noise bias);
+    ``trials``: the evaluations it took."""
 
     expanded: dict[str, float | None] = field(default_factory=dict)
+    coverage_factor: dict[str, float] = field(default_factory=dict)
+    dof: dict[str, float] = field(default_factory=dict)
     budget: dict[str, dict[str, float]] = field(default_factory=dict)
+    interval: dict[str, tuple[float, float]] = field(default_factory=dict)
+    corrections: dict[str, float] = field(default_factory=dict)
     trials: int = 0
     notes: dict[str, str] = field(default_factory=dict)
+
+    def dominant(self, name: str) -> str | None:
+        """The input with the largest contribution to ``name``'s u_c."""
+        b = self.budget.get(name)
+        return max(b, key=lambda k: abs(b[k])) if b else None
 
     def as_dict(self) -> dict[str, Any]:
         return {
             "expanded": self.expanded,
+            "coverage_factor": self.coverage_factor,
+            "dof": {n: (None if math.isinf(v) else v) for n, v in self.dof.items()},
             "budget": self.budget,
+            "interval": {n: list(v) for n, v in self.interval.items()},
+            "corrections": self.corrections,
             "trials": self.trials,
-            "k": K,
             **({"notes": self.notes} if self.notes else {}),
         }
 
@@ -142,155 +171,138 @@ def channel_errors(
     return out
 
 
-#: one trial's outcome: each error channel's drawn (gain, offset), the characteristics
-TrialResult = tuple[dict[str, tuple[float, float]], dict[str, Any]]
+def type_b_inputs(errors: Mapping[str, tuple[Accuracy, float]]) -> list[Input]:
+    """The transducers' errors as GUM inputs (JCGM 100 §4.3.7, rectangular: u = a/√3):
+    a gain error of half-width ``pct_reading`` %, an offset of half-widths ``pct_fs`` %
+    of the span and ``offset`` (two rectangular errors of one sensitivity, combined)."""
+    out = []
+    for c, (acc, span) in errors.items():
+        if acc.pct_reading:
+            out.append(Input(f"{c} gain", c, "gain", acc.pct_reading / 100 / math.sqrt(3)))
+        a_fs, a_off = acc.pct_fs / 100 * span, acc.offset
+        if a_fs or a_off:
+            out.append(Input(f"{c} offset", c, "offset", math.hypot(a_fs, a_off) / math.sqrt(3)))
+    return out
+
+
+def welch_satterthwaite(contributions: Sequence[float], dofs: Sequence[float]) -> float:
+    """ν_eff = u_c⁴ / Σ (c_i·u_i)⁴/ν_i (JCGM 100 G.4.1, eq. G.2b); math.inf where every
+    ν_i is infinite (or u_c is 0)."""
+    uc2 = sum(c * c for c in contributions)
+    den = sum(c**4 / v for c, v in zip(contributions, dofs, strict=True) if math.isfinite(v))
+    if den <= 0 or uc2 <= 0:
+        return math.inf
+    return uc2**2 / den
+
+
+def coverage_factor(dof: float) -> float:
+    """k for a 95.45 % coverage interval: the t-distribution's 97.725 % point at ``dof``
+    (JCGM 100 G.3.4, G.6.4), 2 at ν = ∞."""
+    if math.isinf(dof):
+        return K_INFINITE
+    return float(stats.t.ppf(T_QUANTILE, dof))
+
+
+# ---- the evaluations ---------------------------------------------------------------------
+
+
+#: one re-evaluation: ("shift", channel, gain, offset) or ("noise", seed, factor)
+Job = tuple[Any, ...]
 
 
 @dataclass(frozen=True)
-class _Trials:
-    """What every trial of one step needs — sent once to each worker process."""
+class Evaluations:
+    """What every re-evaluation of one step needs (picklable: sent to an executor's
+    workers)."""
 
     procedure: str
     recordings: list[Recording]
     plan: Plan
     valve: ValveInfo
-    errors: Mapping[str, tuple[Accuracy, float]]
     noise: list[dict[str, float]]
 
-    def run(self, seed: np.random.SeedSequence, noise_factor: float) -> TrialResult:
-        """One trial, with its own generator (the same draws in any process)."""
+    def evaluate(self, job: Job) -> dict[str, Any]:
+        """The step's characteristics with one input perturbed (``shift``: a channel's
+        gain and offset) or with fresh noise (``noise``: seed, factor of the record's σ);
+        {} where the evaluation breaks."""
         from procedures import PROCEDURES
 
-        proc = PROCEDURES[self.procedure]
-        g = np.random.default_rng(seed)
-        drawn = {c: acc.draw(span, g) for c, (acc, span) in self.errors.items()}
-        recs = [
-            _perturbed(r, drawn, {c: noise_factor * s for c, s in n.items()}, g)
-            for r, n in zip(self.recordings, self.noise, strict=True)
-        ]
+        if job[0] == "shift":
+            _, c, gain, offset = job
+            recs = [shifted(r, c, gain, offset) for r in self.recordings]
+        else:
+            _, seed, factor = job
+            g = np.random.default_rng(seed)
+            recs = [
+                noisy(r, {c: factor * s for c, s in n.items()}, g)
+                for r, n in zip(self.recordings, self.noise, strict=True)
+            ]
         try:
-            return drawn, proc.evaluate(recs, self.plan, self.valve).characteristics
-        except Exception:  # an evaluation that breaks on a trial: that trial is lost
-            log.exception("uncertainty: %s trial failed", self.procedure)
-            return drawn, {}
+            return PROCEDURES[self.procedure].evaluate(recs, self.plan, self.valve).characteristics
+        except Exception:  # an evaluation that breaks on a perturbed record
+            log.exception("uncertainty: %s re-evaluation %s failed", self.procedure, job[0])
+            return {}
 
 
-_POOL: ProcessPoolExecutor | None = None
-_POOL_FAILED = False
-#: in a worker: the step whose trials it runs (the latest only), by its file
-_LOADED: dict[str, _Trials] = {}
+def _evaluate_all(state: Evaluations, jobs: Sequence[Job]) -> list[dict[str, Any]]:
+    return [state.evaluate(j) for j in jobs]
 
 
-def _worker_started() -> None:
-    """A worker leaves Ctrl-C to the bench (which aborts the run and ends it safe)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+def run_jobs(
+    state: Evaluations, jobs: Sequence[Job], executor: Executor | None = None
+) -> list[dict[str, Any]]:
+    """The re-evaluations ``jobs`` in order: in this process, or in chunks on
+    ``executor`` (the caller's: a process pool gives the same values)."""
+    if executor is None or len(jobs) < 2:
+        return _evaluate_all(state, jobs)
+    n = max(1, min(len(jobs), 8))
+    chunks = [list(jobs[i::n]) for i in range(n)]
+    got = list(executor.map(_evaluate_all, [state] * n, chunks))
+    out: list[dict[str, Any]] = [{}] * len(jobs)
+    for i, part in enumerate(got):
+        for j, v in enumerate(part):
+            out[i + j * n] = v
+    return out
 
 
-#: the least work (samples × channels the evaluation reads, in all) worth a pool: below it
-#: a step's trials take less than a pool's hand-over costs
-POOL_MIN_SAMPLES = 100_000
+def shifted(rec: Recording, channel: str, gain: float, offset: float) -> Recording:
+    """The recording with ``channel`` read as ``x·(1 + gain) + offset``."""
+    if channel not in rec.data:
+        return rec
+    x = np.asarray(rec.data[channel], dtype=float)
+    return dataclasses.replace(rec, data={**rec.data, channel: x * (1.0 + gain) + offset})
 
 
-def warm_up() -> None:
-    """Start the worker processes now, on a thread of their own, so that later
-    uncertainties (``workers=None``) run on them. A run does not: starting them during its
-    first acquisition took the CPU from a real-time device on two cores, and starting them
-    after costs one run more than they save it."""
-
-    def start() -> None:
-        pool = _pool()
-        if pool is None:
-            return
-        try:  # a pool starts one process a task: one task a core
-            for f in [pool.submit(os.getpid) for _ in range(os.cpu_count() or 1)]:
-                f.result()
-        except Exception as e:  # a pool that cannot start: the trials run here
-            _pool_failed(e)
-
-    threading.Thread(target=start, name="uncertainty-workers", daemon=True).start()
+def noisy(rec: Recording, noise: Mapping[str, float], rng: np.random.Generator) -> Recording:
+    """The recording with fresh white noise of standard deviation ``noise[c]`` added to
+    each channel c (drawn in the order of ``noise``)."""
+    data = dict(rec.data)
+    for c, s in noise.items():
+        if s > 0 and c in data:
+            data[c] = np.asarray(data[c], dtype=float) + s * rng.standard_normal(len(rec))
+    return dataclasses.replace(rec, data=data)
 
 
-def _pool() -> ProcessPoolExecutor | None:
-    """The worker processes (one per core, kept for the process's life), or None where
-    they are of no use: one core, a process that is itself a worker (a campaign's Dask
-    worker), or after a pool failed (to start, too)."""
-    global _POOL
-    cores = os.cpu_count() or 1
-    if _POOL_FAILED or cores < 2 or multiprocessing.parent_process() is not None:
-        return None
-    if _POOL is None:
-        try:
-            ctx = multiprocessing.get_context("forkserver")
-            ctx.set_forkserver_preload(["procedures"])
-            _POOL = ProcessPoolExecutor(cores, mp_context=ctx, initializer=_worker_started)
-        except Exception as e:  # a pool that cannot start: the trials run here
-            _pool_failed(e)
-    return _POOL
+def _number(v: Any) -> float:
+    return float(v) if isinstance(v, int | float) and math.isfinite(v) else math.nan
 
 
-def _pool_failed(why: BaseException) -> None:
-    global _POOL, _POOL_FAILED
-    log.warning("uncertainty: the worker processes failed (%s); trials run in this one", why)
-    _POOL_FAILED = True
-    if _POOL is not None:
-        _POOL.shutdown(wait=False, cancel_futures=True)
-        _POOL = None
-
-
-def _remote_trial(path: str, seed: np.random.SeedSequence, noise_factor: float) -> TrialResult:
-    """One trial in a worker process, the step read from ``path`` once."""
-    state = _LOADED.get(path)
-    if state is None:
-        with open(path, "rb") as f:
-            state = pickle.load(f)
-        _LOADED.clear()
-        _LOADED[path] = state
-    return state.run(seed, noise_factor)
-
-
-@contextmanager
-def _batches(
-    state: _Trials, workers: int | None
-) -> Iterator[Callable[[list[np.random.SeedSequence], float], list[TrialResult]]]:
-    """A runner of trials (their seeds, a noise factor → their results, in order): on the
-    worker pool where one can be used, else (or once it fails) in this process. The
-    step's file for the workers is removed on leaving."""
-    # the work: samples × channels the evaluation reads (the channels with a noise level)
-    work = sum(len(r) * len(n) for r, n in zip(state.recordings, state.noise, strict=True))
-    big = work >= POOL_MIN_SAMPLES
-    if workers is None:  # the pool where one runs (warm_up starts it)
-        pool = _POOL if big and not _POOL_FAILED else None
-    else:
-        pool = _pool() if workers > 1 else None
-    path: str | None = None
-    if pool is not None:
-        try:
-            fd, path = tempfile.mkstemp(prefix="valvebench-trials-", suffix=".pickle")
-            with os.fdopen(fd, "wb") as f:
-                pickle.dump(state, f, protocol=pickle.HIGHEST_PROTOCOL)
-        except (OSError, pickle.PicklingError, TypeError, AttributeError) as e:
-            log.warning("uncertainty: the step cannot go to the workers (%s)", e)
-            pool = None
-
-    def run(seeds: list[np.random.SeedSequence], noise_factor: float) -> list[TrialResult]:
-        nonlocal pool
-        if pool is not None:
-            try:
-                n = len(seeds)
-                return list(pool.map(_remote_trial, [path] * n, seeds, [noise_factor] * n))
-            except Exception as e:  # a worker killed, the pool broken: go on here
-                _pool_failed(e)
-                pool = None
-        return [state.run(sq, noise_factor) for sq in seeds]
-
-    try:
-        yield run
-    finally:
-        if path is not None:
-            try:
-                os.unlink(path)
-            except OSError:
-                pass
+def prepared(
+    proc: Procedure,
+    recordings: Sequence[Recording],
+    plan: Plan,
+    valve: ValveInfo,
+    sensors: Mapping[str, Sensor],
+    command: Sensor | None,
+) -> tuple[Evaluations, dict[str, tuple[Accuracy, float]]]:
+    """The step reduced to what its evaluation reads, its noise levels, and the stated
+    accuracies of the channels it reads (shared by the GUM and the Monte Carlo)."""
+    recs = proc.evaluated(recordings, plan.params)
+    read = set(proc.channels_read(plan.params))
+    channels = sorted({c for r in recs for c in r.data} & read)
+    errors = channel_errors(sensors, command, channels)
+    noise = [{c: noise_rms(r.data[c]) for c in sorted(r.data) if c in read} for r in recs]
+    return Evaluations(proc.name, list(recs), plan, valve, noise), errors
 
 
 def step_uncertainty(
@@ -303,194 +315,142 @@ def step_uncertainty(
     command: Sensor | None = None,
     *,
     seed: int = 0,
-    max_trials: int = MAX_TRIALS,
-    min_trials: int = MIN_TRIALS,
+    repeats: int = REPEATS,
     method: Mapping[str, float] | None = None,
-    workers: int | None = None,
+    executor: Executor | None = None,
 ) -> StepUncertainty:
-    """U of every characteristic in ``values`` (the step's own evaluation) by Monte Carlo
-    through ``proc.evaluate`` (see the module), the trials on the worker processes
-    (``workers``: None for the pool where one runs — :func:`warm_up` starts it — and the
-    step is worth it, 1 for this process alone, more for the pool, started if need be,
-    whatever the size). Deterministic for a seed, on any number of processes."""
+    """U of every characteristic in ``values`` (the step's own evaluation) by the law of
+    propagation of uncertainty (JCGM 100 §5.1) through ``proc.evaluate``, see the
+    module. Deterministic for a seed, on any executor."""
     out = StepUncertainty()
     described = {n: proc.describe(n, plan.params) for n in values}
-    # a sign or a place (polarity, where a loop is widest) has no uncertainty
     carries = {n: c is None or c.has_uncertainty for n, c in described.items()}
-    names = [n for n, v in values.items() if v is not None and math.isfinite(v) and carries[n]]
+    names = [n for n, v in values.items() if math.isfinite(_number(v)) and carries[n]]
     if not names or not recordings:
         return out
-    # a change of U finer than the value is stated to does not keep the trials going
-    floors = {n: (c.resolution if (c := described[n]) else 0.0) / K for n in names}
-    recordings = proc.evaluated(recordings, plan.params)  # what the evaluation reads
-    read = set(proc.channels_read(plan.params))
-    channels = sorted({c for r in recordings for c in r.data} & read)
-    errors = channel_errors(sensors, command, channels)
-    noise = [{c: noise_rms(r.data[c]) for c in r.data if c in read} for r in recordings]
-    seeds = np.random.SeedSequence(seed)
-    state = _Trials(proc.name, list(recordings), plan, valve, errors, noise)
-    with _batches(state, workers) as run:
-
-        def batch(count: int, noise_factor: float) -> list[TrialResult]:
-            return run(seeds.spawn(count), noise_factor)
-
-        return _analyse(out, values, names, floors, errors, batch, max_trials, min_trials, method)
-
-
-def _analyse(
-    out: StepUncertainty,
-    values: Mapping[str, float | None],
-    names: list[str],
-    floors: Mapping[str, float],
-    errors: Mapping[str, tuple[Accuracy, float]],
-    batch: Callable[[int, float], list[TrialResult]],
-    max_trials: int,
-    min_trials: int,
-    method: Mapping[str, float] | None,
-) -> StepUncertainty:
-    """The adaptive trials (``batch``: that many trials at a noise factor) and U, its
-    budget, the noise bias and the notes from them (see the module)."""
-    draws: list[list[float]] = []  # per trial: each error channel's (gain, offset)
-    trials: dict[str, list[float]] = {n: [] for n in names}
-    previous: dict[str, float] | None = None
-    before: dict[str, float] | None = None
-    while len(draws) < max_trials:
-        for drawn, got in batch(BATCH, 1.0):
-            draws.append([v for c in errors for v in drawn[c]])
-            for n in names:
-                trials[n].append(_number(got.get(n)))
-        current = {n: _spread(trials[n]) for n in names}
-        stable = previous is not None and _stable(previous, current, floors)
-        if len(draws) >= min_trials and stable:
-            break
-        before, previous = previous, current
-    # the bias noise gives: trials at LOUDER·σ in all (the record's σ² plus
-    # (LOUDER² − 1)·σ² added) against the main ones (√2·σ in all) — b ∝ σ reads
-    # (LOUDER − √2)·b apart, without the record's own draw of it
-    louder: dict[str, list[float]] = {n: [] for n in names}
-    if any(_shifted(trials[n], values[n]) for n in names):  # else no bias to look for
-        for _, got in batch(BIAS_TRIALS, math.sqrt(LOUDER**2 - 1.0)):
-            for n in names:
-                louder[n].append(_number(got.get(n)))
-    out.trials = len(draws) + len(next(iter(louder.values()), []))
-    if len(draws) >= max_trials and before is not None and previous is not None:
-        changes = [
-            abs(previous[n] - before[n]) / max(previous[n], 1e-300)
-            for n in names
-            if math.isfinite(previous[n]) and math.isfinite(before[n])
-        ]
-        worst = max(changes, default=0.0)
-        out.notes[""] = f"{len(draws)} trials: U stable to {100 * worst:.0f} % (not 5 %)"
-    x = np.array(draws, dtype=float).reshape(len(draws), 2 * len(errors))
+    state, errors = prepared(proc, recordings, plan, valve, sensors, command)
+    inputs = type_b_inputs(errors)
+    seeds = np.random.SeedSequence(seed).spawn(2 * repeats)
+    jobs: list[Job] = []
+    for i in inputs:
+        for sign in (+1.0, -1.0):
+            d = sign * i.u
+            gain, offset = (d, 0.0) if i.kind == "gain" else (0.0, d)
+            jobs.append(("shift", i.channel, gain, offset))
+    jobs += [("noise", s, 1.0) for s in seeds[:repeats]]
+    got = run_jobs(state, jobs, executor)
+    out.trials = len(jobs)
+    fd, rep = got[: 2 * len(inputs)], got[2 * len(inputs) :]
+    reps = {n: np.array([_number(g.get(n)) for g in rep]) for n in names}
+    # the noise bias where the repeatability trials' mean sits off the value
+    louder: dict[str, np.ndarray] = {}
+    if any(_shifted(reps[n], _number(values[n])) for n in names):
+        extra = run_jobs(
+            state, [("noise", s, math.sqrt(LOUDER**2 - 1.0)) for s in seeds[repeats:]], executor
+        )
+        out.trials += len(extra)
+        louder = {n: np.array([_number(g.get(n)) for g in extra]) for n in names}
     for n in names:
-        y = np.array(trials[n])
-        ok = np.isfinite(y)
-        if ok.sum() < max(MIN_TRIALS // 2, 0.8 * y.size):
-            out.expanded[n] = None
-            out.notes[n] = f"determined in {int(ok.sum())} of {y.size} trials"
-            continue
-        u = float(np.std(y[ok], ddof=1))
-        budget = _budget(x[ok], y[ok], list(errors))
-        bias = _noise_bias(y[ok], np.array(louder[n]))
-        if bias:
-            budget = dict(sorted({**budget, NOISE_BIAS: bias}.items(), key=lambda kv: -kv[1]))
-        u_method = float((method or {}).get(n, 0.0))
-        if u_method > 0:
-            budget = dict(sorted({**budget, METHOD: K * u_method}.items(), key=lambda kv: -kv[1]))
-        out.expanded[n] = K * math.hypot(u, u_method) + bias
-        out.budget[n] = budget
+        _combine(out, proc, plan, n, _number(values[n]), inputs, fd, reps[n], louder.get(n), method)
     return out
 
 
-def _shifted(trials: list[float], value: float | None) -> bool:
-    """Whether the trials' mean lies more than two standard errors from the value (a sign
-    that noise biases the evaluation: then the louder trials look for it)."""
-    y = np.array(trials)
-    y = y[np.isfinite(y)]
-    if value is None or y.size < 5:
-        return False
-    return abs(float(np.mean(y)) - value) > 2 * float(np.std(y, ddof=1)) / math.sqrt(y.size)
-
-
-def _number(v: Any) -> float:
-    return float(v) if v is not None and math.isfinite(v) else math.nan
-
-
-def _noise_bias(main: np.ndarray, louder: np.ndarray) -> float:
-    """The bias noise gives the value, |b|, from the trials at LOUDER times the record's
-    noise against those at √2 times it ((LOUDER − √2)·b apart for b ∝ σ); 0 where the
-    difference is within two of its standard errors."""
-    louder = louder[np.isfinite(louder)]
-    if louder.size < 5 or main.size < 5:
-        return 0.0
-    diff = float(np.mean(louder) - np.mean(main))
-    se = math.sqrt(
-        float(np.var(louder, ddof=1)) / louder.size + float(np.var(main, ddof=1)) / main.size
-    )
-    return abs(diff) / (LOUDER - math.sqrt(2.0)) if abs(diff) > 2 * se else 0.0
-
-
-def _perturbed(
-    rec: Recording,
-    drawn: Mapping[str, tuple[float, float]],
-    noise: Mapping[str, float],
-    rng: np.random.Generator,
-) -> Recording:
-    """The recording with one draw of each channel's systematic errors and fresh noise
-    (only the channels in ``noise``: those the evaluation reads; the rest as recorded)."""
-    data = dict(rec.data)
-    for c, s in noise.items():
-        x = np.asarray(rec.data[c], dtype=float)
-        gain, offset = drawn.get(c, (0.0, 0.0))
-        if s > 0:  # one new array: the noise, then the reading added into it
-            y = rng.standard_normal(x.size)
-            y *= s
-            y += x
-        elif gain or offset:
-            y = x.copy()
-        else:
-            continue
-        if gain:
-            y += gain * x
-        if offset:
-            y += offset
-        data[c] = y
-    return dataclasses.replace(rec, data=data)
-
-
-def _spread(values: list[float]) -> float:
-    y = np.array(values)
-    y = y[np.isfinite(y)]
-    return float(np.std(y, ddof=1)) if y.size > 1 else math.nan
-
-
-def _stable(
-    previous: Mapping[str, float], current: Mapping[str, float], floors: Mapping[str, float]
-) -> bool:
-    """Every standard uncertainty within STABLE of its value a batch earlier, or its
-    change below its floor (the characteristic's resolution, as a standard
-    uncertainty)."""
-    for n, u in current.items():
-        p = previous.get(n, math.nan)
-        if not (math.isfinite(u) and math.isfinite(p)):
-            return False
-        if abs(u - p) > max(STABLE * u, floors.get(n, 0.0)):
-            return False
-    return True
-
-
-def _budget(x: np.ndarray, y: np.ndarray, channels: list[str]) -> dict[str, float]:
-    """Each channel's contribution (k·standard deviation of the part of ``y`` its two
-    drawn errors explain, from a least-squares fit on every drawn error) and the rest as
-    the repeatability; largest first."""
+def _combine(
+    out: StepUncertainty,
+    proc: Procedure,
+    plan: Plan,
+    name: str,
+    y: float,
+    inputs: Sequence[Input],
+    fd: Sequence[Mapping[str, Any]],
+    reps: np.ndarray,
+    louder: np.ndarray | None,
+    method: Mapping[str, float] | None,
+) -> None:
+    """One characteristic's u_c, ν_eff, k, U, budget, correction or interval."""
     contrib: dict[str, float] = {}
-    resid = y - y.mean()
-    if channels and x.shape[0] > x.shape[1] + 2:
-        xc = x - x.mean(axis=0)
-        coef, *_ = np.linalg.lstsq(xc, resid, rcond=None)
-        for i, c in enumerate(channels):
-            part = xc[:, 2 * i : 2 * i + 2] @ coef[2 * i : 2 * i + 2]
-            contrib[c] = K * float(np.std(part, ddof=1))
-        resid = resid - xc @ coef
-    contrib[REPEATABILITY] = K * float(np.std(resid, ddof=1)) if y.size > 1 else 0.0
-    return dict(sorted(contrib.items(), key=lambda kv: -kv[1]))
+    dofs: dict[str, float] = {}
+    described = proc.describe(name, plan.params)
+    key = described.quantity if described and described.quantity else name
+    can_fold, biased = key in proc.folded, key in proc.noise_biased
+    tested = proc.tested_interval(name, y, plan.params)
+    for j, i in enumerate(inputs):
+        hi, lo = _number(fd[2 * j].get(name)), _number(fd[2 * j + 1].get(name))
+        if not (math.isfinite(hi) and math.isfinite(lo)):
+            out.expanded[name] = None
+            out.notes[name] = f"not determined with {i.name} perturbed by ± its u"
+            return
+        c = (hi - lo) / 2
+        one_sided = max(abs(hi - y), abs(lo - y))
+        if can_fold and (hi - y) * (lo - y) > 0 and abs(c) < 0.5 * one_sided:
+            c = one_sided  # at the fold: both one way
+        if c != 0.0:
+            contrib[i.name], dofs[i.name] = c, math.inf
+    ok = reps[np.isfinite(reps)]
+    if ok.size < max(3, 0.8 * reps.size):
+        out.expanded[name] = None
+        out.notes[name] = f"determined in {ok.size} of {reps.size} repeatability trials"
+        return
+    s = float(np.std(ok, ddof=1))
+    contrib[REPEATABILITY], dofs[REPEATABILITY] = s, float(ok.size - 1)
+    u_method = float((method or {}).get(name, 0.0))
+    if u_method > 0:
+        contrib[METHOD], dofs[METHOD] = u_method, math.inf
+    if louder is not None:
+        b, u_b, nu_b = _noise_bias(ok, louder[np.isfinite(louder)])
+        if math.isfinite(b):
+            if biased and tested is None and abs(b) > 2 * u_b:
+                out.corrections[name] = -b
+                y -= b
+                contrib[NOISE_BIAS], dofs[NOISE_BIAS] = u_b, nu_b
+            else:  # not significant: left in, bounded in u_c
+                contrib[NOISE_BIAS], dofs[NOISE_BIAS] = math.hypot(b, u_b), nu_b
+    budget = dict(sorted(contrib.items(), key=lambda kv: -abs(kv[1])))
+    u_c = math.sqrt(sum(v * v for v in budget.values()))
+    nu = welch_satterthwaite(list(budget.values()), [dofs[k] for k in budget])
+    k = coverage_factor(nu)
+    out.budget[name], out.dof[name], out.coverage_factor[name] = budget, nu, k
+    U = k * u_c
+    if tested is not None:  # discrete / censored: the increments tested, and the trials
+        lows = [tested[0]]
+        highs = [tested[1]]
+        for v in ok:
+            t = proc.tested_interval(name, float(v), plan.params)
+            if t is not None:
+                lows.append(t[0])
+                highs.append(t[1])
+        out.interval[name] = (min(lows), max(highs))
+        out.expanded[name] = None
+        out.notes[name] = "a value from the increments tested: stated as an interval"
+    elif can_fold and y - U < 0 <= y:
+        out.interval[name] = (0.0, y + U)
+        out.expanded[name] = None
+        out.notes[name] = "folded at zero (an absolute value): stated as a bound"
+    else:
+        out.expanded[name] = U
+
+
+def _shifted(reps: np.ndarray, value: float) -> bool:
+    """Whether the repeatability trials' mean lies more than two standard errors from the
+    value (a sign that noise biases the evaluation: then the louder trials look for it)."""
+    y = reps[np.isfinite(reps)]
+    if not math.isfinite(value) or y.size < 5:
+        return False
+    s = float(np.std(y, ddof=1))
+    return s > 0 and abs(float(np.mean(y)) - value) > 2 * s / math.sqrt(y.size)
+
+
+def _noise_bias(main: np.ndarray, louder: np.ndarray) -> tuple[float, float, float]:
+    """The bias b the record's noise gives the value, its standard uncertainty and
+    degrees of freedom (Welch–Satterthwaite of the two means): the trials at LOUDER times
+    the record's noise read (LOUDER − √2)·b above those at √2 times it (b ∝ σ)."""
+    if louder.size < 3 or main.size < 3:
+        return math.nan, math.nan, math.nan
+    gap = LOUDER - math.sqrt(2.0)
+    b = float(np.mean(louder) - np.mean(main)) / gap
+    v1 = float(np.var(louder, ddof=1)) / louder.size
+    v2 = float(np.var(main, ddof=1)) / main.size
+    u_b = math.sqrt(v1 + v2) / gap
+    den = v1**2 / (louder.size - 1) + v2**2 / (main.size - 1)
+    nu = (v1 + v2) ** 2 / den if den > 0 else math.inf
+    return b, u_b, nu

@@ -17,7 +17,7 @@ from devices.twin import TwinDevice
 from procedures import PROCEDURES
 from twin.params import ValveParams
 
-from ..limits import PASS, Limit
+from ..limits import GUARDED, PASS, Limit
 from ..outcome import Outcome
 from ..recipe import Recipe
 from ..sequencer import Sequencer
@@ -134,7 +134,7 @@ def run_member(
         )
         # U only where the campaign asks something of it: the coverage of the stated U
         # (transducer errors) or a check that decides with it (the guarded rule)
-        needs_u = bool(member.errors) or any(c.limit.rule == "guarded" for c in checks)
+        needs_u = bool(member.errors) or any(c.limit.rule in GUARDED for c in checks)
         seq = Sequencer(recipe, device, [], run_id=f"member-{member.index}", uncertainty=needs_u)
         with device:
             result = seq.run()

@@ -86,6 +86,9 @@ class CheckRecord:
     uncertainty: float | None = None
     decision: str = ""
     rule: str = "simple"
+    #: a result stated as an interval: [low, high] (then ``uncertainty`` is None); U's k
+    interval: tuple[float, float] | None = None
+    k: float | None = None
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> CheckRecord:
@@ -103,6 +106,8 @@ class CheckRecord:
             float(u) if isinstance(u, int | float) and np.isfinite(u) else None,
             str(d.get("decision") or ("pass" if passed else "fail")),
             str(d.get("rule") or "simple"),
+            _pair(d.get("uncertainty_interval")),
+            _finite(d.get("coverage_factor")),
         )
 
     def as_dict(self) -> dict[str, Any]:
@@ -116,6 +121,8 @@ class CheckRecord:
             "passed": self.passed,
             "decision": self.decision,
             "rule": self.rule,
+            **({"uncertainty_interval": list(self.interval)} if self.interval else {}),
+            **({"coverage_factor": self.k} if self.k is not None else {}),
             "limit": self.limit,
             **({"note": self.note} if self.note else {}),
         }
@@ -135,10 +142,14 @@ class StepRecord:
     checks: tuple[CheckRecord, ...]
     params: dict[str, Any] = field(default_factory=dict)
     supply_pressure_bar: float | None = None
-    #: expanded uncertainties (k = 2) and their budgets
+    #: expanded uncertainties U and their budgets (signed c_i·u_i), the evaluations
+    #: they took, k, ν_eff (None: infinite) and the intervals of results stated so
     uncertainty: dict[str, float | None] = field(default_factory=dict)
     budget: dict[str, dict[str, float]] = field(default_factory=dict)
     trials: int = 0
+    coverage_factor: dict[str, float | None] = field(default_factory=dict)
+    dof: dict[str, float | None] = field(default_factory=dict)
+    interval: dict[str, tuple[float, float]] = field(default_factory=dict)
 
     def value(self, name: str) -> float | None:
         """A characteristic's finite value, or None."""
@@ -154,6 +165,9 @@ class StepRecord:
             "characteristics": self.characteristics,
             "uncertainty": self.uncertainty,
             "uncertainty_budget": self.budget,
+            "coverage_factor": self.coverage_factor,
+            "dof": self.dof,
+            "uncertainty_interval": {k: list(v) for k, v in self.interval.items()},
             "uncertainty_trials": self.trials,
             "notes": self.notes,
             "checks": [c.as_dict() for c in self.checks],
@@ -346,6 +360,13 @@ class RunRecord:
                         if isinstance(v, dict)
                     },
                     int(s.get("uncertainty_trials") or 0),
+                    _numbers(s.get("coverage_factor")),
+                    _numbers(s.get("dof")),
+                    {
+                        str(k): pair
+                        for k, v in (s.get("uncertainty_interval") or {}).items()
+                        if (pair := _pair(v)) is not None
+                    },
                 )
             )
         return out
@@ -517,3 +538,16 @@ def _numbers(d: Any) -> dict[str, float | None]:
         str(k): float(v) if isinstance(v, int | float) and np.isfinite(v) else None
         for k, v in d.items()
     }
+
+
+def _finite(v: Any) -> float | None:
+    return float(v) if isinstance(v, int | float) and np.isfinite(v) else None
+
+
+def _pair(v: Any) -> tuple[float, float] | None:
+    """An interval [low, high] from a record (anything else: None)."""
+    if isinstance(v, list | tuple) and len(v) == 2:
+        lo, hi = _finite(v[0]), _finite(v[1])
+        if lo is not None and hi is not None:
+            return (lo, hi)
+    return None

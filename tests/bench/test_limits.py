@@ -13,6 +13,7 @@ from bench.limits import (
     CONDITIONAL_PASS,
     FAIL,
     PASS,
+    UNDETERMINED,
     Check,
     Limit,
     value_with_u,
@@ -58,8 +59,43 @@ def test_one_sided_and_nominal_limits_under_the_guarded_rule():
     assert upper.decide(0.7, 0.1) == FAIL
     nominal = Limit.nominal_with(40.0, tolerance_pct=10).with_rule("guarded")
     assert nominal.decide(40.0, 1.0) == PASS and nominal.decide(43.5, 1.0) == CONDITIONAL_PASS
-    # without an uncertainty the guarded rule can only go by the value
-    assert upper.decide(0.45, None) == PASS
+    # without an uncertainty a guarded rule cannot decide: undetermined, not a pass
+    assert upper.decide(0.45, None) == UNDETERMINED
+    assert not Check("x", 0.45, upper).passed
+    assert Limit(None, 0.5, rule="guarded_binary").decide(0.3, None) == UNDETERMINED
+
+
+@pytest.mark.parametrize(
+    "value, u, decision",
+    [
+        (0.5, 0.1, PASS),  # within the limits shrunk by U
+        (0.95, 0.1, FAIL),  # inside, but within U of a limit: rejected
+        (1.05, 0.1, FAIL),
+        (0.9, 0.1, PASS),
+        (None, 0.1, FAIL),
+    ],
+)
+def test_binary_guarded_acceptance(value, u, decision):
+    """ILAC G8 §4.2.2, w = U: accept only within the limits shrunk by U, else reject."""
+    limit = Limit(0.0, 1.0, rule="guarded_binary")
+    assert limit.decide(value, u) == decision
+    assert Check("x", value, limit, uncertainty=u).passed is (decision == PASS)
+
+
+def test_a_result_stated_as_an_interval_is_judged_by_its_interval():
+    """A bound (a threshold censored at the first increment, [0, 0.0025]) under the
+    guarded rules: the interval in place of value ± U; simple acceptance: the value."""
+    upper = Limit(None, 0.3, rule="guarded")
+    assert upper.decide(0.0025, None, (0.0, 0.0025)) == PASS
+    assert upper.decide(0.25, None, (0.2, 0.35)) == CONDITIONAL_PASS
+    assert upper.decide(0.4, None, (0.35, 0.45)) == FAIL
+    binary = Limit(None, 0.3, rule="guarded_binary")
+    assert binary.decide(0.25, None, (0.2, 0.35)) == FAIL
+    d = Check("t", 0.0025, upper, interval=(0.0, 0.0025)).as_dict()
+    assert d["uncertainty_interval"] == [0.0, 0.0025] and d["decision"] == PASS
+    assert value_with_u(0.0025, None, 0.01, interval=(0.0, 0.0025)) == "≤ 0.0025"
+    assert value_with_u(0.1, None, 0.01, interval=(0.095, 0.11)) == "[0.095, 0.110]"
+    assert value_with_u(6.9259, 0.0058, 0.01, k=2.2) == "6.9259 ± 0.0058 (k = 2.20)"
 
 
 def test_value_with_u_shows_u_to_two_significant_digits():
@@ -109,10 +145,11 @@ def test_an_unknown_rule_names_file_line_and_key(tmp_path):
 
 
 def test_a_guarded_run_with_a_value_near_its_limit_is_a_conditional_pass(tmp_path):
-    """The twin's hysteresis (0.2 % set, noise on) reads about 0.22 ± 0.03: a limit of
-    0.24 lies inside its interval — a pass under the simple rule, a conditional pass under
-    the guarded rule, which fails the run (exit 1) and says so on the certificate."""
-    base = RECIPE.replace("hysteresis_pct: {{max: 0.5{own}}}", "hysteresis_pct: {{max: 0.24}}")
+    """The twin's hysteresis (0.2 % set, noise on) reads about 0.20 ± 0.03 (corrected for
+    the noise bias of a maximum): a limit of 0.22 lies inside its interval — a pass under
+    simple acceptance, a conditional pass under the guarded rule (G8's non-binary
+    statement), which fails the run (exit 1) and says so on the certificate."""
+    base = RECIPE.replace("hysteresis_pct: {{max: 0.5{own}}}", "hysteresis_pct: {{max: 0.22}}")
     for rule, code, decision in (("simple", 0, PASS), ("guarded", 1, CONDITIONAL_PASS)):
         p = tmp_path / f"{rule}.yaml"
         p.write_text(base.format(top=f"decision_rule: {rule}\n"))
@@ -120,10 +157,11 @@ def test_a_guarded_run_with_a_value_near_its_limit_is_a_conditional_pass(tmp_pat
         assert r.returncode == code, r.stdout[-2000:] + r.stderr[-2000:]
         doc = json.loads(r.stdout)
         (check,) = [c for c in doc["procedures"][0]["checks"] if c["name"] == "hysteresis_pct"]
-        assert check["value"] < 0.24 < check["value"] + check["uncertainty"], check
+        assert check["value"] < 0.22 < check["value"] + check["uncertainty"], check
         assert check["decision"] == decision and check["rule"] == rule
         report = (tmp_path / "runs" / doc["run_id"] / "report.html").read_text()
-        assert f"{rule} acceptance (ILAC-G8" in report
+        named = "simple acceptance (ILAC-G8" if rule == "simple" else "guard band w = U"
+        assert named in report
         if rule == "guarded":
             assert "Conditional results</td><td>1 (not a pass" in report
             assert "CONDITIONAL PASS" in report
