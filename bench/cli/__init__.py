@@ -19,10 +19,10 @@ from devices.base import DeviceFault
 
 from ..events import StoreError
 from ..record import RecordError
-from . import campaign, can, db, records, runs, twin, ui, web
+from . import campaign, can, db, records, runs, twin, ui, uncertainty, web
 from .common import EXIT_ABORTED, EXIT_USAGE, Parser, UsageError, fail
 
-GROUPS = (runs, records, campaign, twin, ui, can, db, web)
+GROUPS = (runs, records, campaign, twin, ui, can, db, web, uncertainty)
 
 
 def build_parser() -> Parser:
