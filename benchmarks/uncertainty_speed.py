@@ -1,11 +1,10 @@
 """The measurement uncertainty's cost: the acceptance recipe (recipes/acceptance.yaml) is
 acquired once on the embedded twin (noise on, the default bench's transducers), then
-every step's Monte Carlo (procedures.uncertainty) is timed on those recordings — the
-time a run spends on its uncertainties, beside the time the evaluation itself takes.
-``uncertainty_s``: on a pool of worker processes this benchmark owns (started while the
-twin acquires, shut down at the end);
-``single_process_s``: the same trials in this process alone, as a run computes them,
-and the ratio.
+every step's GUM uncertainty (procedures.uncertainty: two evaluations a transducer
+error, ten for the repeatability) is timed on those recordings — the time a run spends
+on its uncertainties, beside the time the evaluation itself takes. ``uncertainty_s``: on
+a caller-owned pool of two worker processes; ``single_process_s``: the same evaluations
+in this process alone, as a run computes them, and the ratio.
 
     python benchmarks/uncertainty_speed.py --json [--repeat 3]
 """
@@ -16,7 +15,7 @@ import argparse
 import json
 import statistics
 import time
-from concurrent.futures import Executor
+from concurrent.futures import Executor, ProcessPoolExecutor
 from pathlib import Path
 
 from bench.recipe import load_recipe
@@ -24,7 +23,7 @@ from devices.rig import RigProfile
 from devices.twin import TwinDevice
 from procedures import PROCEDURES
 from procedures.base import acquire, with_defaults
-from procedures.uncertainty import start_workers, step_uncertainty, worker_pool
+from procedures.uncertainty import step_uncertainty
 from twin.catalogue import from_catalogue
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -51,30 +50,13 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    pool = worker_pool()  # None on one core: then both timings are of this process
-    if pool is not None:
-        start_workers(pool)  # the worker processes, started while the twin acquires
-    try:
-        doc = measure(Path(args.recipe), args.repeat, pool)
-    finally:
-        if pool is not None:
-            pool.shutdown(cancel_futures=True)
-    if args.json:
-        print(json.dumps(doc, indent=1))
-    else:
-        for k, v in doc.items():
-            print(f"{k}: {v}")
-
-
-def measure(recipe_path: Path, repeat: int, pool: Executor | None) -> dict[str, object]:
-    """The timings of every step's uncertainty on ``pool`` and in this process."""
-    recipe, steps = acquire_recipe(recipe_path)
+    recipe, steps = acquire_recipe(Path(args.recipe))
     rig = RigProfile()
     per_step: dict[str, list[float]] = {}
     evaluation: dict[str, float] = {}
     trials: dict[str, int] = {}
 
-    def once(executor: Executor | None, pooled: bool) -> float:
+    def once(executor: Executor | None) -> float:
         total = 0.0
         for i, (name, plan, recs) in enumerate(steps):
             proc = PROCEDURES[name]
@@ -95,16 +77,17 @@ def measure(recipe_path: Path, repeat: int, pool: Executor | None) -> dict[str, 
                 executor=executor,
             )
             dt = time.perf_counter() - t0
-            if pooled:
+            if executor is not None:
                 per_step.setdefault(name, []).append(dt)
             trials[name] = u.trials
             total += dt
         return total
 
-    totals = [once(pool, True) for _ in range(repeat)]
-    single = [once(None, False) for _ in range(repeat)]
-    return {
-        "recipe": str(recipe_path),
+    with ProcessPoolExecutor(2) as pool:
+        totals = [once(pool) for _ in range(args.repeat)]
+    single = [once(None) for _ in range(args.repeat)]
+    doc = {
+        "recipe": str(args.recipe),
         "uncertainty_s": statistics.median(totals),
         "uncertainty_s_all": totals,
         "single_process_s": statistics.median(single),
@@ -114,6 +97,11 @@ def measure(recipe_path: Path, repeat: int, pool: Executor | None) -> dict[str, 
         "trials": trials,
         "ratio_to_evaluation": statistics.median(totals) / max(sum(evaluation.values()), 1e-9),
     }
+    if args.json:
+        print(json.dumps(doc, indent=1))
+    else:
+        for k, v in doc.items():
+            print(f"{k}: {v}")
 
 
 if __name__ == "__main__":

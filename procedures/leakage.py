@@ -107,6 +107,7 @@ EXPONENT = Quantity(
 
 class Leakage(RampProcedure):
     name = "leakage"
+    noise_biased = ("leakage_max_lpm",)
     title = "Internal leakage"
     circuit = Circuit.LEAKAGE
     reads = ("command", "tank_flow", "p_p")
