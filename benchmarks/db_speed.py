@@ -103,6 +103,7 @@ def best(fn: Any, repeat: int = 5) -> float:
 
 def measure(url: str, runs: int, writes: int) -> dict[str, Any]:
     from bench.record.db import open_database
+    from bench.record.filters import RunFilter as F
 
     db = open_database(url, Path(tempfile.gettempdir()), check=False)
     assert db is not None
@@ -159,14 +160,16 @@ def measure(url: str, runs: int, writes: int) -> dict[str, Any]:
         if runs > 2 * writes
         else None,
         "query_ms": {
-            "history_newest_page_50": best(lambda: db.rows(limit=50)),
-            "history_page_100_of_50": best(lambda: db.rows(limit=50, offset=99 * 50)),
-            "history_one_serial": best(lambda: db.rows(serial="SN-0042", limit=0)),
-            "history_one_bench_page": best(lambda: db.rows(bench="bench-2", limit=50)),
-            "history_all": best(lambda: db.rows(limit=0), 3),
+            "history_newest_page_50": best(lambda: db.rows(F(limit=50))),
+            "history_page_100_of_50": best(lambda: db.rows(F(limit=50, page=100))),
+            "history_one_serial": best(lambda: db.rows(F(serial="SN-0042", limit=0))),
+            "history_one_bench_page": best(lambda: db.rows(F(bench="bench-2", limit=50))),
+            "history_all": best(lambda: db.rows(F(limit=0)), 3),
             "count": best(lambda: db.count()),
-            "trend_all_runs": best(lambda: db.checks("hysteresis_pct"), 3),
-            "trend_one_serial": best(lambda: db.checks("hysteresis_pct", serial="SN-0042")),
+            "trend_all_runs": best(lambda: db.checks(F(characteristic="hysteresis_pct")), 3),
+            "trend_one_serial": best(
+                lambda: db.checks(F(characteristic="hysteresis_pct", serial="SN-0042"))
+            ),
         },
     }
     db.close()

@@ -73,11 +73,12 @@ def _failure(args: argparse.Namespace, e: Exception) -> int:
 
     from ..events import StoreError
     from ..record import RecordError
+    from ..record.filters import FilterError
 
     if isinstance(e, SpecError):
         what = "invalid input" if len(e.problems) != 1 else str(e.problems[0])
         return fail(args, "invalid", EXIT_USAGE, what, e.problems)
-    if isinstance(e, ParameterError | UsageError):
+    if isinstance(e, ParameterError | UsageError | FilterError):
         return fail(args, "invalid", EXIT_USAGE, str(e))
     if isinstance(e, StoreError):  # found before anything moved: the record cannot be made
         return fail(args, "error", EXIT_USAGE, str(e))

@@ -10,11 +10,12 @@ from typing import TYPE_CHECKING, Any
 from rich.table import Table
 from rich.text import Text
 
-from ..limits import Limit, value_with_u
 from ..outcome import Outcome
 
 if TYPE_CHECKING:
     from ..record import RunRecord
+    from ..record.filters import RunFilter
+    from ..record.protocols import ResultsDatabase
 from .common import (
     EXIT_OK,
     UsageError,
@@ -30,7 +31,9 @@ from .common import (
 COLOURS = {Outcome.PASSED: "green", Outcome.FAILED: "red"}
 
 
-def results_db(args: argparse.Namespace | None, root: Path, readonly: bool = True) -> Any:
+def results_db(
+    args: argparse.Namespace | None, root: Path, readonly: bool = True
+) -> ResultsDatabase | None:
     """The results database of ``--db`` (default ``$VALVEBENCH_DB``, else the runs
     folder's index); for reading, None when that is an SQLite file not there yet."""
     from ..record.db import open_database
@@ -39,28 +42,19 @@ def results_db(args: argparse.Namespace | None, root: Path, readonly: bool = Tru
 
 
 def index_rows(
-    root: Path, args: argparse.Namespace | None = None, **filters: Any
+    root: Path, args: argparse.Namespace | None = None, where: RunFilter | None = None
 ) -> list[dict[str, Any]]:
     """The results database's runs, newest first, filtered (none when the runs folder
-    has no index); all of them unless ``limit`` is given."""
+    has no index); all of them unless ``where`` gives a limit."""
+    from ..record.filters import RunFilter
+
     index = results_db(args, root)
     if index is None:
         return []
-    filters.setdefault("limit", 0)
     try:
-        return list(index.rows(**filters))
+        return index.rows(where or RunFilter(limit=0))
     finally:
         index.close()
-
-
-def day(text: str | None, option: str) -> float | None:
-    """``YYYY-MM-DD`` (local time) as epoch seconds; UsageError if it is not a date."""
-    if text is None:
-        return None
-    try:
-        return time.mktime(time.strptime(text, "%Y-%m-%d"))
-    except ValueError:
-        raise UsageError(f"{option} {text!r}: give a date as YYYY-MM-DD") from None
 
 
 def open_run(args: argparse.Namespace, ref: str | None = None) -> RunRecord:
@@ -86,21 +80,12 @@ def open_run(args: argparse.Namespace, ref: str | None = None) -> RunRecord:
 
 def cmd_history(args: argparse.Namespace) -> int:
     from ..record import runs_dir
+    from ..record.filters import RunFilter
     from ..record.format import INDEX
 
     root = runs_dir(args.out)
-    until = day(args.until, "--until")
-    rows = index_rows(
-        root,
-        args,
-        serial=args.serial,
-        valve=args.valve,
-        status=args.status,
-        since=day(args.since, "--since"),
-        until=None if until is None else until + 86400,  # through the day given
-        bench=args.bench,
-        limit=args.limit or 0,
-    )
+    where = RunFilter.from_args(args, limit=args.limit or 0)
+    rows = index_rows(root, args, where)
     if args.json:
         emit_json({"runs": rows})
         return EXIT_OK
@@ -200,121 +185,52 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_trend(args: argparse.Namespace) -> int:
-    """One characteristic over time, across runs: a table and a plot."""
-    import numpy as np
-
+    """One characteristic over time, across runs: a table and a plot (exit 2 for a name
+    no check in the database has, listing the known ones)."""
+    from .. import trend
     from ..record import runs_dir
-    from ..ui.plot import braille
+    from ..record.filters import RunFilter
 
     root = runs_dir(args.out)
+    where = RunFilter.from_args(args)
     index = results_db(args, root)
-    rows = []
-    if index is not None:
-        try:
-            rows = index.checks(
-                args.characteristic,
-                valve=args.valve,
-                serial=args.serial,
-                procedure=args.procedure,
-                bench=args.bench,
-                limit=args.limit,
-            )
-        finally:
+    try:
+        t = trend.load(index, where)
+    except trend.UnknownCharacteristic as e:
+        raise UsageError(f"{e} (in {db_url(args, root).masked})") from None
+    finally:
+        if index is not None:
             index.close()
-    doc = {
-        "characteristic": args.characteristic,
-        "valve": args.valve,
-        "serial": args.serial,
-        "values": [
-            {
-                k: r.get(k)
-                for k in (
-                    "time",
-                    "run_id",
-                    "bench",
-                    "serial",
-                    "valve",
-                    "procedure",
-                    "unit",
-                    "value",
-                    "min",
-                    "max",
-                    "nominal",
-                    "passed",
-                    "uncertainty",
-                    "decision",
-                    "rule",
-                )
-            }
-            for r in rows
-        ],
-    }
-    for v in doc["values"]:
-        v["passed"] = bool(v["passed"])
-        # a row an older version wrote holds no decision nor rule (its record may: a
-        # sync writes them): its verdict, the rule not recorded
-        v["decision"] = v["decision"] or ("pass" if v["passed"] else "fail")
-        v["rule"] = v["rule"] or None
-    if args.plot and rows:
-        from procedures import plots
-
-        t0 = rows[0]["time"]
-        days = [(r["time"] - t0) / 86400 for r in rows]
-        series = [
-            (
-                np.array(days),
-                np.array([r["value"] if r["value"] is not None else np.nan for r in rows]),
-                args.characteristic,
-            )
-        ]
-        # each run's own limits, as dashed lines through the runs (a limit may change)
-        limits = [
-            (np.array(days), np.array([np.nan if r[k] is None else r[k] for r in rows]), label)
-            for k, label in (("min", "lower limit"), ("max", "upper limit"))
-            if any(r[k] is not None for r in rows)
-        ]
-        Path(args.plot).write_text(
-            plots.xy(
-                series,
-                f"days since {time.strftime('%Y-%m-%d', time.localtime(t0))}",
-                f"{args.characteristic} [{rows[0]['unit']}]",
-                f"Trend of {args.characteristic}",
-                lines=limits,
-                markers=True,
-            ),
-            encoding="utf-8",
-        )
+    doc = t.as_dict(where)
+    if args.plot and t.rows:
+        try:
+            Path(args.plot).write_text(trend.svg(t), encoding="utf-8")
+        except OSError as e:
+            raise UsageError(f"--plot {args.plot}: {e.strerror or e}") from None
         doc["plot"] = args.plot
     if args.json:
         emit_json(doc)
         return EXIT_OK
-    if not rows:
-        out.print(f"no recorded values of {args.characteristic} in {root}")
+    if not t.rows:
+        out.print(f"no recorded values of {t.characteristic} under these filters in {root}")
         return EXIT_OK
-    t = Table(title=f"{args.characteristic} over time ({rows[0]['unit']})")
-    for c in ("date", "run", "bench", "serial", "valve", "value", "limit", "result"):
-        t.add_column(c, overflow="fold")
-    from procedures import PROCEDURES
-
-    proc = PROCEDURES.get(rows[0]["procedure"])
-    d = proc.describe(args.characteristic) if proc else None
-    resolution = d.resolution if d else None
-    for r, v in zip(rows, doc["values"], strict=True):
-        lim = str(Limit(r["min"], r["max"]))
-        t.add_row(
-            time.strftime("%Y-%m-%d %H:%M", time.localtime(r["time"])),
-            r["run_id"],
-            r.get("bench") or "—",
-            r["serial"] or "—",
-            r["valve"],
-            value_with_u(r["value"], v["uncertainty"], resolution),
-            lim,
-            Text("pass", "green") if v["passed"] else Text(v["decision"].upper(), "red"),
+    t_ = Table(title=f"{t.title} ({t.characteristic}) over time [{t.unit}]")
+    for c in ("date", "run", "bench", "serial", "valve", "value", "limit", "result", "rule"):
+        t_.add_column(c, overflow="fold", no_wrap=c in ("date", "run"))
+    for r in t.rows:
+        t_.add_row(
+            r.date,
+            r.run_id,
+            r.bench or "—",
+            r.serial or "—",
+            r.valve,
+            t.value_text(r),
+            r.limit,
+            Text(r.result, "green" if r.passed else "red"),
+            r.rule or "—",
         )
-    out.print(t)
-    xs = np.arange(len(rows), dtype=float)
-    ys = np.array([np.nan if r["value"] is None else r["value"] for r in rows])
-    out.print(braille([(xs, ys, "cyan")], 70, 10, title=f"{args.characteristic}, run by run"))
+    out.print(t_)
+    out.print(trend.terminal_plot(t))
     return EXIT_OK
 
 
@@ -403,6 +319,8 @@ def register(sub: Any) -> None:
     tr.add_argument("--valve", help="only this catalogue id")
     tr.add_argument("--serial", help="only this serial number")
     tr.add_argument("--procedure", help="only from this procedure (e.g. flow)")
+    tr.add_argument("--since", metavar="YYYY-MM-DD", help="measured on or after this day")
+    tr.add_argument("--until", metavar="YYYY-MM-DD", help="measured on or before this day")
     tr.add_argument("--plot", metavar="FILE.svg", help="also draw it to an SVG file")
     add_bench(tr)
     tr.add_argument(

@@ -21,6 +21,7 @@ import numpy as np
 from core.yamlspec import SpecError, parse_value
 
 from ..outcome import Outcome
+from .columns import shown_status
 from .format import (
     CURVES_JSON,
     DATA_DIR,
@@ -30,10 +31,10 @@ from .format import (
     RUN_JSON,
     VALVE_DIR,
 )
-from .index import open_index, shown_status
+from .index import open_index
 
 if TYPE_CHECKING:
-    from .db.base import SqlIndex
+    from .protocols import RunIndex
 
 
 class RecordError(ValueError):
@@ -468,7 +469,7 @@ class RunRecord:
 
 
 def find_run(
-    root: Path, ref: str | Path, db: SqlIndex | None = None, bench: str | None = None
+    root: Path, ref: str | Path, db: RunIndex | None = None, bench: str | None = None
 ) -> RunRecord:
     """The run ``ref`` names: a run folder, or a run id (or its start) in the runs folder
     ``root`` — looked up in its index (or in the results database ``db``), else among

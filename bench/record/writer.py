@@ -28,6 +28,7 @@ from ..events import (
     handles,
 )
 from ..outcome import Outcome
+from .columns import check_row
 from .format import (
     DATA_DIR,
     EVENTS,
@@ -42,7 +43,8 @@ from .format import (
     why,
     write_atomic,
 )
-from .index import RunIndex, SqliteIndex, check_row
+from .index import SqliteIndex
+from .protocols import RunSink
 from .reader import CheckRecord
 
 log = logging.getLogger(__name__)
@@ -68,13 +70,13 @@ class RunStore(Handlers):
         root: str | Path | None,
         recipe: Any,
         meta: dict[str, Any],
-        index: RunIndex | None = None,
+        index: RunSink | None = None,
     ) -> None:
         self.root = runs_dir(root)
         self.recipe = recipe
         self.meta = meta
         self.dir: Path | None = None
-        self.index: RunIndex | None = index
+        self.index: RunSink | None = index
         self._own_index = index is None
         self._events: TextIO | None = None
         self._open: PartialStream | None = None

@@ -15,8 +15,10 @@ def braille(
     height: int,
     logx: bool = False,
     title: str = "",
+    xlabel: str | None = None,
 ) -> Text:
-    """Plot ``(x, y, colour)`` series into ``width``×``height`` cells; axis ranges printed."""
+    """Plot ``(x, y, colour)`` series into ``width``×``height`` cells; axis ranges printed
+    (``xlabel``: what to print for the x axis instead of its range)."""
     width, height = max(width, 10), max(height, 3)
     pts = [(np.asarray(x, float), np.asarray(y, float), c) for x, y, c in series]
     pts = [(np.log10(x) if logx else x, y, c) for x, y, c in pts if len(x)]
@@ -48,5 +50,6 @@ def braille(
             )
         text.append("\n")
     fx = (lambda v: f"{10**v:.3g}") if logx else (lambda v: f"{v:.3g}")
-    text.append(f"x {fx(x0)} … {fx(x1)}   y {y0:.3g} … {y1:.3g}", style="dim")
+    xs = xlabel if xlabel is not None else f"x {fx(x0)} … {fx(x1)}"
+    text.append(f"{xs}   y {y0:.3g} … {y1:.3g}", style="dim")
     return text

@@ -32,7 +32,7 @@ import time
 from collections.abc import AsyncIterator, Callable, Iterator
 from contextlib import asynccontextmanager, contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from starlette.applications import Starlette
 from starlette.concurrency import run_in_threadpool
@@ -48,10 +48,12 @@ from starlette.responses import (
 from starlette.routing import Route
 from starlette.types import ASGIApp, Receive, Scope, Send
 
+from .. import trend as trends
 from ..events import StoreError
-from ..outcome import Outcome
-from ..record.db import DbUrl, SqlIndex, open_database
+from ..record.db import DbUrl, open_database
+from ..record.filters import FilterError, RunFilter
 from ..record.format import RUN_JSON, strict
+from ..record.protocols import CampaignStore, LiveFeed, ReportStore, RunIndex
 from . import pages
 
 log = logging.getLogger(__name__)
@@ -64,6 +66,9 @@ PAGE_SIZE = 50
 MAX_PAGE_SIZE = 100
 MAX_PAGES = 10_000
 TREND_POINTS = 5_000
+#: the query parameters of the runs' filter and of a trend's
+FILTERS = ("serial", "valve", "status", "bench", "since", "until")
+TREND_FILTERS = ("valve", "serial", "bench", "procedure")
 #: the event streams served at once (each polls the database)
 MAX_STREAMS = 32
 #: how often an event stream looks for new progress rows [s]
@@ -75,8 +80,6 @@ LIVE_WINDOW_S = 3600.0
 #: database connections the application keeps
 POOL_SIZE = 4
 
-_plot_lock = threading.Lock()  # matplotlib's pyplot is not thread-safe
-
 
 class BadRequest(Exception):
     pass
@@ -86,16 +89,16 @@ class Pool:
     """A few database connections shared by the request threads (a connection that
     failed is dropped: the next request opens a new one)."""
 
-    def __init__(self, opener: Callable[[], SqlIndex | None], size: int = POOL_SIZE) -> None:
+    def __init__(self, opener: Callable[[], DashboardDb | None], size: int = POOL_SIZE) -> None:
         self.opener = opener
-        self._free: queue.LifoQueue[SqlIndex | None] = queue.LifoQueue()
+        self._free: queue.LifoQueue[DashboardDb | None] = queue.LifoQueue()
         self._slots = threading.BoundedSemaphore(size)
 
     @contextmanager
-    def get(self) -> Iterator[SqlIndex | None]:
+    def get(self) -> Iterator[DashboardDb | None]:
         if not self._slots.acquire(timeout=30):
             raise StoreError("the results database is busy")
-        db: SqlIndex | None = None
+        db: DashboardDb | None = None
         ok = False
         try:
             try:
@@ -193,52 +196,22 @@ class Headers:
         await self.app(scope, receive, with_headers)
 
 
-def _text(request: Request, name: str) -> str | None:
-    v = request.query_params.get(name)
-    if v is None or v == "":
-        return None
-    if len(v) > 100 or any(ord(c) < 32 for c in v):
-        raise BadRequest(f"{name}: at most 100 printable characters")
-    return v
-
-
-def _day(request: Request, name: str) -> float | None:
-    v = _text(request, name)
-    if v is None:
-        return None
+def _filter(request: Request, **kw: Any) -> RunFilter:
+    """The run filter of a request's query, checked (BadRequest naming the parameter)."""
     try:
-        return time.mktime(time.strptime(v, "%Y-%m-%d"))
-    except ValueError:
-        raise BadRequest(f"{name} {v!r}: a date as YYYY-MM-DD") from None
+        return RunFilter.from_query(
+            request.query_params,
+            page_size=PAGE_SIZE,
+            max_page_size=MAX_PAGE_SIZE,
+            max_pages=MAX_PAGES,
+            **kw,
+        )
+    except FilterError as e:
+        raise BadRequest(str(e)) from None
 
 
-def _int(request: Request, name: str, default: int, lo: int, hi: int) -> int:
-    v = _text(request, name)
-    if v is None:
-        return default
-    try:
-        n = int(v)
-    except ValueError:
-        raise BadRequest(f"{name} {v!r}: a whole number") from None
-    if not lo <= n <= hi:
-        raise BadRequest(f"{name} {n}: within {lo} … {hi}")
-    return n
-
-
-def run_filters(request: Request) -> dict[str, Any]:
-    """The run filters of a request, checked (BadRequest)."""
-    status = _text(request, "status")
-    if status is not None and status not in {o.value for o in Outcome}:
-        raise BadRequest(f"status {status!r}: one of {', '.join(o.value for o in Outcome)}")
-    until = _day(request, "until")
-    return {
-        "serial": _text(request, "serial"),
-        "valve": _text(request, "valve"),
-        "status": status,
-        "bench": _text(request, "bench"),
-        "since": _day(request, "since"),
-        "until": None if until is None else until + 86400,  # through the day given
-    }
+class DashboardDb(RunIndex, ReportStore, CampaignStore, LiveFeed, Protocol):
+    """What the dashboard reads of a results database."""
 
 
 def create_app(url: DbUrl, roots: list[Path], token: str | None = None) -> ASGIApp:
@@ -248,7 +221,7 @@ def create_app(url: DbUrl, roots: list[Path], token: str | None = None) -> ASGIA
     pool = Pool(lambda: open_database(url, roots[0], readonly=True))
     streams = threading.BoundedSemaphore(MAX_STREAMS)
 
-    def with_db(fn: Callable[[SqlIndex | None], Response]) -> Response:
+    def with_db(fn: Callable[[DashboardDb | None], Response]) -> Response:
         try:
             with pool.get() as db:
                 return fn(db)
@@ -258,7 +231,7 @@ def create_app(url: DbUrl, roots: list[Path], token: str | None = None) -> ASGIA
                 pages.message_page("Results database unavailable", str(e)), status_code=503
             )
 
-    async def handle(request: Request, fn: Callable[[SqlIndex | None], Response]) -> Response:
+    async def handle(request: Request, fn: Callable[[DashboardDb | None], Response]) -> Response:
         try:
             return await run_in_threadpool(with_db, fn)
         except BadRequest as e:
@@ -267,36 +240,34 @@ def create_app(url: DbUrl, roots: list[Path], token: str | None = None) -> ASGIA
     # ---- runs --------------------------------------------------------------------------
     async def runs(request: Request) -> Response:
         try:
-            filters = run_filters(request)
-            page_no = _int(request, "page", 1, 1, MAX_PAGES)
+            where = _filter(request)
         except BadRequest as e:
             return HTMLResponse(pages.message_page("Bad request", str(e)), status_code=400)
-        shown = {k: request.query_params.get(k) for k in filters}
+        where = where.replace(limit=PAGE_SIZE)
+        shown = {k: request.query_params.get(k) for k in FILTERS}
 
-        def render(db: SqlIndex | None) -> Response:
+        def render(db: DashboardDb | None) -> Response:
             if db is None:
                 return HTMLResponse(pages.runs_page([], shown, [], 1, 1, 0, []))
-            total = db.count(**filters)
-            rows = db.rows(**filters, limit=PAGE_SIZE, offset=(page_no - 1) * PAGE_SIZE)
+            total = db.count(where)
+            rows = db.rows(where)
             benches = [b["name"] for b in db.benches()]
             n_pages = max(1, -(-total // PAGE_SIZE))
             chars = db.characteristics()
             return HTMLResponse(
-                pages.runs_page(rows, shown, benches, page_no, n_pages, total, chars)
+                pages.runs_page(rows, shown, benches, where.page, n_pages, total, chars)
             )
 
         return await handle(request, render)
 
     async def api_runs(request: Request) -> Response:
         try:
-            filters = run_filters(request)
-            page_no = _int(request, "page", 1, 1, MAX_PAGES)
-            size = _int(request, "page_size", PAGE_SIZE, 1, MAX_PAGE_SIZE)
+            where = _filter(request)
         except BadRequest as e:
             return JSONResponse({"error": str(e)}, status_code=400)
 
-        def render(db: SqlIndex | None) -> Response:
-            rows = db.rows(**filters, limit=size, offset=(page_no - 1) * size) if db else []
+        def render(db: DashboardDb | None) -> Response:
+            rows = db.rows(where) if db else []
             keep = (
                 "run_id",
                 "bench",
@@ -323,7 +294,7 @@ def create_app(url: DbUrl, roots: list[Path], token: str | None = None) -> ASGIA
         if not ID.fullmatch(run_id) or ".." in run_id:
             return HTMLResponse(pages.message_page("Bad request", "not a run id"), 400)
 
-        def render(db: SqlIndex | None) -> Response:
+        def render(db: DashboardDb | None) -> Response:
             from ..record import RunRecord
             from ..report import render as render_report
 
@@ -351,15 +322,18 @@ def create_app(url: DbUrl, roots: list[Path], token: str | None = None) -> ASGIA
         if not NAME.fullmatch(name):
             return HTMLResponse(pages.message_page("Bad request", "not a characteristic"), 400)
         try:
-            filters = {k: _text(request, k) for k in ("valve", "serial", "bench", "procedure")}
+            where = _filter(request, names=TREND_FILTERS, characteristic=name, limit=TREND_POINTS)
         except BadRequest as e:
             return HTMLResponse(pages.message_page("Bad request", str(e)), status_code=400)
+        shown = {k: request.query_params.get(k) for k in TREND_FILTERS}
 
-        def render(db: SqlIndex | None) -> Response:
-            rows = db.checks(name, **filters, limit=TREND_POINTS) if db else []
+        def render(db: DashboardDb | None) -> Response:
+            try:
+                t = trends.load(db, where)
+            except trends.UnknownCharacteristic as e:
+                return HTMLResponse(pages.message_page(f"Trend of {name}", str(e)), 404)
             benches = [b["name"] for b in db.benches()] if db else []
-            svg = trend_svg(name, rows) if rows else ""
-            return HTMLResponse(pages.trend_page(name, rows, filters, benches, svg))
+            return HTMLResponse(pages.trend_page(t, shown, benches, trends.svg(t)))
 
         return await handle(request, render)
 
@@ -374,7 +348,7 @@ def create_app(url: DbUrl, roots: list[Path], token: str | None = None) -> ASGIA
         if not ID.fullmatch(ident):
             return HTMLResponse(pages.message_page("Bad request", "not a campaign id"), 400)
 
-        def render(db: SqlIndex | None) -> Response:
+        def render(db: DashboardDb | None) -> Response:
             row = db.campaign(ident) if db else None
             if row is None:
                 return HTMLResponse(pages.message_page("Campaign", "no such campaign"), 404)
@@ -484,32 +458,3 @@ def _folders(run_id: str, row: dict[str, Any] | None, roots: list[Path]) -> list
         if (real / RUN_JSON).is_file():
             found.append(real)
     return found[:1]
-
-
-def trend_svg(name: str, rows: list[dict[str, Any]]) -> str:
-    """The values against time, one series per bench, each run's limits dashed."""
-    import numpy as np
-
-    from procedures import plots
-
-    t0 = rows[0]["time"]
-    days = np.array([(r["time"] - t0) / 86400 for r in rows])
-    values = np.array([np.nan if r["value"] is None else r["value"] for r in rows])
-    series = []
-    for b in sorted({r.get("bench") or "" for r in rows}):
-        pick = np.array([(r.get("bench") or "") == b for r in rows])
-        series.append((days[pick], values[pick], b or name))
-    lines = [
-        (days, np.array([np.nan if r[k] is None else r[k] for r in rows]), label)
-        for k, label in (("min", "lower limit"), ("max", "upper limit"))
-        if any(r[k] is not None for r in rows)
-    ]
-    with _plot_lock:
-        return plots.xy(
-            series,
-            f"days since {time.strftime('%Y-%m-%d', time.localtime(t0))}",
-            f"{name} [{rows[0]['unit']}]",
-            f"Trend of {name}",
-            lines=lines,
-            markers=True,
-        )

@@ -8,10 +8,13 @@ import html
 import json
 import time
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 from urllib.parse import quote, urlencode
 
 from ..outcome import Outcome
+
+if TYPE_CHECKING:
+    from ..trend import Trend
 
 CSS = """
 body{font-family:system-ui,Segoe UI,Helvetica,Arial,sans-serif;margin:0;color:#222;font-size:14px}
@@ -138,13 +141,13 @@ def runs_page(
 
 
 def trend_page(
-    name: str,
-    rows: Sequence[Mapping[str, Any]],
+    t: Trend,
     filters: Mapping[str, Any],
     benches: Sequence[str],
     svg: str,
 ) -> str:
     """One characteristic across runs: the plot with its limits, then the values."""
+    name = t.characteristic
     form = (
         f"<form class='filters' method='get' action='/trend/{quote(name)}'>"
         + _field("valve", filters.get("valve"), "valve")
@@ -153,41 +156,28 @@ def trend_page(
         + _field("procedure", filters.get("procedure"), "procedure")
         + "<button type='submit'>filter</button></form>"
     )
-    from procedures import PROCEDURES
-
-    from ..limits import value_with_u
-
-    unit = esc(rows[0]["unit"]) if rows else ""
-    proc = PROCEDURES.get(rows[0]["procedure"]) if rows else None
-    described = proc.describe(name) if proc else None
-    resolution = described.resolution if described else None
     head = (
         "<tr><th>date</th><th>run</th><th>bench</th><th>serial</th><th>valve</th>"
-        f"<th>value ± U [{unit}]</th><th>min</th><th>max</th><th>result</th><th>rule</th></tr>"
+        f"<th>value ± U [{esc(t.unit)}]</th><th>min</th><th>max</th><th>result</th>"
+        "<th>rule</th></tr>"
     )
     body = "".join(
-        f"<tr class='value'><td>{when(r['time'])}</td>"
-        f"<td><a href='/runs/{quote(str(r['run_id']))}'>{esc(r['run_id'])}</a></td>"
-        f"<td>{esc(r.get('bench'))}</td><td>{esc(r['serial'])}</td><td>{esc(r['valve'])}</td>"
-        f"<td class='num'>{esc(value_with_u(r['value'], r.get('uncertainty'), resolution))}</td>"
-        f"<td class='num'>{num(r['min'])}</td><td class='num'>{num(r['max'])}</td>"
-        f"<td class='{'passed' if r['passed'] else 'failed'}'>"
-        f"{esc(_decision(r))}</td><td>{esc(r.get('rule') or '—')}</td></tr>"
-        for r in rows
+        f"<tr class='value'><td>{when(r.time)}</td>"
+        f"<td><a href='/runs/{quote(r.run_id)}'>{esc(r.run_id)}</a></td>"
+        f"<td>{esc(r.bench)}</td><td>{esc(r.serial)}</td><td>{esc(r.valve)}</td>"
+        f"<td class='num'>{esc(t.value_text(r))}</td>"
+        f"<td class='num'>{num(r.min)}</td><td class='num'>{num(r.max)}</td>"
+        f"<td class='{'passed' if r.passed else 'failed'}'>"
+        f"{esc(r.result)}</td><td>{esc(r.rule or '—')}</td></tr>"
+        for r in t.rows
     )
     content = (
         f"<div class='plot'>{svg}</div><table id='values'>{head}{body}</table>"
-        if rows
+        if t.rows
         else "<p id='none'>No recorded values.</p>"
     )
-    return page(f"Trend of {name}", form + content, "runs")
-
-
-def _decision(row: Mapping[str, Any]) -> str:
-    """A check row's decision as the report states it (a row an older version wrote: its
-    verdict)."""
-    decision = row.get("decision") or ("pass" if row["passed"] else "fail")
-    return "pass" if row["passed"] else decision.upper()
+    title = f"Trend of {t.title}" + (f" ({name})" if t.title != name else "")
+    return page(title, form + content, "runs")
 
 
 def live_page() -> str:

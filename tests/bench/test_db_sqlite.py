@@ -267,7 +267,9 @@ def test_an_older_index_on_read_only_media_reads_through_views(tmp_path):
     index.url, index.path, index._depth = parse(f"sqlite:///{path}"), path, 0
     index.db = sqlite3.connect(f"{path.as_uri()}?mode=ro", uri=True)
     index._compat(2)
-    (row,) = index.checks("t90_ms_a100")
+    from bench.record.filters import RunFilter
+
+    (row,) = index.checks(RunFilter(characteristic="t90_ms_a100"))
     assert (row["value"], row["uncertainty"], row["decision"], row["rule"]) == (7.1, None, "", "")
     assert [r["run_id"] for r in index.rows()] == ["20260101-000000-v2"]
     index.db.close()

@@ -1,4 +1,4 @@
-"""The results database behind :class:`~bench.record.index.RunIndex`: the runs folder's
+"""The results database behind :mod:`bench.record.protocols`: the runs folder's
 own SQLite index (the default) or a shop's PostgreSQL server, one schema on both
 (:mod:`.migrations`), addressed by a URL (:mod:`.url`, ``--db`` / ``$VALVEBENCH_DB``).
 
@@ -10,10 +10,14 @@ and the bench's every command starts without importing a toolkit.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .base import SchemaError, SqlIndex, Unreachable
 from .sqlite import SqliteIndex
 from .url import ENV, DbUrl, UrlError, mask, parse, resolve
+
+if TYPE_CHECKING:
+    from ..protocols import ResultsDatabase
 
 __all__ = [
     "ENV",
@@ -37,7 +41,7 @@ def open_database(
     readonly: bool = False,
     check: bool = True,
     statement_timeout_ms: int | None = None,
-) -> SqlIndex | None:
+) -> ResultsDatabase | None:
     """The results database ``url`` names (default: ``root``'s ``index.sqlite``); for
     reading, None when it is an SQLite file that does not exist. ``check``: refuse a server
     whose schema is not this program's (SQLite files are migrated instead). StoreError

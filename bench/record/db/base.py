@@ -18,7 +18,8 @@ from typing import Any
 
 from ...events import StoreError
 from ...outcome import Outcome
-from ..index import CHECK_COLUMNS, RUN_COLUMNS, shown_status
+from ..columns import CHECK_COLUMNS, RUN_COLUMNS, shown_status
+from ..filters import EVERY, RunFilter
 from . import migrations
 from .url import DbUrl
 
@@ -265,72 +266,61 @@ class SqlIndex:
             )
 
     # ---- runs --------------------------------------------------------------------------
-    def _where(
-        self,
-        serial: str | None,
-        valve: str | None,
-        status: str | None,
-        since: float | None,
-        until: float | None,
-        bench: str | None,
-    ) -> tuple[str, list[Any]]:
+    @staticmethod
+    def _where(f: RunFilter, table: str = "runs") -> tuple[str, list[Any]]:
+        """The WHERE clause of ``f`` on the runs (``table="runs"``) or on the checks
+        (``"checks"``: the time measured for the start, the run's status)."""
         where: list[str] = []
         values: list[Any] = []
-        for col, v in (("serial", serial), ("valve", valve), ("bench", bench)):
+        checks = table == "checks"
+        for col in ("serial", "valve", "bench"):
+            v = getattr(f, col)
             if v:
                 where.append(f"{col} = ?")
                 values.append(v)
-        if since is not None:
-            where.append("started >= ?")
-            values.append(since)
-        if until is not None:
-            where.append("started < ?")
-            values.append(until)
+        for col in ("procedure", "characteristic"):
+            v = getattr(f, col)
+            if v and checks:
+                where.append(f"{col} = ?")
+                values.append(v)
+            elif v:  # runs with such a check
+                where.append(f"id IN (SELECT run_id FROM checks WHERE {col} = ?)")
+                values.append(v)
+        started = "time" if checks else "started"
+        if f.since is not None:
+            where.append(f"{started} >= ?")
+            values.append(f.since)
+        if f.until is not None:
+            where.append(f"{started} < ?")
+            values.append(f.until)
+        status = f.status
+        of = "run_id IN (SELECT id FROM runs WHERE status {})" if checks else "status {}"
         if status in (Outcome.RUNNING, Outcome.INTERRUPTED):
             # a run whose process died is stored as running and shown as interrupted
-            where.append("status IN (?, ?)")
+            where.append(of.format("IN (?, ?)"))
             values += [Outcome.RUNNING.value, Outcome.INTERRUPTED.value]
         elif status:
-            where.append("status = ?")
+            where.append(of.format("= ?"))
             values.append(status)
         return (f" WHERE {' AND '.join(where)}" if where else ""), values
 
-    def rows(
-        self,
-        *,
-        serial: str | None = None,
-        valve: str | None = None,
-        status: str | None = None,
-        since: float | None = None,
-        until: float | None = None,
-        bench: str | None = None,
-        limit: int | None = None,
-        offset: int = 0,
-    ) -> list[dict[str, Any]]:
-        """The runs, newest first, filtered: ``limit`` of them from ``offset`` (default
+    def rows(self, where: RunFilter = EVERY) -> list[dict[str, Any]]:
+        """The runs, newest first, filtered: a page of ``where.limit`` (default
         :data:`MAX_PAGE`; 0: all of them, for the command line's history); status as
-        shown (:func:`~bench.record.index.shown_status`)."""
-        clause, values = self._where(serial, valve, status, since, until, bench)
+        shown (:func:`~bench.record.columns.shown_status`)."""
+        clause, values = self._where(where)
         sql = f"SELECT * FROM runs{clause} ORDER BY started DESC, id"
-        if limit != 0:
+        if where.limit != 0:
+            size = MAX_PAGE if where.limit is None else where.limit
             sql += " LIMIT ? OFFSET ?"
-            values += [MAX_PAGE if limit is None else int(limit), max(0, int(offset))]
+            values += [size, (where.page - 1) * size]
         out = [self._shown(r) for r in self._query(sql, values)]
-        return [r for r in out if status is None or r["status"] == status]
+        return [r for r in out if where.status is None or r["status"] == where.status]
 
-    def count(
-        self,
-        *,
-        serial: str | None = None,
-        valve: str | None = None,
-        status: str | None = None,
-        since: float | None = None,
-        until: float | None = None,
-        bench: str | None = None,
-    ) -> int:
-        """How many runs the same filters select (a running/interrupted filter counts
-        both)."""
-        clause, values = self._where(serial, valve, status, since, until, bench)
+    def count(self, where: RunFilter = EVERY) -> int:
+        """How many runs ``where`` selects, regardless of its page (a running/interrupted
+        filter counts both)."""
+        clause, values = self._where(where)
         return int(self._query(f"SELECT count(*) AS n FROM runs{clause}", values)[0]["n"])
 
     @staticmethod
@@ -365,30 +355,13 @@ class SqlIndex:
         return self._query("SELECT * FROM benches ORDER BY name LIMIT ?", [MAX_PAGE])
 
     # ---- checks ------------------------------------------------------------------------
-    def checks(
-        self,
-        characteristic: str,
-        *,
-        valve: str | None = None,
-        serial: str | None = None,
-        procedure: str | None = None,
-        bench: str | None = None,
-        limit: int | None = None,
-    ) -> list[dict[str, Any]]:
-        """Recorded values of ``characteristic``, oldest first: the newest ``limit``
-        (at most :data:`MAX_TREND`)."""
-        where, values = ["characteristic = ?"], [characteristic]
-        for col, v in (("valve", valve), ("serial", serial), ("procedure", procedure)):
-            if v:
-                where.append(f"{col} = ?")
-                values.append(v)
-        if bench:
-            where.append("bench = ?")
-            values.append(bench)
-        n = min(limit or MAX_TREND, MAX_TREND)
+    def checks(self, where: RunFilter) -> list[dict[str, Any]]:
+        """The check rows ``where`` selects (usually of one characteristic), oldest
+        first: the newest ``where.limit`` (at most :data:`MAX_TREND`)."""
+        clause, values = self._where(where, "checks")
+        n = min(where.limit or MAX_TREND, MAX_TREND)
         rows = self._query(
-            f"SELECT * FROM checks WHERE {' AND '.join(where)} ORDER BY time DESC, run_id LIMIT ?",
-            [*values, n],
+            f"SELECT * FROM checks{clause} ORDER BY time DESC, run_id LIMIT ?", [*values, n]
         )
         rows.reverse()
         return rows

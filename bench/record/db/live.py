@@ -31,7 +31,8 @@ from ...events import (
     StepStarted,
     handles,
 )
-from .base import LIVE_KEEP_S, SqlIndex
+from ..protocols import ResultsDatabase
+from .base import LIVE_KEEP_S
 from .remote import Remote
 
 log = logging.getLogger(__name__)
@@ -152,7 +153,7 @@ class LivePublisher(Handlers):
         if report is not None and report.exists():
             run_id = e.run_id
 
-            def push(db: SqlIndex) -> None:
+            def push(db: ResultsDatabase) -> None:
                 if db.keeps_reports:
                     db.put_report(run_id, report.read_text(encoding="utf-8"))
 

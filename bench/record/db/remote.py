@@ -20,8 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from ...events import StoreError
-from ..index import RunIndex
-from .base import SqlIndex
+from ..protocols import ResultsDatabase, RunSink
 from .url import DbUrl
 
 log = logging.getLogger(__name__)
@@ -31,7 +30,7 @@ LOCALLY = "the run is recorded locally — `bench db sync` pushes it later"
 #: how long the end of a run waits for the queued writes [s]
 DRAIN_S = 15.0
 
-Job = Callable[[SqlIndex], None]
+Job = Callable[[ResultsDatabase], None]
 
 
 class Remote:
@@ -49,7 +48,7 @@ class Remote:
         self._pending: dict[str, Job] = {}
         self._lock = threading.Lock()
         self._seq = 0
-        self._db: SqlIndex | None = None
+        self._db: ResultsDatabase | None = None
         self._thread = threading.Thread(target=self._work, name="results-db", daemon=True)
         self._thread.start()
 
@@ -116,10 +115,10 @@ class Remote:
 
 class MirrorIndex:
     """The runs folder's own index (written first; its errors are the run's) and, best
-    effort, the shop's results database (:class:`Remote`). Reads come from the local
-    one."""
+    effort, the shop's results database (:class:`Remote`): a
+    :class:`~bench.record.protocols.RunSink` (readers open the database itself)."""
 
-    def __init__(self, local: RunIndex, remote: Remote) -> None:
+    def __init__(self, local: RunSink, remote: Remote) -> None:
         self.local = local
         self.remote = remote
 
@@ -134,12 +133,6 @@ class MirrorIndex:
     def add_checks(self, rows: list[dict[str, Any]]) -> None:
         self.local.add_checks(rows)
         self.remote.submit(lambda db: db.add_checks(rows))
-
-    def rows(self, **filters: Any) -> list[dict[str, Any]]:
-        return self.local.rows(**filters)
-
-    def checks(self, characteristic: str, **filters: Any) -> list[dict[str, Any]]:
-        return self.local.checks(characteristic, **filters)
 
     def close(self) -> None:
         self.local.close()

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from ...events import StoreError
+from ..filters import RunFilter
 from ..format import INDEX, why
 from . import migrations
 from .base import SchemaError, SqlIndex
@@ -169,9 +170,9 @@ class SqliteIndex(SqlIndex):
         )
         return bool(rows[0]["n"])
 
-    def checks(self, characteristic: str, **filters: Any) -> list[dict[str, Any]]:
+    def checks(self, where: RunFilter) -> list[dict[str, Any]]:
         try:
-            return super().checks(characteristic, **filters)
+            return super().checks(where)
         except StoreError as e:
             if "no such table" in str(e):  # an index from before the checks table
                 return []

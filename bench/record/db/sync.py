@@ -23,10 +23,11 @@ from typing import Any
 
 from ...events import StoreError
 from ...outcome import Outcome
+from ..columns import check_row
 from ..format import EVENTS, REPORT, RUN_JSON
-from ..index import check_row
+from ..protocols import SyncTarget
 from ..reader import RecordError, RunRecord
-from .base import SqlIndex, Unreachable
+from .base import Unreachable
 
 log = logging.getLogger(__name__)
 
@@ -145,7 +146,7 @@ def run_folders(root: Path) -> list[Path]:
     return sorted(d for d in root.iterdir() if d.is_dir() and (d / RUN_JSON).exists())
 
 
-def sync(root: Path, db: SqlIndex, bench: str = "") -> SyncResult:
+def sync(root: Path, db: SyncTarget, bench: str = "") -> SyncResult:
     """Push the runs of ``root`` that ``db`` lacks (or holds otherwise); see the module.
     A database that becomes unreachable midway ends the sync (StoreError): what was
     written is whole, the next sync goes on from there."""
@@ -188,7 +189,7 @@ def sync(root: Path, db: SqlIndex, bench: str = "") -> SyncResult:
     return result
 
 
-def sync_campaigns(root: Path, db: SqlIndex, bench: str) -> int:
+def sync_campaigns(root: Path, db: SyncTarget, bench: str) -> int:
     """Every campaign summary under ``root/campaigns`` (upserted; cheap)."""
     n = 0
     folder = root / "campaigns"

@@ -1,0 +1,118 @@
+"""The rows of the index of runs: the columns of a run row and of a check row, the row
+of one check, and the status a reader shows (a ``running`` run whose process is gone is
+``interrupted``). Shared by the index's interface (:mod:`.protocols`) and its
+implementations (:mod:`.db`), imported by neither's side of the other."""
+
+from __future__ import annotations
+
+import os
+import socket
+from typing import Any
+
+from ..outcome import Outcome
+
+#: the columns of a run row, in order
+RUN_COLUMNS = (
+    "id",
+    "started",
+    "ended",
+    "status",
+    "reason",
+    "valve",
+    "serial",
+    "operator",
+    "device",
+    "recipe",
+    "recipe_sha256",
+    "software",
+    "summary",
+    "pid",
+    "host",
+    "dir",
+)
+#: the columns of a check row, in order
+CHECK_COLUMNS = (
+    "run_id",
+    "step",
+    "procedure",
+    "characteristic",
+    "unit",
+    "value",
+    "min",
+    "max",
+    "nominal",
+    "passed",
+    "time",
+    "serial",
+    "valve",
+    "device",
+    "uncertainty",
+    "decision",
+    "rule",
+)
+
+
+def check_row(
+    run_id: str,
+    step: int,
+    procedure: str,
+    check: Any,
+    params: dict[str, Any],
+    *,
+    time: float,
+    serial: str,
+    valve: str,
+    device: str,
+    bench: str,
+) -> dict[str, Any]:
+    """The index row of one check (a :class:`~bench.record.reader.CheckRecord`) of a
+    run's step: its value with its expanded uncertainty (k = 2, None where not
+    determined), limits, decision under its rule, and where and when it was measured."""
+    from procedures import PROCEDURES
+
+    proc = PROCEDURES.get(procedure)
+    d = proc.describe(check.name, params) if proc else None
+    return {
+        "run_id": run_id,
+        "step": step,
+        "procedure": procedure,
+        "characteristic": check.name,
+        "unit": d.unit if d else "",
+        "value": check.value,
+        "min": check.min,
+        "max": check.max,
+        "nominal": check.nominal,
+        "passed": int(check.passed),
+        "time": time,
+        "serial": serial,
+        "valve": valve,
+        "device": device,
+        "uncertainty": check.uncertainty,
+        "decision": check.decision,
+        "rule": check.rule,
+        "bench": bench,
+    }
+
+
+def alive(pid: int | None, host: str | None) -> bool:
+    """Whether the process that wrote a 'running' record still runs (another host's run
+    cannot be told, and counts as alive)."""
+    if host != socket.gethostname():
+        return True
+    if not pid:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def shown_status(status: str, reason: str, pid: int | None, host: str | None) -> tuple[str, str]:
+    """(status, reason) as a reader shows them: a ``running`` run whose process is gone
+    is ``interrupted``."""
+    if status == Outcome.RUNNING and not alive(pid, host):
+        return Outcome.INTERRUPTED.value, reason or "the bench process ended without closing it"
+    return status, reason
