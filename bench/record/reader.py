@@ -49,7 +49,7 @@ class RecordError(ValueError):
 
 def _json(path: Path, required: bool) -> Any:
     try:
-        text = path.read_text(encoding="utf-8")
+        data = path.read_bytes()
     except FileNotFoundError:
         if required:
             raise RecordError(
@@ -59,9 +59,17 @@ def _json(path: Path, required: bool) -> Any:
     except OSError as e:
         raise RecordError(path, f"cannot be read: {e.strerror or e}") from None
     try:
-        return json.loads(text)
+        return json.loads(data.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise RecordError(
+            path, "is damaged (not UTF-8 text); the rest of the record is intact"
+        ) from None
     except ValueError as e:
         raise RecordError(path, f"is damaged ({e}); the rest of the record is intact") from None
+    except RecursionError:
+        raise RecordError(
+            path, "is damaged (nested too deeply to be a record); the rest of the record is intact"
+        ) from None
 
 
 def _mapping(path: Path, doc: Any) -> dict[str, Any]:
@@ -218,6 +226,16 @@ class RunRecord:
         for key in ("run_id", "valve", "started"):
             if key not in meta:
                 raise RecordError(p / RUN_JSON, f"is damaged (no {key!r})")
+        for key in ("run_id", "valve"):
+            if not isinstance(meta[key], str) or not meta[key]:
+                raise RecordError(p / RUN_JSON, f"is damaged ({key!r} is not a name)")
+        started = meta["started"]
+        if (
+            isinstance(started, bool)
+            or not isinstance(started, int | float)
+            or not np.isfinite(started)
+        ):
+            raise RecordError(p / RUN_JSON, f"is damaged ('started' {started!r} is not a time)")
         return cls(p, meta, index_row)
 
     # ---- what the run is ---------------------------------------------------------------
@@ -286,7 +304,8 @@ class RunRecord:
         doc = _mapping(self.path / RESULTS_JSON, doc)
         if not isinstance(doc.get("procedures", []), list):
             raise RecordError(self.path / RESULTS_JSON, "is damaged ('procedures' not a list)")
-        if doc.get("status", Outcome.RUNNING) not in set(Outcome):
+        status = doc.get("status", Outcome.RUNNING.value)
+        if not isinstance(status, str) or status not in {o.value for o in Outcome}:
             raise RecordError(
                 self.path / RESULTS_JSON, f"is damaged (unknown status {doc.get('status')!r})"
             )
@@ -335,10 +354,10 @@ class RunRecord:
                 supply = self._recipe_supply(i)
             try:
                 status = Outcome(s.get("status", Outcome.PENDING))
-            except ValueError:
+            except (ValueError, TypeError):
                 status = Outcome.ERROR
-            out.append(
-                StepRecord(
+            try:
+                step = StepRecord(
                     i,
                     str(s["name"]),
                     str(s.get("step", s["name"])),
@@ -356,7 +375,11 @@ class RunRecord:
                     },
                     int(s.get("uncertainty_trials") or 0),
                 )
-            )
+            except (TypeError, ValueError, AttributeError, KeyError) as e:
+                raise RecordError(
+                    self.path / RESULTS_JSON, f"is damaged (procedures[{i}]: {e})"
+                ) from None
+            out.append(step)
         return out
 
     def step(self, procedure: str) -> StepRecord | None:
