@@ -215,8 +215,10 @@ def cmd_trend(args: argparse.Namespace) -> int:
         out.print(f"no recorded values of {t.characteristic} under these filters in {root}")
         return EXIT_OK
     t_ = Table(title=f"{t.title} ({t.characteristic}) over time [{t.unit}]")
-    for c in ("date", "run", "bench", "serial", "valve", "value", "limit", "result", "rule"):
-        t_.add_column(c, overflow="fold", no_wrap=c in ("date", "run"))
+    wide = out.width >= 120  # the rule where there is room for it
+    columns = ("date", "run", "bench", "serial", "valve", "value", "limit", "result")
+    for c in (*columns, "rule") if wide else columns:
+        t_.add_column(c, overflow="fold")
     for r in t.rows:
         t_.add_row(
             r.date,
@@ -227,7 +229,7 @@ def cmd_trend(args: argparse.Namespace) -> int:
             t.value_text(r),
             r.limit,
             Text(r.result, "green" if r.passed else "red"),
-            r.rule or "—",
+            *((r.rule or "—",) if wide else ()),
         )
     out.print(t_)
     out.print(trend.terminal_plot(t))

@@ -194,6 +194,14 @@ def test_a_trend_across_runs_of_one_serial(runs):
     text = svg.read_text()
     assert r.returncode == 0 and "<svg" in text[:1000]
     assert "lower limit" in text and "upper limit" in text  # the limits drawn with the values
+    assert "days since" not in text  # time as dates
+    # a name that is not a characteristic: exit 2, naming the recorded ones
+    r = bench("trend", "null_bias", "--out", str(out), "--json")
+    reason = json.loads(r.stdout)["reason"]
+    assert r.returncode == 2 and "did you mean 'null_bias_pct'?" in reason
+    # a known one with no values under the filter: an empty table
+    r = bench("trend", "null_bias_pct", "--serial", "SN-0", "--out", str(out), "--json")
+    assert r.returncode == 0 and json.loads(r.stdout)["values"] == []
 
 
 def test_history_filters(runs):

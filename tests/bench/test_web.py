@@ -156,6 +156,8 @@ def test_trend_and_campaign_pages(client):
     assert len(re.findall(r"<td class='num'>[0-9.]+ ± [0-9.]+</td>", r.text)) == 2
     assert r.text.count("<td>simple</td>") == 2
     assert client.get("/trend", params={"characteristic": "t90_ms_a100"}, follow_redirects=False)
+    r = client.get("/trend/t90_ms")  # not a recorded characteristic: the recorded ones
+    assert r.status_code == 404 and "t90_ms_a100" in r.text
     assert client.get("/campaigns").status_code == 200
     assert client.get("/campaigns/nope").status_code == 404
 
