@@ -74,6 +74,7 @@ CONDITION_KEYS = {
     "fluid": Key(str, False, doc="the test fluid, e.g. 'HLP 46 mineral oil'"),
     "viscosity_mm2_s": Key(NUMBER, False, (number(0, 100_000, low_open=True),)),
     "oil_temp_c": Key(NUMBER, False, (number(-20, 150),)),
+    "ambient_temp_c": Key(NUMBER, False, (number(-40, 60),), doc="the room's temperature"),
     "cleanliness": Key(
         str,
         False,

@@ -24,6 +24,7 @@ from typing import Any
 from procedures import PROCEDURES
 from procedures.base import Characteristic, ValveInfo
 
+from .conditions import LABELS, common
 from .events import Handlers, RunFinished, handles
 from .limits import Limit, decimals, value_with_u
 from .outcome import Outcome
@@ -56,7 +57,8 @@ border-top:1px solid #222;padding-top:.3em;color:#555}
  body{margin:0;max-width:none;font-size:11px}
  .certificate{break-after:page;border:none;padding:0}
  .twin.every-page{position:fixed;top:0;right:0;font-size:9px;margin:0}
- details{display:block} details>*{display:block} .plots{break-inside:avoid}
+ details>summary{list-style:none} details>summary::-webkit-details-marker{display:none}
+ .plots{break-inside:avoid} tr{break-inside:avoid}
  h2{break-after:avoid}
 }
 """
@@ -100,33 +102,36 @@ def verdict(record: RunRecord) -> str:
 
 
 def _certificate(record: RunRecord) -> str:
+    """Page one: the test certificate as ISO/IEC 17025 §7.8.2 asks it — title and unique
+    id, laboratory, customer, the item (model, serial, valve file's hash), dates, the
+    methods of the tests that ran, the conditions common to every result, the verdict,
+    the statements on uncertainty and on what the results relate to, the transducers'
+    traceability and the authorisation."""
     meta = record.meta
-    device = record.device
     kind = record.device_kind or "?"
     status = record.status.value
-    device_text = {
-        "twin": "digital twin (embedded) — not a physical valve",
-        "can": f"test rig, CAN DAQ ({device.get('interface') or 'configured interface'} "
-        f"{device.get('channel') or ''})",
-    }.get(kind, kind)
-    rig = (device.get("rig") or {}) if isinstance(device.get("rig"), dict) else {}
-    units = {"supply_pressure_bar": ("supply", "bar"), "oil_temp_c": ("oil", "°C")}
-    rig_text = ", ".join(f"{units[k][0]} {rig[k]:g} {units[k][1]}" for k in units if k in rig)
     checks = [c for _, c in record.checks]
     passed = sum(c.passed for c in checks)
+    ident = [
+        ("Certificate number", meta.get("run_id")),
+        ("Laboratory", _laboratory(meta)),
+        ("Customer", meta.get("customer") or "—"),
+        ("Item tested", _item(meta)),
+        ("Valve file SHA-256", meta.get("valve_sha256") or "not recorded"),
+        ("Item received", meta.get("received") or "not stated"),
+        ("Date of test", time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(meta["started"]))),
+        ("Date of issue", time.strftime("%Y-%m-%d")),
+    ]
     rows = [
-        ("Valve", meta.get("valve_model", meta.get("valve"))),
-        ("Catalogue id", meta.get("valve")),
-        ("Serial number", meta.get("serial") or "—"),
         ("Operator", meta.get("operator") or "—"),
-        ("Device", device_text),
-        ("Rig", rig_text or "—"),
-        ("Date", time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(meta["started"]))),
+        ("Device", _device_text(record)),
+        ("Bench", meta.get("bench") or "—"),
+        *_common_conditions(record),
+        *_conditions(meta),
+        ("Methods", _methods(record)),
         ("Recipe", meta.get("recipe")),
         ("Recipe SHA-256", meta.get("recipe_sha256", "")),
         ("Software", f"ValveBench {meta.get('software')}"),
-        ("Run", meta.get("run_id")),
-        *_conditions(meta),
         (
             "Checks passed",
             f"{passed} of {len(checks)}" if checks else "none: the recipe sets no limits",
@@ -135,13 +140,17 @@ def _certificate(record: RunRecord) -> str:
         *_conditional(checks),
     ]
     word = verdict(record)
+    signer = meta.get("authorised_by") or {}
+    authorised = ", ".join(
+        html.escape(str(signer[k])) for k in ("name", "function") if signer.get(k)
+    )
     return (
         "<section class='certificate' id='certificate'>"
         "<h1>Valve test certificate</h1>"
         + (
             "<p class='twin'>Measured on the digital twin of the valve type, not on a "
             "physical valve.</p>"
-            if record.is_twin
+            if kind == "twin"
             else ""
         )
         + f"<p>Verdict: <span class='badge {status}' id='verdict'>{word}</span> "
@@ -152,19 +161,107 @@ def _certificate(record: RunRecord) -> str:
             else ""
         )
         + "</p>"
-        "<table class='meta'>"
-        + "".join(f"<tr><td>{k}</td><td>{fmt(v)}</td></tr>" for k, v in rows)
-        + "</table><p class='note'>Tested to the recipe's procedures after ISO 10770-1:2009 "
-        "(clause 7 electrical, clause 8 performance tests); "
-        "each characteristic's definition is given with the checks. Every measured value "
-        "is stated as value ± U, U the expanded uncertainty with coverage factor k = 2 "
-        "(about 95 %), evaluated by Monte Carlo through the evaluation (JCGM 101) from the "
-        "transducers' stated accuracies and the record's own scatter; values entered by "
-        "the operator carry none.</p>"
+        + _meta_table(ident)
+        + _checks_table(record)
+        + "<h2>Test conditions and method</h2>"
+        + _meta_table(rows)
+        + "<p class='note statements'>The results relate only to the item tested, "
+        "as received, under the conditions stated with each result. "
+        + UNCERTAINTY_STATEMENT
+        + " This certificate shall not be reproduced except in full without the "
+        "laboratory's written approval.</p>"
         + _transducers(meta)
         + "<div class='signatures'><div>Tested by (name, signature)</div>"
-        "<div>Approved by (name, signature)</div><div>Date</div></div></section>"
+        f"<div>Authorised by {authorised or '(name, function, signature)'}</div>"
+        "<div>Date</div></div></section>"
     )
+
+
+#: how the certificate states the uncertainty (JCGM 100 §7.2.3, ILAC P14:09/2020 §5)
+UNCERTAINTY_STATEMENT = (
+    "Each measured value is stated as value ± U, where U is the expanded uncertainty: the "
+    "combined standard uncertainty multiplied by the coverage factor k stated with it, "
+    "for a coverage probability of about 95 %; a value stated as an interval or bound is "
+    "the interval that holds it with that probability. U was evaluated from the "
+    "transducers' stated accuracies and the record's own scatter (docs/uncertainty.md); "
+    "values entered by the operator carry none."
+)
+
+
+def _meta_table(rows: list[tuple[str, Any]]) -> str:
+    return (
+        "<table class='meta'>"
+        + "".join(f"<tr><td>{html.escape(k)}</td><td>{fmt(v)}</td></tr>" for k, v in rows)
+        + "</table>"
+    )
+
+
+def _laboratory(meta: dict[str, Any]) -> str:
+    lab = meta.get("laboratory") or {}
+    if not lab.get("name"):
+        return "not stated (no site file: $VALVEBENCH_SITE or ./site.yaml)"
+    return ", ".join(str(lab[k]) for k in ("name", "address", "accreditation") if lab.get(k))
+
+
+def _item(meta: dict[str, Any]) -> str:
+    model = meta.get("valve_model") or meta.get("valve")
+    return f"{model} (catalogue id {meta.get('valve')}), serial {meta.get('serial') or '—'}"
+
+
+def _device_text(record: RunRecord) -> str:
+    device, kind = record.device, record.device_kind or "?"
+    if kind == "twin":
+        return "digital twin (embedded) — not a physical valve"
+    if kind == "can":
+        return (
+            f"test rig, CAN DAQ ({device.get('interface') or 'configured interface'} "
+            f"{device.get('channel') or ''})"
+        )
+    return kind
+
+
+def _methods(record: RunRecord) -> str:
+    """The standards' clauses of the tests that ran (none cited for a test that did not),
+    each with the procedures that follow it; every result's own definition, source and
+    departures are with the checks."""
+    by_clause: dict[str, list[str]] = {}
+    for p in record.steps:
+        proc = PROCEDURES.get(p.procedure)
+        clause = (proc.clause if proc else "") or "our procedure"
+        names = by_clause.setdefault(clause, [])
+        if p.procedure not in names:
+            names.append(p.procedure)
+    return "; ".join(f"{c}: {', '.join(n)}" for c, n in by_clause.items()) + (
+        " — each result's definition, source and deviations are given with it"
+    )
+
+
+def _common_conditions(record: RunRecord) -> list[tuple[str, Any]]:
+    """The measured conditions every result shares, as one row each; where the steps ran
+    at different ones, the row says they are stated per result."""
+    steps = [p.conditions for p in record.steps if p.conditions]
+    if not steps:
+        return []
+    rows = []
+    for name, label in CONDITION_NAMES.items():
+        if not any(name in s for s in steps):
+            continue
+        same = common(steps, name)
+        rows.append((label, f"{same} (every result)" if same else "per result: see Checks"))
+    return rows
+
+
+#: how the certificate names each measured condition
+CONDITION_NAMES = {
+    "supply_pressure_bar": "Supply pressure (measured)",
+    "tank_pressure_bar": "Return pressure (measured)",
+    "oil_temp_c": "Oil temperature (measured)",
+}
+
+
+def _step_conditions(p: StepRecord) -> str:
+    """``supply 99.8 bar (99.1 … 100.4), return 0.0 bar, oil 40.0 °C (39.7 … 40.2)``."""
+    return ", ".join(f"{LABELS[k]} {c.text()}" for k, c in p.conditions.items() if k in LABELS)
 
 
 #: how the certificate names each test condition
@@ -173,17 +270,21 @@ CONDITION_LABELS = {
     "viscosity_mm2_s": ("Viscosity", "mm²/s"),
     "oil_temp_c": ("Fluid temperature (as entered)", "°C"),
     "cleanliness": ("Fluid cleanliness (ISO 4406)", ""),
+    "ambient_temp_c": ("Ambient temperature", "°C"),
     "notes": ("Test conditions, notes", ""),
 }
 
 
 def _conditions(meta: dict[str, Any]) -> list[tuple[str, Any]]:
-    """The test conditions entered for the run, as certificate rows."""
+    """The test conditions entered for the run, as certificate rows — each one the
+    certificate names, "not stated" where nobody gave it."""
     given = meta.get("conditions") or {}
     rows = []
     for key, (label, unit) in CONDITION_LABELS.items():
         if key in given:
             rows.append((label, f"{given[key]:g} {unit}" if unit else str(given[key])))
+        elif key != "notes":
+            rows.append((label, "not stated"))
     return rows
 
 
@@ -268,6 +369,14 @@ def _budget(step: StepRecord, name: str) -> str:
 def _checks_table(record: RunRecord) -> str:
     rows = []
     for p in record.steps:
+        if p.checks:
+            measured = _step_conditions(p)
+            rows.append(
+                f"<tr class='step-conditions'><td colspan='8'>{p.index + 1}. "
+                f"{html.escape(p.procedure)}"
+                + (f" — measured at {html.escape(measured)}" if measured else "")
+                + "</td></tr>"
+            )
         for check in p.checks:
             c = check.as_dict()
             d = _describe(p, c["name"])
@@ -308,7 +417,7 @@ def _checks_table(record: RunRecord) -> str:
     if not rows:
         return ""
     return (
-        "<h2>Checks</h2><table class='checks'><tr><th>procedure</th><th>characteristic</th>"
+        "<h2>Results</h2><table class='checks'><tr><th>procedure</th><th>characteristic</th>"
         "<th>unit</th><th>nominal</th><th>limits</th><th>measured ± U (k = 2)</th><th>margin</th>"
         "<th>result</th></tr>" + "".join(rows) + "</table>"
     )
@@ -341,17 +450,36 @@ def _characteristics_table(p: StepRecord) -> str:
     )
 
 
-def render(record: RunRecord) -> str:
-    """The report of a run record as one HTML document."""
+#: the screen's folded sections open for print (a browser's own print; the PDF is rendered
+#: with them open, :func:`render` ``printed``)
+OPEN_FOR_PRINT = (
+    "<script>addEventListener('beforeprint',()=>document.querySelectorAll('details')"
+    ".forEach(d=>d.open=true))</script>"
+)
+
+
+def _page_css(record: RunRecord) -> str:
+    """Every printed page names the certificate and counts its pages (``page 2 of 5``)."""
+    run = record.run_id.replace("\\", "").replace('"', "")
+    small = "font-size:8px;color:#555"
+    return (
+        f'@page{{@bottom-left{{content:"Certificate {run}";{small}}}'
+        f'@bottom-right{{content:"page " counter(page) " of " counter(pages);{small}}}}}'
+    )
+
+
+def render(record: RunRecord, printed: bool = False) -> str:
+    """The report of a run record as one HTML document; ``printed``: every folded section
+    (definitions, budgets) open, as the PDF prints it."""
     info = valve_info(record)
     parts = [
         f"<!doctype html><html lang='en'><head><meta charset='utf-8'><title>Valve test report "
-        f"{html.escape(record.run_id)}</title><style>{CSS}</style></head><body>",
+        f"{html.escape(record.run_id)}</title><style>{CSS}{_page_css(record)}</style>"
+        f"{OPEN_FOR_PRINT}</head><body>",
         "<div class='twin every-page'>DIGITAL TWIN RUN — not a physical valve</div>"
         if record.is_twin
         else "",
         _certificate(record),
-        _checks_table(record),
     ]
     for p in record.steps:
         proc = PROCEDURES.get(p.procedure)
@@ -362,6 +490,10 @@ def render(record: RunRecord) -> str:
             f"<span class='{'pass' if p.status == Outcome.PASSED else 'fail'}'>"
             f"{word}</span></h2>"
         )
+        if p.conditions:
+            parts.append(
+                f"<p class='conditions'>Measured at {html.escape(_step_conditions(p))}.</p>"
+            )
         step_curves = record.curves(p.index)
         if proc and step_curves:
             checks = [c.as_dict() for c in p.checks]
@@ -370,7 +502,10 @@ def render(record: RunRecord) -> str:
             ]
         parts.append(_characteristics_table(p))
     parts.append("</body></html>")
-    return "\n".join(parts)
+    page = "\n".join(parts)
+    if printed:
+        page = page.replace("<details>", "<details open>").replace("<details ", "<details open ")
+    return page
 
 
 def write_report(run_dir: Path | RunRecord) -> Path:
@@ -425,6 +560,15 @@ def write_pdf(run_dir: Path, browser: str | None = None, timeout_s: float = 120)
     Chromium. RuntimeError naming what is missing or what went wrong."""
     html_path = write_report(run_dir)
     run_dir = html_path.parent
+    printed = run_dir / "report-print.html"  # every section open: what the PDF shows
+    printed.write_text(render(RunRecord.open(run_dir), printed=True), encoding="utf-8")
+    try:
+        return _print_pdf(run_dir, printed, browser, timeout_s)
+    finally:
+        printed.unlink(missing_ok=True)
+
+
+def _print_pdf(run_dir: Path, html_path: Path, browser: str | None, timeout_s: float) -> Path:
     exe = browser or find_browser()
     if exe is None:
         raise RuntimeError(

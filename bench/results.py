@@ -7,6 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+from .conditions import Condition
 from .limits import Check
 from .outcome import Outcome
 
@@ -32,6 +33,8 @@ class StepResult:
     budget: dict[str, dict[str, float]] = field(default_factory=dict)
     #: the Monte Carlo trials the uncertainty took (0: none computed)
     trials: int = 0
+    #: the supply, return pressure and oil temperature it was measured at
+    conditions: dict[str, Condition] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -42,6 +45,7 @@ class StepResult:
             "uncertainty": self.uncertainty,
             "uncertainty_budget": self.budget,
             "uncertainty_trials": self.trials,
+            "conditions": {k: c.as_dict() for k, c in self.conditions.items()},
             "notes": self.notes,
             "checks": [c.as_dict() for c in self.checks],
         }

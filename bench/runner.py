@@ -26,6 +26,7 @@ from .record.format import INDEX
 from .report import ReportWriter
 from .results import RunResult
 from .sequencer import Sequencer
+from .site import load_site
 
 log = logging.getLogger(__name__)
 
@@ -103,6 +104,8 @@ def prepare(
     db: str | DbUrl | None = None,
     bench: str = "",
     allow_expired_calibration: bool = False,
+    customer: str = "",
+    received: str = "",
 ) -> RunHandle:
     """Device, run store and sequencer for one run of ``recipe`` (nothing moves yet).
     ``db``: the results database (``--db``; default ``$VALVEBENCH_DB``, else the runs
@@ -111,7 +114,8 @@ def prepare(
 
     Raises SpecError for a plan the device or the limits refuse (sample rates, duration
     over ``max_duration_s``, a record that does not fit the runs folder), StoreError if
-    the record cannot be created. A transducer past its calibration's due date is
+    the record cannot be created. ``customer`` and ``received`` (the date the item was
+    received, YYYY-MM-DD) go on the certificate. A transducer past its calibration's due date is
     refused first (SpecError naming it), unless ``allow_expired_calibration``, which the
     record (and so the certificate) states."""
     calibrations = check_calibrations(recipe, allow_expired=allow_expired_calibration)
@@ -126,6 +130,12 @@ def prepare(
         )
     meta: dict[str, Any] = {"serial": serial, "operator": operator}
     meta["calibration_check"] = calibrations.as_meta()
+    meta.update(load_site())  # the laboratory, as the certificate will name it
+    meta["valve_sha256"] = recipe.valve.text_hash
+    if customer:
+        meta["customer"] = customer
+    if received:
+        meta["received"] = received
     if recipe.conditions:
         meta["conditions"] = dict(recipe.conditions)
     meta["decision_rule"] = recipe.decision_rule

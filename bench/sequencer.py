@@ -25,6 +25,7 @@ from procedures import PROCEDURES
 from procedures.base import Action, Plan, Procedure
 from procedures.uncertainty import StepUncertainty, step_uncertainty
 
+from .conditions import measured
 from .events import (
     AcquisitionDiscarded,
     AcquisitionDone,
@@ -265,6 +266,20 @@ class Sequencer:
             "actions": [{"label": a.label, "duration_s": a.duration_s} for a in plan.actions],
         }
 
+    def _setpoints(self, step: Step, plan: Plan) -> dict[str, float | None]:
+        """What the step asked of the rig: its supply; its tank pressure and oil
+        temperature where all of its acquisitions ask one (None where they vary)."""
+        rig = self.recipe.rig
+        tanks = {
+            a.tank_pressure_bar if a.tank_pressure_bar is not None else rig.tank_pressure_bar
+            for a in plan.actions
+        }
+        return {
+            "supply_pressure_bar": step.supply_pressure_bar,
+            "tank_pressure_bar": tanks.pop() if len(tanks) == 1 else None,
+            "oil_temp_c": rig.oil_temp_c,
+        }
+
     def _run_step(self, index: int, step: Step, plan: Plan) -> None:
         proc = PROCEDURES[step.procedure]
         sr = StepResult(step.name, step.procedure, Outcome.RUNNING)
@@ -286,6 +301,7 @@ class Sequencer:
             recs.append(rec)
         res = proc.evaluate(recs, plan, self.recipe.info)
         sr.characteristics, sr.notes, sr.curves = res.characteristics, res.notes, res.curves
+        sr.conditions = measured(recs, self._setpoints(step, plan))
         clipped = self._clipped(proc, recs, plan)
         if clipped:
             sr.notes["range"] = clipped

@@ -28,7 +28,8 @@ ACCURACY_KEYS = {
 CALIBRATION_TEXT_MAX = 200
 
 
-def _short_text(x: Any) -> str | None:
+def short_text(x: Any) -> str | None:
+    """Why ``x`` is no short text (empty, or longer than CALIBRATION_TEXT_MAX), or None."""
     if isinstance(x, str) and len(x) > CALIBRATION_TEXT_MAX:
         return f"{len(x)} characters: at most {CALIBRATION_TEXT_MAX}"
     if isinstance(x, str) and not x.strip():
@@ -41,11 +42,11 @@ def _short_text(x: Any) -> str | None:
 #: due (ISO 8601, YYYY-MM-DD), the laboratory, and the calibration's own uncertainty as the
 #: certificate states it (a number in the channel's unit, expanded, k = 2; or its text)
 CALIBRATION_KEYS = {
-    "id": Key(str, True, (_short_text,)),
+    "id": Key(str, True, (short_text,)),
     "date": Key((str, datetime.date), True),
     "due": Key((str, datetime.date), False),
-    "lab": Key(str, False, (_short_text,)),
-    "uncertainty": Key((str, *NUMBER), False, (_short_text,)),
+    "lab": Key(str, False, (short_text,)),
+    "uncertainty": Key((str, *NUMBER), False, (short_text,)),
 }
 #: the share of a calibration interval, counted back from its due date, in which a run
 #: warns that the calibration is due soon

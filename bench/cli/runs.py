@@ -189,6 +189,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         db=db,
         bench=args.bench or "",
         allow_expired_calibration=args.allow_expired_calibration,
+        customer=args.customer or "",
+        received=received_date(args.received),
     )
     doc = result.as_dict()
     if args.json:
@@ -196,6 +198,18 @@ def cmd_run(args: argparse.Namespace) -> int:
     elif result.failed_checks:
         out.print(checks_table(doc, failed_only=True))
     return exit_code(result.status)
+
+
+def received_date(text: str | None) -> str:
+    """``--received`` as an ISO date (UsageError for one that is not a date)."""
+    if not text:
+        return ""
+    import datetime
+
+    try:
+        return datetime.date.fromisoformat(text).isoformat()
+    except ValueError:
+        raise UsageError(f"--received {text!r}: not a date (YYYY-MM-DD)") from None
 
 
 def device_label(args: argparse.Namespace) -> str:
@@ -227,6 +241,8 @@ def run_with_ui(args: argparse.Namespace, recipe: Any) -> int:
             db=db_url(args, runs_dir(args.out)),
             bench=getattr(args, "bench", None) or "",
             allow_expired_calibration=getattr(args, "allow_expired_calibration", False),
+            customer=getattr(args, "customer", None) or "",
+            received=received_date(getattr(args, "received", None)),
         ),
         title=recipe.name,
         valve=f"{recipe.valve.manufacturer} {recipe.valve.model}",
@@ -354,6 +370,12 @@ def register(sub: Any) -> None:
     )
     ui.add_argument("--no-ui", dest="ui", action="store_false")
     r.add_argument("--yes", action="store_true", help="skip operator confirmations (twin)")
+    r.add_argument("--customer", metavar="NAME", help="the customer, for the certificate")
+    r.add_argument(
+        "--received",
+        metavar="YYYY-MM-DD",
+        help="the date the valve was received, for the certificate",
+    )
     r.add_argument(
         "--allow-expired-calibration",
         action="store_true",

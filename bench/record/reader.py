@@ -20,6 +20,7 @@ import numpy as np
 
 from core.yamlspec import SpecError, parse_value
 
+from ..conditions import Condition
 from ..outcome import Outcome
 from .format import (
     CURVES_JSON,
@@ -139,6 +140,8 @@ class StepRecord:
     uncertainty: dict[str, float | None] = field(default_factory=dict)
     budget: dict[str, dict[str, float]] = field(default_factory=dict)
     trials: int = 0
+    #: the measured supply, return pressure and oil temperature (none in older records)
+    conditions: dict[str, Condition] = field(default_factory=dict)
 
     def value(self, name: str) -> float | None:
         """A characteristic's finite value, or None."""
@@ -155,6 +158,7 @@ class StepRecord:
             "uncertainty": self.uncertainty,
             "uncertainty_budget": self.budget,
             "uncertainty_trials": self.trials,
+            "conditions": {k: c.as_dict() for k, c in self.conditions.items()},
             "notes": self.notes,
             "checks": [c.as_dict() for c in self.checks],
         }
@@ -354,6 +358,7 @@ class RunRecord:
                         if isinstance(v, dict)
                     },
                     int(s.get("uncertainty_trials") or 0),
+                    _conditions(s.get("conditions")),
                 )
             )
         return out
@@ -525,3 +530,15 @@ def _numbers(d: Any) -> dict[str, float | None]:
         str(k): float(v) if isinstance(v, int | float) and np.isfinite(v) else None
         for k, v in d.items()
     }
+
+
+def _conditions(raw: Any) -> dict[str, Condition]:
+    """A step's measured conditions as its record holds them (damaged entries left out)."""
+    if not isinstance(raw, dict):
+        return {}
+    out = {}
+    for name, d in raw.items():
+        c = Condition.from_dict(d) if isinstance(d, dict) else None
+        if c is not None:
+            out[str(name)] = c
+    return out

@@ -68,7 +68,10 @@ def test_the_report_opens_with_a_certificate_and_shows_checks_readably(runs):
         "ValveBench",
         "PASSED",
         "Tested by",
-        "Approved by",
+        "Authorised by",
+        "The results relate only to the item tested",
+        "Certificate number",
+        "Date of issue",
     ):
         assert words in cert, words
     assert "DIGITAL TWIN RUN" in page  # the label every printed page carries
@@ -114,9 +117,10 @@ def test_the_report_in_a_real_browser(runs):
     path = d / "browser.pdf"
     path.write_bytes(pdf)
     pages = [text(p) for p in pypdf.PdfReader(path).pages]
-    assert "Valve test certificate" in pages[0] and "Approved by" in pages[0]  # fits page one
-    assert "Valve test certificate" not in pages[1]
-    assert "Checks" in pages[1]
+    # the certificate opens with the results on page one, every page numbered
+    assert "Valve test certificate" in pages[0] and "Results" in pages[0]
+    assert f"page 1 of {len(pages)}" in pages[0]
+    assert any("Authorised by" in p for p in pages)
 
 
 @pytest.mark.browser
@@ -129,8 +133,13 @@ def test_report_pdf(runs, tmp_path):
     doc = json.loads(r.stdout)
     pages = [text(p) for p in pypdf.PdfReader(doc["pdf"]).pages]
     assert len(pages) >= 2
-    assert "Valve test certificate" in pages[0]
+    assert "Valve test certificate" in pages[0] and "Results" in pages[0]
     assert all("DIGITAL TWIN RUN" in p for p in pages)  # on every page
+    assert all(f"of {len(pages)}" in p for p in pages)  # page x of y
+    printed = "\n".join(pages)
+    # what the screen folds is printed open: every definition and every budget
+    assert "Source: Moog servovalve terminology" in printed and "contribution" in printed
+    assert "Transducers and their calibrations" in printed
 
 
 def test_pdf_without_a_browser_says_what_is_missing(runs, monkeypatch):
