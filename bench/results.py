@@ -7,6 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+from .conditions import Condition
 from .limits import Check
 from .outcome import Outcome
 
@@ -38,6 +39,8 @@ class StepResult:
     interval: dict[str, tuple[float, float]] = field(default_factory=dict)
     #: the evaluations the uncertainty took (0: none computed)
     trials: int = 0
+    #: the supply, return pressure and oil temperature it was measured at
+    conditions: dict[str, Condition] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -51,6 +54,7 @@ class StepResult:
             "dof": self.dof,
             "uncertainty_interval": {k: list(v) for k, v in self.interval.items()},
             "uncertainty_trials": self.trials,
+            "conditions": {k: c.as_dict() for k, c in self.conditions.items()},
             "notes": self.notes,
             "checks": [c.as_dict() for c in self.checks],
         }

@@ -216,7 +216,7 @@ def svg(t: Trend) -> str:
 
     if not t.rows:
         return ""
-    plt = plots.plt
+    plt = plots.pyplot()
     import matplotlib.dates as mdates
 
     when = np.array([mdates.date2num(datetime.datetime.fromtimestamp(r.time)) for r in t.rows])

@@ -14,7 +14,7 @@ import numpy as np
 
 
 @functools.cache
-def _pyplot() -> Any:
+def pyplot() -> Any:
     """matplotlib's pyplot on the headless Agg backend, loaded on first use."""
     import matplotlib
 
@@ -27,7 +27,7 @@ def _pyplot() -> Any:
 def to_svg(fig: Any) -> str:
     buf = io.StringIO()
     fig.savefig(buf, format="svg", bbox_inches="tight")
-    _pyplot().close(fig)
+    pyplot().close(fig)
     text = buf.getvalue()
     return text[text.find("<svg") :]
 
@@ -76,7 +76,7 @@ def bode(
 ) -> str:
     """Magnitude and phase per amplitude; catalogue −3 dB / −90° figures marked (○), the
     checked tolerance on each drawn as a bar along the frequency axis."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, (ax_m, ax_p) = plt.subplots(2, 1, sharex=True, figsize=(7, 6))
     for key, c in curves.items():
         (line,) = ax_m.semilogx(c["f_hz"], c["magnitude_db"], label=f"±{key[1:]} %")
@@ -114,7 +114,7 @@ def steps(
 ) -> str:
     """Step responses out of null overlaid by amplitude, normalised to the command; the
     checked t90 tolerance drawn as a bar at 90 %."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 3.6))
     for key, c in curves.items():
         t = np.asarray(c["t"])
@@ -152,7 +152,7 @@ def xy(
 ) -> str:
     """Characteristic curves (Q(u), p(u), leakage(u)) with optional straight lines;
     ``markers``: points joined (few measured values) rather than a dense curve."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))
     for x, y, label in series:
         ax.plot(x, y, "o-" if markers else "-", lw=0.8, label=label)
@@ -178,7 +178,7 @@ def truth_scatter(
 ) -> str:
     """Measured over true values with the identity, the limits (solid) and the
     guard-banded limits (dashed) on the measured axis."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(4.6, 4))
     ax.plot(true, measured, ".", ms=3)
     lo, hi = float(min(true.min(), measured.min())), float(max(true.max(), measured.max()))
@@ -198,7 +198,7 @@ def truth_scatter(
 
 
 def histogram(values: np.ndarray, title: str) -> str:
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(4.6, 4))
     ax.hist(values, bins=min(40, max(5, values.size // 5)))
     ax.axvline(0, color="0.3", lw=0.8)

@@ -20,6 +20,7 @@ import numpy as np
 
 from core.yamlspec import SpecError, parse_value
 
+from ..conditions import Condition
 from ..outcome import Outcome
 from .columns import shown_status
 from .format import (
@@ -159,6 +160,8 @@ class StepRecord:
     coverage_factor: dict[str, float | None] = field(default_factory=dict)
     dof: dict[str, float | None] = field(default_factory=dict)
     interval: dict[str, tuple[float, float]] = field(default_factory=dict)
+    #: the measured supply, return pressure and oil temperature (none in older records)
+    conditions: dict[str, Condition] = field(default_factory=dict)
 
     def value(self, name: str) -> float | None:
         """A characteristic's finite value, or None."""
@@ -178,6 +181,7 @@ class StepRecord:
             "dof": self.dof,
             "uncertainty_interval": {k: list(v) for k, v in self.interval.items()},
             "uncertainty_trials": self.trials,
+            "conditions": {k: c.as_dict() for k, c in self.conditions.items()},
             "notes": self.notes,
             "checks": [c.as_dict() for c in self.checks],
         }
@@ -395,6 +399,7 @@ class RunRecord:
                         for k, v in (s.get("uncertainty_interval") or {}).items()
                         if (pair := _pair(v)) is not None
                     },
+                    _conditions(s.get("conditions")),
                 )
             except (TypeError, ValueError, AttributeError, KeyError) as e:
                 raise RecordError(
@@ -583,3 +588,15 @@ def _pair(v: Any) -> tuple[float, float] | None:
         if lo is not None and hi is not None:
             return (lo, hi)
     return None
+
+
+def _conditions(raw: Any) -> dict[str, Condition]:
+    """A step's measured conditions as its record holds them (damaged entries left out)."""
+    if not isinstance(raw, dict):
+        return {}
+    out = {}
+    for name, d in raw.items():
+        c = Condition.from_dict(d) if isinstance(d, dict) else None
+        if c is not None:
+            out[str(name)] = c
+    return out
