@@ -84,7 +84,19 @@ def test_step_size_is_validated(servo):
         Twin(servo, step_s=0.5)
 
 
-@pytest.mark.parametrize("valve_id", [p.stem for p in list_valves()])
+#: the catalogue valves the default tier verifies (a proportional valve with an inflected
+#: curve, a lapped one); the full suite verifies every one (the servovalve's scenarios:
+#: test_every_verify_scenario_within_half_a_percent_at_100us)
+FAST_VALVES = {"example-prop-24", "rexroth-4wrpeh6-24"}
+
+
+@pytest.mark.parametrize(
+    "valve_id",
+    [
+        pytest.param(v, marks=() if v in FAST_VALVES else pytest.mark.slow)
+        for v in (p.stem for p in list_valves())
+    ],
+)
 def test_every_catalogue_valve_verifies_within_half_a_percent(valve_id):
     """Lapped, underlapped, inflected, two-stage, direct-operated: the fixed-step solver
     within 0.5 % FS of the reference in every scenario at 100 µs (the issue's bound)."""
@@ -117,7 +129,11 @@ EXTREMES = {
 }
 
 
-@pytest.mark.parametrize("name", list(EXTREMES))
+@pytest.mark.parametrize(
+    "name",
+    # a 1 kHz spool takes 40 s of reference solving: the full suite's
+    [pytest.param(n, marks=pytest.mark.slow) if n == "f_n 1 kHz" else n for n in EXTREMES],
+)
 def test_valves_at_the_ends_of_the_parameter_ranges_verify(servo, name):
     valve = servo.replace(**EXTREMES[name])
     for sc in scenarios(valve):
