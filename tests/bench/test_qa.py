@@ -136,7 +136,7 @@ def test_report_pdf(runs, tmp_path):
     assert "Valve test certificate" in pages[0] and "Results" in pages[0]
     assert all("DIGITAL TWIN RUN" in p for p in pages)  # on every page
     assert all(f"of {len(pages)}" in p for p in pages)  # page x of y
-    printed = "\n".join(pages)
+    printed = " ".join(" ".join(pages).split())  # a narrow column breaks its lines
     # what the screen folds is printed open: every definition and every budget
     assert "Source: Moog servovalve terminology" in printed and "contribution" in printed
     assert "Transducers and their calibrations" in printed
