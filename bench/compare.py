@@ -3,13 +3,14 @@ recipe re-run on that twin, every characteristic side by side with the differenc
 the accuracy it is judged by, and the curves overlaid.
 
 The accuracy per unit, each with its source (:data:`ACCURACY`): flows ±2.5 % of the
-rated flow — the flow instrument's class of ISO 10770-2:2012 clause 6, as its public
-excerpt states it; the rest are ValveBench's own comparison thresholds, tighter than an
-instrument class where a twin is compared with a measurement made on the same bench
-(ISO 10770-2's input-signal class, ±1.5 %, would hide every hysteresis and bias of a
-servovalve): times and frequencies ±1 % of the measured value; characteristics in % of
-rated signal (bias, lap, hysteresis, threshold, linearity) ±0.1 % of rated signal;
-pressures ±0.5 % of the supply. Characteristics without one are shown without a verdict.
+rated flow — the flow instrument's accuracy of ISO 10770-1:2009 clause 6 (ISO 10770-1
+is the part for four-port valves; ISO 10770-2, cited here before, is the three-port
+part); the rest are ValveBench's own comparison thresholds, tighter than an instrument
+class where a twin is compared with a measurement made on the same bench (clause 6's
+input-signal accuracy, ±1.5 %, would hide every hysteresis and bias of a servovalve):
+times and frequencies ±1 % of the measured value; characteristics in % of rated signal
+(bias, lap, hysteresis, threshold, linearity) ±0.1 % of rated signal; pressures ±0.5 %
+of the supply. Characteristics without one are shown without a verdict.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from .runner import execute
 
 #: the accuracy each unit is judged by: (the figure, its source)
 ACCURACY = {
-    "l/min": ("±2.5 % of rated flow", "ISO 10770-2:2012 clause 6 (public excerpt)"),
+    "l/min": ("±2.5 % of rated flow", "ISO 10770-1:2009 clause 6 (instrument accuracy)"),
     "ms": ("±1 % of the value", "ValveBench's own"),
     "Hz": ("±1 % of the value", "ValveBench's own"),
     "%": ("±0.1 % of rated signal", "ValveBench's own"),

@@ -130,13 +130,17 @@ class ValveInfo:
 # ---- the sources definitions follow --------------------------------------------------------
 
 #: Citations, each as far as a public source confirms it (docs/architecture.md §7): the
-#: public table of contents of ISO 10770-1:2009 and its national adoptions (clause 7 holds
-#: the electrical tests, clause 8 the performance tests; no subclause is cited), the terms
-#: of SAE ARP490, manufacturers' public technical notes (Moog's servovalve terminology),
-#: DIN 24311's terms as the HAWE fluid lexicon states them, and IEC 60050-351 (IEV) for
-#: the control-engineering terms of a step response.
+#: public table of contents of ISO 10770-1:2009 and its national adoptions (clause 6 the
+#: instrument accuracy, clause 7 the electrical tests — for valves without integrated
+#: electronics —, clause 8 the performance tests; no subclause is cited; ISO 10770-1 is
+#: the part for four-port servo and proportional valves, ISO 10770-2 the three-port
+#: part), the terms of SAE ARP490, manufacturers' public technical notes (Moog's
+#: servovalve terminology), DIN 24311's terms as the HAWE fluid lexicon states them, and
+#: IEC 60050-351 (IEV) for the control-engineering terms of a step response.
 ISO_PERFORMANCE = "ISO 10770-1:2009, clause 8 (performance tests)"
-ISO_ELECTRICAL = "ISO 10770-1:2009, clause 7 (electrical tests)"
+ISO_ELECTRICAL = (
+    "ISO 10770-1:2009, clause 7 (electrical tests, valves without integrated electronics)"
+)
 ARP490 = "SAE ARP490"
 MOOG_TERMS = "Moog servovalve terminology"
 DIN_24311 = "DIN 24311 (HAWE fluid lexicon)"

@@ -1,10 +1,11 @@
 """Electrical tests the operator makes and enters (ISO 10770-1:2009 clause 7, electrical
-tests): the coil resistance and the insulation resistance, measured with the operator's
-own instruments (an ohmmeter across the coil, an insulation tester between coil and
-body) and entered with the run — ``bench run ... --entered coil_resistance_ohm=205.3
---entered insulation_resistance_mohm=520`` — or written into the step (a value measured
-before the run). No acquisition: the step checks what was entered against its limits,
-and the certificate states it as entered.
+tests, which are for valves without integrated electronics): the coil resistance and the
+insulation resistance, measured with the operator's own instruments (an ohmmeter across
+the coil, an insulation tester between coil and body) and entered with the run —
+``bench run ... --entered coil_resistance_ohm=205.3 --entered
+insulation_resistance_mohm=520`` — or written into the step (a value measured before the
+run). No acquisition: the step checks what was entered against its limits, and the
+certificate states it as entered.
 """
 
 from __future__ import annotations

@@ -333,7 +333,8 @@ def test_electrical_values_are_as_entered():
 def test_every_characteristic_states_its_definition_source_and_clause():
     """Each quantity of each procedure states its definition and the source it follows
     (a public one, or ValveBench's own); procedures cite ISO 10770-1 only as far as its
-    public table of contents confirms: clause 7 (electrical tests) or clause 8
+    public table of contents confirms: clause 7 (electrical tests, valves without integrated
+    electronics) or clause 8
     (performance tests), never a subclause."""
     from pathlib import Path
 

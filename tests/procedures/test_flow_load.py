@@ -53,7 +53,7 @@ def test_flow_load_on_the_twin_is_the_orifice_law_and_the_catalogue_flow():
     n = 0.5 within 0.01 (the laminar region below 2 bar is excluded; what is left is the
     flow meter's lag over a 10 s sweep, < 0.1 %). At the rated drop the flow is the
     catalogue's rated flow times the signal, within the 2.5 % instrument accuracy of
-    ISO 10770-2 (noise on)."""
+    ISO 10770-1 clause 6 (noise on)."""
     servo = from_catalogue("example-servo-40")
     with TwinDevice(servo, RigProfile(noise=True, seed=5)) as d:
         res = run(flow_load, {"amplitudes_pct": [50, 100]}, d, INFO, 140.0)
