@@ -1,5 +1,6 @@
-"""Step response, flow circuit (ISO 10770-1:2009 clause 8, performance tests; the times
-after IEC 60050-351: to 90 % of the change; a catalogue's "0–100 % stroke" names the step).
+"""Step response, flow circuit (ISO 10770-1:2009 clause 8, performance tests; the step
+response time after IEC 60050-351, which leaves the percentage of the change to be stated:
+``response_pct``, 90 % by default; a catalogue's "0–100 % stroke" names the step).
 
 Plan: for each amplitude A, the command steps 0 → −A → 0 → +A → 0 → −A → 0, each level
 held ``hold_s``, sampled at 10 kHz. The first excursion sets the valve's play: each step
@@ -11,7 +12,8 @@ Evaluation per step edge, on the output channel (spool position by default, or f
 initial value = mean of the last 20 % of the previous hold, final value = mean of the
 last 30 % of this hold, change = final − initial:
 
-- ``t90_ms``: time from the command edge to the first crossing of 90 % of the change;
+- ``t90_ms`` (``t<p>_ms`` with ``response_pct: p``): time from the command edge to the
+  first crossing of p % of the change (90 % unless the step states another);
 - ``t100_ms``: the same at 99 % (a response that does not overshoot reaches 100 % only
   asymptotically; the catalogue fit uses the same reading);
 - ``overshoot_pct``: the largest excursion beyond the final value, % of the change;
@@ -40,6 +42,7 @@ from .base import (
     DYNAMIC_CHANNELS,
     IEV_351,
     Action,
+    Characteristic,
     Columns,
     FitEvidence,
     LiveView,
@@ -56,19 +59,48 @@ from .base import (
     with_defaults,
 )
 
-QUANTITY_LIST = [
-    Quantity(
-        "t90_ms",
-        "Step response time to 90 %",
+#: the percentage of the change the step response time is read at unless a step states
+#: another (``response_pct``): IEC 60050-351 defines the response time to a stated
+#: percentage and leaves the percentage open; 90 % is the one data sheets state
+RESPONSE_PCT = 90.0
+
+
+def response_key(pct: float) -> str:
+    """The step response time's key for a reading at ``pct`` % (90 → ``t90_ms``)."""
+    return f"t{pct:g}_ms"
+
+
+def response_quantity(pct: float) -> Quantity:
+    """The step response time read at ``pct`` % of the change."""
+    return Quantity(
+        response_key(pct),
+        f"Step response time to {pct:g} %",
         "ms",
-        "Time from the command edge to the first crossing of 90 % of the output's change "
-        "(initial value: mean of the last 20 % of the previous hold; final value: mean of "
-        "the last 30 % of this hold); mean of the steps 0 → +A and 0 → −A, each from the "
-        "rest reached coming back from the other side.",
+        f"Time from the command edge to the first crossing of {pct:g} % of the output's "
+        "change (the percentage stated by the step's response_pct; initial value: mean of "
+        "the last 20 % of the previous hold; final value: mean of the last 30 % of this "
+        "hold); mean of the steps 0 → +A and 0 → −A, each from the rest reached coming back "
+        "from the other side.",
         0.01,
         IEV_351,
-        "mean of the steps 0 → +A and 0 → −A, each after an excursion to the other side",
-    ),
+        f"the percentage, {pct:g} %, is a stated choice (IEC 60050-351 leaves it open); mean "
+        "of the steps 0 → +A and 0 → −A, each after an excursion to the other side",
+    )
+
+
+def response_pct_of(name: str) -> float | None:
+    """The percentage of a step response time's key (``t90_ms`` → 90), None for another
+    key (``t100_ms``, read at 99 %, is a diagnostic, not a stated response time)."""
+    if not (name.startswith("t") and name.endswith("_ms")) or name == "t100_ms":
+        return None
+    try:
+        return float(name[1:-3])
+    except ValueError:
+        return None
+
+
+QUANTITY_LIST = [
+    response_quantity(RESPONSE_PCT),
     Quantity(
         "t100_ms",
         "Step response time to 100 %",
@@ -77,7 +109,8 @@ QUANTITY_LIST = [
         "only asymptotically).",
         0.01,
         IEV_351,
-        "read at 99 %: a catalogue's '0–100 %' names the step, and is read at 90 % (t90)",
+        "read at 99 %: a catalogue's '0–100 %' names the step, and is read at the step "
+        "response time's percentage (t90 by default)",
     ),
     Quantity(
         "overshoot_pct",
@@ -131,11 +164,26 @@ class Step(PerAmplitude):
         ),
         "sample_rate_hz": rate_param(10000),
         "output": output_param(),
+        "response_pct": Param(
+            (int, float),
+            RESPONSE_PCT,
+            Range(50, 95, unit="%"),
+            "the step response time is read at this % of the change (t<p>_ms)",
+        ),
     }
     live = LiveView(series=("spool",), title="spool [%] over u [%]")
     compared = ("t90_ms", "t100_ms")
 
     quantity_list = QUANTITY_LIST
+
+    def quantities_at(self, pct: float) -> list[Quantity]:
+        """The quantities with the step response time read at ``pct`` %."""
+        return [response_quantity(pct), *QUANTITY_LIST[1:]]
+
+    def characteristics(self, params: Mapping[str, Any]) -> list[Characteristic]:
+        p = with_defaults(params, self.params)
+        qs = self.quantities_at(float(p["response_pct"]))
+        return [q.at(self.clause, a) for a in p["amplitudes_pct"] for q in qs]
 
     def true_value(self, name: str, params: Any, supply_bar: float) -> float | None:
         """The twin's own noise-free step figures: the twin itself — its full model at the
@@ -146,26 +194,39 @@ class Step(PerAmplitude):
         not the continuous model it approximates (they differ by about one solver
         step)."""
         base, _, amp = name.rpartition("_a")
-        if base not in QUANTITIES:
+        pct = response_pct_of(base)
+        if base not in QUANTITIES and pct is None:
             return None
+        pct = RESPONSE_PCT if pct is None else pct
         t, y = realised_steps(params, float(amp) / 100, float(supply_bar))
-        figures = [edge_figures(t, y, k * TRUTH_HORIZON_S, TRUTH_HORIZON_S) for k in OUT_OF_NULL]
+        figures = [
+            edge_figures(t, y, k * TRUTH_HORIZON_S, TRUTH_HORIZON_S, pct) for k in OUT_OF_NULL
+        ]
         values = [f[base] for f in figures if np.isfinite(f[base])]  # as evaluate() takes them
         return float(np.mean(values)) if values else None
 
     def catalogue_figure(self, name: str, valve: ValveInfo, supply_bar: float) -> float | None:
         base, _, amp = name.rpartition("_a")
-        if base not in ("t90_ms", "t100_ms"):
+        pct = response_pct_of(base)
+        if pct is None and base != "t100_ms":
             return None
-        to = 90 if base == "t90_ms" else 100
+        to = 100.0 if pct is None else pct
         for s in valve.steps(float(amp)):
             if math.isclose(s.get("to_pct", 90), to):
                 return float(s["time_ms"])
         return None
 
     def catalogue_comparison(self, valve: ValveInfo) -> dict[str, Any] | None:
+        """The catalogue's amplitudes, read at the catalogue's percentage where the valve
+        file states one (``to_pct``; all its step figures at one percentage)."""
         amps = sorted({float(s["amplitude_pct"]) for s in valve.steps()})
-        return {"amplitudes_pct": amps} if amps else None
+        if not amps:
+            return None
+        pcts = {float(s.get("to_pct", RESPONSE_PCT)) for s in valve.steps()}
+        out: dict[str, Any] = {"amplitudes_pct": amps}
+        if len(pcts) == 1:
+            out["response_pct"] = pcts.pop()
+        return out
 
     def plots(
         self, curves: Mapping[str, Any], valve: ValveInfo, checks: Sequence[Any]
@@ -191,11 +252,17 @@ class Step(PerAmplitude):
         res = Result(self.name)
         hold = plan.params["hold_s"]
         channel = plan.params["output"]
+        pct = float(plan.params.get("response_pct", RESPONSE_PCT))
+        names = [q.key for q in self.quantities_at(pct)]
         for amp, rec in zip(plan.params["amplitudes_pct"], recordings, strict=True):
             y = rec[channel]
-            edges = [edge_figures(rec.t, y, k * hold, hold) for k in range(1, len(LEVELS))]
+            edges = [edge_figures(rec.t, y, k * hold, hold, pct) for k in range(1, len(LEVELS))]
             out_of_null = [edges[k - 1] for k in OUT_OF_NULL]
-            for q in QUANTITIES:
+            if not math.isclose(pct, RESPONSE_PCT):
+                res.notes[response_key(pct) + amp_suffix(amp)] = (
+                    f"read at {pct:g} % of the change (response_pct)"
+                )
+            for q in names:
                 vals = [e[q] for e in out_of_null if np.isfinite(e[q])]
                 res.set(
                     q + amp_suffix(amp),
@@ -239,22 +306,27 @@ class Step(PerAmplitude):
                     f"{label} {k:03d}",
                 )
             )
-        rows = [
-            {"amplitude_pct": float(k.rpartition("_a")[2]), "time_ms": round(v, 3), "to_pct": 90}
-            for k, v in step.characteristics.items()
-            if k.startswith("t90_ms_a") and v
-        ]
+        rows: list[dict[str, float]] = []
+        for name, v in step.characteristics.items():
+            base, _, amp = name.rpartition("_a")
+            pct = response_pct_of(base)
+            if pct is not None and v:
+                rows.append({"amplitude_pct": float(amp), "time_ms": round(v, 3), "to_pct": pct})
         if rows:
             ev.figures["step_response"] = rows
         return ev
 
 
-def edge_figures(t: np.ndarray, y: np.ndarray, t_edge: float, hold_s: float) -> dict[str, float]:
-    """t90/t100/overshoot/settling of the edge at ``t_edge`` (NaN where undefined)."""
+def edge_figures(
+    t: np.ndarray, y: np.ndarray, t_edge: float, hold_s: float, response_pct: float = RESPONSE_PCT
+) -> dict[str, float]:
+    """t<p>/t100/overshoot/settling of the edge at ``t_edge`` (NaN where undefined), the
+    step response time read at ``response_pct`` % of the change."""
+    key = response_key(response_pct)
     prev = (t >= t_edge - 0.2 * hold_s) & (t < t_edge)
     seg = (t >= t_edge) & (t < t_edge + hold_s)
     tail = (t >= t_edge + 0.7 * hold_s) & (t < t_edge + hold_s)
-    nan = {q: np.nan for q in QUANTITIES}
+    nan = {q: np.nan for q in (key, *QUANTITIES[1:])}
     if prev.sum() < 2 or tail.sum() < 2:
         return nan
     y0, y1 = float(np.mean(y[prev])), float(np.mean(y[tail]))
@@ -264,7 +336,7 @@ def edge_figures(t: np.ndarray, y: np.ndarray, t_edge: float, hold_s: float) -> 
         return nan
     ts, ys = t[seg] - t_edge, (y[seg] - y0) / change  # normalised: 0 → 1
     out = {
-        "t90_ms": first_crossing(ts, ys, 0.9) * 1e3,
+        key: first_crossing(ts, ys, response_pct / 100) * 1e3,
         "t100_ms": first_crossing(ts, ys, 0.99) * 1e3,
         "overshoot_pct": max(0.0, float(ys.max()) - 1.0) * 100,
     }

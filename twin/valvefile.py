@@ -98,7 +98,7 @@ TOP_KEYS = {
 REQUIRED_FIGURES = ("rated_flow_lpm", "rated_dp_bar", "max_pressure_bar")
 #: The one reading of a catalogue's step figure: "0–100 % stroke, 6.5 ms" names a step
 #: from 0 to 100 % of stroke, and its time is read where the response reaches 90 % of the
-#: step (``to_pct: 90``), the percentage IEC 60050-351 gives for a step response time; a
+#: step (``to_pct: 90``), the percentage data sheets state (IEC 60050-351 leaves it open); a
 #: reading at (nearly) 100 % is refused: a response that does not overshoot reaches it
 #: only asymptotically, and for a second-order spool the two differ by a large factor.
 STEP_READ_MAX_PCT = 95.0

@@ -350,3 +350,40 @@ def test_every_characteristic_states_its_definition_source_and_clause():
         for f in (root / folder).rglob("*.*"):
             if f.suffix in (".py", ".md"):
                 assert "10770-1 §" not in f.read_text(encoding="utf-8"), f
+
+
+# ---- the step response time's percentage, a stated choice -----------------------------------
+def first_order(tau_s):
+    """A spool that follows the command as a first-order lag of ``tau_s``: exact
+    recurrence per sample (its p % time is −τ·ln(1 − p/100))."""
+
+    def f(t, u):
+        a = 1 - math.exp(-(t[1] - t[0]) / tau_s)
+        y = np.empty_like(u)
+        state = float(u[0])
+        for i in range(u.size):
+            state += a * (float(u[i]) - state)
+            y[i] = state
+        return y * 100
+
+    return f
+
+
+@pytest.mark.parametrize("pct", [90, 75])
+def test_the_step_response_time_is_read_at_the_stated_percentage(pct):
+    """IEC 60050-351 leaves the response time's percentage to be stated: ``response_pct``
+    (default 90) names the characteristic ``t<p>_ms`` and its definition; a first-order
+    lag of 5 ms reads −τ·ln(1 − p/100) within one sample (0.1 ms at 10 kHz)."""
+    step = PROCEDURES["step"]
+    params = (
+        {"amplitudes_pct": [100]} if pct == 90 else {"amplitudes_pct": [100], "response_pct": pct}
+    )
+    plan = step.plan(params, INFO, 70)
+    res = step.evaluate([recording(plan.actions[0], spool=first_order(0.005))], plan, INFO)
+    key = f"t{pct}_ms_a100"
+    assert res.characteristics[key] == pytest.approx(-5 * math.log(1 - pct / 100), abs=0.1)
+    (c,) = [c for c in step.characteristics(params) if c.name == key]
+    assert f"{pct} % of the output's change" in c.definition
+    assert "leaves it open" in c.departs and c.source == "IEC 60050-351 (IEV)"
+    if pct != 90:
+        assert "t90_ms_a100" not in res.characteristics
