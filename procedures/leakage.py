@@ -8,7 +8,12 @@ several supply pressures).
 Evaluation on the tank-line flow (internal leakage plus, for two-stage valves, the pilot
 flow, as a rig measures it), binned over the command and averaged over both directions:
 
-- ``leakage_null_lpm``: the flow at zero command;
+- ``leakage_null_lpm``: the flow at the valve's null (``at: null``, the default) — the
+  null found by the step itself: the command of the largest tank flow within
+  ±NULL_SEARCH_PCT of zero on each branch of the slow cycle, averaged over the two
+  branches (a servovalve's leakage peaks in a cusp at the centred spool; the play puts
+  the branches' peaks half the hysteresis either side of the null) — or at zero command
+  (``at: zero``, as before); the note says which and where;
 - ``leakage_max_lpm``: the largest flow (binned medians, smoothed over 0.15 % of signal);
 - ``leakage_max_signal_pct``: the command where that maximum lies;
 - ``leakage_null_lpm_p<bar>``: the tank-line flow at null at each further supply (mean of
@@ -51,17 +56,40 @@ from .base import (
     with_defaults,
 )
 
-QUANTITIES = [
-    Quantity(
+#: where the leakage at null is read (``at``): at the valve's null, found by the step, or
+#: at zero command
+AT_CHOICES = ("null", "zero")
+#: the null is looked for within this much of zero command [% of rated signal]
+NULL_SEARCH_PCT = 10.0
+
+
+def null_quantity(at: str = "null") -> Quantity:
+    """``leakage_null_lpm`` read at the valve's null (``at: null``) or at zero command."""
+    where = (
+        "at the valve's null (the command of the largest tank flow within "
+        f"±{NULL_SEARCH_PCT:g} % of zero on each branch of the slow cycle, averaged over the "
+        "two branches)"
+        if at == "null"
+        else "at zero command (at: zero; off null it reads low)"
+    )
+    return Quantity(
         "leakage_null_lpm",
         "Internal leakage at null",
         "l/min",
-        "Tank-line flow at zero command (internal leakage plus pilot flow), binned over the "
+        f"Tank-line flow {where} (internal leakage plus pilot flow), binned over the "
         "command and averaged over both directions.",
         0.001,
         MOOG_TERMS,
-        "the tank line's flow, a two-stage valve's pilot flow included, as a rig measures it",
-    ),
+        "the tank line's flow, a two-stage valve's pilot flow included, as a rig measures "
+        "it; the null found by the step itself"
+        if at == "null"
+        else "the tank line's flow, a two-stage valve's pilot flow included, as a rig "
+        "measures it; read at zero command, not at the valve's null",
+    )
+
+
+QUANTITIES = [
+    null_quantity("null"),
     Quantity(
         "leakage_max_lpm",
         "Largest internal leakage",
@@ -89,7 +117,7 @@ AT_SUPPLY = Quantity(
     "Internal leakage at null",
     "l/min",
     "Tank-line flow at zero command at one supply pressure (mean of the second half of a "
-    "hold at null).",
+    "hold at zero command: the hold is planned before the null is found).",
     0.001,
     MOOG_TERMS,
     "the tank line's flow, a two-stage valve's pilot flow included",
@@ -126,6 +154,12 @@ class Leakage(RampProcedure):
         "hold_s": Param(
             (int, float), 2.0, Range(0.2, 600, unit="s"), "hold at null at each supply"
         ),
+        "at": Param(
+            (str,),
+            "null",
+            lambda x: None if x in AT_CHOICES else f"one of {', '.join(AT_CHOICES)}",
+            "where leakage_null_lpm is read: the valve's null (found by the step) or zero command",
+        ),
     }
 
     def quantities(self) -> list[Quantity]:
@@ -133,7 +167,7 @@ class Leakage(RampProcedure):
 
     def characteristics(self, params: Mapping[str, Any]) -> list[Characteristic]:
         p = with_defaults(params, self.params)
-        out = [q.at(self.clause) for q in QUANTITIES]
+        out = [null_quantity(p["at"]).at(self.clause), *(q.at(self.clause) for q in QUANTITIES[1:])]
         out += [AT_SUPPLY.at_pressure(self.clause, bar) for bar in p["supply_pressures_bar"]]
         if len(p["supply_pressures_bar"]) >= 2:
             out.append(EXPONENT.at(self.clause))
@@ -173,15 +207,17 @@ class Leakage(RampProcedure):
     quantity_list = QUANTITIES
 
     def true_value(self, name: str, params: Any, supply_bar: float) -> float | None:
-        """The twin's tank-line flow at zero command by construction: its steady state
-        with the spool where zero command puts it on each branch of a slow cycle
-        (−b ± h/2: the input side's null bias and half its play), averaged — a servovalve's
-        leakage peaks in a cusp at the centred spool, so the play lowers it."""
+        """The twin's tank-line flow at its null by construction (the default ``at:
+        null``): its steady state with the spool where the null command puts it on each
+        branch of a slow cycle (±h/2: half its play), averaged — a servovalve's leakage
+        peaks in a cusp at the centred spool, so the play lowers it. (At zero command the
+        spool sits at −b ± h/2 instead: :func:`twin.truth.zero_command_leakage` of the
+        valve itself.)"""
         from twin.truth import zero_command_leakage
 
         if name != "leakage_null_lpm":
             return None
-        return zero_command_leakage(params, float(supply_bar))
+        return zero_command_leakage(params.replace(null_bias_pct=0.0), float(supply_bar))
 
     def catalogue_figure(self, name: str, valve: ValveInfo, supply_bar: float) -> float | None:
         """Catalogue leakage at ``leakage_at_bar``, √ scaling to this supply, plus the
@@ -213,15 +249,31 @@ class Leakage(RampProcedure):
         grid_step = 0.05
         grid = np.arange(u.min(), u.max() + grid_step, grid_step)
         (uu, qu), (ud, qd) = branch_curves(u, q, min_width=grid_step)
-        curve = 0.5 * (np.interp(grid, uu, qu) + np.interp(grid, ud, qd))
-        curve = smooth(curve, max(1, round(SMOOTH_PCT / grid_step)))
+        width = max(1, round(SMOOTH_PCT / grid_step))
+        up = smooth(np.interp(grid, uu, qu), width)
+        down = smooth(np.interp(grid, ud, qd), width)
+        curve = smooth(0.5 * (np.interp(grid, uu, qu) + np.interp(grid, ud, qd)), width)
         i = int(np.nanargmax(curve))
         res.set("leakage_max_lpm", float(curve[i]))
         res.set("leakage_max_signal_pct", float(grid[i]))
-        if grid[0] <= 0.0 <= grid[-1]:
-            res.set("leakage_null_lpm", float(np.interp(0.0, grid, curve)))
-        else:
+        at = plan.params.get("at", "null")
+        near = np.abs(grid) <= NULL_SEARCH_PCT
+        if not (grid[0] <= 0.0 <= grid[-1]):
             res.missing("leakage_null_lpm", "the ramp does not pass through zero command")
+        elif at == "zero":
+            res.set("leakage_null_lpm", float(np.interp(0.0, grid, curve)))
+            res.notes["leakage_null_lpm"] = "at zero command (at: zero)"
+        else:
+            # the null: the command of each branch's largest tank flow near zero, averaged
+            # (the play puts the branches' peaks half the hysteresis either side of it)
+            peaks = [float(grid[near][int(np.nanargmax(b[near]))]) for b in (up, down)]
+            null = 0.5 * (peaks[0] + peaks[1])
+            res.set("leakage_null_lpm", float(np.interp(null, grid, curve)))
+            res.notes["leakage_null_lpm"] = (
+                f"at the valve's null, {null:+.2f} % of signal (the command of the largest "
+                f"tank flow on each branch within ±{NULL_SEARCH_PCT:g} % of zero, averaged)"
+            )
+            res.curves["null_pct"] = null
         res.curves.update(u=grid, tank_flow=curve)
         pressures = plan.params["supply_pressures_bar"]
         points = []

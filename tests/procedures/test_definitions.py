@@ -387,3 +387,35 @@ def test_the_step_response_time_is_read_at_the_stated_percentage(pct):
     assert "leaves it open" in c.departs and c.source == "IEC 60050-351 (IEV)"
     if pct != 90:
         assert "t90_ms_a100" not in res.characteristics
+
+
+# ---- leakage at the valve's null, not at zero command ---------------------------------------
+def test_leakage_is_read_at_the_valves_null_not_at_zero_command():
+    """A servovalve biased 1.5 % (the twin, noise on): the step finds the null itself (the
+    command of each branch's largest tank flow, averaged) to within 0.05 % of signal (one
+    bin of the leakage curve), and the leakage there is the twin's at its null within
+    0.5 % (half a bin of the cusp, ≈ 6 % of the flow per % of signal, is 0.15 %; the rest
+    noise); at zero command (``at: zero``) it reads about 11 % low, as the twin's own
+    zero-command truth says."""
+    from devices.twin import TwinDevice
+    from procedures.base import run
+    from twin.catalogue import from_catalogue
+    from twin.truth import zero_command_leakage
+    from twin.valvefile import load_valve
+
+    info = ValveInfo.from_catalogue(load_valve("example-servo-40"))
+    valve = from_catalogue("example-servo-40").replace(null_bias_pct=1.5)
+    truth = leakage.true_value("leakage_null_lpm", valve, 70.0)
+    out = {}
+    for at in ("null", "zero"):
+        with TwinDevice(valve, RigProfile(noise=True, seed=3)) as d:
+            out[at] = run(leakage, {"at": at}, d, info, 70.0)
+    null = out["null"]
+    assert null.curves["null_pct"] == pytest.approx(1.5, abs=0.05)
+    assert null.characteristics["leakage_null_lpm"] == pytest.approx(truth, rel=0.005)
+    assert "at the valve's null" in null.notes["leakage_null_lpm"]
+    zero = out["zero"].characteristics["leakage_null_lpm"]
+    assert zero == pytest.approx(zero_command_leakage(valve, 70.0), rel=0.005)
+    assert zero < 0.92 * truth
+    (c,) = [c for c in leakage.characteristics({"at": "zero"}) if c.name == "leakage_null_lpm"]
+    assert "at zero command" in c.definition
