@@ -141,11 +141,24 @@ QUANTITIES = [
         "Null bias",
         "%",
         "The command at which the normal flow curve crosses zero flow, % of rated signal; "
-        "for a lapped valve whose flow stays at zero over a span (the flat zone), the centre "
-        "of that span. The note says which.",
+        "for a lapped valve whose flow stays at zero over a span (the flat zone), the "
+        "midpoint of the two flow-gain lines' zero-flow intercepts (the construction the "
+        "lap is read from). The note says which.",
         0.001,
         ARP490,
-        "the centre of the flat zone stands in for the zero crossing a flat curve has not",
+        "over a flat zone, the gain lines' intercepts' midpoint stands in for the zero "
+        "crossing a flat curve has not",
+    ),
+    Quantity(
+        "null_flat_centre_pct",
+        "Centre of the flat zone",
+        "%",
+        "For a lapped valve whose flow stays at zero over a span (the flat zone), the "
+        "midpoint of the normal flow curve's commands at the zone's two edges (±2 % of "
+        "rated flow), % of rated signal: a diagnostic beside the null bias; not determined "
+        "without a flat zone.",
+        0.001,
+        OURS,
     ),
     Quantity(
         "lap_pct",
@@ -239,8 +252,11 @@ def static_characteristics(params: ValveParams, supply_bar: float) -> dict[str, 
     mid = invert(commands, q, levels)
     out = gain_lines(levels, mid, q_pos, q_neg) or {}
     if out:
-        null = normal_null(lambda lv: invert(commands, q, lv), out, q_pos, q_neg)[0]
+        null, _, flat = normal_null(lambda lv: invert(commands, q, lv), out, q_pos, q_neg)
         out["null_bias_pct"] = null + params.null_bias_pct
+        if flat is not None:
+            centre = flat_centre(lambda lv: invert(commands, q, lv), q_pos, q_neg)
+            out["null_flat_centre_pct"] = centre + params.null_bias_pct
         if params.flow_curve:  # an inflected valve: against its nominal curve
             nominal = nominal_commands(levels, params.flow_curve, q_pos, q_neg, null)
             band = flow_band(levels, q_pos, q_neg) & np.isfinite(mid)
@@ -283,8 +299,9 @@ def normal_null(
     """(null bias [%], how it was found, the flat zone): the command at which the normal
     flow curve crosses zero flow (a cubic of command over flow fitted to the curve
     within ±NULL_FIT_LEVEL of rated flow, at zero flow), or — over a flat zone
-    (:func:`flat_zone`) — the centre of the zone (midpoint of the commands at its two
-    edges). ``level_commands(levels)``: the
+    (:func:`flat_zone`) — the midpoint of the gain lines' zero-flow intercepts
+    (``lines["intercepts_null_pct"]``: the lap's own construction; the zone's centre is
+    :func:`flat_centre`). ``level_commands(levels)``: the
     normal curve's command at flow levels, inverted from the branches themselves (not off
     a grid: near null the curve may be steep in command)."""
     edges = level_commands(np.array([-FLAT_LEVEL * q_neg, FLAT_LEVEL * q_pos]))
@@ -302,13 +319,22 @@ def normal_null(
             zero = float(level_commands(np.array([0.0]))[0])
         return zero, "zero crossing of the normal flow curve", None
     return (
-        float(0.5 * (edges[0] + edges[1])),
+        float(lines["intercepts_null_pct"]),
         (
-            f"centre of the flat zone {edges[0]:.3f} … {edges[1]:.3f} % (a lapped valve's flow "
-            "stays at zero over it)"
+            "midpoint of the flow-gain lines' zero-flow intercepts (a lapped valve's flow "
+            f"stays at zero over the flat zone {edges[0]:.3f} … {edges[1]:.3f} %)"
         ),
         flat,
     )
+
+
+def flat_centre(
+    level_commands: Callable[[np.ndarray], np.ndarray], q_pos: float, q_neg: float
+) -> float:
+    """The centre of a flat zone [% of signal]: the midpoint of the normal curve's
+    commands at its two edges (±FLAT_LEVEL of each side's rated flow)."""
+    edges = level_commands(np.array([-FLAT_LEVEL * q_neg, FLAT_LEVEL * q_pos]))
+    return float(0.5 * (edges[0] + edges[1]))
 
 
 def nominal_commands(
@@ -510,6 +536,10 @@ class Flow(RampProcedure):
                 return 0.5 * (invert(uu, qu, lv) + invert(ud, qd, lv))
 
             null, how, flat = normal_null(level_commands, lines, q_pos, q_neg)
+            if flat is not None:
+                res.set("null_flat_centre_pct", flat_centre(level_commands, q_pos, q_neg))
+            else:
+                res.missing("null_flat_centre_pct", "no flat zone: the curve crosses zero flow")
         outside = np.ones(levels.size, bool)
         if flat is not None:
             outside = (levels < flat[0]) | (levels > flat[1])
@@ -531,7 +561,7 @@ class Flow(RampProcedure):
                 f"flat zone between {flat[0]:.3g} and {flat[1]:.3g} l/min left out"
             )
         if lines is None:
-            for c in (*LINE_NAMES, "overlap_stroke_pct"):
+            for c in (*LINE_NAMES, "overlap_stroke_pct", "null_flat_centre_pct"):
                 res.missing(c, "flow does not cover 10–90 % of rated flow on both sides")
             return res
         for c in LINE_NAMES:

@@ -90,7 +90,8 @@ def test_hysteresis_is_the_largest_width_anywhere_in_the_cycle(where, width):
 def test_a_lapped_valves_flat_zone_is_named_and_left_out():
     """A valve lapped 3 % per edge with a uniform loop of 0.5 %: inside the lap the flow is
     0 (only noise), so the branches' widths there are noise; the zone is named, left out,
-    and the null is its centre."""
+    the null is the midpoint of the gain lines' intercepts, and the zone's centre is kept
+    as a diagnostic."""
     plan = flow.plan({"ramp_time_s": 40}, INFO, 70)
     b, lap, h = 0.4, 3.0, 0.5
 
@@ -105,8 +106,9 @@ def test_a_lapped_valves_flat_zone_is_named_and_left_out():
     assert "flat zone" in res.notes["hysteresis_pct"]
     # the loop's width outside the flat zone; 0.02 % for the noise at the lap's edges
     assert c["hysteresis_pct"] == pytest.approx(h, abs=0.02)
-    assert "centre of the flat zone" in res.notes["null_bias_pct"]
+    assert "zero-flow intercepts" in res.notes["null_bias_pct"]
     assert c["null_bias_pct"] == pytest.approx(b, abs=0.02)
+    assert c["null_flat_centre_pct"] == pytest.approx(b, abs=0.02)  # the diagnostic
     assert c["lap_pct"] == pytest.approx(2 * lap, abs=0.02)  # total, ARP490
     assert c["overlap_pct"] == pytest.approx(lap, abs=0.01)  # per edge
 
@@ -419,3 +421,30 @@ def test_leakage_is_read_at_the_valves_null_not_at_zero_command():
     assert zero < 0.92 * truth
     (c,) = [c for c in leakage.characteristics({"at": "zero"}) if c.name == "leakage_null_lpm"]
     assert "at zero command" in c.definition
+
+
+# ---- a lapped valve's null bias from the lap's own construction -----------------------------
+def test_a_lapped_valves_null_bias_is_the_gain_lines_intercepts_midpoint():
+    """``rexroth-4ws2em10-45c`` (lapped 4 % per edge, play 0.5 %) biased 0.8 % on the twin
+    (noise on): the null bias, the midpoint of the gain lines' zero-flow intercepts, is
+    within its U (k = 2 on the evaluation's own standard uncertainty of that midpoint) of
+    the twin's 0.8 %; the flat zone's centre, kept as ``null_flat_centre_pct`` with no
+    limit, lies off by about 0.01 % (the zone's edges sit where the covered lands' leakage
+    and the play bend the curve, not on the lines)."""
+    from devices.twin import TwinDevice
+    from procedures.base import run
+    from twin.catalogue import from_catalogue
+    from twin.valvefile import load_valve
+
+    name = "rexroth-4ws2em10-45c"
+    info = ValveInfo.from_catalogue(load_valve(name))
+    valve = from_catalogue(name).replace(null_bias_pct=0.8)
+    with TwinDevice(valve, RigProfile(noise=True, seed=3)) as d:
+        res = run(flow, {"ramp_time_s": 40}, d, info, 70.0)
+    c = res.characteristics
+    big_u = 2 * res.curves["uncertainty"]["null_bias_pct"]
+    assert "zero-flow intercepts" in res.notes["null_bias_pct"]
+    assert abs(c["null_bias_pct"] - 0.8) <= big_u
+    assert c["null_flat_centre_pct"] == pytest.approx(0.8, abs=0.05)
+    assert flow.true_value("null_bias_pct", valve, 70.0) == pytest.approx(0.8, abs=1e-9)
+    assert flow.describe("null_flat_centre_pct") is not None
