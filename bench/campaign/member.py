@@ -66,6 +66,8 @@ def columns(vary: list[str], checks: list[CheckRef]) -> list[str]:
             f"true.{c.column}",
             f"measured.{c.column}",
             f"uncertainty.{c.column}",
+            f"interval_low.{c.column}",
+            f"interval_high.{c.column}",
             f"truth_pass.{c.column}",
             f"bench_pass.{c.column}",
         ]
@@ -112,6 +114,8 @@ def run_member(
                 f"true.{c.column}": None,
                 f"measured.{c.column}": None,
                 f"uncertainty.{c.column}": None,
+                f"interval_low.{c.column}": None,
+                f"interval_high.{c.column}": None,
                 f"truth_pass.{c.column}": None,
                 f"bench_pass.{c.column}": None,
             }
@@ -146,6 +150,11 @@ def run_member(
                 step = result.steps[c.step]
                 measured = _finite(step.characteristics.get(c.characteristic))
                 u = _finite(step.uncertainty.get(c.characteristic))
+                # a result stated as an interval (folded, censored): its U may be None
+                iv = step.interval.get(c.characteristic)
+                if iv is not None:
+                    row[f"interval_low.{c.column}"] = _finite(iv[0])
+                    row[f"interval_high.{c.column}"] = _finite(iv[1])
             row[f"uncertainty.{c.column}"] = u
             true = _finite(
                 PROCEDURES[c.procedure].true_value(c.characteristic, params, c.supply_bar)

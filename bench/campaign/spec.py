@@ -146,8 +146,24 @@ class Campaign:
             rig = self.recipe.rig
             for s in rig.transducers:
                 if s.accuracy is not None and s.accuracy.stated:
-                    errors[s.name] = s.accuracy.draw(s.span, erng)
+                    errors[s.name] = transducer_error(
+                        s.accuracy.pct_reading, s.accuracy.pct_fs, s.accuracy.offset, s.span, erng
+                    )
         return Member(index, overrides, faults, noise, errors)
+
+
+def transducer_error(
+    pct_reading: float, pct_fs: float, offset: float, span: float, rng: np.random.Generator
+) -> tuple[float, float]:
+    """One member's systematic errors of a transducer, (gain, offset [unit]) with the
+    reading ``x·(1 + gain) + offset``: uniform within its stated accuracy — the gain within
+    ± ``pct_reading`` % of the reading, the offset within ± ``pct_fs`` % of ``span`` plus
+    ± ``offset``. The campaign's own code, on purpose: the truth a campaign checks the
+    stated uncertainty against must not be drawn by the code that states it
+    (procedures.uncertainty, procedures.montecarlo, core.sensors.Accuracy.draw)."""
+    lo_hi = np.array([pct_reading / 100, pct_fs / 100 * span, offset])
+    u = rng.uniform(-lo_hi, lo_hi)  # one draw per bound, each its own rectangle
+    return float(u[0]), float(u[1] + u[2])
 
 
 def load_campaign(path: str | Path) -> Campaign:

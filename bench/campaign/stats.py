@@ -6,7 +6,11 @@ truth and a measurement, the error e = measured − true: ``n``, ``bias`` = mean
 uncertainty of the measurement against the truth with k = 2, bias included. Where the
 members state their own U (each run's Monte Carlo, ``uncertainty.<col>``): ``coverage``,
 the share of members whose measured ± U holds the true value, and ``u_median``, the
-median of their U (against ``u95``: whether the stated U is realistic).
+median of their U (against ``u95``: whether the stated U is realistic). A member whose
+result is stated as a coverage interval (``uncertainty_interval``: a folded or censored
+result, its U then None; columns ``interval_low.<col>``, ``interval_high.<col>``) counts
+in ``coverage`` when its interval holds the true value; ``coverage_intervals`` says how
+many of ``coverage_n`` were intervals.
 
 Per check, the confusion matrix of the true verdict (the truth against the recipe's
 limit) and the bench's (the measurement against it): true pass / bench pass, false
@@ -89,6 +93,23 @@ def matrix(pairs: Iterable[tuple[bool, bool]]) -> dict[str, Any]:
     }
 
 
+def holds(row: Mapping[str, Any], col: str) -> tuple[bool, bool] | None:
+    """(whether the member's stated uncertainty holds its true value, whether it was
+    stated as an interval), None without a truth or a stated uncertainty: a coverage
+    interval ``[interval_low, interval_high]`` where the member states one (a folded or
+    censored result), else measured ± U."""
+    true = row.get(f"true.{col}")
+    if true is None:
+        return None
+    lo, hi = row.get(f"interval_low.{col}"), row.get(f"interval_high.{col}")
+    if lo is not None and hi is not None:
+        return bool(lo <= true <= hi), True
+    measured, u = row.get(f"measured.{col}"), row.get(f"uncertainty.{col}")
+    if measured is None or u is None:
+        return None
+    return bool(abs(measured - true) <= u), False
+
+
 def summarise(rows: Sequence[Mapping[str, Any]], checks: Sequence[CheckRef]) -> dict[str, Any]:
     """``characteristics`` and ``checks`` of the summary (see the module text)."""
     done = [r for r in rows if r.get("status") in COMPLETED]
@@ -102,20 +123,19 @@ def summarise(rows: Sequence[Mapping[str, Any]], checks: Sequence[CheckRef]) -> 
             if r.get(f"true.{col}") is not None and r.get(f"measured.{col}") is not None
         ]
         stats = error_stats([m - t for t, m in both])
+        held_by = [h for h in (holds(r, col) for r in done) if h is not None]
         stated = [
-            (r[f"true.{col}"], r[f"measured.{col}"], r[f"uncertainty.{col}"])
+            float(r[f"uncertainty.{col}"])
             for r in done
-            if r.get(f"true.{col}") is not None
-            and r.get(f"measured.{col}") is not None
-            and r.get(f"uncertainty.{col}") is not None
+            if holds(r, col) is not None and r.get(f"uncertainty.{col}") is not None
         ]
-        if stated:
-            held = sum(abs(m - t) <= u for t, m, u in stated)
+        if held_by:
             stats = {
                 **stats,
-                "coverage": held / len(stated),
-                "coverage_n": len(stated),
-                "u_median": float(np.median([u for _, _, u in stated])),
+                "coverage": sum(held for held, _ in held_by) / len(held_by),
+                "coverage_n": len(held_by),
+                "coverage_intervals": sum(iv for _, iv in held_by),
+                "u_median": float(np.median(stated)) if stated else None,
             }
         chars[col] = stats
         judged = [r for r in done if r.get(f"true.{col}") is not None]

@@ -93,3 +93,43 @@ def test_summary_of_a_member_table():
     # guarded by U95 (≈ 0.24), the bench rejects the false accept: no false accepts left
     assert k["guarded"]["false_accept"] == 0
     assert k["limit"] == str(Limit(None, 1.0))
+
+
+def test_coverage_counts_results_stated_as_intervals():
+    """A folded or censored result states a coverage interval, its U None: it counts in
+    the coverage when its interval holds the true value (whatever its distance from the
+    measured value), beside the members that state ± U."""
+    rows = [
+        member(0.50, 0.55, u=0.1),  # ± U holds
+        member(0.90, 1.05, u=0.1),  # ± U does not
+        {**member(0.02, 0.01), f"interval_low.{COL}": 0.0, f"interval_high.{COL}": 0.03},
+        {**member(0.05, 0.01), f"interval_low.{COL}": 0.0, f"interval_high.{COL}": 0.03},
+        # an interval that holds the truth although |measured − true| > its half-width
+        {**member(0.20, 0.31), f"interval_low.{COL}": 0.19, f"interval_high.{COL}": 0.33},
+        member(0.3, 0.3),  # neither U nor interval: not in the coverage
+    ]
+    c = summarise(rows, [REF])["characteristics"][COL]
+    assert c["coverage_n"] == 5 and c["coverage_intervals"] == 3
+    assert c["coverage"] == pytest.approx(3 / 5)
+    assert c["u_median"] == pytest.approx(0.1)  # of the stated U only
+    only = summarise(rows[2:4], [REF])["characteristics"][COL]
+    assert only["coverage"] == pytest.approx(1 / 2) and only["u_median"] is None
+
+
+def test_transducer_errors_are_drawn_by_the_campaigns_own_code():
+    """The members' errors are uniform within each stated bound, from the campaign's own
+    function (not the uncertainty code's Accuracy.draw): bounds held, and spread over them."""
+    import inspect
+
+    import numpy as np
+
+    from bench.campaign import spec
+    from bench.campaign.spec import transducer_error
+
+    rng = np.random.default_rng(7)
+    draws = np.array([transducer_error(0.2, 0.5, 0.01, 100.0, rng) for _ in range(4000)])
+    assert np.all(np.abs(draws[:, 0]) <= 0.002) and np.all(np.abs(draws[:, 1]) <= 0.51)
+    # uniform: the standard deviations of the rectangles, a/√3 (offset: two summed)
+    assert draws[:, 0].std() == pytest.approx(0.002 / math.sqrt(3), rel=0.05)
+    assert draws[:, 1].std() == pytest.approx(math.hypot(0.5, 0.01) / math.sqrt(3), rel=0.05)
+    assert ".draw(s.span" not in inspect.getsource(spec)
