@@ -178,7 +178,12 @@ def test_leakage_and_pressure_on_known_curves():
     res = leakage.evaluate([rec_from(plan.actions[0], tank_flow=peak, p_p=100.0)], plan, INFO)
     assert res.characteristics["leakage_max_signal_pct"] == pytest.approx(0.5, abs=0.1)
     assert res.characteristics["leakage_max_lpm"] == pytest.approx(1.0, rel=0.01)
-    assert res.characteristics["leakage_null_lpm"] == pytest.approx(peak(0, 0.0), rel=0.01)
+    # at the valve's null (the peak's command, 0.5 %), the default; at zero command, at: zero
+    assert res.characteristics["leakage_null_lpm"] == pytest.approx(peak(0, 0.005), rel=0.01)
+    assert res.curves["null_pct"] == pytest.approx(0.5, abs=0.05)
+    z_plan = leakage.plan({"at": "zero"}, INFO, 100)
+    z = leakage.evaluate([rec_from(z_plan.actions[0], tank_flow=peak, p_p=100.0)], z_plan, INFO)
+    assert z.characteristics["leakage_null_lpm"] == pytest.approx(peak(0, 0.0), rel=0.01)
 
     p_plan = pressure.plan({}, INFO, 100)
     k, b = 50.0, 0.2  # % of p_s per % signal, bias %
