@@ -90,7 +90,8 @@ def test_hysteresis_is_the_largest_width_anywhere_in_the_cycle(where, width):
 def test_a_lapped_valves_flat_zone_is_named_and_left_out():
     """A valve lapped 3 % per edge with a uniform loop of 0.5 %: inside the lap the flow is
     0 (only noise), so the branches' widths there are noise; the zone is named, left out,
-    and the null is its centre."""
+    the null is the midpoint of the gain lines' intercepts, and the zone's centre is kept
+    as a diagnostic."""
     plan = flow.plan({"ramp_time_s": 40}, INFO, 70)
     b, lap, h = 0.4, 3.0, 0.5
 
@@ -105,8 +106,9 @@ def test_a_lapped_valves_flat_zone_is_named_and_left_out():
     assert "flat zone" in res.notes["hysteresis_pct"]
     # the loop's width outside the flat zone; 0.02 % for the noise at the lap's edges
     assert c["hysteresis_pct"] == pytest.approx(h, abs=0.02)
-    assert "centre of the flat zone" in res.notes["null_bias_pct"]
+    assert "zero-flow intercepts" in res.notes["null_bias_pct"]
     assert c["null_bias_pct"] == pytest.approx(b, abs=0.02)
+    assert c["null_flat_centre_pct"] == pytest.approx(b, abs=0.02)  # the diagnostic
     assert c["lap_pct"] == pytest.approx(2 * lap, abs=0.02)  # total, ARP490
     assert c["overlap_pct"] == pytest.approx(lap, abs=0.01)  # per edge
 
@@ -333,7 +335,8 @@ def test_electrical_values_are_as_entered():
 def test_every_characteristic_states_its_definition_source_and_clause():
     """Each quantity of each procedure states its definition and the source it follows
     (a public one, or ValveBench's own); procedures cite ISO 10770-1 only as far as its
-    public table of contents confirms: clause 7 (electrical tests) or clause 8
+    public table of contents confirms: clause 7 (electrical tests, valves without integrated
+    electronics) or clause 8
     (performance tests), never a subclause."""
     from pathlib import Path
 
@@ -349,3 +352,99 @@ def test_every_characteristic_states_its_definition_source_and_clause():
         for f in (root / folder).rglob("*.*"):
             if f.suffix in (".py", ".md"):
                 assert "10770-1 §" not in f.read_text(encoding="utf-8"), f
+
+
+# ---- the step response time's percentage, a stated choice -----------------------------------
+def first_order(tau_s):
+    """A spool that follows the command as a first-order lag of ``tau_s``: exact
+    recurrence per sample (its p % time is −τ·ln(1 − p/100))."""
+
+    def f(t, u):
+        a = 1 - math.exp(-(t[1] - t[0]) / tau_s)
+        y = np.empty_like(u)
+        state = float(u[0])
+        for i in range(u.size):
+            state += a * (float(u[i]) - state)
+            y[i] = state
+        return y * 100
+
+    return f
+
+
+@pytest.mark.parametrize("pct", [90, 75])
+def test_the_step_response_time_is_read_at_the_stated_percentage(pct):
+    """IEC 60050-351 leaves the response time's percentage to be stated: ``response_pct``
+    (default 90) names the characteristic ``t<p>_ms`` and its definition; a first-order
+    lag of 5 ms reads −τ·ln(1 − p/100) within one sample (0.1 ms at 10 kHz)."""
+    step = PROCEDURES["step"]
+    params = (
+        {"amplitudes_pct": [100]} if pct == 90 else {"amplitudes_pct": [100], "response_pct": pct}
+    )
+    plan = step.plan(params, INFO, 70)
+    res = step.evaluate([recording(plan.actions[0], spool=first_order(0.005))], plan, INFO)
+    key = f"t{pct}_ms_a100"
+    assert res.characteristics[key] == pytest.approx(-5 * math.log(1 - pct / 100), abs=0.1)
+    (c,) = [c for c in step.characteristics(params) if c.name == key]
+    assert f"{pct} % of the output's change" in c.definition
+    assert "leaves it open" in c.departs and c.source == "IEC 60050-351 (IEV)"
+    if pct != 90:
+        assert "t90_ms_a100" not in res.characteristics
+
+
+# ---- leakage at the valve's null, not at zero command ---------------------------------------
+def test_leakage_is_read_at_the_valves_null_not_at_zero_command():
+    """A servovalve biased 1.5 % (the twin, noise on): the step finds the null itself (the
+    command of each branch's largest tank flow, averaged) to within 0.05 % of signal (one
+    bin of the leakage curve), and the leakage there is the twin's at its null within
+    0.5 % (half a bin of the cusp, ≈ 6 % of the flow per % of signal, is 0.15 %; the rest
+    noise); at zero command (``at: zero``) it reads about 11 % low, as the twin's own
+    zero-command truth says."""
+    from devices.twin import TwinDevice
+    from procedures.base import run
+    from twin.catalogue import from_catalogue
+    from twin.truth import zero_command_leakage
+    from twin.valvefile import load_valve
+
+    info = ValveInfo.from_catalogue(load_valve("example-servo-40"))
+    valve = from_catalogue("example-servo-40").replace(null_bias_pct=1.5)
+    truth = leakage.true_value("leakage_null_lpm", valve, 70.0)
+    out = {}
+    for at in ("null", "zero"):
+        with TwinDevice(valve, RigProfile(noise=True, seed=3)) as d:
+            out[at] = run(leakage, {"at": at}, d, info, 70.0)
+    null = out["null"]
+    assert null.curves["null_pct"] == pytest.approx(1.5, abs=0.05)
+    assert null.characteristics["leakage_null_lpm"] == pytest.approx(truth, rel=0.005)
+    assert "at the valve's null" in null.notes["leakage_null_lpm"]
+    zero = out["zero"].characteristics["leakage_null_lpm"]
+    assert zero == pytest.approx(zero_command_leakage(valve, 70.0), rel=0.005)
+    assert zero < 0.92 * truth
+    (c,) = [c for c in leakage.characteristics({"at": "zero"}) if c.name == "leakage_null_lpm"]
+    assert "at zero command" in c.definition
+
+
+# ---- a lapped valve's null bias from the lap's own construction -----------------------------
+def test_a_lapped_valves_null_bias_is_the_gain_lines_intercepts_midpoint():
+    """``rexroth-4ws2em10-45c`` (lapped 4 % per edge, play 0.5 %) biased 0.8 % on the twin
+    (noise on): the null bias, the midpoint of the gain lines' zero-flow intercepts, is
+    within its U (k = 2 on the evaluation's own standard uncertainty of that midpoint) of
+    the twin's 0.8 %; the flat zone's centre, kept as ``null_flat_centre_pct`` with no
+    limit, lies off by about 0.01 % (the zone's edges sit where the covered lands' leakage
+    and the play bend the curve, not on the lines)."""
+    from devices.twin import TwinDevice
+    from procedures.base import run
+    from twin.catalogue import from_catalogue
+    from twin.valvefile import load_valve
+
+    name = "rexroth-4ws2em10-45c"
+    info = ValveInfo.from_catalogue(load_valve(name))
+    valve = from_catalogue(name).replace(null_bias_pct=0.8)
+    with TwinDevice(valve, RigProfile(noise=True, seed=3)) as d:
+        res = run(flow, {"ramp_time_s": 40}, d, info, 70.0)
+    c = res.characteristics
+    big_u = 2 * res.curves["uncertainty"]["null_bias_pct"]
+    assert "zero-flow intercepts" in res.notes["null_bias_pct"]
+    assert abs(c["null_bias_pct"] - 0.8) <= big_u
+    assert c["null_flat_centre_pct"] == pytest.approx(0.8, abs=0.05)
+    assert flow.true_value("null_bias_pct", valve, 70.0) == pytest.approx(0.8, abs=1e-9)
+    assert flow.describe("null_flat_centre_pct") is not None
