@@ -109,6 +109,7 @@ def prepare(
     uncertainty_workers: int = 1,
     customer: str = "",
     received: str = "",
+    extra_meta: dict[str, Any] | None = None,
 ) -> RunHandle:
     """Device, run store and sequencer for one run of ``recipe`` (nothing moves yet).
     ``db``: the results database (``--db``; default ``$VALVEBENCH_DB``, else the runs
@@ -124,7 +125,8 @@ def prepare(
     the record cannot be created. ``customer`` and ``received`` (the date the item was
     received, YYYY-MM-DD) go on the certificate. A transducer past its calibration's due date is
     refused first (SpecError naming it), unless ``allow_expired_calibration``, which the
-    record (and so the certificate) states."""
+    record (and so the certificate) states. ``extra_meta``: more of the run's metadata for
+    run.json (the part's ordering code, a repair order and its stage)."""
     calibrations = check_calibrations(recipe, allow_expired=allow_expired_calibration)
     if calibrations.problems:
         raise SpecError(calibrations.problems)
@@ -146,6 +148,7 @@ def prepare(
     if recipe.conditions:
         meta["conditions"] = dict(recipe.conditions)
     meta["decision_rule"] = recipe.decision_rule
+    meta.update(extra_meta or {})
     meta["transducers"] = transducers(recipe)
     store = RunStore(out, recipe, meta)
 

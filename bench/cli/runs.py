@@ -40,17 +40,67 @@ def load(args: argparse.Namespace) -> Any:
     from ..recipe import load_recipe
     from ..rigs import rig_for
 
+    part = part_of(args)
+    recipe_path = args.recipe or (part.recipe if part is not None else None)
+    if recipe_path is None:
+        raise UsageError(
+            f"part {args.part!r} names no recipe in its entry: give one"
+            if part is not None
+            else f"bench {getattr(args, 'command', 'run')}: give a recipe (or --part CODE)"
+        )
     recipe = load_recipe(
-        args.recipe,
-        getattr(args, "valve", None),
+        recipe_path,
+        part.valve_ref if part is not None else getattr(args, "valve", None),
         parse_sets(getattr(args, "twin_set", []) or []),
         entered=parse_sets(getattr(args, "entered", []) or [], "--entered")
         if getattr(args, "command", "run") == "run" or getattr(args, "entered", None)
         else None,
         conditions=parse_sets(getattr(args, "condition", []) or [], "--condition"),
     )
+    if part is not None:
+        from ..parts import apply_limits
+
+        recipe = apply_limits(recipe, part)
     recipe, args.rig_file = rig_for(recipe, rig_path(getattr(args, "rig", None)))
     return recipe
+
+
+def part_of(args: argparse.Namespace) -> Any:
+    """The parts table's entry of ``--part CODE`` (None without it); UsageError for a
+    code no entry matches or several do, and with ``--valve`` too."""
+    code = getattr(args, "part", None)
+    if not code:
+        return None
+    from ..parts import PartError, load_parts
+
+    if getattr(args, "valve", None):
+        raise UsageError("--part and --valve exclude each other: the part names the valve")
+    try:
+        return load_parts(getattr(args, "parts", None)).match(code)
+    except PartError as e:
+        raise UsageError(str(e)) from None
+
+
+def run_meta(args: argparse.Namespace) -> dict[str, Any]:
+    """What run.json records of the command line beyond the recipe: the part's code."""
+    meta: dict[str, Any] = {}
+    if getattr(args, "part", None):
+        meta["part"] = args.part
+    return meta
+
+
+def add_part(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--part",
+        metavar="CODE",
+        help="the valve's ordering code: its valve, recipe (when none is given) and limits "
+        "from the parts table",
+    )
+    p.add_argument(
+        "--parts",
+        metavar="FILE",
+        help="the parts table (default $BENCH_PARTS, else recipes/parts.yaml)",
+    )
 
 
 def device_options(args: argparse.Namespace) -> dict[str, Any]:
@@ -71,8 +121,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
     if args.graph and not args.recipe:
         out.print(graph())
         return EXIT_OK
-    if not args.recipe:
-        raise UsageError("bench validate: give a recipe (or --graph alone)")
+    if not args.recipe and not args.part:
+        raise UsageError("bench validate: give a recipe, --part CODE (or --graph alone)")
     recipe = load(args)
     plans = recipe.plans()
     device = kind(args.device)
@@ -191,6 +241,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         allow_expired_calibration=args.allow_expired_calibration,
         customer=args.customer or "",
         received=received_date(args.received),
+        extra_meta=run_meta(args),
     )
     doc = result.as_dict()
     if args.json:
@@ -243,6 +294,7 @@ def run_with_ui(args: argparse.Namespace, recipe: Any) -> int:
             allow_expired_calibration=getattr(args, "allow_expired_calibration", False),
             customer=getattr(args, "customer", None) or "",
             received=received_date(getattr(args, "received", None)),
+            extra_meta=run_meta(args),
         ),
         title=recipe.name,
         valve=f"{recipe.valve.manufacturer} {recipe.valve.model}",
@@ -349,9 +401,10 @@ def _entries(p: argparse.ArgumentParser) -> None:
 def register(sub: Any) -> None:
     r = sub.add_parser("run", help="run a recipe")
     _entries(r)
-    r.add_argument("recipe")
+    r.add_argument("recipe", nargs="?", help="the recipe (optional with --part: the part's)")
     add_device(r)
     r.add_argument("--valve", help="catalogue id or valve file (overrides the recipe's)")
+    add_part(r)
     add_twin_set(r)
     r.add_argument("--realtime", action="store_true", help="pace the twin to the wall clock")
     add_out(r)
@@ -390,6 +443,7 @@ def register(sub: Any) -> None:
     _entries(va)
     va.add_argument("recipe", nargs="?")
     va.add_argument("--valve")
+    add_part(va)
     add_twin_set(va)
     add_device(
         va,

@@ -23,9 +23,11 @@ def cmd_spc(args: argparse.Namespace) -> int:
     from ..record import runs_dir
     from ..record.filters import RunFilter
     from .records import results_db
+    from .runs import part_of
 
     root = runs_dir(args.out)
-    where = RunFilter.from_args(args)
+    part = part_of(args)
+    where = RunFilter.from_args(args, **({"valve": part.valve_id} if part else {}))
     index = results_db(args, root)
     try:
         cap = spc.load(index, where)
@@ -90,6 +92,10 @@ def register(sub: Any) -> None:
     p = sub.add_parser("spc", help="process capability (Cp, Cpk) of a characteristic across runs")
     p.add_argument("characteristic", help="e.g. null_bias_pct")
     p.add_argument("--valve", help="only this catalogue id")
+    p.add_argument(
+        "--part", metavar="CODE", help="only the valve of this ordering code (the parts table)"
+    )
+    p.add_argument("--parts", metavar="FILE", help="the parts table (default recipes/parts.yaml)")
     p.add_argument("--serial", help="only this serial number")
     p.add_argument("--procedure", help="only from this procedure (e.g. flow)")
     p.add_argument("--since", metavar="YYYY-MM-DD", help="measured on or after this day")
