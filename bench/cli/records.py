@@ -86,6 +86,10 @@ def cmd_history(args: argparse.Namespace) -> int:
     root = runs_dir(args.out)
     where = RunFilter.from_args(args, limit=args.limit or 0)
     rows = index_rows(root, args, where)
+    if args.json or args.order:
+        rows = with_orders(rows)
+    if args.order:
+        rows = [r for r in rows if r["order"] == args.order]
     if args.json:
         emit_json({"runs": rows})
         return EXIT_OK
@@ -164,6 +168,12 @@ def cmd_show(args: argparse.Namespace) -> int:
 def cmd_report(args: argparse.Namespace) -> int:
     from ..report import write_pdf, write_report
 
+    if getattr(args, "order", None):
+        if args.run:
+            raise UsageError("bench report: give a run or --order ORDER, not both")
+        return report_order(args)
+    if not args.run:
+        raise UsageError("bench report: give a run (or --order ORDER)")
     record = open_run(args)
     path = record.path
     doc = {"run_id": record.run_id}
@@ -182,6 +192,44 @@ def cmd_report(args: argparse.Namespace) -> int:
             if k in doc:
                 out.print(f"{k}: {doc[k]}")
     return EXIT_OK
+
+
+def report_order(args: argparse.Namespace) -> int:
+    """``bench report --order``: the order's certificate, as found and as left."""
+    from ..orders import OrderError, write_order_report
+    from ..record import runs_dir
+
+    root = runs_dir(args.out)
+    try:
+        rep, path, pdf = write_order_report(root, args.order, pdf=args.pdf)
+    except OrderError as e:
+        raise UsageError(str(e)) from None
+    except OSError as e:
+        raise UsageError(f"cannot write the order's report: {e.strerror or e}") from None
+    except RuntimeError as e:  # no browser, or it failed
+        raise UsageError(str(e)) from None
+    doc = {"report": str(path), **({"pdf": str(pdf)} if pdf else {}), **rep.as_dict()}
+    if args.json:
+        emit_json(doc)
+    else:
+        out.print(f"report: {path}" + (f"\npdf: {pdf}" if pdf else ""))
+    return EXIT_OK
+
+
+def with_orders(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The rows with each run's repair ``order`` and ``stage`` from its run.json (None
+    for a run without, or whose folder is not on this machine)."""
+    import json
+
+    for r in rows:
+        meta: Any = {}
+        try:
+            meta = json.loads((Path(r.get("dir") or "") / "run.json").read_text("utf-8"))
+        except (OSError, ValueError):
+            pass
+        meta = meta if isinstance(meta, dict) else {}
+        r["order"], r["stage"] = meta.get("order"), meta.get("stage")
+    return rows
 
 
 def cmd_trend(args: argparse.Namespace) -> int:
@@ -314,6 +362,7 @@ def register(sub: Any) -> None:
     h.add_argument("--until", metavar="YYYY-MM-DD", help="started on or before this day")
     add_bench(h)
     h.add_argument("--limit", type=int, metavar="N", help="only the newest N runs")
+    h.add_argument("--order", metavar="ORDER", help="only the runs of this repair order")
     add_db(h)
     h.set_defaults(func=cmd_history)
     tr = sub.add_parser("trend", help="one characteristic over time, across runs and serials")
@@ -337,7 +386,11 @@ def register(sub: Any) -> None:
         ("report", cmd_report, "(re)write a run's HTML report"),
     ):
         c = sub.add_parser(name, help=helptext)
-        c.add_argument("run", help="run id (or its start), or a run directory")
+        c.add_argument(
+            "run",
+            nargs="?" if name == "report" else None,
+            help="run id (or its start), or a run directory",
+        )
         add_out(c)
         add_db(c)
         add_bench(c)
@@ -345,5 +398,10 @@ def register(sub: Any) -> None:
         if name == "report":
             c.add_argument(
                 "--pdf", action="store_true", help="also print it to report.pdf (headless Chromium)"
+            )
+            c.add_argument(
+                "--order",
+                metavar="ORDER",
+                help="instead of a run: the repair order's certificate (as found, as left)",
             )
         c.set_defaults(func=func)

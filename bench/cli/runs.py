@@ -86,6 +86,17 @@ def run_meta(args: argparse.Namespace) -> dict[str, Any]:
     meta: dict[str, Any] = {}
     if getattr(args, "part", None):
         meta["part"] = args.part
+    order, stage = getattr(args, "order", None), getattr(args, "stage", None)
+    if bool(order) != bool(stage):
+        raise UsageError("--order and --stage go together (--stage as-found|as-left)")
+    if order:
+        from ..orders import OrderError, check_order
+
+        try:
+            meta["order"] = check_order(order)
+        except OrderError as e:
+            raise UsageError(f"--order: {e}") from None
+        meta["stage"] = stage
     return meta
 
 
@@ -216,6 +227,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from ..runner import execute
 
     recipe = load(args)
+    run_meta(args)  # a bad --order/--stage before the twin is built
     if not kind(args.device).real_rig:  # the embedded twin: its kernels compiled first
         prepare_twin(err if args.json else out)
     use_ui = args.ui if args.ui is not None else (sys.stdout.isatty() and not args.json)
@@ -405,6 +417,10 @@ def register(sub: Any) -> None:
     add_device(r)
     r.add_argument("--valve", help="catalogue id or valve file (overrides the recipe's)")
     add_part(r)
+    r.add_argument("--order", metavar="ORDER", help="the repair order this run belongs to")
+    r.add_argument(
+        "--stage", choices=("as-found", "as-left"), help="the order's stage (with --order)"
+    )
     add_twin_set(r)
     r.add_argument("--realtime", action="store_true", help="pace the twin to the wall clock")
     add_out(r)

@@ -1,0 +1,322 @@
+"""Repair orders: the runs of one order (``bench run … --order ORDER --stage
+as-found|as-left``, recorded in run.json), its findings and replaced parts (``bench order
+note``: ``<runs>/orders/ORDER.json``, rewritten atomically) and its certificate
+(``bench report --order``: ``<runs>/orders/ORDER/report.html``): the as-found and the
+as-left value of every check side by side, each with its U and decision, and the change
+(as-left − as-found).
+
+The as-found run is the order's first as-found run (the valve as received), the as-left
+run its last as-left run (the valve as returned); every run of the order is listed.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import os
+import re
+import tempfile
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .record import RunRecord
+
+STAGES = ("as-found", "as-left")
+ORDER_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+MAX_TEXT = 2000
+
+
+class OrderError(ValueError):
+    """An order name, stage or note that is not what it should be; or no runs."""
+
+
+def check_order(order: str) -> str:
+    """``order`` if it is a name an orders file can carry (letters, digits, ``._-``, at
+    most 64, not starting with a dot); OrderError otherwise."""
+    if not ORDER_RE.fullmatch(order or ""):
+        raise OrderError(
+            f"order {order!r}: letters, digits, '.', '_' or '-' (at most 64, not starting "
+            "with '.' or '-')"
+        )
+    return order
+
+
+def orders_dir(root: Path) -> Path:
+    return Path(root) / "orders"
+
+
+def order_file(root: Path, order: str) -> Path:
+    return orders_dir(root) / f"{check_order(order)}.json"
+
+
+def read_order(root: Path, order: str) -> dict[str, Any]:
+    """The order's file (an empty one when there is none yet)."""
+    path = order_file(root, order)
+    if not path.exists():
+        return {"order": order, "notes": []}
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as e:
+        raise OrderError(f"{path}: not an orders file ({e})") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("notes"), list):
+        raise OrderError(f"{path}: not an orders file (no list of notes)")
+    return doc
+
+
+def add_note(
+    root: Path, order: str, finding: str | None, parts: list[str], operator: str = ""
+) -> dict[str, Any]:
+    """Append a finding and/or replaced parts to the order's file (written to a temporary
+    file in the same folder, synced, then renamed over it); the file's new content."""
+    texts = [t for t in (finding, *parts) if t is not None]
+    if not finding and not parts:
+        raise OrderError("a note needs --finding TEXT or --part PN")
+    if any(len(t) > MAX_TEXT or any(ord(c) < 32 and c not in "\t\n" for c in t) for t in texts):
+        raise OrderError(f"a finding or part number: at most {MAX_TEXT} printable characters")
+    path = order_file(root, order)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with _locked(path.parent / f".{order}.lock"):  # two notes at once: both kept
+        doc = read_order(root, order)
+        note: dict[str, Any] = {"time": time.time(), "finding": finding or "", "parts": parts}
+        if operator:
+            note["operator"] = operator
+        doc["notes"].append(note)
+        _write_atomic(path, doc)
+    return doc
+
+
+@contextmanager
+def _locked(path: Path) -> Iterator[None]:
+    """An exclusive advisory lock on ``path`` (POSIX ``flock``; none where that is lacking)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    with open(path, "a+b") as f:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+
+def _write_atomic(path: Path, doc: Any) -> None:
+    """``doc`` as JSON through a synced temporary file renamed over ``path``."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            json.dump(doc, f, indent=1)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def order_runs(root: Path, order: str) -> list[RunRecord]:
+    """The runs of the runs folder recorded with ``order``, oldest first."""
+    check_order(order)
+    found = []
+    for meta_path in Path(root).glob("*/run.json"):
+        try:
+            meta = json.loads(meta_path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            continue  # a damaged record is not this order's to judge
+        if isinstance(meta, dict) and meta.get("order") == order:
+            found.append(RunRecord.open(meta_path.parent))
+    return sorted(found, key=lambda r: r.started)
+
+
+def stage_of(record: RunRecord) -> str:
+    return str(record.meta.get("stage") or "")
+
+
+@dataclass(frozen=True)
+class Change:
+    """One check, as found and as left."""
+
+    step: str
+    characteristic: str
+    unit: str
+    limit: str
+    found: dict[str, Any] | None
+    left: dict[str, Any] | None
+
+    @property
+    def change(self) -> float | None:
+        a = self.found.get("value") if self.found else None
+        b = self.left.get("value") if self.left else None
+        if isinstance(a, int | float) and isinstance(b, int | float):
+            return float(b) - float(a)
+        return None
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "step": self.step,
+            "characteristic": self.characteristic,
+            "unit": self.unit,
+            "limit": self.limit,
+            "as_found": self.found,
+            "as_left": self.left,
+            "change": self.change,
+        }
+
+
+def _checks(record: RunRecord | None) -> dict[tuple[str, str], dict[str, Any]]:
+    out: dict[tuple[str, str], dict[str, Any]] = {}
+    if record is None:
+        return out
+    for step, check in record.checks:
+        d = check.as_dict()
+        d["run_id"] = record.run_id
+        d["procedure"] = step.procedure
+        out[(step.name, check.name)] = d
+    return out
+
+
+def changes(found: RunRecord | None, left: RunRecord | None) -> list[Change]:
+    """Every check of either run, in the order the runs have them."""
+    a, b = _checks(found), _checks(left)
+    from .trend import describe
+
+    rows = []
+    for key in [*a, *(k for k in b if k not in a)]:
+        step, name = key
+        one = b.get(key) or a.get(key) or {}
+        unit = describe(name, str(one.get("procedure") or step))[1]
+        rows.append(Change(step, name, unit, str(one.get("limit", "")), a.get(key), b.get(key)))
+    return rows
+
+
+@dataclass(frozen=True)
+class OrderReport:
+    order: str
+    runs: list[RunRecord]
+    found: RunRecord | None
+    left: RunRecord | None
+    notes: list[dict[str, Any]]
+    rows: list[Change]
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "order": self.order,
+            "runs": [
+                {"run_id": r.run_id, "stage": stage_of(r), "status": r.status.value}
+                for r in self.runs
+            ],
+            "as_found": self.found.run_id if self.found else None,
+            "as_left": self.left.run_id if self.left else None,
+            "findings": [n["finding"] for n in self.notes if n.get("finding")],
+            "parts": [p for n in self.notes for p in n.get("parts", [])],
+            "changes": [c.as_dict() for c in self.rows],
+        }
+
+
+def load_order(root: Path, order: str) -> OrderReport:
+    """The order's runs, notes and the as-found/as-left comparison; OrderError when the
+    runs folder holds no run of it."""
+    runs = order_runs(root, order)
+    if not runs:
+        raise OrderError(f"no run of order {order!r} in {root} (bench run … --order {order})")
+    found = next((r for r in runs if stage_of(r) == "as-found"), None)
+    left = next((r for r in reversed(runs) if stage_of(r) == "as-left"), None)
+    notes = read_order(root, order)["notes"]
+    return OrderReport(order, runs, found, left, notes, changes(found, left))
+
+
+def _value(d: dict[str, Any] | None) -> str:
+    from .report import fmt
+
+    if not d:
+        return "<td class=num>—</td><td>—</td>"
+    u = d.get("uncertainty")
+    text = fmt(d.get("value")) + (f" ± {fmt(u)}" if u is not None else "")
+    decision = str(d.get("decision") or ("pass" if d.get("passed") else "fail"))
+    cls = "pass" if d.get("passed") else "fail"
+    return f"<td class=num>{text}</td><td class={cls}>{html.escape(decision)}</td>"
+
+
+def render(rep: OrderReport) -> str:
+    """The order's certificate as one HTML page."""
+    from .report import CSS, fmt
+
+    e = html.escape
+    ref = rep.left or rep.found or rep.runs[-1]
+    meta = ref.meta
+
+    def run_line(r: RunRecord | None, label: str) -> str:
+        if r is None:
+            return f"<tr><td>{label}</td><td>none recorded</td></tr>"
+        when = time.strftime("%Y-%m-%d %H:%M", time.localtime(r.started))
+        return (
+            f"<tr><td>{label}</td><td>{e(r.run_id)} ({when}, {e(r.status.value)}, "
+            f"bench {e(r.bench or '—')})</td></tr>"
+        )
+
+    rows = "".join(
+        f"<tr><td>{e(c.step)}</td><td>{e(c.characteristic)}</td><td>{e(c.unit)}</td>"
+        f"<td>{e(c.limit)}</td>{_value(c.found)}{_value(c.left)}"
+        f"<td class=num>{fmt(c.change) if c.change is not None else '—'}</td></tr>"
+        for c in rep.rows
+    )
+    notes = "".join(
+        f"<tr><td>{time.strftime('%Y-%m-%d %H:%M', time.localtime(n['time']))}</td>"
+        f"<td>{e(n.get('finding') or '')}</td><td>{e(', '.join(n.get('parts', [])))}</td></tr>"
+        for n in rep.notes
+    )
+    all_runs = "".join(
+        f"<li>{e(r.run_id)}: {e(stage_of(r) or 'no stage')}, {e(r.status.value)}</li>"
+        for r in rep.runs
+    )
+    return f"""<!doctype html>
+<html lang=en><head><meta charset=utf-8><title>Repair order {e(rep.order)}</title>
+<style>{CSS}</style></head><body>
+<section class=certificate id=order>
+<h1>Repair order {e(rep.order)}</h1>
+<table class=meta>
+<tr><td>Valve</td><td>{e(str(meta.get("valve_model") or ref.valve))}</td></tr>
+<tr><td>Serial number</td><td>{e(ref.serial or "—")}</td></tr>
+{f"<tr><td>Part</td><td>{e(str(meta['part']))}</td></tr>" if meta.get("part") else ""}
+{f"<tr><td>Customer</td><td>{e(str(meta['customer']))}</td></tr>" if meta.get("customer") else ""}
+{run_line(rep.found, "As found")}
+{run_line(rep.left, "As left")}
+</table>
+<h2>Results as found and as left</h2>
+<table id=changes><tr><th>step</th><th>characteristic</th><th>unit</th><th>limit</th>
+<th>as found ± U</th><th>decision</th><th>as left ± U</th><th>decision</th>
+<th>change</th></tr>
+{rows}</table>
+<p class=note>U: expanded uncertainty (k ≈ 2). Change: as-left value − as-found value.</p>
+<h2>Findings and replaced parts</h2>
+<table id=findings><tr><th>date</th><th>finding</th><th>parts replaced</th></tr>
+{notes or "<tr><td colspan=3>none recorded</td></tr>"}</table>
+<h2>Runs of the order</h2><ul>{all_runs}</ul>
+<div class=signatures><div>Tested by</div><div>Approved by</div></div>
+</section></body></html>
+"""
+
+
+def write_order_report(
+    root: Path, order: str, pdf: bool = False
+) -> tuple[OrderReport, Path, Path | None]:
+    """``<root>/orders/ORDER/report.html`` (and ``report.pdf``): the report, its path,
+    the PDF's."""
+    rep = load_order(root, order)
+    folder = orders_dir(root) / check_order(order)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "report.html"
+    tmp = folder / "report.html.tmp"
+    tmp.write_text(render(rep), encoding="utf-8")
+    os.replace(tmp, path)
+    pdf_path = None
+    if pdf:
+        from .report import _print_pdf
+
+        pdf_path = _print_pdf(folder, path, None, 120)
+    return rep, path, pdf_path
