@@ -48,6 +48,8 @@ from .status import (
     MAX_READ_VALUES,
     MAX_TASKS,
     MAX_WAIT_S,
+    ON_DEMAND,
+    SAMPLE_CLOCK,
     TASK_ABORT_MODES,
     TERM_BITS,
     TERMINAL_CODES,
@@ -497,6 +499,17 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
         v = int(self.rig.sample_now(task.chans)[0]) % 2**32
         return pb.ReadCounterScalarU32Response(value=v)
 
+    @staticmethod
+    def _default_read(task: Task) -> int:
+        """READ_ALL_AVAILABLE: a finite task's samples still to come (DAQmx waits for
+        them), a continuous task's samples in the buffer, one on-demand sample."""
+        if not task.timed:
+            return 1
+        with task.cond:
+            if task.sample_mode == FINITE:
+                return max(0, task.samps_per_chan - (task.produced - task.available))
+            return task.available
+
     def _on_demand_wait(self, timeout: float) -> None:
         if not self.rig.answering:  # a silent twin: the read waits out its timeout
             time.sleep(_wait_s(timeout))
@@ -523,8 +536,8 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
             return np.repeat(row[:, None], n, axis=1), 0
         wait = _wait_s(request.timeout)
         with task.cond:
-            if n < 0:  # all available
-                n = task.available
+            if n < 0:  # READ_ALL_AVAILABLE
+                n = self._default_read(task)
             remaining = task.samps_per_chan - (task.produced - task.available)
             if n > remaining:
                 raise DaqmxStatus(
@@ -592,12 +605,16 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
                 0x217B: len(names),  # read: channels read
                 0x217E: len(names),  # write: channels written
                 0x217F: per_chan,  # write: booleans (lines) a digital channel
-                0x31E8: task.available if task.timed else 1,  # default samples to read
-                0x1300: task.samps_per_chan,
-                0x1310: task.rate,
-                0x1184: task.sample_mode,
-                0x1222: task.available,  # AvailSampPerChan
-                0x1294: task.produced,  # CurrReadPos (total samples read and unread)
+                0x1823: ", ".join(names),  # read: ChannelsToRead (every channel)
+                0x31E8: self._default_read(task),  # read: DefaultNumberOfSamplesToRead
+                0x1223: task.available if task.timed else 0,  # read: AvailSampPerChan
+                0x192A: task.produced,  # read: TotalSampPerChanAcquired
+                0x1221: task.produced - task.available,  # read: CurrReadPos
+                0x1215: False,  # read: ReadAllAvailSamp
+                0x1300: task.sample_mode if task.timed else FINITE,  # SampQuantSampMode
+                0x1310: task.samps_per_chan,  # timing: SampQuantSampPerChan
+                0x1344: task.rate,  # timing: SampClkRate
+                0x1347: SAMPLE_CLOCK if task.timed else ON_DEMAND,  # timing: SampTimingType
             }
         if attr not in table:
             raise DaqmxStatus(
@@ -664,22 +681,44 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
         v = self._attribute("task", request.attribute_raw, request.task.name)
         return pb.GetTimingAttributeDoubleResponse(value=float(v))
 
+    def GetTimingAttributeInt32(self, request, context):
+        v = self._attribute("task", request.attribute_raw, request.task.name)
+        return pb.GetTimingAttributeInt32Response(value_raw=int(v))
+
+    def GetReadAttributeString(self, request, context):
+        v = self._attribute("task", request.attribute_raw, request.task.name)
+        return pb.GetReadAttributeStringResponse(value=str(v))
+
+    def GetReadAttributeBool(self, request, context):
+        v = self._attribute("task", request.attribute_raw, request.task.name)
+        return pb.GetReadAttributeBoolResponse(value=bool(v))
+
     def GetTimingAttributeUInt64(self, request, context):
         v = self._attribute("task", request.attribute_raw, request.task.name)
         return pb.GetTimingAttributeUInt64Response(value=int(v))
 
     def GetChanAttributeInt32(self, request, context):
         task = self._task(request.task)
-        if request.attribute_raw != 0x187F:  # ChanType
-            raise DaqmxStatus(
-                E_ATTRIBUTE_NOT_SUPPORTED,
-                f"channel attribute 0x{request.attribute_raw:X} is not supported by the twin",
-            )
-        names = set(expand(request.channel))
-        chans = [c for c in task.chans if c.name in names or c.physical in names] or task.chans
+        attr = request.attribute_raw
+        names = {n.lower() for n in expand(request.channel)}
+        chans = [
+            c for c in task.chans if c.name.lower() in names or c.physical.lower() in names
+        ] or task.chans
         if not chans:
             raise DaqmxStatus(E_INVALID_TASK, f"{task.name} has no channel {request.channel!r}")
-        return pb.GetChanAttributeInt32Response(value_raw=CHAN_TYPES[chans[0].kind])
+        c = chans[0]
+        if attr == 0x187F:  # ChanType
+            return pb.GetChanAttributeInt32Response(value_raw=CHAN_TYPES[c.kind])
+        if attr == 0x695 and c.kind == "ai":  # AI_MeasType
+            value = USAGE_CURRENT if c.current else USAGE_VOLTAGE
+            return pb.GetChanAttributeInt32Response(value_raw=value)
+        if attr == 0x1108 and c.kind == "ao":  # AO_OutputType
+            value = USAGE_CURRENT if c.current else USAGE_VOLTAGE
+            return pb.GetChanAttributeInt32Response(value_raw=value)
+        raise DaqmxStatus(
+            E_ATTRIBUTE_NOT_SUPPORTED,
+            f"channel attribute 0x{attr:X} is not supported by the twin ({c.kind})",
+        )
 
     def GetErrorString(self, request, context):
         return pb.GetErrorStringResponse(

@@ -48,6 +48,7 @@ E_TOO_MANY = -200592
 TERMINAL_CODES = {10106: "differential", 10083: "rse", 10078: "nrse", 12529: "pseudo_differential"}
 TERM_BITS = {"rse": 1, "nrse": 2, "differential": 4, "pseudo_differential": 8}
 FINITE, CONTINUOUS = 10178, 10123
+SAMPLE_CLOCK, ON_DEMAND = 10388, 10390  # SampleTimingType
 GROUP_BY_SCAN = 1
 TASK_ABORT_MODES = (1, 6)  # TaskMode.TASK_STOP, TASK_ABORT
 COUNT_UP, COUNT_DOWN = 10128, 10124

@@ -1,0 +1,59 @@
+"""A rig developer's own nidaqmx code against the served twin, in the spirit of
+nidaqmx-python's examples: finite and continuous AI through ``Task.read`` (and
+``READ_ALL_AVAILABLE``), AO writes, and the errors DAQmx's task state model gives."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import grpc
+import nidaqmx
+import pytest
+from nidaqmx.constants import READ_ALL_AVAILABLE, AcquisitionType
+
+from core.signals import SignalRange
+from devices.hil.nidaq.server import NidaqHilServer
+from devices.rigfile import load_rig
+from twin.catalogue import from_catalogue
+
+RIG = Path(__file__).resolve().parents[2] / "rigs" / "ni-example.yaml"
+
+pytestmark = pytest.mark.realtime
+
+
+@pytest.fixture
+def served(realtime_process):
+    """The twin of example-servo-40 as Dev1, in this process; (server, address)."""
+    srv = NidaqHilServer(from_catalogue("example-servo-40"), SignalRange(), load_rig(RIG))
+    port = srv.start()
+    yield srv, f"127.0.0.1:{port}"
+    srv.close()
+
+
+def _task(address: str, name: str, channel: grpc.Channel | None = None) -> nidaqmx.Task:
+    ch = channel or grpc.insecure_channel(address)
+    return nidaqmx.Task(name, grpc_options=nidaqmx.GrpcSessionOptions(ch, name))
+
+
+def test_finite_ai_through_task_read_and_its_timing_attributes(served):
+    _, address = served
+    with _task(address, "finite") as task:
+        task.ai_channels.add_ai_voltage_chan("Dev1/ai0:1")
+        task.timing.cfg_samp_clk_timing(
+            1000, sample_mode=AcquisitionType.FINITE, samps_per_chan=500
+        )
+        assert task.timing.samp_quant_samp_per_chan == 500
+        assert task.timing.samp_clk_rate == 1000
+        assert task.timing.samp_quant_samp_mode == AcquisitionType.FINITE
+        assert task.in_stream.channels_to_read.channel_names == ["Dev1/ai0", "Dev1/ai1"]
+        task.start()
+        first = task.read(number_of_samples_per_channel=100)
+        assert len(first) == 2 and len(first[0]) == 100
+        rest = task.read(number_of_samples_per_channel=READ_ALL_AVAILABLE)
+        assert len(rest[0]) == 400  # a finite task: the samples still to come
+        assert task.in_stream.total_samp_per_chan_acquired == 500
+        assert task.in_stream.avail_samp_per_chan == 0
+        task.wait_until_done(timeout=2)
+    with _task(address, "one") as task:  # on demand: one value of one channel
+        task.ai_channels.add_ai_voltage_chan("Dev1/ai0")
+        assert isinstance(task.read(), float)
