@@ -57,3 +57,27 @@ def test_finite_ai_through_task_read_and_its_timing_attributes(served):
     with _task(address, "one") as task:  # on demand: one value of one channel
         task.ai_channels.add_ai_voltage_chan("Dev1/ai0")
         assert isinstance(task.read(), float)
+
+
+def test_the_task_state_model_is_daqmxs(served):
+    srv, address = served
+    with _task(address, "ai") as task:
+        with pytest.raises(nidaqmx.DaqError) as e:  # a name in use is not an attach
+            _task(address, "ai")
+        assert e.value.error_code == -200089
+        task.ai_channels.add_ai_voltage_chan("Dev1/ai0")
+        task.timing.cfg_samp_clk_timing(1000, samps_per_chan=2000)
+        # a read of a task never started starts it
+        assert len(task.read(number_of_samples_per_channel=50)) == 50
+        with pytest.raises(nidaqmx.DaqError) as e:
+            task.start()  # running already
+        assert e.value.error_code == -200479
+        with pytest.raises(nidaqmx.DaqReadError) as e:  # timeout: what there was
+            task.read(number_of_samples_per_channel=1950, timeout=0.3)
+        assert e.value.error_code == -200284
+        assert 100 < e.value.samps_per_chan_read < 1950
+        task.stop()  # synchronous: the twin's timing engine is free at once
+        assert srv.rig.acquisition is None and srv.rig._pending is None
+        task.start()
+        assert len(task.read(number_of_samples_per_channel=10)) == 10
+        task.stop()

@@ -103,6 +103,19 @@ class TwinRig:
             return 0.0
         return float(w.to_signal(values[w.channel]) * w.si_factor)
 
+    def cancel(self, acq: Acquisition, wait_s: float = 5.0) -> None:
+        """Stop ``acq`` and return once the twin's thread has ended it (or it never ran)."""
+        acq.stop.set()
+        with self._lock:
+            if self._pending is acq:
+                self._pending = None
+                acq.finished.set()
+            running = self.acquisition is acq
+        if running:
+            self.device.stop()
+            if not acq.finished.wait(wait_s):
+                log.warning("twin rig: an acquisition did not end within %g s", wait_s)
+
     def submit(self, acq: Acquisition) -> None:
         with self._lock:
             if self.acquisition is not None or self._pending is not None:
@@ -149,6 +162,7 @@ class TwinRig:
                     finally:
                         with self._lock:
                             self.acquisition = None
+                        acq.finished.set()
                     continue
                 want = self._wanted()
                 if want != self._applied:

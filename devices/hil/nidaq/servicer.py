@@ -23,11 +23,13 @@ from .status import (
     CONTINUOUS,
     DRIVER_VERSION,
     E_ATTRIBUTE_NOT_SUPPORTED,
+    E_CHAN_ALREADY_IN_TASK,
     E_DUPLICATE_TASK,
     E_INVALID_ATTRIBUTE_VALUE,
     E_INVALID_DEVICE_ID,
     E_INVALID_TASK,
     E_INVALID_TERM,
+    E_NO_CHANS,
     E_NO_MORE_SPACE,
     E_OUTPUT_BUFFER_EMPTY,
     E_PHYS_CHAN_MEAS_TYPE,
@@ -38,6 +40,7 @@ from .status import (
     E_SAMPLES_NOT_YET_AVAILABLE,
     E_SAMPLES_WILL_NEVER_BE_AVAILABLE,
     E_SAMPS_PER_CHAN_TOO_BIG,
+    E_TASK_RUNNING,
     E_TOO_MANY,
     E_WRITE_NUM_CHANS_MISMATCH,
     FINITE,
@@ -100,8 +103,8 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
             )
 
     def _add(self, task: Task, chans: list[Chan]) -> None:
-        if task.running:
-            raise DaqmxStatus(E_RESOURCE_RESERVED, f"task {task.name} is running")
+        if task.running and not task.done:
+            raise DaqmxStatus(E_TASK_RUNNING, f"task {task.name} is running")
         if task.chans and task.kind != chans[0].kind:
             raise DaqmxStatus(
                 E_PHYS_CHAN_MEAS_TYPE,
@@ -112,8 +115,11 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
         known = {c.physical for c in task.chans}
         for c in chans:
             if c.physical in known:
-                raise DaqmxStatus(E_RESOURCE_RESERVED, f"{c.physical} is in the task already")
+                raise DaqmxStatus(E_CHAN_ALREADY_IN_TASK, f"{c.physical} is in the task already")
         task.chans += chans
+        if task.kind == "ao" and task.timed:  # a channel after the timing: a new buffer
+            task.out = np.zeros((len(task.chans), task.samps_per_chan))
+            task.written = 0
 
     def _analog(self, request: Any, kind: str, current: bool, terminal: int | None = None) -> Chan:
         task = self._task(request.task)
@@ -179,8 +185,11 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
                 self._unnamed += 1
                 name = f"_unnamedTask<{self._unnamed}>"
             if name in self.tasks:
-                if request.initialization_behavior == 1:
-                    raise DaqmxStatus(E_DUPLICATE_TASK, f"task {name!r} exists")
+                if request.initialization_behavior != 2:  # only ATTACH attaches
+                    raise DaqmxStatus(
+                        E_DUPLICATE_TASK,
+                        f"Task name specified conflicts with an existing task name: {name!r}",
+                    )
                 return pb.CreateTaskResponse(task=Session(name=name), new_session_initialized=False)
             if request.initialization_behavior == 2:
                 raise DaqmxStatus(E_INVALID_TASK, f"no task {name!r} to attach to")
@@ -227,10 +236,14 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
         return pb.WaitUntilTaskDoneResponse()
 
     def _start(self, task: Task) -> None:
-        if task.running:
-            return
+        if task.running and not task.done:
+            raise DaqmxStatus(
+                E_TASK_RUNNING,
+                f"Specified operation cannot be performed while the task is running: "
+                f"{task.name} is started already (stop it first)",
+            )
         if not task.chans:
-            raise DaqmxStatus(-200478, f"task {task.name} has no channels")
+            raise DaqmxStatus(E_NO_CHANS, f"task {task.name} has no channels")
         if not task.timed:
             return  # on-demand: reads and writes act at once
         with task.cond:
@@ -295,10 +308,11 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
             )
 
     def _halt(self, task: Task) -> None:
+        """Stop ``task``, synchronously: when it clocks the running acquisition, that
+        has ended on the twin when this returns."""
         acq = self.rig.acquisition or self.rig._pending
         if acq is not None and task is acq.master:
-            acq.stop.set()
-            self.rig.device.stop()
+            self.rig.cancel(acq)
         task.running = False
         with task.cond:
             task.cond.notify_all()
@@ -535,6 +549,8 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
             row = self.rig.sample_now(task.chans)
             return np.repeat(row[:, None], n, axis=1), 0
         wait = _wait_s(request.timeout)
+        if not task.running and not task.ended and not task.available:
+            self._start(task)  # DAQmx starts a task a read finds stopped (auto-start)
         with task.cond:
             if n < 0:  # READ_ALL_AVAILABLE
                 n = self._default_read(task)
@@ -546,8 +562,6 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
                 )
             if n * nch > MAX_READ_VALUES or request.array_size_in_samps < n * nch:
                 raise DaqmxStatus(E_READ_BUFFER_TOO_SMALL, f"{n} × {nch} values in one read")
-            if not task.running and not task.ended and not task.available:
-                raise DaqmxStatus(-200983, f"{task.name} is not running")
             task.cond.wait_for(lambda: task.available >= n or task.ended or not task.running, wait)
             got = task.take(min(n, task.available))
         status = 0 if got.shape[1] == n else E_SAMPLES_NOT_YET_AVAILABLE

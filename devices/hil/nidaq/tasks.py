@@ -122,3 +122,5 @@ class Acquisition:
     n: int
     rate: float
     stop: threading.Event = field(default_factory=threading.Event)
+    #: set by the rig's thread once the run has ended (a stop waits for it)
+    finished: threading.Event = field(default_factory=threading.Event)
