@@ -4,6 +4,7 @@ nidaqmx-python's examples: finite and continuous AI through ``Task.read`` (and
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import grpc
@@ -81,3 +82,32 @@ def test_the_task_state_model_is_daqmxs(served):
         task.start()
         assert len(task.read(number_of_samples_per_channel=10)) == 10
         task.stop()
+
+
+def test_names_ignore_case_and_requests_are_bounded_before_they_expand(served):
+    srv, address = served
+    device = nidaqmx.system.Device(
+        "dev1", grpc_options=nidaqmx.GrpcSessionOptions(grpc.insecure_channel(address), "")
+    )
+    assert "Dev1/ai0" in device.ai_physical_chans.channel_names
+    with _task(address, "case") as task:
+        task.ai_channels.add_ai_voltage_chan("dev1/AI0")
+        assert task.channel_names == ["Dev1/ai0"]
+        assert len(task.read(number_of_samples_per_channel=3)) == 3
+    with _task(address, "big") as task:
+        t0 = time.monotonic()
+        with pytest.raises(nidaqmx.DaqError) as e:  # 780 kB: refused before expanding
+            task.ai_channels.add_ai_voltage_chan(",".join(["Dev1/ai0:256"] * 60_000))
+        assert e.value.error_code == -200168 and time.monotonic() - t0 < 1.0
+        with pytest.raises(nidaqmx.DaqError) as e:
+            task.ai_channels.add_ai_voltage_chan("Dev1/ai0:31, Dev1/ai0")  # 33 names
+        assert e.value.error_code == -200168
+        with pytest.raises(nidaqmx.DaqError) as e:
+            task.ai_channels.add_ai_voltage_chan("")
+        assert e.value.error_code == -200170
+    with _task(address, "ao") as task:  # a second AO channel after the timing
+        task.ao_channels.add_ao_voltage_chan("Dev1/ao0")
+        task.timing.cfg_samp_clk_timing(1000, samps_per_chan=100)
+        task.ao_channels.add_ao_voltage_chan("Dev1/ao1")
+        assert task.write([[0.0] * 100, [0.5] * 100]) == 100
+    assert srv.servicer.counters["errors"] >= 3

@@ -9,7 +9,13 @@ from dataclasses import dataclass
 
 from core.channels import DAQ_MAX_RATE_HZ
 
-from .status import E_TOO_MANY, DaqmxStatus
+from .status import (
+    E_PHYSICAL_CHAN_DOES_NOT_EXIST,
+    E_TOO_MANY_CHANS,
+    MAX_CHANNELS,
+    MAX_LIST_CHARS,
+    DaqmxStatus,
+)
 
 log = logging.getLogger(__name__)
 
@@ -57,19 +63,44 @@ class ServedDevice:
         return min(self.ai_max_single_chan_rate, self.ai_max_multi_chan_rate / max(1, channels))
 
 
-def expand(names: str) -> list[str]:
-    """A DAQmx channel list (``Dev1/ai0:3, Dev1/ai5``) as single names."""
-    out: list[str] = []
+def expand(names: str, *, required: bool = False) -> list[str]:
+    """A DAQmx channel list (``Dev1/ai0:3, Dev1/ai5``) as single names — bounded before
+    anything is expanded: at most ``MAX_LIST_CHARS`` characters and ``MAX_CHANNELS``
+    names in all (DAQmx's −200168 beyond). ``required``: an empty list is −200170."""
+    if len(names) > MAX_LIST_CHARS:
+        raise DaqmxStatus(
+            E_TOO_MANY_CHANS,
+            f"a channel list of {len(names):,} characters; the twin takes {MAX_LIST_CHARS:,}",
+        )
+    parts: list[tuple[str, int, int] | str] = []
+    count = 0
     for part in (p.strip() for p in names.split(",")):
         if not part:
             continue
         m = re.match(r"^(.*?)(\d+):(\d+)$", part)
         if m:
             a, b = int(m.group(2)), int(m.group(3))
-            if abs(b - a) > 256:
-                raise DaqmxStatus(E_TOO_MANY, f"{part}: too many channels in one range")
-            step = 1 if b >= a else -1
-            out += [f"{m.group(1)}{i}" for i in range(a, b + step, step)]
+            parts.append((m.group(1), a, b))
+            count += abs(b - a) + 1
         else:
-            out.append(part.lstrip("/"))
+            parts.append(part.lstrip("/"))
+            count += 1
+        if count > MAX_CHANNELS:
+            raise DaqmxStatus(
+                E_TOO_MANY_CHANS,
+                f"more than {MAX_CHANNELS} channels in one channel list",
+            )
+    if required and not parts:
+        raise DaqmxStatus(
+            E_PHYSICAL_CHAN_DOES_NOT_EXIST,
+            "Physical channel specified does not exist on this device: no channel given",
+        )
+    out: list[str] = []
+    for p in parts:
+        if isinstance(p, str):
+            out.append(p)
+            continue
+        stem, a, b = p
+        step = 1 if b >= a else -1
+        out += [f"{stem.lstrip('/')}{i}" for i in range(a, b + step, step)]
     return out

@@ -80,6 +80,7 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
         self.calls: dict[str, int] = {}
         names = {k: set(device.physical(k)) for k in ("ai", "ao", "ctr", "line")}
         self._physical = names
+        self._canonical = {k: {n.lower(): n for n in v} for k, v in names.items()}
 
     # ---- helpers ------------------------------------------------------------------------
     def _task(self, session: Session) -> Task:
@@ -89,18 +90,21 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
             raise DaqmxStatus(E_INVALID_TASK, f"task {session.name!r} does not exist")
         return task
 
-    def _check_physical(self, name: str, kind: str) -> None:
+    def _check_physical(self, name: str, kind: str) -> str:
+        """``name`` as the device spells it (DAQmx's names ignore case: ``dev1/AI0``)."""
         dev = name.split("/", 1)[0]
-        if dev != self.dev.name:
+        if dev.lower() != self.dev.name.lower():
             raise DaqmxStatus(
                 E_INVALID_DEVICE_ID,
                 f"Device identifier is invalid: {dev!r} (this server has {self.dev.name})",
             )
-        if name not in self._physical[kind]:
+        canonical = self._canonical[kind].get(name.lower())
+        if canonical is None:
             raise DaqmxStatus(
                 E_PHYSICAL_CHAN_DOES_NOT_EXIST,
                 f"Physical channel specified does not exist on this device: {name}",
             )
+        return canonical
 
     def _add(self, task: Task, chans: list[Chan]) -> None:
         if task.running and not task.done:
@@ -123,13 +127,13 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
 
     def _analog(self, request: Any, kind: str, current: bool, terminal: int | None = None) -> Chan:
         task = self._task(request.task)
-        names = expand(request.physical_channel)
+        names = expand(request.physical_channel, required=True)
         lo, hi = float(request.min_val), float(request.max_val)
         if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
             raise DaqmxStatus(E_INVALID_ATTRIBUTE_VALUE, f"min {lo!r} must be below max {hi!r}")
         chans = []
-        for i, name in enumerate(names):
-            self._check_physical(name, kind)
+        for i, given_name in enumerate(names):
+            name = self._check_physical(given_name, kind)
             self._check_range(name, kind, current, lo, hi, request)
             if terminal is not None and terminal not in (-1, 0) and terminal not in TERMINAL_CODES:
                 raise DaqmxStatus(E_INVALID_ATTRIBUTE_VALUE, f"terminal configuration {terminal}")
@@ -336,9 +340,7 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
 
     def CreateDOChan(self, request, context):
         task = self._task(request.task)
-        names = expand(request.lines)
-        for name in names:
-            self._check_physical(name, "line")
+        names = [self._check_physical(n, "line") for n in expand(request.lines, required=True)]
         if request.line_grouping_raw == 1:  # one channel for all lines
             chans = [
                 Chan(request.name_to_assign_to_lines or names[0], names[0], "do", line=n)
@@ -351,8 +353,7 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
 
     def CreateCICountEdgesChan(self, request, context):
         task = self._task(request.task)
-        name = request.counter.lstrip("/")
-        self._check_physical(name, "ctr")
+        name = self._check_physical(request.counter.lstrip("/"), "ctr")
         wiring = self.rig.by_physical.get(name)
         chan = Chan(request.name_to_assign_to_channel or name, name, "ci", wiring=wiring)
         self._add(task, [chan])
@@ -578,7 +579,7 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
                 0x193B: d.name,
             }
         elif scope == "device":
-            if target != d.name:
+            if target.lower() != d.name.lower():
                 raise DaqmxStatus(E_INVALID_DEVICE_ID, f"Device identifier is invalid: {target}")
             table = {
                 0x631: d.product,
@@ -602,8 +603,7 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
                 0x2FD3: [USAGE_VOLTAGE],
             }
         elif scope == "physical":
-            if target.lstrip("/") not in self._physical["ai"]:
-                self._check_physical(target.lstrip("/"), "ai")
+            self._check_physical(target.lstrip("/"), "ai")
             table = {0x2342: sum(TERM_BITS.values())}
         else:
             task = self.tasks.get(target)

@@ -10,6 +10,8 @@ log = logging.getLogger(__name__)
 #: values one read returns, a request's size, a read's longest wait [s]
 MAX_TASKS = 32
 MAX_CHANNELS = 32
+#: a channel list's characters (32 names take a few hundred)
+MAX_LIST_CHARS = 4096
 MAX_BUFFER_VALUES = 2**23
 MAX_READ_VALUES = 2**21
 MAX_MESSAGE_BYTES = 32 * 1024 * 1024
