@@ -111,3 +111,36 @@ def test_names_ignore_case_and_requests_are_bounded_before_they_expand(served):
         task.ao_channels.add_ao_voltage_chan("Dev1/ao1")
         assert task.write([[0.0] * 100, [0.5] * 100]) == 100
     assert srv.servicer.counters["errors"] >= 3
+
+
+def test_continuous_ai_reads_all_available_and_overruns_as_daqmx_does(served):
+    srv, address = served
+    with _task(address, "cont") as task:
+        task.ai_channels.add_ai_voltage_chan("Dev1/ai0:1")
+        task.timing.cfg_samp_clk_timing(
+            1000, sample_mode=AcquisitionType.CONTINUOUS, samps_per_chan=1000
+        )
+        assert task.timing.samp_quant_samp_mode == AcquisitionType.CONTINUOUS
+        assert task.in_stream.input_buf_size == 10_000  # DAQmx's default at 1 kS/s
+        task.start()
+        got, t0 = 0, time.monotonic()
+        while time.monotonic() - t0 < 0.8:  # past several of the twin's segments
+            data = task.read(number_of_samples_per_channel=READ_ALL_AVAILABLE)
+            assert len(data) == 2
+            got += len(data[0])
+            time.sleep(0.05)
+        got += len(task.read(number_of_samples_per_channel=100)[0])
+        assert task.in_stream.total_samp_per_chan_acquired >= got >= 700
+        assert not task.is_task_done()
+        task.stop()
+        assert srv.rig.acquisition is None
+        # a client that falls behind its buffer: -200279, as DAQmx says it
+        task.in_stream.input_buf_size = 100
+        task.start()
+        time.sleep(0.3)
+        with pytest.raises(nidaqmx.DaqError) as e:
+            task.read(number_of_samples_per_channel=10)
+        assert e.value.error_code == -200279
+        task.stop()
+        task.start()  # a restart clears it
+        assert len(task.read(number_of_samples_per_channel=10)[0]) == 10

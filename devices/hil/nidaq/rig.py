@@ -16,7 +16,13 @@ from core.channels import Circuit
 from ...base import DeviceFault, FaultCode
 from ...rigfile import AnalogWiring, CounterWiring, RigFile
 from ...twin import TwinDevice
-from .status import E_INVALID_ATTRIBUTE_VALUE, E_RESOURCE_RESERVED, IDLE_S, DaqmxStatus
+from .status import (
+    CONTINUOUS_SEGMENT_S,
+    E_INVALID_ATTRIBUTE_VALUE,
+    E_RESOURCE_RESERVED,
+    IDLE_S,
+    DaqmxStatus,
+)
 from .tasks import Acquisition, Chan, Task, ao_waveform
 
 log = logging.getLogger(__name__)
@@ -230,6 +236,9 @@ class TwinRig:
         self.state = "running"
         produced = 0
         try:
+            if acq.continuous:
+                produced = self._acquire_continuous(acq)
+                return
             if n < 2:
                 raise DaqmxStatus(E_INVALID_ATTRIBUTE_VALUE, "a finite task needs 2 samples")
             chunks = self.device.acquire(ao_waveform(command, rate), rate, load)
@@ -257,6 +266,25 @@ class TwinRig:
                     task.end()
             self.state = "settled"
             log.info("acquisition of %d samples at %g Hz: %d played", n, rate, produced)
+
+    def _acquire_continuous(self, acq: Acquisition) -> int:
+        """A continuous run: segments of ``CONTINUOUS_SEGMENT_S`` on the twin's clock, one
+        after another, with the outputs as held at each segment's start, until stopped."""
+        rig, rate, produced = self.rig, acq.rate, 0
+        seg = max(2, round(rate * CONTINUOUS_SEGMENT_S))
+        while not acq.stop.is_set() and not self._halt.is_set():
+            command = np.full(seg, float(rig.command.to_value(self._held(rig.command))))
+            for chunk in self.device.acquire(ao_waveform(command, rate), rate, None):
+                if acq.stop.is_set():
+                    self.device.stop()
+                for task in acq.inputs:
+                    if task.running:
+                        task.push(self._block(task, chunk.data, 1.0 / rate))
+                produced += len(chunk)
+                self.frames_sent += len(chunk)
+            self.pacing.append(self.device.pacing_stats)
+            self.pacing[:] = self.pacing[-100:]
+        return produced
 
     def _held(self, w: AnalogWiring) -> float:
         return float(self.ao.get(w.physical, w.to_signal(0.0) * w.si_factor) / w.si_factor)

@@ -37,6 +37,7 @@ from .status import (
     E_READ_BUFFER_TOO_SMALL,
     E_RESOURCE_RESERVED,
     E_SAMP_RATE_TOO_HIGH,
+    E_SAMPLES_NO_LONGER_AVAILABLE,
     E_SAMPLES_NOT_YET_AVAILABLE,
     E_SAMPLES_WILL_NEVER_BE_AVAILABLE,
     E_SAMPS_PER_CHAN_TOO_BIG,
@@ -252,7 +253,7 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
             return  # on-demand: reads and writes act at once
         with task.cond:
             task.blocks, task.available, task.produced = [], 0, 0
-            task.ended = task.done = False
+            task.ended = task.done = task.overrun = False
         if task.kind == "ao" and task.written < task.samps_per_chan:
             raise DaqmxStatus(
                 E_OUTPUT_BUFFER_EMPTY,
@@ -274,14 +275,16 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
             if t.kind == "ao" and t.written < task.samps_per_chan:
                 raise DaqmxStatus(E_OUTPUT_BUFFER_EMPTY, f"{t.name}: buffer not written")
         n = task.samps_per_chan
-        if task.sample_mode != FINITE:
+        continuous = task.sample_mode == CONTINUOUS
+        if continuous and outputs:
             raise DaqmxStatus(
                 E_INVALID_ATTRIBUTE_VALUE,
-                "the twin's device runs finite hardware-timed tasks (sample mode FINITE)",
+                "the twin's device generates finite analogue outputs only (sample mode "
+                "FINITE); continuous acquisition is for inputs",
             )
         task.running = True
         try:
-            self.rig.submit(Acquisition(task, inputs, outputs, n, task.rate))
+            self.rig.submit(Acquisition(task, inputs, outputs, n, task.rate, continuous))
         except DaqmxStatus:
             task.running = False
             raise
@@ -515,6 +518,16 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
         return pb.ReadCounterScalarU32Response(value=v)
 
     @staticmethod
+    def _check_overrun(task: Task) -> None:
+        if task.overrun:
+            raise DaqmxStatus(
+                E_SAMPLES_NO_LONGER_AVAILABLE,
+                f"{task.name}: the application is not able to keep up with the hardware "
+                f"acquisition: samples were overwritten in the buffer of {task.buffer} "
+                "samples a channel before they were read; stop and start the task again",
+            )
+
+    @staticmethod
     def _default_read(task: Task) -> int:
         """READ_ALL_AVAILABLE: a finite task's samples still to come (DAQmx waits for
         them), a continuous task's samples in the buffer, one on-demand sample."""
@@ -556,14 +569,19 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
             if n < 0:  # READ_ALL_AVAILABLE
                 n = self._default_read(task)
             remaining = task.samps_per_chan - (task.produced - task.available)
-            if n > remaining:
+            self._check_overrun(task)
+            if task.sample_mode == FINITE and n > remaining:
                 raise DaqmxStatus(
                     E_SAMPLES_WILL_NEVER_BE_AVAILABLE,
                     f"{n} samples asked for; the finite task has {remaining} more",
                 )
             if n * nch > MAX_READ_VALUES or request.array_size_in_samps < n * nch:
                 raise DaqmxStatus(E_READ_BUFFER_TOO_SMALL, f"{n} × {nch} values in one read")
-            task.cond.wait_for(lambda: task.available >= n or task.ended or not task.running, wait)
+            task.cond.wait_for(
+                lambda: task.available >= n or task.ended or not task.running or task.overrun,
+                wait,
+            )
+            self._check_overrun(task)
             got = task.take(min(n, task.available))
         status = 0 if got.shape[1] == n else E_SAMPLES_NOT_YET_AVAILABLE
         return got, status
@@ -694,6 +712,31 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
     def GetTimingAttributeDouble(self, request, context):
         v = self._attribute("task", request.attribute_raw, request.task.name)
         return pb.GetTimingAttributeDoubleResponse(value=float(v))
+
+    def SetBufferAttributeUInt32(self, request, context):
+        task = self._task(request.task)
+        if request.attribute_raw != 0x186C:  # Buf_Input_BufSize
+            raise DaqmxStatus(
+                E_ATTRIBUTE_NOT_SUPPORTED,
+                f"buffer attribute 0x{request.attribute_raw:X} is not supported by the twin",
+            )
+        if task.running and not task.done:
+            raise DaqmxStatus(E_TASK_RUNNING, f"task {task.name} is running")
+        if request.value * max(1, len(task.chans)) > MAX_BUFFER_VALUES:
+            raise DaqmxStatus(
+                E_SAMPS_PER_CHAN_TOO_BIG, f"a buffer of {request.value} samples a channel"
+            )
+        task.input_buf = int(request.value)
+        return pb.SetBufferAttributeUInt32Response()
+
+    def GetBufferAttributeUInt32(self, request, context):
+        task = self._task(request.task)
+        if request.attribute_raw != 0x186C:
+            raise DaqmxStatus(
+                E_ATTRIBUTE_NOT_SUPPORTED,
+                f"buffer attribute 0x{request.attribute_raw:X} is not supported by the twin",
+            )
+        return pb.GetBufferAttributeUInt32Response(value=task.buffer if task.timed else 0)
 
     def GetTimingAttributeInt32(self, request, context):
         v = self._attribute("task", request.attribute_raw, request.task.name)

@@ -11,7 +11,7 @@ import numpy as np
 
 from ...rigfile import AnalogWiring, CounterWiring
 from ...waveforms import Arbitrary
-from .status import FINITE
+from .status import FINITE, MAX_BUFFER_VALUES
 
 log = logging.getLogger(__name__)
 
@@ -53,7 +53,23 @@ class Task:
     available: int = 0
     produced: int = 0
     ended: bool = False
+    #: a continuous task's buffer overran: samples were lost before they were read
+    overrun: bool = False
+    #: the input buffer the client set (``in_stream.input_buf_size``; 0: DAQmx's default)
+    input_buf: int = 0
     cond: threading.Condition = field(default_factory=threading.Condition)
+
+    @property
+    def buffer(self) -> int:
+        """A continuous task's buffer [samples a channel]: the client's, else what the
+        timing asked for, at
+        least DAQmx's default for the rate (1 kS to 100 S/s, 10 kS to 10 kS/s, 100 kS
+        to 1 MS/s, else 1 MS), within the server's bound."""
+        if self.input_buf:
+            return min(self.input_buf, MAX_BUFFER_VALUES // max(1, len(self.chans)))
+        r = self.rate
+        default = 1_000 if r <= 100 else 10_000 if r <= 10_000 else 100_000 if r <= 1e6 else 10**6
+        return min(max(self.samps_per_chan, default), MAX_BUFFER_VALUES // max(1, len(self.chans)))
 
     @property
     def kind(self) -> str:
@@ -77,6 +93,9 @@ class Task:
                 self.blocks.append(block)
                 self.available += block.shape[1]
                 self.produced += block.shape[1]
+            if room is None and self.available > self.buffer:  # the ring buffer overran
+                self.overrun = True
+                self.take(self.available - self.buffer)
             self.cond.notify_all()
 
     def end(self) -> None:
@@ -121,6 +140,7 @@ class Acquisition:
     outputs: list[Task]
     n: int
     rate: float
+    continuous: bool = False
     stop: threading.Event = field(default_factory=threading.Event)
     #: set by the rig's thread once the run has ended (a stop waits for it)
     finished: threading.Event = field(default_factory=threading.Event)
