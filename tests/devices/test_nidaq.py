@@ -96,10 +96,10 @@ def test_the_served_device_answers_nidaqmx_and_refuses_what_it_lacks(served):
     # an RPC nobody implements: UNIMPLEMENTED, with its name on the server's side
     stub = nidaqmx._stubs.nidaqmx_pb2_grpc.NiDAQmxStub(grpc.insecure_channel(address))
     with pytest.raises(grpc.RpcError) as e:
-        stub.SelfTestDevice(nidaqmx._stubs.nidaqmx_pb2.SelfTestDeviceRequest(device_name="Dev1"))
+        stub.ConnectTerms(nidaqmx._stubs.nidaqmx_pb2.ConnectTermsRequest())
     assert e.value.code() == grpc.StatusCode.UNIMPLEMENTED
-    assert "SelfTestDevice" in e.value.details()
-    assert "ReadAnalogF64" in implemented_rpcs() and "SelfTestDevice" not in implemented_rpcs()
+    assert "ConnectTerms" in e.value.details()
+    assert "ReadAnalogF64" in implemented_rpcs() and "ConnectTerms" not in implemented_rpcs()
     assert not srv.servicer.tasks
 
 

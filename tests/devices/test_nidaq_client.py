@@ -144,3 +144,22 @@ def test_continuous_ai_reads_all_available_and_overruns_as_daqmx_does(served):
         task.stop()
         task.start()  # a restart clears it
         assert len(task.read(number_of_samples_per_channel=10)[0]) == 10
+
+
+def test_the_device_says_what_it_is_and_resets_and_self_tests(served):
+    srv, address = served
+    opts = nidaqmx.GrpcSessionOptions(grpc.insecure_channel(address), "")
+    device = nidaqmx.system.Device("Dev1", grpc_options=opts)
+    assert device.is_simulated is True
+    assert device.serial_num == nidaqmx.system.Device("Dev1", grpc_options=opts).serial_num > 0
+    assert device.product_category == nidaqmx.constants.ProductCategory.X_SERIES_DAQ
+    assert device.bus_type == nidaqmx.constants.BusType.PCIE
+    device.self_test_device()
+    with _task(address, "cont") as task:
+        task.ai_channels.add_ai_voltage_chan("Dev1/ai0")
+        task.timing.cfg_samp_clk_timing(1000, sample_mode=AcquisitionType.CONTINUOUS)
+        task.start()
+        device.reset_device()  # aborts the task, keeps it
+        assert srv.rig.acquisition is None and "cont" in srv.servicer.tasks
+        task.start()
+        assert len(task.read(number_of_samples_per_channel=5)) == 5

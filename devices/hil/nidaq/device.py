@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import logging
 import re
+import zlib
 from dataclasses import dataclass
 
 from core.channels import DAQ_MAX_RATE_HZ
@@ -41,6 +42,11 @@ class ServedDevice:
     ai_max_single_chan_rate: float = DAQ_MAX_RATE_HZ
     ai_max_multi_chan_rate: float = 10 * DAQ_MAX_RATE_HZ
     ao_max_rate: float = DAQ_MAX_RATE_HZ
+
+    @property
+    def serial(self) -> int:
+        """A serial number of its own, stable for the device's name (CRC-32 of it)."""
+        return zlib.crc32(self.name.encode()) & 0x7FFFFFFF
 
     @property
     def all_ai_voltage_rngs(self) -> tuple[float, ...]:

@@ -19,11 +19,13 @@ from session_pb2 import Session
 from .device import ServedDevice, expand
 from .rig import TwinRig
 from .status import (
+    BUS_PCIE,
     CHAN_TYPES,
     CONTINUOUS,
     DRIVER_VERSION,
     E_ATTRIBUTE_NOT_SUPPORTED,
     E_CHAN_ALREADY_IN_TASK,
+    E_DEV_CANNOT_BE_ACCESSED,
     E_DUPLICATE_TASK,
     E_INVALID_ATTRIBUTE_VALUE,
     E_INVALID_DEVICE_ID,
@@ -53,6 +55,7 @@ from .status import (
     MAX_TASKS,
     MAX_WAIT_S,
     ON_DEMAND,
+    PRODUCT_CATEGORY_X_SERIES,
     SAMPLE_CLOCK,
     TASK_ABORT_MODES,
     TERM_BITS,
@@ -601,6 +604,10 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
                 raise DaqmxStatus(E_INVALID_DEVICE_ID, f"Device identifier is invalid: {target}")
             table = {
                 0x631: d.product,
+                0x632: d.serial,  # SerialNum
+                0x29A9: PRODUCT_CATEGORY_X_SERIES,  # ProductCategory
+                0x2326: BUS_PCIE,  # BusType
+                0x22CA: True,  # IsSimulated: the twin is no hardware
                 0x231E: ", ".join(d.physical("ai")),
                 0x231F: ", ".join(d.physical("ao")),
                 0x2324: ", ".join(d.physical("ctr")),
@@ -668,6 +675,36 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
     def GetDeviceAttributeString(self, request, context):
         v = self._attribute("device", request.attribute_raw, request.device_name)
         return pb.GetDeviceAttributeStringResponse(value=str(v))
+
+    def GetDeviceAttributeUInt32(self, request, context):
+        v = self._attribute("device", request.attribute_raw, request.device_name)
+        return pb.GetDeviceAttributeUInt32Response(value=int(v))
+
+    def GetDeviceAttributeInt32(self, request, context):
+        v = self._attribute("device", request.attribute_raw, request.device_name)
+        return pb.GetDeviceAttributeInt32Response(value_raw=int(v))
+
+    def ResetDevice(self, request, context):
+        """DAQmx's reset: every task on the device aborted (not cleared), the analogue
+        outputs to 0 V, the digital lines low."""
+        self._check_device(request.device_name)
+        with self._lock:
+            tasks = list(self.tasks.values())
+        for task in tasks:
+            self._halt(task)
+        self.rig.write_lines(dict.fromkeys(self.rig.lines, False))
+        self.rig.write_ao(dict.fromkeys(self._physical["ao"], 0.0))
+        return pb.ResetDeviceResponse()
+
+    def SelfTestDevice(self, request, context):
+        self._check_device(request.device_name)
+        if not self.rig.answering:
+            raise DaqmxStatus(E_DEV_CANNOT_BE_ACCESSED, f"{self.dev.name} cannot be accessed")
+        return pb.SelfTestDeviceResponse()
+
+    def _check_device(self, name: str) -> None:
+        if name.lower() != self.dev.name.lower():
+            raise DaqmxStatus(E_INVALID_DEVICE_ID, f"Device identifier is invalid: {name}")
 
     def GetDeviceAttributeDouble(self, request, context):
         v = self._attribute("device", request.attribute_raw, request.device_name)

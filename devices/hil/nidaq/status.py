@@ -52,6 +52,7 @@ E_NO_CHANS = -200478  # CAN_NOT_PERFORM_OP_WHEN_NO_CHANS_IN_TASK
 E_CHAN_ALREADY_IN_TASK = -200489
 E_SAMPLES_NO_LONGER_AVAILABLE = -200279  # a continuous task's buffer overran
 E_TOO_MANY_CHANS = -200168
+E_DEV_CANNOT_BE_ACCESSED = -201003
 
 # DAQmx constants (nidaqmx.constants)
 TERMINAL_CODES = {10106: "differential", 10083: "rse", 10078: "nrse", 12529: "pseudo_differential"}
@@ -59,6 +60,7 @@ TERM_BITS = {"rse": 1, "nrse": 2, "differential": 4, "pseudo_differential": 8}
 FINITE, CONTINUOUS = 10178, 10123
 SAMPLE_CLOCK, ON_DEMAND = 10388, 10390  # SampleTimingType
 GROUP_BY_SCAN = 1
+PRODUCT_CATEGORY_X_SERIES, BUS_PCIE = 15858, 13612  # ProductCategory, BusType
 TASK_ABORT_MODES = (1, 6)  # TaskMode.TASK_STOP, TASK_ABORT
 COUNT_UP, COUNT_DOWN = 10128, 10124
 USAGE_VOLTAGE, USAGE_CURRENT = 10322, 10134
