@@ -719,6 +719,9 @@ def _deadline_channel_with_base(address: str) -> tuple[Any, _Deadlines]:
             options=[
                 ("grpc.max_receive_message_length", 32 * 1024 * 1024),
                 ("grpc.max_send_message_length", 32 * 1024 * 1024),
+                # never idle the connection: the served device clears the tasks of a
+                # client whose connection has ended
+                ("grpc.client_idle_timeout_ms", 2**31 - 1),
             ],
         ),
         deadlines,

@@ -4,12 +4,15 @@ nidaqmx-python's examples: finite and continuous AI through ``Task.read`` (and
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import time
 from pathlib import Path
 
 import grpc
 import nidaqmx
 import pytest
+from conftest import wait_until
 from nidaqmx.constants import READ_ALL_AVAILABLE, AcquisitionType
 
 from core.signals import SignalRange
@@ -163,3 +166,40 @@ def test_the_device_says_what_it_is_and_resets_and_self_tests(served):
         assert srv.rig.acquisition is None and "cont" in srv.servicer.tasks
         task.start()
         assert len(task.read(number_of_samples_per_channel=5)) == 5
+
+
+KILLED_CLIENT = """
+import sys, time, grpc, nidaqmx
+ch = grpc.insecure_channel(sys.argv[1])
+for name in ("k-ai", "k-ao"):
+    nidaqmx.Task(name, grpc_options=nidaqmx.GrpcSessionOptions(ch, name))
+print("ready", flush=True)
+time.sleep(60)
+"""
+
+
+def test_tasks_belong_to_their_clients_connection_and_go_with_it(served):
+    srv, address = served
+    mine = grpc.insecure_channel(address)
+    keep = _task(address, "keep", mine)
+    # a connection of its own (grpc shares one between a process's channels otherwise)
+    other = grpc.insecure_channel(address, options=[("grpc.use_local_subchannel_pool", 1)])
+    for name in ("a", "b"):
+        _task(address, name, other)
+    assert {"keep", "a", "b"} <= set(srv.servicer.tasks)
+    other.close()  # the client ends without clearing its tasks
+    wait_until(lambda: set(srv.servicer.tasks) == {"keep"}, timeout=5, what="a, b cleared")
+    # a killed process: its connection ends with it, and so do its tasks
+    p = subprocess.Popen(
+        [sys.executable, "-c", KILLED_CLIENT, address], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert p.stdout is not None and p.stdout.readline().strip() == "ready"
+        assert {"k-ai", "k-ao"} <= set(srv.servicer.tasks)
+    finally:
+        p.kill()
+        p.wait()
+    wait_until(lambda: set(srv.servicer.tasks) == {"keep"}, timeout=5, what="k-* cleared")
+    keep.ai_channels.add_ai_voltage_chan("Dev1/ai0")  # the live client's task is untouched
+    keep.close()
+    assert not srv.servicer.tasks

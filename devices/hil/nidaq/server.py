@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import logging
+import threading
 from collections.abc import Iterable
 from concurrent import futures
 from dataclasses import asdict
@@ -19,10 +20,11 @@ from ...faults import Fault
 from ...registry import KINDS
 from ...rigfile import RigFile
 from ...twin import TwinDevice
+from . import peers
 from .device import ServedDevice
 from .rig import TwinRig
 from .servicer import NidaqServicer, _bind
-from .status import MAX_MESSAGE_BYTES, SERVE_CHUNK_S, WORKERS
+from .status import MAX_MESSAGE_BYTES, REAP_S, SERVE_CHUNK_S, WORKERS
 
 log = logging.getLogger(__name__)
 
@@ -69,6 +71,8 @@ class NidaqHilServer:
         self.servicer = NidaqServicer(self.rig, ServedDevice(rig.device))
         self.port = 0
         self._server: grpc.Server | None = None
+        self._reaper: threading.Thread | None = None
+        self._reaping = threading.Event()
         #: for the twin console: the clients (gRPC does not tell; the tasks alive)
         self.counters = self.servicer.counters
 
@@ -100,10 +104,32 @@ class NidaqHilServer:
             raise OSError(f"cannot listen on {self.host}:{self.requested_port}")
         server.start()
         self._server, self.port = server, int(port)
+        self._reaping.clear()
+        if peers.can_tell():
+            self._reaper = threading.Thread(
+                target=self._reap, daemon=True, name="nidaq-task-reaper"
+            )
+            self._reaper.start()
+        else:
+            log.info("this system does not list TCP connections: tasks outlive their clients")
         log.info("twin NI-DAQmx device %s on %s:%d", self.rig_file.device, self.host, port)
         return int(port)
 
+    def _reap(self) -> None:
+        """Every ``REAP_S``: clear the tasks of clients whose connection has gone."""
+        while not self._reaping.wait(REAP_S):
+            try:
+                ports = peers.connected(self.port)
+                if ports is not None:
+                    self.servicer.reap(ports)
+            except Exception:  # the reaper must never die
+                log.exception("task reaper")
+
     def close(self) -> None:
+        self._reaping.set()
+        if self._reaper is not None:
+            self._reaper.join(timeout=2)
+            self._reaper = None
         if self._server is not None:
             self._server.stop(grace=0.5).wait(2)
             self._server = None

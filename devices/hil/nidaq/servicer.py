@@ -17,6 +17,7 @@ from nidaqmx._stubs import nidaqmx_pb2_grpc as pb_grpc
 from session_pb2 import Session
 
 from .device import ServedDevice, expand
+from .peers import peer_port
 from .rig import TwinRig
 from .status import (
     BUS_PCIE,
@@ -93,6 +94,29 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
         if task is None:
             raise DaqmxStatus(E_INVALID_TASK, f"task {session.name!r} does not exist")
         return task
+
+    def reap(self, connected: set[int]) -> list[str]:
+        """Clear the tasks whose client connection has gone (its port not in
+        ``connected``) at two checks in a row; the names cleared."""
+        gone = []
+        with self._lock:
+            tasks = list(self.tasks.values())
+        for task in tasks:
+            port = peer_port(task.owner)
+            if port is None or port in connected:
+                task.orphaned = False
+                continue
+            if not task.orphaned:
+                task.orphaned = True
+                continue
+            self._halt(task)
+            with self._lock:
+                if self.tasks.get(task.name) is task:
+                    del self.tasks[task.name]
+                    gone.append(task.name)
+        if gone:
+            log.info("cleared the tasks of clients gone: %s", ", ".join(gone))
+        return gone
 
     def _check_physical(self, name: str, kind: str) -> str:
         """``name`` as the device spells it (DAQmx's names ignore case: ``dev1/AI0``)."""
@@ -198,6 +222,7 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
                         E_DUPLICATE_TASK,
                         f"Task name specified conflicts with an existing task name: {name!r}",
                     )
+                self.tasks[name].owner = _peer(context)  # attached: it belongs to this client
                 return pb.CreateTaskResponse(task=Session(name=name), new_session_initialized=False)
             if request.initialization_behavior == 2:
                 raise DaqmxStatus(E_INVALID_TASK, f"no task {name!r} to attach to")
@@ -205,7 +230,7 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
                 raise DaqmxStatus(
                     E_TOO_MANY, f"more than {MAX_TASKS} tasks: clear tasks you no longer use"
                 )
-            self.tasks[name] = Task(name)
+            self.tasks[name] = Task(name, owner=_peer(context))
         return pb.CreateTaskResponse(task=Session(name=name), new_session_initialized=True)
 
     def ClearTask(self, request, context):
@@ -824,6 +849,13 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
 ERROR_STRINGS = {
     E_SAMPLES_NOT_YET_AVAILABLE: "Some or all of the samples requested have not yet been acquired.",
 }
+
+
+def _peer(context: Any) -> str:
+    try:
+        return str(context.peer())
+    except Exception:  # a context without a peer (tests calling the servicer directly)
+        return ""
 
 
 def _wait_s(timeout: float) -> float:

@@ -17,6 +17,8 @@ MAX_READ_VALUES = 2**21
 MAX_MESSAGE_BYTES = 32 * 1024 * 1024
 MAX_WAIT_S = 60.0
 MAX_ON_DEMAND_SAMPLES = 1000
+#: how often the server looks for tasks whose client's connection has gone [s]
+REAP_S = 0.5
 #: grpc worker threads (reads wait in one each)
 WORKERS = 8
 #: the twin's real-time chunks while served: 2 ms, so samples become readable at pace

@@ -58,6 +58,10 @@ class Task:
     #: the input buffer the client set (``in_stream.input_buf_size``; 0: DAQmx's default)
     input_buf: int = 0
     cond: threading.Condition = field(default_factory=threading.Condition)
+    #: the client connection (grpc peer) the task belongs to; "" none known
+    owner: str = ""
+    #: the owner's connection was missing at the last check (cleared at the next)
+    orphaned: bool = False
 
     @property
     def buffer(self) -> int:
