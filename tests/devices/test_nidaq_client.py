@@ -203,3 +203,24 @@ def test_tasks_belong_to_their_clients_connection_and_go_with_it(served):
     keep.ai_channels.add_ai_voltage_chan("Dev1/ai0")  # the live client's task is untouched
     keep.close()
     assert not srv.servicer.tasks
+
+
+def test_ao_writes_on_demand_and_hardware_timed_clocking_the_ai(served):
+    _, address = served
+    with _task(address, "hold") as hold:  # on demand: the value is held at once
+        hold.ao_channels.add_ao_voltage_chan("Dev1/ao0", min_val=-10, max_val=10)
+        assert hold.write(0.0) == 1
+    with _task(address, "ao") as ao, _task(address, "ai") as ai:
+        ao.ao_channels.add_ao_voltage_chan("Dev1/ao0", min_val=-10, max_val=10)
+        ao.timing.cfg_samp_clk_timing(1000, samps_per_chan=300)
+        assert ao.write([0.0] * 300) == 300  # hardware-timed: written, not started
+        ai.ai_channels.add_ai_voltage_chan("Dev1/ai0")
+        ai.timing.cfg_samp_clk_timing(1000, source="/Dev1/ao/SampleClock", samps_per_chan=300)
+        ai.start()
+        ao.start()
+        data = ai.read(number_of_samples_per_channel=READ_ALL_AVAILABLE, timeout=3)
+        assert len(data) == 300
+        ao.wait_until_done(timeout=2)
+        with pytest.raises(nidaqmx.DaqError) as e:
+            ao.write([1.0] * 300)  # running until stopped: its buffer is fixed
+        assert e.value.error_code == -200479

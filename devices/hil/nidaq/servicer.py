@@ -38,7 +38,6 @@ from .status import (
     E_PHYS_CHAN_MEAS_TYPE,
     E_PHYSICAL_CHAN_DOES_NOT_EXIST,
     E_READ_BUFFER_TOO_SMALL,
-    E_RESOURCE_RESERVED,
     E_SAMP_RATE_TOO_HIGH,
     E_SAMPLES_NO_LONGER_AVAILABLE,
     E_SAMPLES_NOT_YET_AVAILABLE,
@@ -460,7 +459,9 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
                 )
         if task.timed:
             if task.running:
-                raise DaqmxStatus(E_RESOURCE_RESERVED, f"{task.name} runs; its buffer is fixed")
+                raise DaqmxStatus(
+                    E_TASK_RUNNING, f"{task.name} is running (stop it first): its buffer is fixed"
+                )
             assert task.out is not None
             if task.written + n > task.samps_per_chan:
                 raise DaqmxStatus(
