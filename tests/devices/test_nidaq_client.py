@@ -61,6 +61,11 @@ def test_finite_ai_through_task_read_and_its_timing_attributes(served):
     with _task(address, "one") as task:  # on demand: one value of one channel
         task.ai_channels.add_ai_voltage_chan("Dev1/ai0")
         assert isinstance(task.read(), float)
+    with _task(address, "ci") as task:  # a counter through Task.read too
+        task.ci_channels.add_ci_count_edges_chan("Dev1/ctr0")
+        task.timing.cfg_samp_clk_timing(1000, samps_per_chan=50)
+        counts = task.read(number_of_samples_per_channel=50)
+        assert len(counts) == 50 and all(c >= 0 for c in counts)
 
 
 def test_the_task_state_model_is_daqmxs(served):

@@ -23,6 +23,7 @@ from .status import (
     BUS_PCIE,
     CHAN_TYPES,
     CONTINUOUS,
+    COUNT_EDGES,
     DRIVER_VERSION,
     E_ATTRIBUTE_NOT_SUPPORTED,
     E_CHAN_ALREADY_IN_TASK,
@@ -538,6 +539,19 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
             status=status, read_array=counts.ravel().tolist(), samps_per_chan_read=x.shape[1]
         )
 
+    def ReadCounterF64Ex(self, request, context):
+        """Counts as float64 (``Task.read`` of a counter task)."""
+        task = self._task(request.task)
+        if task.kind != "ci":
+            raise DaqmxStatus(E_PHYS_CHAN_MEAS_TYPE, f"{task.name} has no counters")
+        x, status = self._read(task, request)
+        counts = np.mod(x, 2**32)
+        if request.fill_mode_raw == GROUP_BY_SCAN:
+            counts = counts.T
+        return pb.ReadCounterF64ExResponse(
+            status=status, read_array=counts.ravel().tolist(), samps_per_chan_read=x.shape[1]
+        )
+
     def ReadCounterScalarU32(self, request, context):
         task = self._task(request.task)
         if task.kind != "ci" or len(task.chans) != 1:
@@ -832,6 +846,8 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
         if attr == 0x695 and c.kind == "ai":  # AI_MeasType
             value = USAGE_CURRENT if c.current else USAGE_VOLTAGE
             return pb.GetChanAttributeInt32Response(value_raw=value)
+        if attr == 0x18A0 and c.kind == "ci":  # CI_MeasType
+            return pb.GetChanAttributeInt32Response(value_raw=COUNT_EDGES)
         if attr == 0x1108 and c.kind == "ao":  # AO_OutputType
             value = USAGE_CURRENT if c.current else USAGE_VOLTAGE
             return pb.GetChanAttributeInt32Response(value_raw=value)
