@@ -118,6 +118,12 @@ def test_names_ignore_case_and_requests_are_bounded_before_they_expand(served):
         task.timing.cfg_samp_clk_timing(1000, samps_per_chan=100)
         task.ao_channels.add_ao_voltage_chan("Dev1/ao1")
         assert task.write([[0.0] * 100, [0.5] * 100]) == 100
+    with _task(address, "one-sample") as task:  # refused at its start, not on the twin
+        task.ai_channels.add_ai_voltage_chan("Dev1/ai0")
+        task.timing.cfg_samp_clk_timing(1000, samps_per_chan=1)
+        with pytest.raises(nidaqmx.DaqError) as e:
+            task.start()
+        assert e.value.error_code == -200077
     assert srv.servicer.counters["errors"] >= 3
 
 

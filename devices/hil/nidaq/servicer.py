@@ -304,6 +304,11 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
                 raise DaqmxStatus(E_OUTPUT_BUFFER_EMPTY, f"{t.name}: buffer not written")
         n = task.samps_per_chan
         continuous = task.sample_mode == CONTINUOUS
+        if not continuous and n < 2:
+            raise DaqmxStatus(
+                E_INVALID_ATTRIBUTE_VALUE,
+                f"{task.name}: a finite task takes at least 2 samples a channel ({n} given)",
+            )
         if continuous and outputs:
             raise DaqmxStatus(
                 E_INVALID_ATTRIBUTE_VALUE,
