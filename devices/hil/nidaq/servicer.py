@@ -17,27 +17,34 @@ from nidaqmx._stubs import nidaqmx_pb2_grpc as pb_grpc
 from session_pb2 import Session
 
 from .device import ServedDevice, expand
+from .peers import peer_port
 from .rig import TwinRig
 from .status import (
+    BUS_PCIE,
     CHAN_TYPES,
     CONTINUOUS,
+    COUNT_EDGES,
     DRIVER_VERSION,
     E_ATTRIBUTE_NOT_SUPPORTED,
+    E_CHAN_ALREADY_IN_TASK,
+    E_DEV_CANNOT_BE_ACCESSED,
     E_DUPLICATE_TASK,
     E_INVALID_ATTRIBUTE_VALUE,
     E_INVALID_DEVICE_ID,
     E_INVALID_TASK,
     E_INVALID_TERM,
+    E_NO_CHANS,
     E_NO_MORE_SPACE,
     E_OUTPUT_BUFFER_EMPTY,
     E_PHYS_CHAN_MEAS_TYPE,
     E_PHYSICAL_CHAN_DOES_NOT_EXIST,
     E_READ_BUFFER_TOO_SMALL,
-    E_RESOURCE_RESERVED,
     E_SAMP_RATE_TOO_HIGH,
+    E_SAMPLES_NO_LONGER_AVAILABLE,
     E_SAMPLES_NOT_YET_AVAILABLE,
     E_SAMPLES_WILL_NEVER_BE_AVAILABLE,
     E_SAMPS_PER_CHAN_TOO_BIG,
+    E_TASK_RUNNING,
     E_TOO_MANY,
     E_WRITE_NUM_CHANS_MISMATCH,
     FINITE,
@@ -48,6 +55,9 @@ from .status import (
     MAX_READ_VALUES,
     MAX_TASKS,
     MAX_WAIT_S,
+    ON_DEMAND,
+    PRODUCT_CATEGORY_X_SERIES,
+    SAMPLE_CLOCK,
     TASK_ABORT_MODES,
     TERM_BITS,
     TERMINAL_CODES,
@@ -75,6 +85,7 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
         self.calls: dict[str, int] = {}
         names = {k: set(device.physical(k)) for k in ("ai", "ao", "ctr", "line")}
         self._physical = names
+        self._canonical = {k: {n.lower(): n for n in v} for k, v in names.items()}
 
     # ---- helpers ------------------------------------------------------------------------
     def _task(self, session: Session) -> Task:
@@ -84,22 +95,48 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
             raise DaqmxStatus(E_INVALID_TASK, f"task {session.name!r} does not exist")
         return task
 
-    def _check_physical(self, name: str, kind: str) -> None:
+    def reap(self, connected: set[int]) -> list[str]:
+        """Clear the tasks whose client connection has gone (its port not in
+        ``connected``) at two checks in a row; the names cleared."""
+        gone = []
+        with self._lock:
+            tasks = list(self.tasks.values())
+        for task in tasks:
+            port = peer_port(task.owner)
+            if port is None or port in connected:
+                task.orphaned = False
+                continue
+            if not task.orphaned:
+                task.orphaned = True
+                continue
+            self._halt(task)
+            with self._lock:
+                if self.tasks.get(task.name) is task:
+                    del self.tasks[task.name]
+                    gone.append(task.name)
+        if gone:
+            log.info("cleared the tasks of clients gone: %s", ", ".join(gone))
+        return gone
+
+    def _check_physical(self, name: str, kind: str) -> str:
+        """``name`` as the device spells it (DAQmx's names ignore case: ``dev1/AI0``)."""
         dev = name.split("/", 1)[0]
-        if dev != self.dev.name:
+        if dev.lower() != self.dev.name.lower():
             raise DaqmxStatus(
                 E_INVALID_DEVICE_ID,
                 f"Device identifier is invalid: {dev!r} (this server has {self.dev.name})",
             )
-        if name not in self._physical[kind]:
+        canonical = self._canonical[kind].get(name.lower())
+        if canonical is None:
             raise DaqmxStatus(
                 E_PHYSICAL_CHAN_DOES_NOT_EXIST,
                 f"Physical channel specified does not exist on this device: {name}",
             )
+        return canonical
 
     def _add(self, task: Task, chans: list[Chan]) -> None:
-        if task.running:
-            raise DaqmxStatus(E_RESOURCE_RESERVED, f"task {task.name} is running")
+        if task.running and not task.done:
+            raise DaqmxStatus(E_TASK_RUNNING, f"task {task.name} is running")
         if task.chans and task.kind != chans[0].kind:
             raise DaqmxStatus(
                 E_PHYS_CHAN_MEAS_TYPE,
@@ -110,18 +147,21 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
         known = {c.physical for c in task.chans}
         for c in chans:
             if c.physical in known:
-                raise DaqmxStatus(E_RESOURCE_RESERVED, f"{c.physical} is in the task already")
+                raise DaqmxStatus(E_CHAN_ALREADY_IN_TASK, f"{c.physical} is in the task already")
         task.chans += chans
+        if task.kind == "ao" and task.timed:  # a channel after the timing: a new buffer
+            task.out = np.zeros((len(task.chans), task.samps_per_chan))
+            task.written = 0
 
     def _analog(self, request: Any, kind: str, current: bool, terminal: int | None = None) -> Chan:
         task = self._task(request.task)
-        names = expand(request.physical_channel)
+        names = expand(request.physical_channel, required=True)
         lo, hi = float(request.min_val), float(request.max_val)
         if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
             raise DaqmxStatus(E_INVALID_ATTRIBUTE_VALUE, f"min {lo!r} must be below max {hi!r}")
         chans = []
-        for i, name in enumerate(names):
-            self._check_physical(name, kind)
+        for i, given_name in enumerate(names):
+            name = self._check_physical(given_name, kind)
             self._check_range(name, kind, current, lo, hi, request)
             if terminal is not None and terminal not in (-1, 0) and terminal not in TERMINAL_CODES:
                 raise DaqmxStatus(E_INVALID_ATTRIBUTE_VALUE, f"terminal configuration {terminal}")
@@ -177,8 +217,12 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
                 self._unnamed += 1
                 name = f"_unnamedTask<{self._unnamed}>"
             if name in self.tasks:
-                if request.initialization_behavior == 1:
-                    raise DaqmxStatus(E_DUPLICATE_TASK, f"task {name!r} exists")
+                if request.initialization_behavior != 2:  # only ATTACH attaches
+                    raise DaqmxStatus(
+                        E_DUPLICATE_TASK,
+                        f"Task name specified conflicts with an existing task name: {name!r}",
+                    )
+                self.tasks[name].owner = _peer(context)  # attached: it belongs to this client
                 return pb.CreateTaskResponse(task=Session(name=name), new_session_initialized=False)
             if request.initialization_behavior == 2:
                 raise DaqmxStatus(E_INVALID_TASK, f"no task {name!r} to attach to")
@@ -186,7 +230,7 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
                 raise DaqmxStatus(
                     E_TOO_MANY, f"more than {MAX_TASKS} tasks: clear tasks you no longer use"
                 )
-            self.tasks[name] = Task(name)
+            self.tasks[name] = Task(name, owner=_peer(context))
         return pb.CreateTaskResponse(task=Session(name=name), new_session_initialized=True)
 
     def ClearTask(self, request, context):
@@ -225,15 +269,19 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
         return pb.WaitUntilTaskDoneResponse()
 
     def _start(self, task: Task) -> None:
-        if task.running:
-            return
+        if task.running and not task.done:
+            raise DaqmxStatus(
+                E_TASK_RUNNING,
+                f"Specified operation cannot be performed while the task is running: "
+                f"{task.name} is started already (stop it first)",
+            )
         if not task.chans:
-            raise DaqmxStatus(-200478, f"task {task.name} has no channels")
+            raise DaqmxStatus(E_NO_CHANS, f"task {task.name} has no channels")
         if not task.timed:
             return  # on-demand: reads and writes act at once
         with task.cond:
             task.blocks, task.available, task.produced = [], 0, 0
-            task.ended = task.done = False
+            task.ended = task.done = task.overrun = False
         if task.kind == "ao" and task.written < task.samps_per_chan:
             raise DaqmxStatus(
                 E_OUTPUT_BUFFER_EMPTY,
@@ -255,14 +303,21 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
             if t.kind == "ao" and t.written < task.samps_per_chan:
                 raise DaqmxStatus(E_OUTPUT_BUFFER_EMPTY, f"{t.name}: buffer not written")
         n = task.samps_per_chan
-        if task.sample_mode != FINITE:
+        continuous = task.sample_mode == CONTINUOUS
+        if not continuous and n < 2:
             raise DaqmxStatus(
                 E_INVALID_ATTRIBUTE_VALUE,
-                "the twin's device runs finite hardware-timed tasks (sample mode FINITE)",
+                f"{task.name}: a finite task takes at least 2 samples a channel ({n} given)",
+            )
+        if continuous and outputs:
+            raise DaqmxStatus(
+                E_INVALID_ATTRIBUTE_VALUE,
+                "the twin's device generates finite analogue outputs only (sample mode "
+                "FINITE); continuous acquisition is for inputs",
             )
         task.running = True
         try:
-            self.rig.submit(Acquisition(task, inputs, outputs, n, task.rate))
+            self.rig.submit(Acquisition(task, inputs, outputs, n, task.rate, continuous))
         except DaqmxStatus:
             task.running = False
             raise
@@ -293,10 +348,11 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
             )
 
     def _halt(self, task: Task) -> None:
+        """Stop ``task``, synchronously: when it clocks the running acquisition, that
+        has ended on the twin when this returns."""
         acq = self.rig.acquisition or self.rig._pending
         if acq is not None and task is acq.master:
-            acq.stop.set()
-            self.rig.device.stop()
+            self.rig.cancel(acq)
         task.running = False
         with task.cond:
             task.cond.notify_all()
@@ -320,9 +376,7 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
 
     def CreateDOChan(self, request, context):
         task = self._task(request.task)
-        names = expand(request.lines)
-        for name in names:
-            self._check_physical(name, "line")
+        names = [self._check_physical(n, "line") for n in expand(request.lines, required=True)]
         if request.line_grouping_raw == 1:  # one channel for all lines
             chans = [
                 Chan(request.name_to_assign_to_lines or names[0], names[0], "do", line=n)
@@ -335,8 +389,7 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
 
     def CreateCICountEdgesChan(self, request, context):
         task = self._task(request.task)
-        name = request.counter.lstrip("/")
-        self._check_physical(name, "ctr")
+        name = self._check_physical(request.counter.lstrip("/"), "ctr")
         wiring = self.rig.by_physical.get(name)
         chan = Chan(request.name_to_assign_to_channel or name, name, "ci", wiring=wiring)
         self._add(task, [chan])
@@ -412,7 +465,9 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
                 )
         if task.timed:
             if task.running:
-                raise DaqmxStatus(E_RESOURCE_RESERVED, f"{task.name} runs; its buffer is fixed")
+                raise DaqmxStatus(
+                    E_TASK_RUNNING, f"{task.name} is running (stop it first): its buffer is fixed"
+                )
             assert task.out is not None
             if task.written + n > task.samps_per_chan:
                 raise DaqmxStatus(
@@ -489,6 +544,19 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
             status=status, read_array=counts.ravel().tolist(), samps_per_chan_read=x.shape[1]
         )
 
+    def ReadCounterF64Ex(self, request, context):
+        """Counts as float64 (``Task.read`` of a counter task)."""
+        task = self._task(request.task)
+        if task.kind != "ci":
+            raise DaqmxStatus(E_PHYS_CHAN_MEAS_TYPE, f"{task.name} has no counters")
+        x, status = self._read(task, request)
+        counts = np.mod(x, 2**32)
+        if request.fill_mode_raw == GROUP_BY_SCAN:
+            counts = counts.T
+        return pb.ReadCounterF64ExResponse(
+            status=status, read_array=counts.ravel().tolist(), samps_per_chan_read=x.shape[1]
+        )
+
     def ReadCounterScalarU32(self, request, context):
         task = self._task(request.task)
         if task.kind != "ci" or len(task.chans) != 1:
@@ -496,6 +564,27 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
         self._on_demand_wait(request.timeout)
         v = int(self.rig.sample_now(task.chans)[0]) % 2**32
         return pb.ReadCounterScalarU32Response(value=v)
+
+    @staticmethod
+    def _check_overrun(task: Task) -> None:
+        if task.overrun:
+            raise DaqmxStatus(
+                E_SAMPLES_NO_LONGER_AVAILABLE,
+                f"{task.name}: the application is not able to keep up with the hardware "
+                f"acquisition: samples were overwritten in the buffer of {task.buffer} "
+                "samples a channel before they were read; stop and start the task again",
+            )
+
+    @staticmethod
+    def _default_read(task: Task) -> int:
+        """READ_ALL_AVAILABLE: a finite task's samples still to come (DAQmx waits for
+        them), a continuous task's samples in the buffer, one on-demand sample."""
+        if not task.timed:
+            return 1
+        with task.cond:
+            if task.sample_mode == FINITE:
+                return max(0, task.samps_per_chan - (task.produced - task.available))
+            return task.available
 
     def _on_demand_wait(self, timeout: float) -> None:
         if not self.rig.answering:  # a silent twin: the read waits out its timeout
@@ -522,20 +611,25 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
             row = self.rig.sample_now(task.chans)
             return np.repeat(row[:, None], n, axis=1), 0
         wait = _wait_s(request.timeout)
+        if not task.running and not task.ended and not task.available:
+            self._start(task)  # DAQmx starts a task a read finds stopped (auto-start)
         with task.cond:
-            if n < 0:  # all available
-                n = task.available
+            if n < 0:  # READ_ALL_AVAILABLE
+                n = self._default_read(task)
             remaining = task.samps_per_chan - (task.produced - task.available)
-            if n > remaining:
+            self._check_overrun(task)
+            if task.sample_mode == FINITE and n > remaining:
                 raise DaqmxStatus(
                     E_SAMPLES_WILL_NEVER_BE_AVAILABLE,
                     f"{n} samples asked for; the finite task has {remaining} more",
                 )
             if n * nch > MAX_READ_VALUES or request.array_size_in_samps < n * nch:
                 raise DaqmxStatus(E_READ_BUFFER_TOO_SMALL, f"{n} × {nch} values in one read")
-            if not task.running and not task.ended and not task.available:
-                raise DaqmxStatus(-200983, f"{task.name} is not running")
-            task.cond.wait_for(lambda: task.available >= n or task.ended or not task.running, wait)
+            task.cond.wait_for(
+                lambda: task.available >= n or task.ended or not task.running or task.overrun,
+                wait,
+            )
+            self._check_overrun(task)
             got = task.take(min(n, task.available))
         status = 0 if got.shape[1] == n else E_SAMPLES_NOT_YET_AVAILABLE
         return got, status
@@ -551,10 +645,14 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
                 0x193B: d.name,
             }
         elif scope == "device":
-            if target != d.name:
+            if target.lower() != d.name.lower():
                 raise DaqmxStatus(E_INVALID_DEVICE_ID, f"Device identifier is invalid: {target}")
             table = {
                 0x631: d.product,
+                0x632: d.serial,  # SerialNum
+                0x29A9: PRODUCT_CATEGORY_X_SERIES,  # ProductCategory
+                0x2326: BUS_PCIE,  # BusType
+                0x22CA: True,  # IsSimulated: the twin is no hardware
                 0x231E: ", ".join(d.physical("ai")),
                 0x231F: ", ".join(d.physical("ao")),
                 0x2324: ", ".join(d.physical("ctr")),
@@ -575,8 +673,7 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
                 0x2FD3: [USAGE_VOLTAGE],
             }
         elif scope == "physical":
-            if target.lstrip("/") not in self._physical["ai"]:
-                self._check_physical(target.lstrip("/"), "ai")
+            self._check_physical(target.lstrip("/"), "ai")
             table = {0x2342: sum(TERM_BITS.values())}
         else:
             task = self.tasks.get(target)
@@ -592,12 +689,16 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
                 0x217B: len(names),  # read: channels read
                 0x217E: len(names),  # write: channels written
                 0x217F: per_chan,  # write: booleans (lines) a digital channel
-                0x31E8: task.available if task.timed else 1,  # default samples to read
-                0x1300: task.samps_per_chan,
-                0x1310: task.rate,
-                0x1184: task.sample_mode,
-                0x1222: task.available,  # AvailSampPerChan
-                0x1294: task.produced,  # CurrReadPos (total samples read and unread)
+                0x1823: ", ".join(names),  # read: ChannelsToRead (every channel)
+                0x31E8: self._default_read(task),  # read: DefaultNumberOfSamplesToRead
+                0x1223: task.available if task.timed else 0,  # read: AvailSampPerChan
+                0x192A: task.produced,  # read: TotalSampPerChanAcquired
+                0x1221: task.produced - task.available,  # read: CurrReadPos
+                0x1215: False,  # read: ReadAllAvailSamp
+                0x1300: task.sample_mode if task.timed else FINITE,  # SampQuantSampMode
+                0x1310: task.samps_per_chan,  # timing: SampQuantSampPerChan
+                0x1344: task.rate,  # timing: SampClkRate
+                0x1347: SAMPLE_CLOCK if task.timed else ON_DEMAND,  # timing: SampTimingType
             }
         if attr not in table:
             raise DaqmxStatus(
@@ -619,6 +720,36 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
     def GetDeviceAttributeString(self, request, context):
         v = self._attribute("device", request.attribute_raw, request.device_name)
         return pb.GetDeviceAttributeStringResponse(value=str(v))
+
+    def GetDeviceAttributeUInt32(self, request, context):
+        v = self._attribute("device", request.attribute_raw, request.device_name)
+        return pb.GetDeviceAttributeUInt32Response(value=int(v))
+
+    def GetDeviceAttributeInt32(self, request, context):
+        v = self._attribute("device", request.attribute_raw, request.device_name)
+        return pb.GetDeviceAttributeInt32Response(value_raw=int(v))
+
+    def ResetDevice(self, request, context):
+        """DAQmx's reset: every task on the device aborted (not cleared), the analogue
+        outputs to 0 V, the digital lines low."""
+        self._check_device(request.device_name)
+        with self._lock:
+            tasks = list(self.tasks.values())
+        for task in tasks:
+            self._halt(task)
+        self.rig.write_lines(dict.fromkeys(self.rig.lines, False))
+        self.rig.write_ao(dict.fromkeys(self._physical["ao"], 0.0))
+        return pb.ResetDeviceResponse()
+
+    def SelfTestDevice(self, request, context):
+        self._check_device(request.device_name)
+        if not self.rig.answering:
+            raise DaqmxStatus(E_DEV_CANNOT_BE_ACCESSED, f"{self.dev.name} cannot be accessed")
+        return pb.SelfTestDeviceResponse()
+
+    def _check_device(self, name: str) -> None:
+        if name.lower() != self.dev.name.lower():
+            raise DaqmxStatus(E_INVALID_DEVICE_ID, f"Device identifier is invalid: {name}")
 
     def GetDeviceAttributeDouble(self, request, context):
         v = self._attribute("device", request.attribute_raw, request.device_name)
@@ -664,22 +795,71 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
         v = self._attribute("task", request.attribute_raw, request.task.name)
         return pb.GetTimingAttributeDoubleResponse(value=float(v))
 
+    def SetBufferAttributeUInt32(self, request, context):
+        task = self._task(request.task)
+        if request.attribute_raw != 0x186C:  # Buf_Input_BufSize
+            raise DaqmxStatus(
+                E_ATTRIBUTE_NOT_SUPPORTED,
+                f"buffer attribute 0x{request.attribute_raw:X} is not supported by the twin",
+            )
+        if task.running and not task.done:
+            raise DaqmxStatus(E_TASK_RUNNING, f"task {task.name} is running")
+        if request.value * max(1, len(task.chans)) > MAX_BUFFER_VALUES:
+            raise DaqmxStatus(
+                E_SAMPS_PER_CHAN_TOO_BIG, f"a buffer of {request.value} samples a channel"
+            )
+        task.input_buf = int(request.value)
+        return pb.SetBufferAttributeUInt32Response()
+
+    def GetBufferAttributeUInt32(self, request, context):
+        task = self._task(request.task)
+        if request.attribute_raw != 0x186C:
+            raise DaqmxStatus(
+                E_ATTRIBUTE_NOT_SUPPORTED,
+                f"buffer attribute 0x{request.attribute_raw:X} is not supported by the twin",
+            )
+        return pb.GetBufferAttributeUInt32Response(value=task.buffer if task.timed else 0)
+
+    def GetTimingAttributeInt32(self, request, context):
+        v = self._attribute("task", request.attribute_raw, request.task.name)
+        return pb.GetTimingAttributeInt32Response(value_raw=int(v))
+
+    def GetReadAttributeString(self, request, context):
+        v = self._attribute("task", request.attribute_raw, request.task.name)
+        return pb.GetReadAttributeStringResponse(value=str(v))
+
+    def GetReadAttributeBool(self, request, context):
+        v = self._attribute("task", request.attribute_raw, request.task.name)
+        return pb.GetReadAttributeBoolResponse(value=bool(v))
+
     def GetTimingAttributeUInt64(self, request, context):
         v = self._attribute("task", request.attribute_raw, request.task.name)
         return pb.GetTimingAttributeUInt64Response(value=int(v))
 
     def GetChanAttributeInt32(self, request, context):
         task = self._task(request.task)
-        if request.attribute_raw != 0x187F:  # ChanType
-            raise DaqmxStatus(
-                E_ATTRIBUTE_NOT_SUPPORTED,
-                f"channel attribute 0x{request.attribute_raw:X} is not supported by the twin",
-            )
-        names = set(expand(request.channel))
-        chans = [c for c in task.chans if c.name in names or c.physical in names] or task.chans
+        attr = request.attribute_raw
+        names = {n.lower() for n in expand(request.channel)}
+        chans = [
+            c for c in task.chans if c.name.lower() in names or c.physical.lower() in names
+        ] or task.chans
         if not chans:
             raise DaqmxStatus(E_INVALID_TASK, f"{task.name} has no channel {request.channel!r}")
-        return pb.GetChanAttributeInt32Response(value_raw=CHAN_TYPES[chans[0].kind])
+        c = chans[0]
+        if attr == 0x187F:  # ChanType
+            return pb.GetChanAttributeInt32Response(value_raw=CHAN_TYPES[c.kind])
+        if attr == 0x695 and c.kind == "ai":  # AI_MeasType
+            value = USAGE_CURRENT if c.current else USAGE_VOLTAGE
+            return pb.GetChanAttributeInt32Response(value_raw=value)
+        if attr == 0x18A0 and c.kind == "ci":  # CI_MeasType
+            return pb.GetChanAttributeInt32Response(value_raw=COUNT_EDGES)
+        if attr == 0x1108 and c.kind == "ao":  # AO_OutputType
+            value = USAGE_CURRENT if c.current else USAGE_VOLTAGE
+            return pb.GetChanAttributeInt32Response(value_raw=value)
+        raise DaqmxStatus(
+            E_ATTRIBUTE_NOT_SUPPORTED,
+            f"channel attribute 0x{attr:X} is not supported by the twin ({c.kind})",
+        )
 
     def GetErrorString(self, request, context):
         return pb.GetErrorStringResponse(
@@ -691,6 +871,13 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
 ERROR_STRINGS = {
     E_SAMPLES_NOT_YET_AVAILABLE: "Some or all of the samples requested have not yet been acquired.",
 }
+
+
+def _peer(context: Any) -> str:
+    try:
+        return str(context.peer())
+    except Exception:  # a context without a peer (tests calling the servicer directly)
+        return ""
 
 
 def _wait_s(timeout: float) -> float:

@@ -10,15 +10,21 @@ log = logging.getLogger(__name__)
 #: values one read returns, a request's size, a read's longest wait [s]
 MAX_TASKS = 32
 MAX_CHANNELS = 32
+#: a channel list's characters (32 names take a few hundred)
+MAX_LIST_CHARS = 4096
 MAX_BUFFER_VALUES = 2**23
 MAX_READ_VALUES = 2**21
 MAX_MESSAGE_BYTES = 32 * 1024 * 1024
 MAX_WAIT_S = 60.0
 MAX_ON_DEMAND_SAMPLES = 1000
+#: how often the server looks for tasks whose client's connection has gone [s]
+REAP_S = 0.5
 #: grpc worker threads (reads wait in one each)
 WORKERS = 8
 #: the twin's real-time chunks while served: 2 ms, so samples become readable at pace
 SERVE_CHUNK_S = 0.002
+#: a continuous acquisition runs on the twin in segments of this length [s]
+CONTINUOUS_SEGMENT_S = 0.25
 #: the rig thread's idle period: how soon a manifold change or a start is taken up [s]
 IDLE_S = 0.005
 #: what nidaqmx is told of the driver (≥ 24.5: it asks for the default read count)
@@ -43,14 +49,23 @@ E_WRITE_NUM_CHANS_MISMATCH = -200524
 E_PHYS_CHAN_MEAS_TYPE = -200431
 E_INVALID_TERM = -200254
 E_TOO_MANY = -200592
+E_TASK_RUNNING = -200479  # CAN_NOT_PERFORM_OP_WHILE_TASK_RUNNING
+E_NO_CHANS = -200478  # CAN_NOT_PERFORM_OP_WHEN_NO_CHANS_IN_TASK
+E_CHAN_ALREADY_IN_TASK = -200489
+E_SAMPLES_NO_LONGER_AVAILABLE = -200279  # a continuous task's buffer overran
+E_TOO_MANY_CHANS = -200168
+E_DEV_CANNOT_BE_ACCESSED = -201003
 
 # DAQmx constants (nidaqmx.constants)
 TERMINAL_CODES = {10106: "differential", 10083: "rse", 10078: "nrse", 12529: "pseudo_differential"}
 TERM_BITS = {"rse": 1, "nrse": 2, "differential": 4, "pseudo_differential": 8}
 FINITE, CONTINUOUS = 10178, 10123
+SAMPLE_CLOCK, ON_DEMAND = 10388, 10390  # SampleTimingType
 GROUP_BY_SCAN = 1
+PRODUCT_CATEGORY_X_SERIES, BUS_PCIE = 15858, 13612  # ProductCategory, BusType
 TASK_ABORT_MODES = (1, 6)  # TaskMode.TASK_STOP, TASK_ABORT
 COUNT_UP, COUNT_DOWN = 10128, 10124
+COUNT_EDGES = 10125  # UsageTypeCI
 USAGE_VOLTAGE, USAGE_CURRENT = 10322, 10134
 #: ChannelType of each kind of channel
 CHAN_TYPES = {"ai": 10100, "ao": 10102, "do": 10153, "ci": 10131}
