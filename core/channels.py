@@ -62,6 +62,8 @@ UNITS = {
 }
 #: the channels a rig's transducers measure (the rest are the bench's own outputs)
 SENSED = ("spool", "flow", "p_a", "p_b", "p_p", "p_t", "tank_flow", "oil_temp")
+#: the bench's channels: the command output, then what the transducers measure
+BENCH_CHANNELS = ("command", *SENSED)
 #: the highest sample rate any supported analogue DAQ plays hardware-timed [Hz]; a
 #: device's own capabilities say what it does (devices.capabilities)
 DAQ_MAX_RATE_HZ = 20_000.0

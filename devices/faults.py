@@ -21,6 +21,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from core.channels import SENSED
 from core.validate import Range, did_you_mean, non_negative
 from core.yamlspec import NUMBER, Document, Key, KeyPath, Problem, check_mapping
 
@@ -34,7 +35,7 @@ KINDS = (
 )
 NEEDS_CHANNEL = ("sensor_dropout", "sensor_stuck")
 #: the sensors a sensor fault can hit (the rig profile's sensors)
-SENSOR_CHANNELS = ("spool", "flow", "p_a", "p_b", "p_p", "p_t", "tank_flow", "oil_temp")
+SENSOR_CHANNELS = SENSED
 #: a fault in a recipe's ``twin: faults:`` list or a campaign's ``faults:``
 FAULT_KEYS = {
     "kind": Key(str, True),

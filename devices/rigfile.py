@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from core.channels import DAQ_MAX_RATE_HZ, UNITS, Circuit
+from core.channels import BENCH_CHANNELS, DAQ_MAX_RATE_HZ, UNITS, Circuit
 from core.sensors import Accuracy, Calibration, Sensor
 from core.signals import SignalRange, signal_problems
 from core.validate import ParameterError, Range, did_you_mean, non_negative
@@ -60,9 +60,6 @@ from .rig import (
 RIG_ENV = "BENCH_RIG"
 #: the rig files' ``daq.kind``s, one per device kind that reads a rig file (devices.registry)
 DAQ_KINDS = tuple(k.rig_kind for k in KINDS.values() if k.rig_kind)
-#: the bench channels a sensor measures (devices.twin.SENSED), and the command output
-SENSED = ("spool", "flow", "p_a", "p_b", "p_p", "p_t", "tank_flow", "oil_temp")
-BENCH_CHANNELS = ("command", *SENSED)
 #: DAQmx terminal configurations of an analogue input, by their rig-file names
 TERMINALS = ("differential", "rse", "nrse", "pseudo_differential", "default")
 #: physical channel names: ``Dev1/ai3``, ``cDAQ1Mod2/ao0``, ``Dev1/ctr0``, ``Dev1/port0/line4``

@@ -17,6 +17,7 @@ from textual.containers import Horizontal
 from textual.css.query import NoMatches
 from textual.widgets import DataTable, Footer, Input, RichLog, Static
 
+from core.channels import BENCH_CHANNELS
 from core.validate import ParameterError
 from core.yamlspec import parse_value
 from devices.can.protocol import STATES
@@ -29,7 +30,7 @@ HELP = (
     "fault KIND [CHANNEL|VALUE_BAR] injects a fault now (kinds: " + ", ".join(KINDS) + ");  "
     "clear [KIND] clears faults"
 )
-CHANNELS = ("command", "spool", "flow", "p_a", "p_b", "p_p", "p_t", "tank_flow", "oil_temp")
+CHANNELS = BENCH_CHANNELS
 
 
 class TwinConsole(App):
