@@ -62,8 +62,11 @@ def main() -> None:
     a = ap.parse_args()
     py = sys.executable
     runs = Path(tempfile.mkdtemp(prefix="cli-start-"))
-    env = {**os.environ, "BENCH_RUNS": str(runs), "VALVEBENCH_DB": ""}
-    env.pop("VALVEBENCH_DB")
+    env = {**os.environ, "BENCH_RUNS": str(runs)}
+    env.pop("VALVEBENCH_DB", None)
+    # as on a user's machine: Python keeps the modules' byte code (a session that sets
+    # PYTHONDONTWRITEBYTECODE would compile every module of ours at every start)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     bench = [py, "-m", "bench.cli"]
     commands = {
         "bench --help": [*bench, "--help"],
@@ -81,6 +84,8 @@ def main() -> None:
         commands["bench history (1 run)"] = [*bench, "history", "--out", str(runs)]
         commands["bench show RUN"] = [*bench, "show", run_id, "--out", str(runs)]
     wall([py, "-c", "import numpy"], env, 1)  # the file cache warm for both
+    for argv in commands.values():
+        wall(argv, env, 1)  # and the byte code of every module the commands import
     numpy_s = wall([py, "-c", "import numpy"], env, a.repeat)
     rows = {}
     for name, argv in commands.items():

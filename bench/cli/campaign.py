@@ -7,7 +7,6 @@ import json
 from typing import Any
 
 from rich.markup import escape
-from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
 from .common import (
@@ -64,6 +63,8 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     if args.workers is not None and not 1 <= args.workers <= 1024:
         raise UsageError(f"--workers {args.workers}: must be within 1 .. 1024")
     _quiet_dask(args.verbose)
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
     from ..campaign.engine import CampaignRun
     from ..campaign.spec import load_campaign
     from ..record import runs_dir
