@@ -136,6 +136,6 @@ def register_export(tsub: Any) -> None:
     ex.add_argument(
         "--step-us", type=float, default=100.0, help="the twin's fixed step [µs] (default 100)"
     )
-    ex.add_argument("-o", "--output", required=True, metavar="FILE.fmu")
+    ex.add_argument("-o", "--output", required=True, metavar="FILE.fmu", help="the FMU to write")
     add_json(ex)
     ex.set_defaults(func=cmd_twin_export)

@@ -288,7 +288,12 @@ def register(sub: Any) -> None:
         "export", help="checks and curves of runs as CSV, xlsx, MDF4 or TDMS, for QA systems"
     )
     ex.add_argument("runs", nargs="+", metavar="RUN", help="run ids (or their start) or folders")
-    ex.add_argument("--format", choices=("csv", "xlsx", "mdf4", "tdms"), default="csv")
+    ex.add_argument(
+        "--format",
+        choices=("csv", "xlsx", "mdf4", "tdms"),
+        default="csv",
+        help="the file format (default csv)",
+    )
     ex.add_argument(
         "-o",
         "--output",

@@ -314,7 +314,7 @@ def add_device(p: argparse.ArgumentParser, help: str | None = None) -> None:
         type=_kind_name,
         choices=tuple(KINDS),
         default="twin",
-        help=f"{help} — {kinds}" if help else kinds,
+        help=f"{help or 'the device the run drives (default twin)'} — {kinds}",
     )
 
 
@@ -355,8 +355,8 @@ def register(sub: Any) -> None:
     add_twin_set(r)
     r.add_argument("--realtime", action="store_true", help="pace the twin to the wall clock")
     add_out(r)
-    r.add_argument("--serial")
-    r.add_argument("--operator")
+    r.add_argument("--serial", help="the valve's serial number, recorded with the run")
+    r.add_argument("--operator", help="who runs the test, recorded with the run")
     add_db(r)
     add_bench(r, recorded=True)
     add_json(r)
@@ -368,7 +368,12 @@ def register(sub: Any) -> None:
         default=None,
         help="operator terminal UI (default when stdout is a terminal)",
     )
-    ui.add_argument("--no-ui", dest="ui", action="store_false")
+    ui.add_argument(
+        "--no-ui",
+        dest="ui",
+        action="store_false",
+        help="plain progress lines instead of the terminal UI (default in a pipe)",
+    )
     r.add_argument("--yes", action="store_true", help="skip operator confirmations (twin)")
     r.add_argument("--customer", metavar="NAME", help="the customer, for the certificate")
     r.add_argument(
@@ -389,7 +394,7 @@ def register(sub: Any) -> None:
     va = sub.add_parser("validate", help="check a recipe and print its plan")
     _entries(va)
     va.add_argument("recipe", nargs="?")
-    va.add_argument("--valve")
+    va.add_argument("--valve", help="catalogue id or valve file (overrides the recipe's)")
     add_twin_set(va)
     add_device(
         va,

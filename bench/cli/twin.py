@@ -333,7 +333,9 @@ def register(sub: Any) -> None:
     tsub = tw.add_subparsers(dest="twin_command", required=True)
     ver = tsub.add_parser("verify", help="fixed-step solver against the reference")
     ver.add_argument("valve")
-    ver.add_argument("--step-us", type=float, default=100.0)
+    ver.add_argument(
+        "--step-us", type=float, default=100.0, help="the fixed step [µs] (default 100)"
+    )
     add_twin_set(ver)
     ver.add_argument("--fmu", metavar="FILE.fmu", help="verify this exported FMU (FMPy)")
     add_json(ver)
@@ -348,7 +350,7 @@ def register(sub: Any) -> None:
         metavar="DIR",
         help="folder for the Bode and step plots (SVG)",
     )
-    ch.add_argument("--no-plots", action="store_true")
+    ch.add_argument("--no-plots", action="store_true", help="do not write the SVG plots")
     add_json(ch)
     ch.set_defaults(func=cmd_twin_characterize)
 
@@ -374,7 +376,7 @@ def register(sub: Any) -> None:
         "serve", help="the twin as the rig's DAQ (socketcand or NI-DAQmx gRPC, real time)"
     )
     sv.add_argument("valve")
-    sv.add_argument("--host", default="127.0.0.1")
+    sv.add_argument("--host", default="127.0.0.1", help="address to listen on (default loopback)")
     sv.add_argument("--port", type=int, default=29536, help="0: any free port (--json tells)")
     sv.add_argument(
         "--protocol",

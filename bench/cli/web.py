@@ -86,7 +86,7 @@ def register(sub: Any) -> None:
         "default ./runs or $BENCH_RUNS)",
     )
     w.add_argument("--host", default="127.0.0.1", help="address to listen on (default loopback)")
-    w.add_argument("--port", type=int, default=8080)
+    w.add_argument("--port", type=int, default=8080, help="port to listen on (default 8080)")
     w.add_argument(
         "--token",
         help="required on every request (Authorization: Bearer TOKEN); "
