@@ -9,7 +9,6 @@ from typing import Any
 from rich.console import Console
 from rich.markup import escape
 from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeRemainingColumn
-from rich.table import Table
 from rich.text import Text
 
 from procedures import PROCEDURES
@@ -29,14 +28,22 @@ from .events import (
 )
 from .limits import Limit, value_with_u
 from .outcome import Outcome
+from .tables import Col, Fitted, fitted
 
 
-def checks_table(result: dict[str, Any], failed_only: bool = False) -> Table:
+def checks_table(result: dict[str, Any], failed_only: bool = False) -> Fitted:
     """The checks of a run's result (``--json`` shape): each with its readable name, unit,
-    value ± U at its resolution, limit and decision, as the report states them."""
-    t = Table(title="Failed checks" if failed_only else "Checks")
-    for c in ("procedure", "characteristic", "value", "unit", "limit", "result"):
-        t.add_column(c, justify="right" if c == "value" else "left")
+    value ± U at its resolution, limit and decision, as the report states them; a table
+    where it fits the console, else one block per check (print it with ``crop=False``)."""
+    columns = [
+        Col("procedure"),
+        Col("characteristic", wrap=True),
+        Col("value", justify="right", wrap=True),
+        Col("unit"),
+        Col("limit", wrap=True),
+        Col("result"),
+    ]
+    rows: list[list[str | Text]] = []
     for p in result["procedures"]:
         proc = PROCEDURES.get(p["name"])
         for c in p["checks"]:
@@ -47,21 +54,23 @@ def checks_table(result: dict[str, Any], failed_only: bool = False) -> Table:
             decision = c.get("decision") or ("pass" if c["passed"] else "fail")
             ok = Text("pass", "green") if c["passed"] else Text(decision.upper(), "bold red")
             limit = Limit(c.get("min"), c.get("max"), c.get("nominal"))
-            t.add_row(
-                p["name"],
-                d.title if d else c["name"],
-                value_with_u(
-                    c["value"],
-                    c.get("uncertainty"),
-                    res,
-                    c.get("coverage_factor"),
-                    c.get("uncertainty_interval"),
-                ),
-                d.unit if d else "",
-                limit_text(limit, res, c.get("limit")),
-                ok,
+            rows.append(
+                [
+                    p["name"],
+                    d.title if d else c["name"],
+                    value_with_u(
+                        c["value"],
+                        c.get("uncertainty"),
+                        res,
+                        c.get("coverage_factor"),
+                        c.get("uncertainty_interval"),
+                    ),
+                    d.unit if d else "",
+                    limit_text(limit, res, c.get("limit")),
+                    ok,
+                ]
             )
-    return t
+    return fitted(columns, rows, "Failed checks" if failed_only else "Checks")
 
 
 def limit_text(limit: Limit, resolution: float | None, given: str | None = None) -> str:
@@ -178,7 +187,7 @@ class ConsoleView(Handlers):
         self.progress.stop()
         r = e.result
         if r.checks:
-            self.console.print(checks_table(r.as_dict()))
+            self.console.print(checks_table(r.as_dict()), crop=False)
         colour = {"passed": "green", "failed": "red", "characterised": "cyan"}.get(
             r.verdict, "yellow"
         )
@@ -189,4 +198,4 @@ class ConsoleView(Handlers):
             else ""
         )
         self.console.print(Text.assemble((r.verdict.upper(), f"bold {colour}"), reason, note))
-        self.console.print(f"record: {r.record_dir}")
+        self.console.print(f"record: {r.record_dir}", soft_wrap=True)

@@ -8,7 +8,6 @@ from typing import Any
 
 from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
-from rich.table import Table
 
 from .common import (
     EXIT_ABORTED,
@@ -107,30 +106,35 @@ def cmd_campaign(args: argparse.Namespace) -> int:
 
 
 def print_summary(summary: dict[str, Any]) -> None:
-    t = Table(title=f"Campaign {summary['campaign_id']} — {summary['status']}")
-    for c in ("check", "n", "bias", "u95", "false accept", "false reject", "guarded limit"):
-        t.add_column(c)
+    from ..tables import Col, fitted
+
+    columns = ("check", "n", "bias", "u95", "false accept", "false reject", "guarded limit")
+    rows = []
     for col, ch in summary["checks"].items():
         s = summary["characteristics"][col]
 
         def rate(x: Any) -> str:
             return "—" if x is None else f"{x * 100:.1f} %"
 
-        t.add_row(
-            f"{col} {ch['limit']}",
-            str(s["n"]),
-            "—" if s["bias"] is None else f"{s['bias']:+.4g}",
-            "—" if s["u95"] is None else f"{s['u95']:.4g}",
-            f"{ch['false_accept']} ({rate(ch['false_accept_rate'])})",
-            f"{ch['false_reject']} ({rate(ch['false_reject_rate'])})",
-            json.dumps(ch.get("guarded_limit")),
+        rows.append(
+            [
+                f"{col} {ch['limit']}",
+                str(s["n"]),
+                "—" if s["bias"] is None else f"{s['bias']:+.4g}",
+                "—" if s["u95"] is None else f"{s['u95']:.4g}",
+                f"{ch['false_accept']} ({rate(ch['false_accept_rate'])})",
+                f"{ch['false_reject']} ({rate(ch['false_reject_rate'])})",
+                json.dumps(ch.get("guarded_limit")),
+            ]
         )
-    out.print(t)
+    title = f"Campaign {summary['campaign_id']} — {summary['status']}"
+    cols = [Col(c, wrap=c in ("check", "guarded limit")) for c in columns]
+    out.print(fitted(cols, rows, title), crop=False)
     out.print(
         f"{summary['members']} members ({summary['errors']} did not complete) on "
-        f"{summary['workers']} workers in {summary['wall_s']:.1f} s; "
-        f"record: {summary['record_dir']}"
+        f"{summary['workers']} workers in {summary['wall_s']:.1f} s; record:"
     )
+    out.print(str(summary["record_dir"]), soft_wrap=True)
 
 
 def campaign_show(args: argparse.Namespace, ident: str) -> int:

@@ -7,7 +7,6 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from rich.table import Table
 from rich.text import Text
 
 from ..outcome import Outcome
@@ -16,6 +15,7 @@ if TYPE_CHECKING:
     from ..record import RunRecord
     from ..record.filters import RunFilter
     from ..record.protocols import ResultsDatabase
+    from ..tables import Fitted
 from .common import (
     EXIT_OK,
     UsageError,
@@ -91,54 +91,44 @@ def cmd_history(args: argparse.Namespace) -> int:
         return EXIT_OK
     where = db_url(args, root)
     title = f"Runs in {root}" if where.same_file(root / INDEX) else f"Runs in {where.masked}"
-    out.print(history_table(rows, title, out.width))
+    out.print(history_table(rows, title), crop=False)
     return EXIT_OK
 
 
-def history_table(rows: list[dict[str, Any]], title: str, width: int) -> Table:
-    """The runs as a table that fits ``width`` columns: the run id never wraps (it is
-    what a user copies); on a narrow terminal the optional columns go first."""
-    optional = [
-        ("bench", 10),
-        ("operator", 12),
-        ("device", 8),
-        ("summary", 20),
-        ("reason", 30),
+def history_table(rows: list[dict[str, Any]], title: str, width: int = 0) -> Fitted:
+    """The runs, every column: a table where it fits the console, else one block per run
+    (the run id and serial whole, on one line each). ``width`` is the console's, read
+    when printed; kept for callers that pass it."""
+    from ..tables import Col, fitted
+
+    columns = [
+        Col("run"),
+        Col("started"),
+        Col("status"),
+        Col("valve"),
+        Col("serial"),
+        Col("bench"),
+        Col("operator"),
+        Col("device"),
+        Col("summary", wrap=True),
+        Col("reason", wrap=True),
     ]
-    id_width = max((len(r["id"]) for r in rows), default=10)
-    valve_width = max((len(r["valve"] or "") for r in rows), default=5)
-    needed = id_width + 16 + 11 + valve_width + 10 + 3 * 5 + 4
-    shown = []
-    for name, w in optional:
-        if needed + w + 3 <= width:
-            shown.append(name)
-            needed += w + 3
-    t = Table(title=title)
-    t.add_column("run", no_wrap=True)
-    t.add_column("started", no_wrap=True)
-    t.add_column("status", no_wrap=True)
-    t.add_column("valve", no_wrap=True)
-    t.add_column("serial", overflow="fold")
-    for name in shown:
-        t.add_column(name, overflow="fold")
-    for r in rows:
-        colour = COLOURS.get(r["status"], "yellow")
-        values = {
-            "bench": r.get("bench") or "",
-            "operator": r["operator"] or "",
-            "device": r["device"] or "",
-            "summary": r["summary"] or "",
-            "reason": r["reason"] or "",
-        }
-        t.add_row(
+    table = [
+        [
             r["id"],
             time.strftime("%Y-%m-%d %H:%M", time.localtime(r["started"])),
-            Text(str(r["status"]), colour),
-            r["valve"],
+            Text(str(r["status"]), COLOURS.get(r["status"], "yellow")),
+            r["valve"] or "",
             r["serial"] or "",
-            *(values[n] for n in shown),
-        )
-    return t
+            r.get("bench") or "",
+            r["operator"] or "",
+            r["device"] or "",
+            r["summary"] or "",
+            r["reason"] or "",
+        ]
+        for r in rows
+    ]
+    return fitted(columns, table, title)
 
 
 def cmd_show(args: argparse.Namespace) -> int:
@@ -148,16 +138,25 @@ def cmd_show(args: argparse.Namespace) -> int:
         emit_json(doc)
         return EXIT_OK
     from ..console import checks_table
+    from ..tables import Col, fitted
 
-    out.print(Text.assemble((doc["run_id"], "bold"), f"  {doc['status']}  {doc['reason'] or ''}"))
-    out.print(
-        f"valve {doc['valve']}  serial {doc['serial'] or '—'}  operator "
-        f"{doc['operator'] or '—'}  device {doc['device']}  recipe {doc['recipe']}"
-    )
+    out.print(Text(doc["run_id"], "bold"), soft_wrap=True)
     data = [a for a in doc["acquisitions"] if a.endswith(".h5")]
-    out.print(f"{len(data)} acquisitions in {record.path / 'data'}")
+    fields: list[tuple[str, str]] = [
+        ("status", str(doc["status"])),
+        ("reason", doc["reason"] or ""),
+        ("valve", doc["valve"]),
+        ("serial", doc["serial"] or "—"),
+        ("operator", doc["operator"] or "—"),
+        ("device", doc["device"]),
+        ("recipe", doc["recipe"]),
+        ("acquisitions", str(len(data))),
+    ]
+    out.print(fitted([Col(k, wrap=k == "reason") for k, _ in fields], [[v for _, v in fields]]))
+    out.print(f"{len(data)} acquisitions in:")
+    out.print(str(record.path / "data"), soft_wrap=True)
     if doc["procedures"]:
-        out.print(checks_table(doc))
+        out.print(checks_table(doc), crop=False)
     return EXIT_OK
 
 
@@ -214,24 +213,26 @@ def cmd_trend(args: argparse.Namespace) -> int:
     if not t.rows:
         out.print(f"no recorded values of {t.characteristic} under these filters in {root}")
         return EXIT_OK
-    t_ = Table(title=f"{t.title} ({t.characteristic}) over time [{t.unit}]")
-    wide = out.width >= 120  # the rule where there is room for it
-    columns = ("date", "run", "bench", "serial", "valve", "value", "limit", "result")
-    for c in (*columns, "rule") if wide else columns:
-        t_.add_column(c, overflow="fold")
-    for r in t.rows:
-        t_.add_row(
+    from ..tables import Col, fitted
+
+    columns = ("date", "run", "bench", "serial", "valve", "value", "limit", "result", "rule")
+    rows: list[list[str | Text]] = [
+        [
             r.date,
             r.run_id,
             r.bench or "—",
             r.serial or "—",
             r.valve,
             t.value_text(r),
-            r.limit,
+            str(r.limit),
             Text(r.result, "green" if r.passed else "red"),
-            *((r.rule or "—",) if wide else ()),
-        )
-    out.print(t_)
+            r.rule or "—",
+        ]
+        for r in t.rows
+    ]
+    title = f"{t.title} ({t.characteristic}) over time [{t.unit}]"
+    cols = [Col(c, wrap=c in ("value", "limit", "rule")) for c in columns]
+    out.print(fitted(cols, rows, title), crop=False)
     out.print(trend.terminal_plot(t))
     return EXIT_OK
 

@@ -6,7 +6,6 @@ import argparse
 import sys
 from typing import Any
 
-from rich.table import Table
 from rich.text import Text
 
 from core.net import is_loopback
@@ -119,34 +118,38 @@ def cmd_validate(args: argparse.Namespace) -> int:
             }
         )
         return EXIT_OK
-    t = Table(title=f"{recipe.name} — {recipe.valve.manufacturer} {recipe.valve.model}")
-    for col in (
-        "#",
-        "procedure",
-        "circuit",
-        "supply",
-        "acquisitions",
-        "duration",
-        *([device.transfer_column] if device.transfer_column else []),
-        "record",
-        "limits",
-    ):
-        t.add_column(col)
+    from ..tables import Col, fitted
+
+    columns = [
+        Col("#", justify="right"),
+        Col("procedure"),
+        Col("circuit", wrap=True),
+        Col("supply"),
+        Col("acquisitions", justify="right"),
+        Col("duration"),
+        *([Col(device.transfer_column)] if device.transfer_column else []),
+        Col("record"),
+        Col("limits"),
+    ]
+    rows = []
     steps = zip(recipe.steps, plans, c.steps, transfer, strict=True)
     for i, (st, p, sc, tr) in enumerate(steps):
         circuits = sorted({str(a.circuit) for a in p.actions})
-        t.add_row(
-            str(i + 1),
-            st.procedure,
-            ", ".join(circuits),
-            f"{st.supply_pressure_bar:g} bar",
-            str(len(p.actions)),
-            human_duration(p.duration_s),
-            *([human_duration(tr) if tr else "streamed"] if device.transfer_column else []),
-            human_bytes(sc.record_bytes),
-            ", ".join(f"{k} {v}" for k, v in st.limits.items()),
+        rows.append(
+            [
+                str(i + 1),
+                st.procedure,
+                ", ".join(circuits),
+                f"{st.supply_pressure_bar:g} bar",
+                str(len(p.actions)),
+                human_duration(p.duration_s),
+                *([human_duration(tr) if tr else "streamed"] if device.transfer_column else []),
+                human_bytes(sc.record_bytes),
+                "\n".join(f"{k} {v}" for k, v in st.limits.items()),  # one limit a line
+            ]
         )
-    out.print(t)
+    title = f"{recipe.name} — {recipe.valve.manufacturer} {recipe.valve.model}"
+    out.print(fitted(columns, rows, title), crop=False)
     if wiring is not None:
         print_wiring(args.rig_file, wiring)
     blocks = f"; {human_duration(sum(transfer))} of CAN block transfer" if any(transfer) else ""
@@ -196,7 +199,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.json:
         emit_json(doc)
     elif result.failed_checks:
-        out.print(checks_table(doc, failed_only=True))
+        out.print(checks_table(doc, failed_only=True), crop=False)
     return exit_code(result.status)
 
 
@@ -273,25 +276,28 @@ def _max_duration(p: argparse.ArgumentParser) -> None:
 
 def print_wiring(rig: Any, steps: list[dict[str, Any]]) -> None:
     """The rig file's wiring and what each step samples on it (``--device nidaq``)."""
-    t = Table(title=f"wiring — {rig.name} ({rig.path})")
-    for col in ("channel", "physical", "kind", "signal", "scale", "terminal"):
-        t.add_column(col)
-    for row in rig.wiring_table():
-        t.add_row(*row.values())
-    out.print(t)
-    s = Table(title=f"acquisitions on {rig.device}")
-    for col in ("procedure", "circuits", "rate", "AI channels", "outputs"):
-        s.add_column(col, overflow="fold")
+    from ..tables import Col, fitted
+
+    out.print(f"wiring — {rig.name}:")
+    out.print(str(rig.path), soft_wrap=True)
+    wiring = [[str(v) for v in row.values()] for row in rig.wiring_table()]
+    columns = ("channel", "physical", "kind", "signal", "scale", "terminal")
+    out.print(fitted([Col(c, wrap=c == "scale") for c in columns], wiring), crop=False)
+    rows = []
     for st in steps:
         ai = ", ".join(st["ai"]) + (f", {st['counter']}" if st["counter"] else "")
-        s.add_row(
-            st["procedure"],
-            ", ".join(st["circuits"]),
-            f"{st['max_rate_hz']:g} Hz",
-            f"{len(st['sampled'])}: {ai}",
-            ", ".join(st["ao"]),
+        rows.append(
+            [
+                st["procedure"],
+                ", ".join(st["circuits"]),
+                f"{st['max_rate_hz']:g} Hz",
+                f"{len(st['sampled'])}: {ai}",
+                ", ".join(st["ao"]),
+            ]
         )
-    out.print(s)
+    names = ("procedure", "circuits", "rate", "AI channels", "outputs")
+    cols = [Col(c, wrap=c in ("circuits", "AI channels", "outputs")) for c in names]
+    out.print(fitted(cols, rows, f"acquisitions on {rig.device}"), crop=False)
 
 
 def _kind_name(name: str) -> str:

@@ -56,15 +56,17 @@ def cmd_valves(args: argparse.Namespace) -> int:
     if args.json:
         emit_json({"valves": rows, "invalid": bad})
         return EXIT_OK
-    t = Table(title="Catalogue valves")
-    for c in ("id", "model", "kind", "rated flow", "source"):
-        t.add_column(c, overflow="fold")
+    from ..tables import Col, fitted
+
+    table = []
     for r in rows:
         flow = f"{r['rated_flow_lpm']:g} l/min @ {r['rated_dp_bar']:g} bar"
         if "rated_flow_lpm" in r["assumed"]:
             flow += " (assumed)"
-        t.add_row(r["id"], f"{r['manufacturer']} {r['model']}", r["kind"], flow, r["source"])
-    out.print(t)
+        table.append([r["id"], f"{r['manufacturer']} {r['model']}", r["kind"], flow, r["source"]])
+    columns: list[Col | str] = ["id", Col("model", wrap=True), "kind"]
+    columns += [Col("rated flow", wrap=True), Col("source", wrap=True)]
+    out.print(fitted(columns, table, "Catalogue valves"), crop=False)
     for b in bad:
         for problem in b["problems"]:
             err.print(styled("[bold red]invalid valve file:[/] ", problem), soft_wrap=True)
