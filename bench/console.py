@@ -9,6 +9,7 @@ from typing import Any
 from rich.console import Console
 from rich.markup import escape
 from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeRemainingColumn
+from rich.table import Column
 from rich.text import Text
 
 from procedures import PROCEDURES
@@ -95,14 +96,17 @@ class ConsoleView(Handlers):
 
     def __init__(self, console: Console) -> None:
         self.console = console
+        # the step's name whole (never an ellipsis); the bar takes what is left, and the
+        # live values fold onto a second line where the width is short
         self.progress = Progress(
-            TextColumn("{task.description}"),
-            BarColumn(),
-            TextColumn("{task.percentage:>3.0f}%"),
-            TimeRemainingColumn(),
-            TextColumn("{task.fields[live]}"),
+            TextColumn("{task.description}", table_column=Column(no_wrap=True)),
+            BarColumn(bar_width=None, table_column=Column(ratio=1, min_width=5)),
+            TextColumn("{task.percentage:>3.0f}%", table_column=Column(no_wrap=True)),
+            TimeRemainingColumn(table_column=Column(no_wrap=True)),
+            TextColumn("{task.fields[live]}", table_column=Column(no_wrap=True)),
             console=console,
             transient=False,
+            expand=True,
         )
         self.overall: TaskID | None = None
         self.steps: list[Any] = []
@@ -141,9 +145,17 @@ class ConsoleView(Handlers):
         if now - self._last < 0.1:
             return
         self._last = now
+        quantities = (
+            f"u {c['command'][-1] * 100:+6.1f} %",
+            f"Q {c['flow'][-1]:+6.2f} l/min",
+            f"pA {c['p_a'][-1]:5.1f}",
+            f"pB {c['p_b'][-1]:5.1f} bar",
+        )  # on two lines, pairs kept whole, where one line does not fit beside the bar
+        wide = self.console.width >= 110
         live = (
-            f"u {c['command'][-1] * 100:+6.1f} %  Q {c['flow'][-1]:+6.2f} l/min  "
-            f"pA {c['p_a'][-1]:5.1f}  pB {c['p_b'][-1]:5.1f} bar"
+            "  ".join(quantities)
+            if wide
+            else "\n".join(map("  ".join, (quantities[:2], quantities[2:])))
         )
         self.progress.update(step, completed=self._acq["base"] + t_end, live=live)
         if self.overall is not None:

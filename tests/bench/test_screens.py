@@ -3,6 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import re
+
+import pytest
+from conftest import bench
 
 from bench.cli import build_parser
 
@@ -18,3 +24,60 @@ def _options_without_help(p: argparse.ArgumentParser, path: str):
 
 def test_every_option_has_help():
     assert list(_options_without_help(build_parser(), "bench")) == []
+
+
+@pytest.fixture(scope="module")
+def one_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs")
+    r = bench(
+        "run", "recipes/flow.yaml", "--json", "--out", out, "--serial", "SN-0001",
+        "--operator", "ada",
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    return out, json.loads(r.stdout)
+
+
+def at(columns: int, *args) -> str:
+    """The command's stdout in a pipe at ``$COLUMNS`` ``columns``."""
+    r = bench(*args, env={**os.environ, "COLUMNS": str(columns)})
+    assert r.returncode == 0, r.stderr[-2000:]
+    return r.stdout
+
+
+@pytest.mark.parametrize("columns", [80, 200])
+def test_history_keeps_the_run_id_and_serial_whole(one_run, columns):
+    out, doc = one_run
+    for args in ((), ("--serial", "SN-0001")):
+        lines = at(columns, "history", "--out", out, *args).splitlines()
+        assert any(doc["run_id"] in x for x in lines)  # whole, on one line
+        assert any("SN-0001" in x for x in lines) and any("ada" in x for x in lines)
+        assert not any("…" in x for x in lines)
+        assert all(len(x) <= columns for x in lines if str(out) not in x)
+
+
+@pytest.mark.parametrize("columns", [80, 200])
+def test_valves_keep_their_ids_whole(columns):
+    from twin.valvefile import list_valves, load_valve
+
+    text = at(columns, "valves")
+    lines = text.splitlines()
+    for p in list_valves():
+        vid = load_valve(p).id
+        assert any(re.search(rf"(^|[\s│]){re.escape(vid)}($|[\s│])", x) for x in lines), vid
+    assert "…" not in text and len(lines) < 100
+
+
+def test_rows_that_do_not_fit_become_records():
+    from rich.console import Console
+
+    from bench.tables import Col, fitted
+
+    rows = [["20261220-140135-example-servo-40-2a3b", "SN-0001", "a long summary " * 4]]
+    cols = ["run", "serial", Col("summary", wrap=True)]
+    wide, narrow = Console(width=200, record=True), Console(width=40, record=True)
+    wide.print(fitted(cols, rows, "Runs"), crop=False)
+    narrow.print(fitted(cols, rows, "Runs"), crop=False)
+    assert "┃ run" in wide.export_text()
+    text = narrow.export_text()
+    assert "run:" in text and rows[0][0] in text and "serial:  SN-0001" in text
+    assert all(len(x) <= 40 for x in text.splitlines())
