@@ -72,6 +72,9 @@ class RunResult:
     device: str = ""
     valve: str = ""
     steps: list[StepResult] = field(default_factory=list)
+    #: whether a shared results database got the run (``--db`` other than the runs
+    #: folder's index): ``{"url", "reached", "reason"}``, set once the run has ended
+    database: dict[str, Any] | None = None
 
     @property
     def checks(self) -> list[Check]:
@@ -99,4 +102,5 @@ class RunResult:
             "device": self.device,
             "valve": self.valve,
             "procedures": [s.as_dict() for s in self.steps],
+            **({} if self.database is None else {"database": self.database}),
         }

@@ -44,10 +44,12 @@ class RunHandle:
         device: Device,
         closers: Sequence[Callable[[], None]] = (),
         store: RunStore | None = None,
+        remote: Any = None,
     ) -> None:
         self.sequencer, self.device = seq, device
         self.closers = list(closers)
         self.store = store
+        self.remote = remote  # a shared results database's writer: its status goes in the result
 
     def run(self) -> RunResult:
         """Open the device, run, close it. A device that cannot be opened leaves no run
@@ -61,9 +63,12 @@ class RunHandle:
                     if self.store is not None:
                         self.store.discard()
                     raise
-                return self.sequencer.run()
+                result = self.sequencer.run()
         finally:
             self.close()
+        if self.remote is not None:
+            result.database = self.remote.status()
+        return result
 
     def close(self) -> None:
         """Close what the run opened besides its record (idempotent)."""
@@ -163,7 +168,8 @@ def prepare(
     # the results database: written by a worker thread, best effort (the run folder and
     # its own index are the record); the live page's progress goes there too
     remote = Remote(url, store.root)
-    if not url.same_file(store.root / INDEX):
+    shared = not url.same_file(store.root / INDEX)
+    if shared:
         local = open_database(None, store.root)
         assert local is not None
         store.index = MirrorIndex(local, remote)
@@ -189,7 +195,7 @@ def prepare(
     seq.result.record_dir = str(store.root / seq.run_id)
     if isinstance(dev, Traced):  # a bus device records its traffic in the run folder
         dev.trace_into(Path(seq.result.record_dir))
-    return RunHandle(seq, dev, closers, store)
+    return RunHandle(seq, dev, closers, store, remote if shared else None)
 
 
 def starter(

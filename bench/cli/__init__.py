@@ -3,7 +3,8 @@ builds the parser and turns every outcome into an exit code — and, with ``--js
 one strict JSON object on stdout, errors included.
 
 Exit codes: 0 all checks passed; 1 a check failed; 2 bad usage, invalid recipe or valve,
-or a record that cannot be created; 3 aborted, fault or device error.
+or a record that cannot be created; 3 aborted, fault or device error; 4 the results
+database server is unreachable (the input is fine: retry later).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import warnings
 from collections.abc import Sequence
 
 from . import campaign, can, db, records, runs, twin, ui, uncertainty, web
-from .common import EXIT_ABORTED, EXIT_USAGE, Parser, UsageError, fail
+from .common import EXIT_ABORTED, EXIT_UNREACHABLE, EXIT_USAGE, Parser, UsageError, fail
 
 GROUPS = (runs, records, campaign, twin, ui, can, db, web, uncertainty)
 
@@ -73,6 +74,7 @@ def _failure(args: argparse.Namespace, e: Exception) -> int:
 
     from ..events import StoreError
     from ..record import RecordError
+    from ..record.db import Unreachable
     from ..record.filters import FilterError
 
     if isinstance(e, SpecError):
@@ -80,6 +82,8 @@ def _failure(args: argparse.Namespace, e: Exception) -> int:
         return fail(args, "invalid", EXIT_USAGE, what, e.problems)
     if isinstance(e, ParameterError | UsageError | FilterError):
         return fail(args, "invalid", EXIT_USAGE, str(e))
+    if isinstance(e, Unreachable):  # the server, not the input: worth a retry
+        return fail(args, "unreachable", EXIT_UNREACHABLE, str(e))
     if isinstance(e, StoreError):  # found before anything moved: the record cannot be made
         return fail(args, "error", EXIT_USAGE, str(e))
     if isinstance(e, RecordError):  # a run that is not there, or a damaged record

@@ -16,6 +16,8 @@ if TYPE_CHECKING:
     from core.yamlspec import Problem
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_ABORTED = 0, 1, 2, 3  # docs/architecture.md §8
+#: the results database server could not be reached: nothing wrong with the input, retry
+EXIT_UNREACHABLE = 4
 
 #: text is printed as written: no markup, no emoji codes (a path ``recipes/[red]x.yaml``, a
 #: ``file:100:`` or a ``[nan, 20]`` in a message stays what it is); intended styling is a

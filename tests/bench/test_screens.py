@@ -81,3 +81,31 @@ def test_rows_that_do_not_fit_become_records():
     text = narrow.export_text()
     assert "run:" in text and rows[0][0] in text and "serial:  SN-0001" in text
     assert all(len(x) <= 40 for x in text.splitlines())
+
+
+def closed_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_an_unreachable_database_is_exit_4_not_bad_usage(one_run, tmp_path):
+    out, _ = one_run
+    url = f"postgresql://qa@127.0.0.1:{closed_port()}/bench"
+    for args in (("history", "--out", out), ("db", "sync", "--out", out)):
+        r = bench(*args, "--db", url, "--json")
+        doc = json.loads(r.stdout)
+        assert r.returncode == 4 and doc["exit_code"] == 4, r.stdout
+        assert doc["status"] == "unreachable" and "unreachable" in doc["reason"]
+    r = bench("history", "--out", out, "--db", "mysql://x/y", "--json")
+    assert r.returncode == 2  # bad input stays bad usage
+    # a run records locally and says in its result that the shared database was missed
+    r = bench("run", "recipes/flow.yaml", "--json", "--out", tmp_path / "runs", "--db", url)
+    doc = json.loads(r.stdout)
+    assert r.returncode == 0 and doc["database"]["reached"] is False
+    assert (
+        "unreachable" in doc["database"]["reason"] and "bench db sync" in doc["database"]["reason"]
+    )
+    assert "database" not in one_run[1]  # the runs folder's own index: no such key

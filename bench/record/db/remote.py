@@ -43,6 +43,7 @@ class Remote:
         self.root = root
         self.drain_s = drain_s
         self.failed = False
+        self.reason = ""
         self.written = 0
         self._jobs: queue.Queue[str | None] = queue.Queue()
         self._pending: dict[str, Job] = {}
@@ -97,7 +98,16 @@ class Remote:
     def _fail(self, reason: str) -> None:
         if not self.failed:
             self.failed = True
+            self.reason = reason
             log.warning("%s; %s", reason, LOCALLY)
+
+    def status(self) -> dict[str, Any]:
+        """Whether the run's rows reached the database (after :meth:`close`): ``url``
+        (masked), ``reached``, and ``reason`` when not."""
+        doc: dict[str, Any] = {"url": self.url.masked, "reached": not self.failed}
+        if self.failed:
+            doc["reason"] = f"{self.reason}; {LOCALLY}"
+        return doc
 
     def close(self) -> None:
         """Wait for the queued writes (at most ``drain_s``), then stop the worker."""
@@ -105,6 +115,9 @@ class Remote:
         self._thread.join(self.drain_s)
         if self._thread.is_alive() and not self.failed:
             self.failed = True
+            self.reason = (
+                f"the results database did not answer in {self.drain_s:.0f} s: {self.url.masked}"
+            )
             log.warning(
                 "the results database did not answer in %.0f s: %s; %s",
                 self.drain_s,
