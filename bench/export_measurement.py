@@ -10,7 +10,7 @@ file; each acquisition's own (procedure, step, circuit, sample rate, supply, wav
 its group.
 
 - MDF 4.10: one channel group per acquisition, named by its acquisition name
-  (``00-flow-000``), its comment the acquisition's metadata as JSON. The header's start
+  (``01-flow-001``), its comment the acquisition's metadata as JSON. The header's start
   time is the run's start and every group's time channel is seconds since then (an
   acquisition starts where it started in the run); the header comment carries the run's
   metadata as ``common_properties`` (ASAM's XML), author = operator, department = bench,

@@ -68,7 +68,7 @@ def test_run_json_contract(tmp_path):
     h = json.loads(bench("history", "--out", str(tmp_path), "--json").stdout)
     assert h["runs"][0]["id"] == doc["run_id"] and h["runs"][0]["serial"] == "SN-1"
     s = json.loads(bench("show", doc["run_id"], "--out", str(tmp_path), "--json").stdout)
-    assert s["status"] == "passed" and s["acquisitions"] == ["00-flow-000.h5"]
+    assert s["status"] == "passed" and s["acquisitions"] == ["01-flow-001.h5"]
     assert bench("report", doc["run_id"], "--out", str(tmp_path)).returncode == 0
 
 

@@ -287,9 +287,9 @@ def test_a_full_disk_mid_run_makes_safe_closes_the_record_and_exits_3(tmp_path):
     assert doc["status"] == "error" and "File too large" in doc["reason"]
     d = Path(doc["record_dir"])
     assert ".partial" in doc["reason"]  # the file that could not be written is named
-    with h5py.File(d / "data" / "00-flow-000.h5") as f:  # the completed one is whole
+    with h5py.File(d / "data" / "01-flow-001.h5") as f:  # the completed one is whole
         assert f.attrs["complete"] and f["flow"].shape == (22501,)
-    assert list(d.glob("data/01-flow-000*")) == [d / "data" / "01-flow-000.partial"]
+    assert list(d.glob("data/02-flow-001*")) == [d / "data" / "02-flow-001.partial"]
     assert json.loads((d / "results.json").read_text())["status"] == "error"
     rows = json.loads(bench("history", "--out", str(runs), "--json").stdout)["runs"]
     assert rows[0]["status"] == "error"  # closed, not left "running"

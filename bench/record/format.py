@@ -9,7 +9,7 @@ runs/
     valve/<valve id>.yaml           # the valve file as run (a user's own valve too)
     run.json                        # metadata: valve, serial, operator, device, plans
     events.jsonl                    # appended and flushed as events happen
-    data/NN-<procedure>-MMM.h5      # one HDF5 file per acquisition
+    data/NN-<procedure>-MMM.h5      # one HDF5 file per acquisition (step NN, its MMMth)
     data/NN-<procedure>-MMM.partial # the acquisition in progress, streamed as acquired
     results.json  curves.json       # rewritten (atomically) after every step
     report.html                     # at the end (derived: `bench report` remakes it)
@@ -52,6 +52,10 @@ REPORT = "report.html"
 INDEX = "index.sqlite"
 #: suffixes of acquisitions that did not complete (kept, never evaluated)
 INCOMPLETE = (".incomplete.h5", ".discarded.h5")
+#: run.json's key saying the data files count steps and acquisitions from 1 (``01-flow-001``,
+#: as the console and the report number steps); records without it count from 0
+#: (``00-flow-000``); the HDF5 attributes ``step`` and ``acquisition`` count from 0 in both
+DATA_NUMBERING = "data_numbering"
 #: the columns of an acquisition, in file order
 COLUMNS = ("t", *CHANNELS)
 

@@ -26,6 +26,7 @@ from .columns import shown_status
 from .format import (
     CURVES_JSON,
     DATA_DIR,
+    DATA_NUMBERING,
     INCOMPLETE,
     RECIPE,
     RESULTS_JSON,
@@ -449,14 +450,15 @@ class RunRecord:
         self, step: int | None = None, complete_only: bool = True
     ) -> Iterator[Acquisition]:
         """The acquisition files (of ``step``), in order; incomplete ones only if asked."""
+        base = int(self.meta.get(DATA_NUMBERING, 0))  # 1 since names count from 1
         for path in sorted((self.path / DATA_DIR).glob("*.h5")):
             complete = not path.name.endswith(INCOMPLETE)
             if complete_only and not complete:
                 continue
             head = path.name.split("-", 2)
             try:
-                s, proc = int(head[0]), head[1]
-                idx = int(head[2].split("-")[0].split(".")[0]) if len(head) > 2 else 0
+                s, proc = int(head[0]) - base, head[1]
+                idx = int(head[2].split("-")[0].split(".")[0]) - base if len(head) > 2 else 0
             except (ValueError, IndexError):
                 continue  # not one of ours
             if step is None or s == step:

@@ -31,6 +31,7 @@ from ..outcome import Outcome
 from .columns import check_row
 from .format import (
     DATA_DIR,
+    DATA_NUMBERING,
     EVENTS,
     RECIPE,
     RUN_JSON,
@@ -180,6 +181,7 @@ class RunStore(Handlers):
             "valve_model": f"{self.recipe.valve.manufacturer} {self.recipe.valve.model}",
             "valve_figures": self.recipe.valve.figures,
             "plans": e.plans,
+            DATA_NUMBERING: 1,  # data/01-flow-001.h5: steps and acquisitions from 1
             **self.meta,
         }
         self._meta = meta
@@ -228,7 +230,9 @@ class RunStore(Handlers):
     @handles(AcquisitionStarted)
     def _acquisition_started(self, e: AcquisitionStarted) -> None:
         proc = self.recipe.steps[e.step].procedure
-        stem = f"{e.step:02d}-{proc}-{e.index:03d}"
+        # counted from 1, as the console and the report number the steps (older records,
+        # without DATA_NUMBERING in run.json, count from 0: the reader reads both)
+        stem = f"{e.step + 1:02d}-{proc}-{e.index + 1:03d}"
         name, k = stem, 1
         data = self.folder / DATA_DIR
         while any((data / f"{name}{sfx}").exists() for sfx in (".h5", ".partial")):

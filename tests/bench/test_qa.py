@@ -162,7 +162,7 @@ def test_csv_export_of_several_runs_reads_back(runs, tmp_path):
     bias = [r for r in rows if r["characteristic"] == "null_bias_pct"]
     assert [round(float(r["measured"]), 1) for r in bias] == [0.9, 0.4, 0.1]
     assert bias[0]["unit"] == "%" and bias[0]["lower"] == "-1.0" and bias[0]["passed"] == "True"
-    curve = tmp_path / "x" / "curves" / ids[0] / "00-flow-000.csv"
+    curve = tmp_path / "x" / "curves" / ids[0] / "01-flow-001.csv"
     with open(curve, newline="") as f:
         header = next(csv.reader(f))
     assert header[0] == "t [s]" and "flow [l/min]" in header
@@ -184,7 +184,7 @@ def test_xlsx_export_reads_back_with_openpyxl(runs, tmp_path):
     # every run's acquisition, thinned evenly to ≤ 2000 rows (every 23rd of 45001 samples:
     # the approach to +A, one whole cycle and the return to 0)
     assert len(flow) == 1 + 4 * 1957
-    assert flow[1][:3] == (ids[0], "00-flow-000", 0.0)
+    assert flow[1][:3] == (ids[0], "01-flow-001", 0.0)
     assert flow[2][2] == pytest.approx(0.023)
 
 

@@ -136,7 +136,7 @@ def test_export_to_a_csv_file_writes_that_file_and_the_curves_beside_it(run, tmp
     rows = list(csv.DictReader(target.open()))
     assert [x["characteristic"] for x in rows] == ["hysteresis_pct"]
     curves = sorted((tmp_path / "qa" / "checks-curves" / doc["run_id"]).glob("*.csv"))
-    assert curves and curves[0].name.startswith("00-flow")
+    assert curves and curves[0].name.startswith("01-flow")
     other = tmp_path / "elsewhere"
     r = bench("export", doc["record_dir"], "-o", tmp_path / "c2.csv", "--curves", other)
     assert r.returncode == 0 and (other / doc["run_id"]).is_dir()

@@ -141,7 +141,7 @@ def test_pause_repeats_the_acquisition_in_progress(recipe, tmp_path):
     assert result.status == "passed"
     data = sorted(p.name for p in (tmp_path / "runs" / seq.run_id / "data").iterdir())
     # the interrupted acquisition is kept, marked discarded; the repeat is the record's
-    assert "00-flow-000.discarded.h5" in data and "00-flow-000.h5" in data
+    assert "01-flow-001.discarded.h5" in data and "01-flow-001.h5" in data
 
 
 def test_pause_then_abort(recipe, tmp_path):
@@ -220,7 +220,7 @@ def test_completed_data_survives_an_abort(recipe, tmp_path):
 
     seq, _result, _rec = run(recipe, tmp_path, {("step_done", 1): lambda s: s.request_abort()})
     d = tmp_path / "runs" / seq.run_id
-    with h5py.File(d / "data" / "00-flow-000.h5") as f:
+    with h5py.File(d / "data" / "01-flow-001.h5") as f:
         # a 2 s ramp's whole cycle and its 0.5 s approach and return, at 1 kHz
         assert f.attrs["complete"] and f["flow"].shape[0] == 5001
     import json

@@ -179,7 +179,7 @@ def test_every_procedure_in_hil_passes_and_agrees_with_the_embedded_twin(tmp_pat
     assert device["clock_error_max_s"] < 1e-6  # hardware-timed: on the grid to the µs
     import h5py
 
-    with h5py.File(Path(b.record_dir) / "data" / "03-step-000.h5") as f:  # buffered
+    with h5py.File(Path(b.record_dir) / "data" / "04-step-001.h5") as f:  # buffered
         assert json.loads(f.attrs["not_sampled"]) == ["p_t", "tank_flow"]
         assert "not sampled" in f["p_t"].attrs["long_name"]
         assert np.isnan(f["p_t"][:]).all() and np.isfinite(f["spool"][:]).all()
