@@ -241,23 +241,25 @@ def cmd_export(args: argparse.Namespace) -> int:
     """Checks (and curves) of one or more runs as CSV or xlsx; the curves with the run's
     metadata as MDF4 or TDMS."""
     from ..export import write_csv, write_xlsx
+    from ..record import runs_dir
 
     records = [open_run(args, ref) for ref in args.runs]
+    default = runs_dir(args.out) / "export"  # beside the runs, not in the current folder
     try:
         if args.format in ("mdf4", "tdms"):
             from ..export_measurement import write_measurement
 
             try:
-                files = write_measurement(records, Path(args.output or "export"), args.format)
+                files = write_measurement(records, Path(args.output or default), args.format)
             except ValueError as e:
                 raise UsageError(str(e)) from None
         elif args.format == "xlsx":
-            target = Path(args.output or "export.xlsx")
+            target = Path(args.output or default / "export.xlsx")
             if target.suffix != ".xlsx":
                 raise UsageError(f"-o {target}: an xlsx export is a .xlsx file")
             files = [write_xlsx(records, target)]
         else:
-            target = Path(args.output or "export")
+            target = Path(args.output or default)
             if target.suffix.lower() == ".csv":  # a file: the curves go beside it
                 checks = target
                 curves = (
@@ -278,9 +280,11 @@ def cmd_export(args: argparse.Namespace) -> int:
         emit_json(doc)
     else:
         out.print(
-            f"{len(records)} run(s) exported to {files[0]}"
-            + (f" and {len(files) - 1} curve files" if len(files) > 1 else "")
+            f"{len(records)} run(s) exported"
+            + (f" ({len(files) - 1} curve files beside it)" if len(files) > 1 else "")
+            + " to:"
         )
+        out.print(str(files[0]), soft_wrap=True)
     return EXIT_OK
 
 
@@ -300,8 +304,9 @@ def register(sub: Any) -> None:
         "--output",
         metavar="PATH",
         help="csv: a .csv file for the checks (curves beside it, in STEM-curves/) or a "
-        "folder (default ./export: checks.csv and curves/); xlsx: a .xlsx file; mdf4/tdms: "
-        "a .mf4/.tdms file for one run, else a folder of RUN_ID.mf4/.tdms files",
+        "folder (default RUNS/export, RUNS the runs folder: checks.csv and curves/); xlsx: "
+        "a .xlsx file (default RUNS/export/export.xlsx); mdf4/tdms: a .mf4/.tdms file for "
+        "one run, else a folder of RUN_ID.mf4/.tdms files (default RUNS/export)",
     )
     ex.add_argument("--curves", metavar="DIR", help="csv: the folder for the curves")
     add_out(ex)

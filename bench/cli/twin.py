@@ -19,6 +19,7 @@ from .common import (
     UsageError,
     add_db,
     add_json,
+    add_out,
     add_twin_set,
     emit_json,
     err,
@@ -115,22 +116,27 @@ def cmd_twin_characterize(args: argparse.Namespace) -> int:
 
     vf = load_valve(args.valve)
     params = load_twin_params(args.valve, args.twin_set)
-    plot_dir = None if args.no_plots else Path(args.plots)
+    from ..record import runs_dir
+
+    plot_dir = None if args.no_plots else Path(args.plots or runs_dir(args.out) / "characterize")
     result = characterize(vf, params, plot_dir)
     if args.json:
         emit_json(result)
         return EXIT_OK
-    t = Table(title=f"Catalogue vs twin — {vf.manufacturer} {vf.model}")
-    for c in ("quantity", "amplitude %", "catalogue", "twin", "error %"):
-        t.add_column(c, justify="left" if c == "quantity" else "right")
+    from ..tables import Col, fitted
+
+    rows: list[list[str | Text]] = []
     for r in result["rows"]:
         twin = "not reached" if r["twin"] is None else f"{r['twin']:.4g}"
         e = r["error_pct"]
         text = Text("—") if e is None else Text(f"{e:+.2f}", "green" if abs(e) <= 5 else "red")
-        t.add_row(r["quantity"], f"{r['amplitude_pct']:g}", f"{r['catalogue']:g}", twin, text)
-    out.print(t)
+        rows.append([r["quantity"], f"{r['amplitude_pct']:g}", f"{r['catalogue']:g}", twin, text])
+    names = ("quantity", "amplitude %", "catalogue", "twin", "error %")
+    cols = [Col(c, justify="left" if c == "quantity" else "right") for c in names]
+    title = f"Catalogue vs twin — {vf.manufacturer} {vf.model}"
+    out.print(fitted(cols, rows, title), crop=False)
     for p in result["plots"]:
-        out.print(f"plot: {p}")
+        out.print(f"plot: {p}", soft_wrap=True)
     out.print(f"worst error: {worst_error_pct(result):.2f} %")
     return EXIT_OK
 
@@ -348,10 +354,11 @@ def register(sub: Any) -> None:
     add_twin_set(ch)
     ch.add_argument(
         "--plots",
-        default="characterize",
         metavar="DIR",
-        help="folder for the Bode and step plots (SVG)",
+        help="folder for the Bode and step plots (SVG; default RUNS/characterize, RUNS the "
+        "runs folder)",
     )
+    add_out(ch)
     ch.add_argument("--no-plots", action="store_true", help="do not write the SVG plots")
     add_json(ch)
     ch.set_defaults(func=cmd_twin_characterize)

@@ -6,6 +6,7 @@ import argparse
 import json
 import os
 import re
+from pathlib import Path
 
 import pytest
 from conftest import bench
@@ -109,3 +110,35 @@ def test_an_unreachable_database_is_exit_4_not_bad_usage(one_run, tmp_path):
         "unreachable" in doc["database"]["reason"] and "bench db sync" in doc["database"]["reason"]
     )
     assert "database" not in one_run[1]  # the runs folder's own index: no such key
+
+
+def test_data_files_count_steps_from_1_and_old_records_still_read(one_run, tmp_path):
+    import shutil
+
+    from bench.record import RunRecord
+
+    _, doc = one_run
+    d = Path(doc["record_dir"])
+    assert sorted(p.name for p in (d / "data").glob("*.h5")) == ["01-flow-001.h5"]
+    (a,) = RunRecord.open(d).acquisitions()
+    assert (a.step, a.index) == (0, 0)  # the step's index, as results.json counts
+    old = tmp_path / d.name  # a record written before: names from 0, run.json without the key
+    shutil.copytree(d, old)
+    (old / "data" / "01-flow-001.h5").rename(old / "data" / "00-flow-000.h5")
+    meta = json.loads((old / "run.json").read_text())
+    del meta["data_numbering"]
+    (old / "run.json").write_text(json.dumps(meta))
+    (a,) = RunRecord.open(old).acquisitions(step=0)
+    assert (a.step, a.index, a.name) == (0, 0, "00-flow-000")
+
+
+def test_export_and_characterize_write_under_the_runs_folder(one_run, tmp_path):
+    out, doc = one_run
+    r = bench("export", doc["run_id"], "--out", out, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert (out / "export" / "checks.csv").is_file() and not (tmp_path / "export").exists()
+    assert str(out / "export" / "checks.csv") in r.stdout.splitlines()  # said, on one line
+    r = bench("twin", "characterize", "example-servo-40", "--out", tmp_path / "runs", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert list((tmp_path / "runs" / "characterize").glob("*.svg"))
+    assert not (tmp_path / "characterize").exists()
