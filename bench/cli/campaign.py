@@ -147,7 +147,11 @@ def campaign_show(args: argparse.Namespace, ident: str) -> int:
             "status": meta["status"],
             "record_dir": str(path),
         }
-        emit_json(doc) if args.json else out.print(doc)
+        if args.json:
+            emit_json(doc)
+        else:  # not finished: what it is and where, the path whole on its own line
+            out.print(f"campaign {doc['campaign_id']}: {doc['status']}, no summary yet; record:")
+            out.print(doc["record_dir"], soft_wrap=True)
         return EXIT_OK
     summary = json.loads(summary_path.read_text())
     emit_json(summary) if args.json else print_summary(summary)
@@ -162,7 +166,7 @@ def campaign_report(args: argparse.Namespace, ident: str) -> int:
         raise UsageError(f"campaign {path.name} has no summary yet (--resume it first)")
     report = write_report(path)
     emit_json({"campaign_id": path.name, "report": str(report)}) if args.json else out.print(
-        f"report: {report}"
+        f"report: {report}", soft_wrap=True
     )
     return EXIT_OK
 
