@@ -298,7 +298,7 @@ def test_a_password_with_reserved_characters_is_masked_up_to_the_last_at(url, se
     u = parse(url)
     assert u.password == secret and u.masked == shown
     r = bench("history", "--db", url, "--json")
-    assert r.returncode == 2
+    assert r.returncode == 4  # nothing listens on port 1: unreachable, retry (not bad usage)
     assert shown in json.loads(r.stdout)["reason"]
     for part in ("pa#ss", "w0rd", "cr/et99", "se@cr"):
         assert part not in r.stdout + r.stderr
