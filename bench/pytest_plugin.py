@@ -16,7 +16,7 @@ from typing import Any
 import pytest
 
 from .outcome import Outcome
-from .recipe import load_recipe
+from .recipe import is_recipe, load_recipe
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
@@ -51,26 +51,16 @@ def pytest_configure(config: pytest.Config) -> None:
     for p in extra:
         path = Path(p)
         files = [
-            f for f in (sorted(path.glob("*.yaml")) if path.is_dir() else [path]) if _is_recipe(f)
+            f for f in (sorted(path.glob("*.yaml")) if path.is_dir() else [path]) if is_recipe(f)
         ]
         chosen.update(f.resolve() for f in files)
         config.args.extend(str(f) for f in files)
     config._bench_recipes = chosen  # type: ignore[attr-defined]
 
 
-def _is_recipe(path: Path) -> bool:
-    if path.suffix not in (".yaml", ".yml") or not path.is_file():
-        return False
-    try:
-        head = path.read_text(encoding="utf-8")[:4000]
-    except OSError:
-        return False
-    return any(line.startswith("recipe:") for line in head.splitlines())
-
-
 def pytest_collect_file(parent: pytest.Collector, file_path: Path) -> pytest.Collector | None:
     chosen: set[Path] = getattr(parent.config, "_bench_recipes", set())
-    if file_path.resolve() in chosen and _is_recipe(file_path):
+    if file_path.resolve() in chosen and is_recipe(file_path):
         return RecipeFile.from_parent(parent, path=file_path)
     return None
 

@@ -500,3 +500,15 @@ def _limits(
                 values.get("min"), values.get("max"), rule=spec.get("decision_rule", "")
             )
     return out
+
+
+def is_recipe(path: Path) -> bool:
+    """Whether ``path`` is a recipe file — a YAML file whose top level names its format
+    (``recipe: 1``), as other YAML files beside recipes (``recipes/parts.yaml``) do not."""
+    if path.suffix not in (".yaml", ".yml") or not path.is_file():
+        return False
+    try:
+        head = path.read_text(encoding="utf-8")[:4000]
+    except (OSError, UnicodeDecodeError):
+        return False
+    return any(line.startswith("recipe:") for line in head.splitlines())

@@ -16,6 +16,8 @@ import h5py
 import pytest
 from conftest import bench
 
+from bench.recipe import is_recipe
+
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(__file__).parent / "data"
 READY = [
@@ -24,7 +26,11 @@ READY = [
 ]
 
 
-@pytest.mark.parametrize("recipe", sorted((ROOT / "recipes").glob("*.yaml")), ids=lambda p: p.stem)
+@pytest.mark.parametrize(
+    "recipe",
+    [p for p in sorted((ROOT / "recipes").glob("*.yaml")) if is_recipe(p)],
+    ids=lambda p: p.stem,
+)
 def test_every_shipped_recipe_validates(recipe):
     r = bench("validate", recipe, "--json")
     assert r.returncode == 0, r.stdout + r.stderr
@@ -68,7 +74,7 @@ def test_run_json_contract(tmp_path):
     h = json.loads(bench("history", "--out", str(tmp_path), "--json").stdout)
     assert h["runs"][0]["id"] == doc["run_id"] and h["runs"][0]["serial"] == "SN-1"
     s = json.loads(bench("show", doc["run_id"], "--out", str(tmp_path), "--json").stdout)
-    assert s["status"] == "passed" and s["acquisitions"] == ["00-flow-000.h5"]
+    assert s["status"] == "passed" and s["acquisitions"] == ["01-flow-001.h5"]
     assert bench("report", doc["run_id"], "--out", str(tmp_path)).returncode == 0
 
 

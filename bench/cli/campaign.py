@@ -7,7 +7,6 @@ import json
 from typing import Any
 
 from rich.markup import escape
-from rich.table import Table
 
 from .common import (
     EXIT_ABORTED,
@@ -108,30 +107,35 @@ def cmd_campaign(args: argparse.Namespace) -> int:
 
 
 def print_summary(summary: dict[str, Any]) -> None:
-    t = Table(title=f"Campaign {summary['campaign_id']} — {summary['status']}")
-    for c in ("check", "n", "bias", "u95", "false accept", "false reject", "guarded limit"):
-        t.add_column(c)
+    from ..tables import Col, fitted
+
+    columns = ("check", "n", "bias", "u95", "false accept", "false reject", "guarded limit")
+    rows = []
     for col, ch in summary["checks"].items():
         s = summary["characteristics"][col]
 
         def rate(x: Any) -> str:
             return "—" if x is None else f"{x * 100:.1f} %"
 
-        t.add_row(
-            f"{col} {ch['limit']}",
-            str(s["n"]),
-            "—" if s["bias"] is None else f"{s['bias']:+.4g}",
-            "—" if s["u95"] is None else f"{s['u95']:.4g}",
-            f"{ch['false_accept']} ({rate(ch['false_accept_rate'])})",
-            f"{ch['false_reject']} ({rate(ch['false_reject_rate'])})",
-            json.dumps(ch.get("guarded_limit")),
+        rows.append(
+            [
+                f"{col} {ch['limit']}",
+                str(s["n"]),
+                "—" if s["bias"] is None else f"{s['bias']:+.4g}",
+                "—" if s["u95"] is None else f"{s['u95']:.4g}",
+                f"{ch['false_accept']} ({rate(ch['false_accept_rate'])})",
+                f"{ch['false_reject']} ({rate(ch['false_reject_rate'])})",
+                json.dumps(ch.get("guarded_limit")),
+            ]
         )
-    out.print(t)
+    title = f"Campaign {summary['campaign_id']} — {summary['status']}"
+    cols = [Col(c, wrap=c in ("check", "guarded limit")) for c in columns]
+    out.print(fitted(cols, rows, title), crop=False)
     out.print(
         f"{summary['members']} members ({summary['errors']} did not complete) on "
-        f"{summary['workers']} workers in {summary['wall_s']:.1f} s; "
-        f"record: {summary['record_dir']}"
+        f"{summary['workers']} workers in {summary['wall_s']:.1f} s; record:"
     )
+    out.print(str(summary["record_dir"]), soft_wrap=True)
 
 
 def campaign_show(args: argparse.Namespace, ident: str) -> int:
@@ -144,7 +148,11 @@ def campaign_show(args: argparse.Namespace, ident: str) -> int:
             "status": meta["status"],
             "record_dir": str(path),
         }
-        emit_json(doc) if args.json else out.print(doc)
+        if args.json:
+            emit_json(doc)
+        else:  # not finished: what it is and where, the path whole on its own line
+            out.print(f"campaign {doc['campaign_id']}: {doc['status']}, no summary yet; record:")
+            out.print(doc["record_dir"], soft_wrap=True)
         return EXIT_OK
     summary = json.loads(summary_path.read_text())
     emit_json(summary) if args.json else print_summary(summary)
@@ -159,7 +167,7 @@ def campaign_report(args: argparse.Namespace, ident: str) -> int:
         raise UsageError(f"campaign {path.name} has no summary yet (--resume it first)")
     report = write_report(path)
     emit_json({"campaign_id": path.name, "report": str(report)}) if args.json else out.print(
-        f"report: {report}"
+        f"report: {report}", soft_wrap=True
     )
     return EXIT_OK
 

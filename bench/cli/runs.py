@@ -6,7 +6,6 @@ import argparse
 import sys
 from typing import Any
 
-from rich.table import Table
 from rich.text import Text
 
 from core.net import is_loopback
@@ -180,34 +179,38 @@ def cmd_validate(args: argparse.Namespace) -> int:
             }
         )
         return EXIT_OK
-    t = Table(title=f"{recipe.name} — {recipe.valve.manufacturer} {recipe.valve.model}")
-    for col in (
-        "#",
-        "procedure",
-        "circuit",
-        "supply",
-        "acquisitions",
-        "duration",
-        *([device.transfer_column] if device.transfer_column else []),
-        "record",
-        "limits",
-    ):
-        t.add_column(col)
+    from ..tables import Col, fitted
+
+    columns = [
+        Col("#", justify="right"),
+        Col("procedure"),
+        Col("circuit", wrap=True),
+        Col("supply"),
+        Col("acquisitions", justify="right"),
+        Col("duration"),
+        *([Col(device.transfer_column)] if device.transfer_column else []),
+        Col("record"),
+        Col("limits"),
+    ]
+    rows = []
     steps = zip(recipe.steps, plans, c.steps, transfer, strict=True)
     for i, (st, p, sc, tr) in enumerate(steps):
         circuits = sorted({str(a.circuit) for a in p.actions})
-        t.add_row(
-            str(i + 1),
-            st.procedure,
-            ", ".join(circuits),
-            f"{st.supply_pressure_bar:g} bar",
-            str(len(p.actions)),
-            human_duration(p.duration_s),
-            *([human_duration(tr) if tr else "streamed"] if device.transfer_column else []),
-            human_bytes(sc.record_bytes),
-            ", ".join(f"{k} {v}" for k, v in st.limits.items()),
+        rows.append(
+            [
+                str(i + 1),
+                st.procedure,
+                ", ".join(circuits),
+                f"{st.supply_pressure_bar:g} bar",
+                str(len(p.actions)),
+                human_duration(p.duration_s),
+                *([human_duration(tr) if tr else "streamed"] if device.transfer_column else []),
+                human_bytes(sc.record_bytes),
+                "\n".join(f"{k} {v}" for k, v in st.limits.items()),  # one limit a line
+            ]
         )
-    out.print(t)
+    title = f"{recipe.name} — {recipe.valve.manufacturer} {recipe.valve.model}"
+    out.print(fitted(columns, rows, title), crop=False)
     if wiring is not None:
         print_wiring(args.rig_file, wiring)
     blocks = f"; {human_duration(sum(transfer))} of CAN block transfer" if any(transfer) else ""
@@ -259,7 +262,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.json:
         emit_json(doc)
     elif result.failed_checks:
-        out.print(checks_table(doc, failed_only=True))
+        out.print(checks_table(doc, failed_only=True), crop=False)
     return exit_code(result.status)
 
 
@@ -337,25 +340,28 @@ def _max_duration(p: argparse.ArgumentParser) -> None:
 
 def print_wiring(rig: Any, steps: list[dict[str, Any]]) -> None:
     """The rig file's wiring and what each step samples on it (``--device nidaq``)."""
-    t = Table(title=f"wiring — {rig.name} ({rig.path})")
-    for col in ("channel", "physical", "kind", "signal", "scale", "terminal"):
-        t.add_column(col)
-    for row in rig.wiring_table():
-        t.add_row(*row.values())
-    out.print(t)
-    s = Table(title=f"acquisitions on {rig.device}")
-    for col in ("procedure", "circuits", "rate", "AI channels", "outputs"):
-        s.add_column(col, overflow="fold")
+    from ..tables import Col, fitted
+
+    out.print(f"wiring — {rig.name}:")
+    out.print(str(rig.path), soft_wrap=True)
+    wiring = [[str(v) for v in row.values()] for row in rig.wiring_table()]
+    columns = ("channel", "physical", "kind", "signal", "scale", "terminal")
+    out.print(fitted([Col(c, wrap=c == "scale") for c in columns], wiring), crop=False)
+    rows = []
     for st in steps:
         ai = ", ".join(st["ai"]) + (f", {st['counter']}" if st["counter"] else "")
-        s.add_row(
-            st["procedure"],
-            ", ".join(st["circuits"]),
-            f"{st['max_rate_hz']:g} Hz",
-            f"{len(st['sampled'])}: {ai}",
-            ", ".join(st["ao"]),
+        rows.append(
+            [
+                st["procedure"],
+                ", ".join(st["circuits"]),
+                f"{st['max_rate_hz']:g} Hz",
+                f"{len(st['sampled'])}: {ai}",
+                ", ".join(st["ao"]),
+            ]
         )
-    out.print(s)
+    names = ("procedure", "circuits", "rate", "AI channels", "outputs")
+    cols = [Col(c, wrap=c in ("circuits", "AI channels", "outputs")) for c in names]
+    out.print(fitted(cols, rows, f"acquisitions on {rig.device}"), crop=False)
 
 
 def _kind_name(name: str) -> str:
@@ -378,7 +384,7 @@ def add_device(p: argparse.ArgumentParser, help: str | None = None) -> None:
         type=_kind_name,
         choices=tuple(KINDS),
         default="twin",
-        help=f"{help} — {kinds}" if help else kinds,
+        help=f"{help or 'the device the run drives (default twin)'} — {kinds}",
     )
 
 
@@ -424,8 +430,8 @@ def register(sub: Any) -> None:
     add_twin_set(r)
     r.add_argument("--realtime", action="store_true", help="pace the twin to the wall clock")
     add_out(r)
-    r.add_argument("--serial")
-    r.add_argument("--operator")
+    r.add_argument("--serial", help="the valve's serial number, recorded with the run")
+    r.add_argument("--operator", help="who runs the test, recorded with the run")
     add_db(r)
     add_bench(r, recorded=True)
     add_json(r)
@@ -437,7 +443,12 @@ def register(sub: Any) -> None:
         default=None,
         help="operator terminal UI (default when stdout is a terminal)",
     )
-    ui.add_argument("--no-ui", dest="ui", action="store_false")
+    ui.add_argument(
+        "--no-ui",
+        dest="ui",
+        action="store_false",
+        help="plain progress lines instead of the terminal UI (default in a pipe)",
+    )
     r.add_argument("--yes", action="store_true", help="skip operator confirmations (twin)")
     r.add_argument("--customer", metavar="NAME", help="the customer, for the certificate")
     r.add_argument(
@@ -458,7 +469,7 @@ def register(sub: Any) -> None:
     va = sub.add_parser("validate", help="check a recipe and print its plan")
     _entries(va)
     va.add_argument("recipe", nargs="?")
-    va.add_argument("--valve")
+    va.add_argument("--valve", help="catalogue id or valve file (overrides the recipe's)")
     add_part(va)
     add_twin_set(va)
     add_device(

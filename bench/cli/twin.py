@@ -19,6 +19,7 @@ from .common import (
     UsageError,
     add_db,
     add_json,
+    add_out,
     add_twin_set,
     emit_json,
     err,
@@ -56,15 +57,17 @@ def cmd_valves(args: argparse.Namespace) -> int:
     if args.json:
         emit_json({"valves": rows, "invalid": bad})
         return EXIT_OK
-    t = Table(title="Catalogue valves")
-    for c in ("id", "model", "kind", "rated flow", "source"):
-        t.add_column(c, overflow="fold")
+    from ..tables import Col, fitted
+
+    table = []
     for r in rows:
         flow = f"{r['rated_flow_lpm']:g} l/min @ {r['rated_dp_bar']:g} bar"
         if "rated_flow_lpm" in r["assumed"]:
             flow += " (assumed)"
-        t.add_row(r["id"], f"{r['manufacturer']} {r['model']}", r["kind"], flow, r["source"])
-    out.print(t)
+        table.append([r["id"], f"{r['manufacturer']} {r['model']}", r["kind"], flow, r["source"]])
+    columns: list[Col | str] = ["id", Col("model", wrap=True), "kind"]
+    columns += [Col("rated flow", wrap=True), Col("source", wrap=True)]
+    out.print(fitted(columns, table, "Catalogue valves"), crop=False)
     for b in bad:
         for problem in b["problems"]:
             err.print(styled("[bold red]invalid valve file:[/] ", problem), soft_wrap=True)
@@ -113,22 +116,27 @@ def cmd_twin_characterize(args: argparse.Namespace) -> int:
 
     vf = load_valve(args.valve)
     params = load_twin_params(args.valve, args.twin_set)
-    plot_dir = None if args.no_plots else Path(args.plots)
+    from ..record import runs_dir
+
+    plot_dir = None if args.no_plots else Path(args.plots or runs_dir(args.out) / "characterize")
     result = characterize(vf, params, plot_dir)
     if args.json:
         emit_json(result)
         return EXIT_OK
-    t = Table(title=f"Catalogue vs twin — {vf.manufacturer} {vf.model}")
-    for c in ("quantity", "amplitude %", "catalogue", "twin", "error %"):
-        t.add_column(c, justify="left" if c == "quantity" else "right")
+    from ..tables import Col, fitted
+
+    rows: list[list[str | Text]] = []
     for r in result["rows"]:
         twin = "not reached" if r["twin"] is None else f"{r['twin']:.4g}"
         e = r["error_pct"]
         text = Text("—") if e is None else Text(f"{e:+.2f}", "green" if abs(e) <= 5 else "red")
-        t.add_row(r["quantity"], f"{r['amplitude_pct']:g}", f"{r['catalogue']:g}", twin, text)
-    out.print(t)
+        rows.append([r["quantity"], f"{r['amplitude_pct']:g}", f"{r['catalogue']:g}", twin, text])
+    names = ("quantity", "amplitude %", "catalogue", "twin", "error %")
+    cols = [Col(c, justify="left" if c == "quantity" else "right") for c in names]
+    title = f"Catalogue vs twin — {vf.manufacturer} {vf.model}"
+    out.print(fitted(cols, rows, title), crop=False)
     for p in result["plots"]:
-        out.print(f"plot: {p}")
+        out.print(f"plot: {p}", soft_wrap=True)
     out.print(f"worst error: {worst_error_pct(result):.2f} %")
     return EXIT_OK
 
@@ -333,7 +341,9 @@ def register(sub: Any) -> None:
     tsub = tw.add_subparsers(dest="twin_command", required=True)
     ver = tsub.add_parser("verify", help="fixed-step solver against the reference")
     ver.add_argument("valve")
-    ver.add_argument("--step-us", type=float, default=100.0)
+    ver.add_argument(
+        "--step-us", type=float, default=100.0, help="the fixed step [µs] (default 100)"
+    )
     add_twin_set(ver)
     ver.add_argument("--fmu", metavar="FILE.fmu", help="verify this exported FMU (FMPy)")
     add_json(ver)
@@ -344,11 +354,12 @@ def register(sub: Any) -> None:
     add_twin_set(ch)
     ch.add_argument(
         "--plots",
-        default="characterize",
         metavar="DIR",
-        help="folder for the Bode and step plots (SVG)",
+        help="folder for the Bode and step plots (SVG; default RUNS/characterize, RUNS the "
+        "runs folder)",
     )
-    ch.add_argument("--no-plots", action="store_true")
+    add_out(ch)
+    ch.add_argument("--no-plots", action="store_true", help="do not write the SVG plots")
     add_json(ch)
     ch.set_defaults(func=cmd_twin_characterize)
 
@@ -374,7 +385,7 @@ def register(sub: Any) -> None:
         "serve", help="the twin as the rig's DAQ (socketcand or NI-DAQmx gRPC, real time)"
     )
     sv.add_argument("valve")
-    sv.add_argument("--host", default="127.0.0.1")
+    sv.add_argument("--host", default="127.0.0.1", help="address to listen on (default loopback)")
     sv.add_argument("--port", type=int, default=29536, help="0: any free port (--json tells)")
     sv.add_argument(
         "--protocol",

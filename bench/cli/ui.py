@@ -16,12 +16,12 @@ def cmd_ui(args: argparse.Namespace) -> int:
     from core.yamlspec import SpecError, load
 
     from ..budget import DEFAULT_MAX_DURATION_S
-    from ..recipe import load_recipe
+    from ..recipe import is_recipe, load_recipe
     from ..record import runs_dir
     from ..ui.picker import Picker
 
     recipes = []
-    for p in sorted(Path(args.recipes).glob("*.yaml")):
+    for p in filter(is_recipe, sorted(Path(args.recipes).glob("*.yaml"))):
         try:
             name = str(load(p).data.get("name", ""))
         except SpecError as e:
