@@ -57,7 +57,7 @@ def register(sub: Any) -> None:
     n.add_argument(
         "--part", action="append", metavar="PN", help="a replaced part's number; repeatable"
     )
-    n.add_argument("--operator", metavar="NAME")
+    n.add_argument("--operator", metavar="NAME", help="who made the finding (recorded with it)")
     add_out(n)
     add_json(n)
     n.set_defaults(func=cmd_note)
