@@ -60,6 +60,21 @@ def need(part: str, available: object, reason: str) -> None:
     pytest.skip(reason)
 
 
+def pytest_configure(config: pytest.Config) -> None:
+    """Before any test worker starts (pytest-xdist's controller, or the one process): the
+    twin's kernels compiled into numba's cache and the example servovalve's catalogue fit
+    into the fit cache, once — on a fresh machine every worker, and every ``bench``
+    process a test starts meanwhile, would otherwise compile them itself (a minute each)."""
+    if hasattr(config, "workerinput"):  # a worker: the controller has done it
+        return
+    from twin.catalogue import from_catalogue
+    from twin.solver import compile_kernels, kernels_cached
+
+    if not kernels_cached():
+        compile_kernels()
+    from_catalogue("example-servo-40")
+
+
 def pytest_runtest_setup(item: pytest.Item) -> None:
     """The parts a test's markers declare: ``browser`` needs Chromium and its driver."""
     if item.get_closest_marker("browser"):
