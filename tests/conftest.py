@@ -123,6 +123,20 @@ def _in_process(words: list[str]) -> subprocess.CompletedProcess:
     return subprocess.CompletedProcess(["bench", *words], code, out.getvalue(), err.getvalue())
 
 
+def short_flow_recipe(tmp: Path, valve: str | None = None) -> Path:
+    """recipes/flow.yaml with a 2 s ramp (a run of seconds), in ``tmp``; ``valve``: another
+    valve (a catalogue id or a valve file) than the recipe's."""
+    import yaml
+
+    doc = yaml.safe_load((ROOT / "recipes" / "flow.yaml").read_text())
+    if valve is not None:
+        doc["valve"] = valve
+    doc["steps"][0]["ramp_time_s"] = 2
+    path = tmp / "flow-short.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
 def wait_until(pred, timeout: float = 10.0, what: str = "condition") -> None:
     """Poll ``pred`` every 10 ms until it holds (synchronisation without a fixed sleep)."""
     import time

@@ -9,25 +9,18 @@ import threading
 from pathlib import Path
 
 import pytest
-import yaml
-from conftest import ROOT, bench
+from conftest import ROOT, bench, short_flow_recipe
 
 from bench.orders import add_note, read_order
-
-
-def short_recipe(tmp: Path) -> Path:
-    doc = yaml.safe_load((ROOT / "recipes/flow.yaml").read_text())
-    doc["valve"] = str(ROOT / "recipes/valves/example-servo-40.yaml")
-    doc["steps"][0]["ramp_time_s"] = 2
-    path = tmp / "flow-short.yaml"
-    path.write_text(yaml.safe_dump(doc))
-    return path
 
 
 @pytest.fixture(scope="module")
 def order(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("order")
-    recipe, out = short_recipe(tmp), tmp / "runs"
+    recipe, out = (
+        short_flow_recipe(tmp, str(ROOT / "recipes/valves/example-servo-40.yaml")),
+        tmp / "runs",
+    )
     ids = {}
     for stage, bias, code in (("as-found", 1.2, 1), ("as-left", 0.1, 0)):
         r = bench(

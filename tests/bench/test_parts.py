@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from conftest import ROOT, bench
+from conftest import ROOT, bench, short_flow_recipe
 
 from bench.parts import load_parts
 
@@ -120,10 +120,7 @@ def test_a_bad_table_names_file_line_and_key(tmp_path):
 
 
 def test_a_run_by_part_records_it_and_decides_on_the_parts_limits(tmp_path):
-    doc = yaml.safe_load((ROOT / "recipes/flow.yaml").read_text())
-    doc["steps"][0]["ramp_time_s"] = 2
-    recipe = tmp_path / "flow.yaml"
-    recipe.write_text(yaml.safe_dump(doc))
+    recipe = short_flow_recipe(tmp_path)
     r = bench(
         "run", recipe, "--part", "EX-SERVO-40-T", "--no-ui", "--json", "--out", tmp_path / "runs",
         "--twin-set", "null_bias_pct=0.8",

@@ -9,8 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
-from conftest import ROOT, bench
+from conftest import ROOT, bench, short_flow_recipe
 from scipy.stats import chi2, norm
 
 from bench.spc import capability
@@ -19,19 +18,13 @@ from bench.spc import capability
 RUNS = (("SN-A", 1.2), ("SN-A", 0.3), ("SN-B", 0.5), ("SN-C", 0.1), ("SN-D", -0.4))
 
 
-def short_recipe(tmp: Path) -> Path:
-    doc = yaml.safe_load((ROOT / "recipes/flow.yaml").read_text())
-    doc["valve"] = str(ROOT / "recipes/valves/example-servo-40.yaml")
-    doc["steps"][0]["ramp_time_s"] = 2
-    path = tmp / "flow-short.yaml"
-    path.write_text(yaml.safe_dump(doc))
-    return path
-
-
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("spc")
-    recipe, out = short_recipe(tmp), tmp / "runs"
+    recipe, out = (
+        short_flow_recipe(tmp, str(ROOT / "recipes/valves/example-servo-40.yaml")),
+        tmp / "runs",
+    )
     ids = []
     for serial, bias in RUNS:
         r = bench(
