@@ -90,6 +90,59 @@ class PacingStats:
         )
 
 
+#: the lateness histogram's resolution and range: 1 µs bins up to 100 ms (later wakes are
+#: counted in the last bin; their maximum is kept exactly)
+LATE_BIN_S = 1e-6
+LATE_BINS = 100_001
+
+
+class LatenessHistogram:
+    """Wake lateness over every acquisition of a device, in bounded memory (1 µs bins):
+    percentiles to the microsecond, the maximum and the overruns (wakes later than the
+    period they were paced at) exact."""
+
+    def __init__(self) -> None:
+        self.counts = np.zeros(LATE_BINS, dtype=np.int64)
+        self.max_s = 0.0
+        self.overruns = 0
+        self.sim_s = 0.0
+
+    @property
+    def wakes(self) -> int:
+        return int(self.counts.sum())
+
+    def add(self, late: list[float] | np.ndarray, period_s: float, sim_s: float = 0.0) -> None:
+        a = np.asarray(late, dtype=float)
+        self.sim_s += sim_s
+        if not a.size:
+            return
+        bins = np.minimum(np.round(a / LATE_BIN_S).astype(np.int64), LATE_BINS - 1)
+        self.counts += np.bincount(bins, minlength=LATE_BINS)
+        self.max_s = max(self.max_s, float(a.max()))
+        self.overruns += int(np.sum(a > period_s))
+
+    def percentile_s(self, q: float) -> float:
+        """The lateness that ``q`` % of the wakes do not exceed (0 with no wakes)."""
+        n = self.wakes
+        if not n:
+            return 0.0
+        rank = max(1, math.ceil(q / 100.0 * n))
+        binned = float(np.searchsorted(np.cumsum(self.counts), rank)) * LATE_BIN_S
+        return min(binned, self.max_s)  # a bin's centre may lie above the latest wake
+
+    def summary(self) -> dict[str, Any]:
+        """wakes, lateness p50/p99/p99.9/max [ms], overruns and the simulated seconds."""
+        return {
+            "wakes": self.wakes,
+            "p50_ms": self.percentile_s(50) * 1e3,
+            "p99_ms": self.percentile_s(99) * 1e3,
+            "p999_ms": self.percentile_s(99.9) * 1e3,
+            "max_ms": self.max_s * 1e3,
+            "overruns": self.overruns,
+            "sim_s": self.sim_s,
+        }
+
+
 class TwinDevice(BaseDevice):
     """The embedded twin as a rig. ``valve``: twin parameters; ``signal``: the valve's
     command signal range; ``faults``: injected faults (see :mod:`devices.faults`)."""
@@ -120,6 +173,8 @@ class TwinDevice(BaseDevice):
         self.identity = identity or {}
         self.faults = FaultSchedule(faults)
         self.pacing_stats = PacingStats()
+        #: the real-time loop's lateness over every acquisition since the device was made
+        self.lateness = LatenessHistogram()
         self._twin = Twin(valve, Circuit.BLOCKED, self.rig.hydraulics, step_s=step_s)
         self._lock = threading.RLock()
         self._stop = threading.Event()
@@ -243,6 +298,7 @@ class TwinDevice(BaseDevice):
         self.pacing_stats = PacingStats.from_lateness(
             late, j * dt_s, time.monotonic() - wall0, wake_period_s
         )
+        self.lateness.add(late, wake_period_s, j * dt_s)
         if self._stop.is_set():
             log.info("acquisition stopped after %d of %d samples", j, n_total)
 

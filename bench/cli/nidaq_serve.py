@@ -6,8 +6,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
-from pathlib import Path
 from typing import Any
 
 from .common import EXIT_OK, UsageError, err
@@ -48,7 +46,10 @@ def serve_nidaqmx(args: argparse.Namespace, vf: Any, params: Any) -> int:
         )
     except ValueError as e:  # a non-loopback address without --allow-remote
         raise UsageError(str(e)) from None
-    with realtime_process():
+    from .serving import StopSignals, write_stats
+
+    ended_by = "seconds"
+    with realtime_process(), StopSignals() as signals:
         try:
             port = hil.start()
         except OSError as e:
@@ -82,13 +83,12 @@ def serve_nidaqmx(args: argparse.Namespace, vf: Any, params: Any) -> int:
                     seconds=args.seconds,
                 ).run()
             else:
-                t0 = time.monotonic()
-                while args.seconds is None or time.monotonic() - t0 < args.seconds:
-                    time.sleep(0.1)
+                ended_by = signals.wait(args.seconds)
         except KeyboardInterrupt:
-            pass
+            ended_by = "SIGINT"
         finally:
-            hil.close()
-    if args.stats:
-        Path(args.stats).write_text(json.dumps(hil.stats(), indent=1))
+            try:
+                hil.close()  # tasks stopped, outputs safe, sockets closed
+            finally:
+                write_stats(args.stats, ended_by, hil.stats())
     return EXIT_OK

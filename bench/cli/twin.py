@@ -172,7 +172,10 @@ def serve_socketcand(args: argparse.Namespace, vf: Any, params: Any) -> int:
         )
     except ValueError as e:  # a non-loopback address without --allow-remote
         raise UsageError(str(e)) from None
-    with realtime_process():
+    from .serving import StopSignals, write_stats
+
+    ended_by = "seconds"
+    with realtime_process(), StopSignals() as signals:
         try:
             port = hil.start()
         except OSError as e:
@@ -199,15 +202,14 @@ def serve_socketcand(args: argparse.Namespace, vf: Any, params: Any) -> int:
                     seconds=args.seconds,
                 ).run()
             else:
-                t0 = time.monotonic()
-                while args.seconds is None or time.monotonic() - t0 < args.seconds:
-                    time.sleep(0.1)
+                ended_by = signals.wait(args.seconds)
         except KeyboardInterrupt:
-            pass
+            ended_by = "SIGINT"
         finally:
-            hil.close()
-    if args.stats:
-        Path(args.stats).write_text(json.dumps(hil.stats(), indent=1))
+            try:
+                hil.close()  # tasks stopped, outputs safe, sockets closed
+            finally:
+                write_stats(args.stats, ended_by, hil.stats())
     return EXIT_OK
 
 
@@ -401,7 +403,11 @@ def register(sub: Any) -> None:
     )
     add_twin_set(sv)
     sv.add_argument("--seconds", type=float, help="stop after this long (default: Ctrl-C)")
-    sv.add_argument("--stats", metavar="FILE", help="write loop and frame statistics at exit")
+    sv.add_argument(
+        "--stats",
+        metavar="FILE",
+        help="write the statistics at exit (however it ends: --seconds, SIGTERM, SIGINT)",
+    )
     sv.add_argument(
         "--ui",
         action="store_true",

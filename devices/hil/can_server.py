@@ -13,6 +13,7 @@ import dataclasses
 import gc
 import logging
 import sys
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -76,6 +77,8 @@ class HilServer:
         )
         self.daq = TwinDaq(self.device, self.server.send)
         self.host = host
+        self.started_at: float | None = None
+        self.stopped_at: float | None = None
 
     @property
     def port(self) -> int:
@@ -86,21 +89,32 @@ class HilServer:
         twin is stopped again then)."""
         self.daq.start()
         try:
-            return self.server.start()
+            port = self.server.start()
         except OSError:
             self.daq.close()
             raise
+        self.started_at, self.stopped_at = time.monotonic(), None
+        return port
 
     def close(self) -> None:
         self.server.close()
         self.daq.close()
+        if self.started_at is not None and self.stopped_at is None:
+            self.stopped_at = time.monotonic()
 
     def stats(self) -> dict[str, Any]:
-        """Frames and the real-time loop's health of every acquisition served."""
+        """Frames, clients, the real-time loop's lateness over all acquisitions (``loop``)
+        and of each one, and the wall time served."""
+        end = self.stopped_at or time.monotonic()
         return {
+            "protocol": "socketcand",
+            "wall_s": 0.0 if self.started_at is None else end - self.started_at,
             "frames_sent": self.daq.frames_sent,
+            "frames_in": self.server.counters["frames_in"],
             "server": dict(self.server.counters),
             "clients": len(self.server.clients),
+            "clients_accepted": self.server.counters["clients_accepted"],
+            "loop": self.device.lateness.summary(),
             "acquisitions": [dataclasses.asdict(p) for p in self.daq.pacing],
         }
 

@@ -189,6 +189,7 @@ class SocketcandServer:
         self.lock = threading.Lock()
         self.counters: dict[str, int] = {
             "bad_commands": 0,
+            "clients_accepted": 0,
             "frames_in": 0,
             "frames_out": 0,
             "refused_clients": 0,
@@ -241,6 +242,7 @@ class SocketcandServer:
             cl = _Client(self, conn, addr)
             with self.lock:
                 self.clients.append(cl)
+                self.counters["clients_accepted"] += 1
             log.info("client %s connected (%d on the bus)", addr, len(self.clients))
             threading.Thread(target=cl.serve, daemon=True).start()
 

@@ -242,3 +242,38 @@ def test_killing_the_server_mid_run_faults_to_safe_and_keeps_data(tmp_path):
     assert done
     with h5py.File(done[0]) as f:
         assert f.attrs["complete"]
+
+
+@pytest.mark.realtime
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+def test_a_stop_signal_ends_the_can_server_gracefully_with_its_stats(sig, tmp_path):
+    """A run through the bench's CAN driver, then SIGTERM or SIGINT: the server exits 0
+    within 5 s and writes its stats (frames, clients, the loop's lateness, wall time)."""
+    import signal
+
+    stats = tmp_path / "stats.json"
+    server, doc = spawn(
+        "twin", "serve", "example-servo-40", "--seconds", "120", "--stats", str(stats)
+    )
+    try:
+        r = subprocess.run(
+            _can_run(DATA / "hil_flow.yaml", doc["port"], tmp_path),
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert r.returncode == 0, r.stderr[-3000:]
+        server.send_signal(getattr(signal, sig))
+        assert server.wait(5) == 0
+    finally:
+        if server.poll() is None:
+            server.kill()
+            server.wait(10)
+    s = json.loads(stats.read_text())
+    assert s["ended_by"] == sig and s["protocol"] == "socketcand"
+    assert s["frames_sent"] > 0 and s["frames_in"] > 0 and s["clients_accepted"] >= 1
+    loop = s["loop"]
+    assert loop["wakes"] > 0 and loop["overruns"] >= 0
+    assert loop["max_ms"] >= loop["p99_ms"] >= loop["p50_ms"] >= 0
+    assert s["acquisitions"] and 0 < s["wall_s"] < 120

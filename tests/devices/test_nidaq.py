@@ -571,3 +571,47 @@ def test_a_rig_without_a_back_pressure_valve_refuses_the_tank_step_before_anythi
         out = r.stdout + r.stderr
         assert "null_shift (null at 0 bar tank): the" in out
         assert "rig cannot set the tank pressure" in out
+
+
+# ---- ending the server: SIGTERM and SIGINT both stop it gracefully, with its stats ---------------
+def _acquire_through_nidaqmx(address: str, n: int = 200) -> None:
+    """A short clocked acquisition: a finite AO task clocks the AI, n samples at 1 kHz."""
+    with (
+        nidaqmx.Task("ao", grpc_options=_options(address, "ao")) as ao,
+        nidaqmx.Task("ai", grpc_options=_options(address, "ai")) as ai,
+    ):
+        ao.ao_channels.add_ao_voltage_chan("Dev1/ao0")
+        ao.timing.cfg_samp_clk_timing(1000, sample_mode=AcquisitionType.FINITE, samps_per_chan=n)
+        AnalogMultiChannelWriter(ao.out_stream).write_many_sample(np.zeros((1, n)))
+        ai.ai_channels.add_ai_voltage_chan("Dev1/ai0")
+        ai.timing.cfg_samp_clk_timing(1000, source="/Dev1/ao/SampleClock", samps_per_chan=n)
+        ai.start()
+        ao.start()
+        AnalogMultiChannelReader(ai.in_stream).read_many_sample(np.empty((1, n)), n, timeout=5)
+        with pytest.raises(nidaqmx.DaqError):  # one error, counted by its DAQmx code
+            ai.ai_channels.add_ai_voltage_chan("Dev1/ai40")
+
+
+@pytest.mark.realtime
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=lambda s: s.name)
+def test_a_stop_signal_ends_the_ni_server_gracefully_with_its_stats(sig, tmp_path):
+    stats = tmp_path / "stats.json"
+    server, doc = spawn(
+        *("twin", "serve", "example-servo-40", "--protocol", "nidaqmx", "--rig", str(RIG)),
+        *("--seconds", "120", "--stats", str(stats)),
+    )
+    try:
+        _acquire_through_nidaqmx(f"127.0.0.1:{doc['port']}")
+        server.send_signal(sig)
+        assert server.wait(5) == 0
+    finally:
+        _stop(server)
+    s = json.loads(stats.read_text())
+    assert s["ended_by"] == sig.name and s["protocol"] == "nidaqmx"
+    assert s["rpcs"]["ReadAnalogF64"] >= 1 and s["rpcs_total"] >= sum(s["rpcs"].values())
+    assert s["errors"] >= 1 and s["errors_by_code"].get("-200170", 0) >= 1
+    assert s["samples_served"] > 0
+    loop = s["loop"]
+    assert loop["wakes"] > 0 and loop["overruns"] >= 0
+    assert loop["max_ms"] >= loop["p999_ms"] >= loop["p99_ms"] >= loop["p50_ms"] >= 0
+    assert 0 < s["wall_s"] < 120

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections.abc import Iterable
 from concurrent import futures
 from dataclasses import asdict
@@ -70,6 +71,8 @@ class NidaqHilServer:
         self.rig = TwinRig(self.device, rig)
         self.servicer = NidaqServicer(self.rig, ServedDevice(rig.device))
         self.port = 0
+        self.started_at: float | None = None
+        self.stopped_at: float | None = None
         self._server: grpc.Server | None = None
         self._reaper: threading.Thread | None = None
         self._reaping = threading.Event()
@@ -104,6 +107,7 @@ class NidaqHilServer:
             raise OSError(f"cannot listen on {self.host}:{self.requested_port}")
         server.start()
         self._server, self.port = server, int(port)
+        self.started_at, self.stopped_at = time.monotonic(), None
         self._reaping.clear()
         if peers.can_tell():
             self._reaper = threading.Thread(
@@ -133,14 +137,23 @@ class NidaqHilServer:
         if self._server is not None:
             self._server.stop(grace=0.5).wait(2)
             self._server = None
+            self.stopped_at = time.monotonic()
         self.rig.close()
 
     def stats(self) -> dict[str, Any]:
-        """RPCs answered, samples served, and the real-time loop of every acquisition."""
+        """RPCs answered (by method), errors (by DAQmx code), samples served, the real-time
+        loop's lateness over all acquisitions (``loop``) and of the last 100 of them, and
+        the wall time served."""
+        end = self.stopped_at or time.monotonic()
         return {
-            "rpcs": dict(self.servicer.calls),
+            "protocol": "nidaqmx",
+            "wall_s": 0.0 if self.started_at is None else end - self.started_at,
+            "rpcs": dict(sorted(self.servicer.calls.items())),
+            "rpcs_total": sum(self.servicer.calls.values()),
             "errors": self.servicer.counters["errors"],
+            "errors_by_code": dict(sorted(self.servicer.error_codes.items())),
             "samples_served": self.rig.frames_sent,
+            "loop": self.device.lateness.summary(),
             "acquisitions": [asdict(p) for p in self.rig.pacing],
         }
 

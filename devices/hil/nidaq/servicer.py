@@ -83,6 +83,8 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
         self._unnamed = 0
         self.counters: dict[str, int] = {"frames_in": 0, "errors": 0}
         self.calls: dict[str, int] = {}
+        #: errors answered, by DAQmx code ("internal": an unexpected exception)
+        self.error_codes: dict[str, int] = {}
         names = {k: set(device.physical(k)) for k in ("ai", "ao", "ctr", "line")}
         self._physical = names
         self._canonical = {k: {n.lower(): n for n in v} for k, v in names.items()}
@@ -899,6 +901,8 @@ def _wrap(name: str, method: Callable[..., Any], servicer: NidaqServicer) -> Cal
             return method(request, context)
         except DaqmxStatus as e:
             servicer.counters["errors"] += 1
+            code = str(e.code)
+            servicer.error_codes[code] = servicer.error_codes.get(code, 0) + 1
             log.info("%s: DAQmx error %d: %s", name, e.code, e.message)
             context.set_trailing_metadata((("ni-error", str(e.code)),))
             context.abort(grpc.StatusCode.UNKNOWN, e.message)
@@ -906,6 +910,7 @@ def _wrap(name: str, method: Callable[..., Any], servicer: NidaqServicer) -> Cal
             if isinstance(e, grpc.RpcError) or type(e).__name__ == "_AbortError":
                 raise
             servicer.counters["errors"] += 1
+            servicer.error_codes["internal"] = servicer.error_codes.get("internal", 0) + 1
             log.exception("%s failed", name)
             context.abort(grpc.StatusCode.INTERNAL, f"{name}: {type(e).__name__}: {e}")
 

@@ -1,0 +1,56 @@
+"""What both of ``bench twin serve``'s servers share: serving until SIGTERM, SIGINT or
+``--seconds``, and writing ``--stats`` however the server ended."""
+
+from __future__ import annotations
+
+import json
+import signal
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+#: the signals that end a server gracefully (tasks stopped, outputs safe, sockets closed)
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
+
+
+class StopSignals:
+    """Inside ``with``: SIGTERM and SIGINT end :meth:`wait` instead of the process; once
+    it has returned they are ignored (the server closes and writes its stats whatever
+    arrives then); the previous handlers are back on exit."""
+
+    def __init__(self) -> None:
+        self.stop = threading.Event()
+        self.ended_by = "seconds"
+        self._previous: dict[int, Any] = {}
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        if not self.stop.is_set():
+            self.ended_by = signal.Signals(signum).name
+        self.stop.set()
+
+    def __enter__(self) -> StopSignals:
+        self._previous = {s: signal.signal(s, self._handler) for s in STOP_SIGNALS}
+        return self
+
+    def wait(self, seconds: float | None) -> str:
+        """Block until a stop signal or ``seconds``; which one it was ("SIGTERM",
+        "SIGINT", "seconds")."""
+        t0 = time.monotonic()
+        while not self.stop.is_set():
+            left = None if seconds is None else seconds - (time.monotonic() - t0)
+            if left is not None and left <= 0:
+                break
+            self.stop.wait(0.1 if left is None else min(0.1, left))
+        for s in STOP_SIGNALS:
+            signal.signal(s, signal.SIG_IGN)
+        return self.ended_by
+
+    def __exit__(self, *exc: object) -> None:
+        for s, h in self._previous.items():
+            signal.signal(s, h)
+
+
+def write_stats(path: str | None, ended_by: str, stats: dict[str, Any]) -> None:
+    if path:
+        Path(path).write_text(json.dumps({"ended_by": ended_by, **stats}, indent=1))
