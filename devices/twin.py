@@ -90,16 +90,30 @@ class PacingStats:
         )
 
 
-#: the lateness histogram's resolution and range: 1 µs bins up to 100 ms (later wakes are
-#: counted in the last bin; their maximum is kept exactly)
-LATE_BIN_S = 1e-6
-LATE_BINS = 100_001
+#: the lateness histogram's bins: 1 µs up to 10 ms, 100 µs from there to 10 s (later wakes
+#: are counted in the last bin; their maximum is kept exactly)
+LATE_FINE_S, LATE_FINE_BINS = 1e-6, 10_000
+LATE_COARSE_S, LATE_BINS = 1e-4, 10_000 + 99_900
+
+
+def _late_bin(late_s: np.ndarray) -> np.ndarray:
+    fine = np.round(late_s / LATE_FINE_S).astype(np.int64)
+    coarse = LATE_FINE_BINS + np.round((late_s - LATE_FINE_BINS * LATE_FINE_S) / LATE_COARSE_S)
+    idx: np.ndarray = np.where(fine < LATE_FINE_BINS, fine, coarse.astype(np.int64))
+    out: np.ndarray = np.minimum(idx, LATE_BINS - 1)
+    return out
+
+
+def _bin_late_s(idx: int) -> float:
+    if idx < LATE_FINE_BINS:
+        return idx * LATE_FINE_S
+    return LATE_FINE_BINS * LATE_FINE_S + (idx - LATE_FINE_BINS) * LATE_COARSE_S
 
 
 class LatenessHistogram:
-    """Wake lateness over every acquisition of a device, in bounded memory (1 µs bins):
-    percentiles to the microsecond, the maximum and the overruns (wakes later than the
-    period they were paced at) exact."""
+    """Wake lateness over every acquisition of a device, in bounded memory: percentiles
+    to the microsecond below 10 ms (to 0.1 ms above), the maximum and the overruns (wakes
+    later than the period they were paced at) exact."""
 
     def __init__(self) -> None:
         self.counts = np.zeros(LATE_BINS, dtype=np.int64)
@@ -116,8 +130,7 @@ class LatenessHistogram:
         self.sim_s += sim_s
         if not a.size:
             return
-        bins = np.minimum(np.round(a / LATE_BIN_S).astype(np.int64), LATE_BINS - 1)
-        self.counts += np.bincount(bins, minlength=LATE_BINS)
+        self.counts += np.bincount(_late_bin(a), minlength=LATE_BINS)
         self.max_s = max(self.max_s, float(a.max()))
         self.overruns += int(np.sum(a > period_s))
 
@@ -127,7 +140,7 @@ class LatenessHistogram:
         if not n:
             return 0.0
         rank = max(1, math.ceil(q / 100.0 * n))
-        binned = float(np.searchsorted(np.cumsum(self.counts), rank)) * LATE_BIN_S
+        binned = _bin_late_s(int(np.searchsorted(np.cumsum(self.counts), rank)))
         return min(binned, self.max_s)  # a bin's centre may lie above the latest wake
 
     def summary(self) -> dict[str, Any]:
