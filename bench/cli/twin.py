@@ -150,10 +150,60 @@ def cmd_twin_serve(args: argparse.Namespace) -> int:
         raise UsageError(f"--port {args.port}: must be within 0 .. 65535")
     served = server(args.protocol).server
     assert served is not None  # --protocol takes the kinds with a server only
+    if args.cpu is not None and args.cpu < 0:
+        raise UsageError(f"--cpu {args.cpu}: a CPU number is 0 or more")
+    if args.latency_test and args.seconds is not None and not 0 < args.seconds <= 600:
+        raise UsageError(f"--seconds {args.seconds:g}: the self-test takes 0 < S <= 600 per rate")
     vf = load_valve(args.valve)
     params = load_twin_params(args.valve, args.twin_set)
     prepare_twin(err)
+    from devices.hil.latency import apply_realtime
+
+    settings, refused = apply_realtime(
+        priority=args.realtime_priority, lock_memory=args.lock_memory, cpu=args.cpu
+    )
+    for message in refused:
+        err.print(styled("[yellow]not permitted:[/] ", message), soft_wrap=True)
+    if args.latency_test:
+        return _latency_test(args, vf, params, settings, refused)
     return served.serve_function()(args, vf, params)
+
+
+def _latency_test(
+    args: argparse.Namespace, vf: Any, params: Any, settings: dict, refused: list[str]
+) -> int:
+    """``--latency-test``: the sample loop at 1 kHz and 20 kHz, no client, and its figures."""
+    from core.signals import SignalRange
+    from devices.hil.can_server import realtime_process
+    from devices.hil.latency import latency_test
+
+    seconds = 3.0 if args.seconds is None else args.seconds
+    if not args.json:
+        err.print(f"latency self-test of the sample loop: {seconds:g} s per rate …")
+    with realtime_process():
+        doc = latency_test(params, SignalRange.from_dict(vf.signal), seconds=seconds)
+    doc = {"valve": vf.id, "realtime": settings, "not_permitted": refused, **doc}
+    if args.json:
+        emit_json(doc)
+        return EXIT_OK
+    t = Table(title=f"Sample-loop latency, no client — {vf.id}, {seconds:g} s per rate")
+    for c in ("rate", "wakes", "p50 ms", "p99 ms", "p99.9 ms", "max ms", "overruns", "within"):
+        t.add_column(c, justify="right")
+    for r in doc["rates"]:
+        late = r["lateness_ms"]
+        t.add_row(
+            f"{r['rate_hz'] / 1000:g} kHz",
+            str(r["wakes"]),
+            *(f"{late[k]:.3f}" for k in ("p50", "p99", "p999", "max")),
+            str(r["overruns"]),
+            f"{100 * r['within_period']:.3f} %",
+        )
+    out.print(t)
+    out.print(
+        "lateness: how late the loop woke for the samples due (every 1 ms); overruns: wakes "
+        "later than one period (1 ms); within: share of samples answered within one period"
+    )
+    return EXIT_OK
 
 
 def serve_socketcand(args: argparse.Namespace, vf: Any, params: Any) -> int:
@@ -408,6 +458,23 @@ def register(sub: Any) -> None:
         metavar="FILE",
         help="write the statistics at exit (however it ends: --seconds, SIGTERM, SIGINT)",
     )
+    sv.add_argument(
+        "--latency-test",
+        action="store_true",
+        help="no server: run the sample loop at 1 kHz and 20 kHz without a client for "
+        "--seconds each (default 3) and print its lateness, overruns and on-time share",
+    )
+    sv.add_argument(
+        "--realtime-priority",
+        action="store_true",
+        help="run under SCHED_FIFO (needs CAP_SYS_NICE or an rtprio limit; else a message)",
+    )
+    sv.add_argument(
+        "--lock-memory",
+        action="store_true",
+        help="lock the process's memory (mlockall; needs CAP_IPC_LOCK or a memlock limit)",
+    )
+    sv.add_argument("--cpu", type=int, metavar="N", help="pin the process to CPU N")
     sv.add_argument(
         "--ui",
         action="store_true",
