@@ -49,7 +49,7 @@ def serve_nidaqmx(args: argparse.Namespace, vf: Any, params: Any) -> int:
     from .serving import StopSignals, write_stats
 
     ended_by = "seconds"
-    with realtime_process(), StopSignals() as signals:
+    with realtime_process(), StopSignals(active=not args.ui) as signals:
         try:
             port = hil.start()
         except OSError as e:

@@ -17,9 +17,11 @@ STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
 class StopSignals:
     """Inside ``with``: SIGTERM and SIGINT end :meth:`wait` instead of the process; once
     it has returned they are ignored (the server closes and writes its stats whatever
-    arrives then); the previous handlers are back on exit."""
+    arrives then); the previous handlers are back on exit. Not ``active`` (the twin
+    console, whose own keys and signals end it): the handlers are left alone."""
 
-    def __init__(self) -> None:
+    def __init__(self, active: bool = True) -> None:
+        self.active = active
         self.stop = threading.Event()
         self.ended_by = "seconds"
         self._previous: dict[int, Any] = {}
@@ -30,7 +32,8 @@ class StopSignals:
         self.stop.set()
 
     def __enter__(self) -> StopSignals:
-        self._previous = {s: signal.signal(s, self._handler) for s in STOP_SIGNALS}
+        if self.active:
+            self._previous = {s: signal.signal(s, self._handler) for s in STOP_SIGNALS}
         return self
 
     def wait(self, seconds: float | None) -> str:
