@@ -9,17 +9,26 @@ hash, software, outcome) and its results (``result.<procedure>.<characteristic>`
 file; each acquisition's own (procedure, step, circuit, sample rate, supply, waveform) on
 its group.
 
+One time base per run: a twin's samples are at simulated time, so its acquisitions are
+laid end to end in the order run (each starts one sample period after the previous one
+ended); a rig's acquisitions start where they started on the wall clock (s since the
+run's start). The file says which (``time_base``). ``command`` and ``spool``, relative
+(``rel``) in the record, are exported in % (unit ``%``) as the reports show them.
+
 - MDF 4.10: one channel group per acquisition, named by its acquisition name
-  (``01-flow-001``), its comment the acquisition's metadata as JSON. The header's start
-  time is the run's start and every group's time channel is seconds since then (an
-  acquisition starts where it started in the run); the header comment carries the run's
-  metadata as ``common_properties`` (ASAM's XML), author = operator, department = bench,
-  project = recipe, subject = valve and serial.
-- TDMS: one group per acquisition, its properties the acquisition's metadata; a ``t``
-  channel [s from the acquisition's start] and every sampled channel with
-  ``unit_string``, ``description`` and the waveform properties ``wf_start_time`` (the
-  acquisition's start, UTC), ``wf_increment`` (1 / sample rate) and
-  ``wf_start_offset``; the file's (root) properties the run's metadata.
+  (``01-flow-001``), its comment the acquisition's metadata as JSON. Channel names are
+  unique in the file — ``s01a02.flow`` (step 1, acquisition 2), so ``MDF.get(name)``
+  needs no group — with the plain name (``flow``) as display name and in the comment.
+  The header's start time is the run's start and every group's time channel is on the
+  run's time base; the header comment states the time base and carries the run's
+  metadata as ``common_properties`` (ASAM's XML), author = operator, department =
+  bench, project = recipe, subject = valve and serial.
+- TDMS: one group per acquisition, its properties the acquisition's metadata and its
+  ``channel_prefix``; a ``t`` channel [s, the run's time base] and every sampled channel
+  with ``unit_string``, ``description`` and the waveform properties ``wf_start_time``
+  (the run's start, UTC), ``wf_start_offset`` (the acquisition's first sample on the
+  run's time base), ``wf_increment`` (1 / sample rate); the file's (root) properties
+  the run's metadata.
 """
 
 from __future__ import annotations
@@ -38,9 +47,9 @@ from .record import RunRecord
 #: what each channel is (MDF channel comment, TDMS description)
 CHANNEL_COMMENTS = {
     "t": "time since the start of the acquisition",
-    "command": "command to the valve, relative to the rated signal (-1 … 1)",
+    "command": "command to the valve, % of the rated signal (-100 … 100 %)",
     "command_signal": "command to the valve in its signal unit (V or mA)",
-    "spool": "spool position, relative to the stroke (-1 … 1)",
+    "spool": "spool position, % of the stroke (-100 … 100 %)",
     "flow": "flow through the flow meter (port A to B)",
     "p_a": "pressure at port A",
     "p_b": "pressure at port B",
@@ -50,6 +59,13 @@ CHANNEL_COMMENTS = {
     "oil_temp": "oil temperature",
 }
 SUFFIX = {"mdf4": ".mf4", "tdms": ".tdms"}
+#: channels the record holds relative (``rel``, -1 … 1) and the reports show in %
+PERCENT = ("command", "spool")
+TIME_BASE_TWIN = (
+    "simulated time: the twin's acquisitions laid end to end in the order run, "
+    "s from the run's start"
+)
+TIME_BASE_RIG = "wall clock: s since the run's start"
 
 
 def run_metadata(record: RunRecord) -> dict[str, str | float | int]:
@@ -68,6 +84,7 @@ def run_metadata(record: RunRecord) -> dict[str, str | float | int]:
         "software": f"ValveBench {meta.get('software') or ''}".strip(),
         "started": _utc(record.started).isoformat(),
         "status": record.status.value,
+        "time_base": time_base(record),
     }
     if record.reason:
         props["reason"] = record.reason
@@ -80,18 +97,32 @@ def run_metadata(record: RunRecord) -> dict[str, str | float | int]:
     return {k: v for k, v in props.items() if v != ""}
 
 
+def time_base(record: RunRecord) -> str:
+    """What the time axes of the run's file are: simulated time (twin) or wall clock."""
+    return TIME_BASE_TWIN if record.is_twin else TIME_BASE_RIG
+
+
 def _utc(epoch: float) -> dt.datetime:
     return dt.datetime.fromtimestamp(epoch, dt.UTC)
 
 
 def _acquisitions(
     record: RunRecord,
-) -> list[tuple[str, dict[str, np.ndarray], dict[str, str], dict[str, Any]]]:
-    """(name, sampled columns with ``t`` first, units, attributes) of each completed
-    acquisition."""
-    out = []
+) -> list[tuple[str, str, dict[str, np.ndarray], dict[str, str], dict[str, Any]]]:
+    """(name, channel prefix ``sNNaMM``, sampled columns with ``t`` first on the run's
+    one time base, units, attributes) of each completed acquisition, in the order run.
+
+    Time base: a twin's samples are at simulated time, so its acquisitions are laid end
+    to end (each starts one sample period after the previous one ended); a rig's start
+    where they started on the wall clock. ``command`` and ``spool`` in %."""
+    read = []
     for a in record.acquisitions():
         cols, units, attrs = a.read()
+        read.append((a, cols, units, attrs))
+    read.sort(key=lambda x: (float(x[3].get("start_time") or 0.0), x[0].step, x[0].index))
+    out = []
+    end = None  # the previous acquisition's end + one sample period (twin)
+    for a, cols, units, attrs in read:
         absent = set(attrs.get("not_sampled") or ())
         if isinstance(attrs.get("not_sampled"), str):
             absent = set(json.loads(attrs["not_sampled"]))
@@ -100,8 +131,27 @@ def _acquisitions(
             for k, v in cols.items()
             if k == "t" or (k not in absent and not np.all(np.isnan(v)))
         }
-        out.append((a.name, keep, units, attrs))
+        units = dict(units)
+        for k in PERCENT:
+            if k in keep:
+                keep[k] = keep[k] * 100.0
+                units[k] = "%"
+        t = keep["t"]
+        if record.is_twin:
+            offset = 0.0 if end is None or not t.size else end - float(t[0])
+        else:
+            offset = float(attrs.get("start_time") or record.started) - record.started
+        keep["t"] = t + offset
+        if t.size:
+            end = float(keep["t"][-1]) + _increment(keep["t"], attrs)
+        units["t"] = "s"
+        out.append((a.name, f"s{a.step + 1:02d}a{a.index + 1:02d}", keep, units, attrs))
     return out
+
+
+def _increment(t: np.ndarray, attrs: dict[str, Any]) -> float:
+    rate = float(attrs.get("sample_rate_hz") or 0.0)
+    return 1.0 / rate if rate > 0 else float(np.median(np.diff(t))) if t.size > 1 else 0.0
 
 
 def _acq_props(attrs: dict[str, Any]) -> dict[str, str | float | int]:
@@ -137,23 +187,24 @@ def write_mdf4(record: RunRecord, path: Path) -> Path:
     mdf.header.start_time = _utc(record.started)
     props = "".join(f'<e name="{escape(k)}">{escape(str(v))}</e>' for k, v in meta.items())
     mdf.header.comment = (  # first: setting the comment replaces the common properties
-        f"<HDcomment><TX>ValveBench run {escape(record.run_id)}</TX>"
+        f"<HDcomment><TX>ValveBench run {escape(record.run_id)}; time base: "
+        f"{escape(time_base(record))}</TX>"
         f"<common_properties>{props}</common_properties></HDcomment>"
     )
     mdf.header.author = record.operator
     mdf.header.department = record.bench
     mdf.header.project = str(record.meta.get("recipe") or "")
     mdf.header.subject = f"{record.valve} {record.serial}".strip()
-    for name, cols, units, attrs in _acquisitions(record):
-        t0 = float(attrs.get("start_time") or record.started) - record.started
-        t = cols["t"] + t0
+    for name, prefix, cols, units, attrs in _acquisitions(record):
+        t = cols["t"]
         signals = [
             Signal(
                 samples=values,
                 timestamps=t,
-                name=channel,
+                name=f"{prefix}.{channel}",
                 unit=units.get(channel, ""),
-                comment=CHANNEL_COMMENTS.get(channel, channel),
+                comment=f"{channel}: {CHANNEL_COMMENTS.get(channel, channel)} ({name})",
+                display_names={channel: ""},
             )
             for channel, values in cols.items()
             if channel != "t"
@@ -183,15 +234,12 @@ def write_tdms(record: RunRecord, path: Path) -> Path:
     objects: list[Any] = [
         RootObject(properties={"name": f"ValveBench run {record.run_id}", **run_metadata(record)})
     ]
-    for name, cols, units, attrs in _acquisitions(record):
+    start = np.datetime64(_utc(record.started).replace(tzinfo=None), "us")
+    for name, prefix, cols, units, attrs in _acquisitions(record):
         props = _acq_props(attrs)
-        objects.append(GroupObject(name, properties=props))
-        start = np.datetime64(
-            _utc(float(attrs.get("start_time") or record.started)).replace(tzinfo=None), "us"
-        )
+        objects.append(GroupObject(name, properties={"channel_prefix": prefix, **props}))
         t = cols["t"]
-        rate = float(attrs.get("sample_rate_hz") or 0.0)
-        increment = 1.0 / rate if rate > 0 else float(np.median(np.diff(t))) if t.size > 1 else 0.0
+        increment = _increment(t, attrs)
         for channel, values in cols.items():
             objects.append(
                 ChannelObject(
@@ -200,7 +248,11 @@ def write_tdms(record: RunRecord, path: Path) -> Path:
                     values,
                     properties={
                         "unit_string": units.get(channel, "") or ("s" if channel == "t" else ""),
-                        "description": CHANNEL_COMMENTS.get(channel, channel),
+                        "description": (
+                            f"time on the run's time base ({time_base(record)})"
+                            if channel == "t"
+                            else CHANNEL_COMMENTS.get(channel, channel)
+                        ),
                         "wf_start_time": start,
                         "wf_start_offset": float(t[0]) if t.size else 0.0,
                         "wf_increment": increment,

@@ -46,20 +46,32 @@ def test_mdf4_reads_back_with_asammdf(record, tmp_path):
         assert mdf.header.author == "ada" and mdf.header.department == "bench-X"
         files = hdf5_files(folder)
         assert len(mdf.groups) == len(files) == 2
-        run_start = json.loads((folder / "run.json").read_text())["started"]
+        assert "simulated time" in props["time_base"]  # the twin: one simulated time base
+        assert "simulated time" in header.findtext("TX")
+        end = -np.inf
         for i, path in enumerate(files):
             group = mdf.groups[i].channel_group
             assert group.acq_name == path.stem
             assert json.loads(group.comment)["procedure"] == "step"
+            prefix = f"s01a{i + 1:02d}"
             with h5py.File(path) as h5:
-                offset = float(h5.attrs["start_time"]) - run_start
+                t = h5["t"][()]
                 for name in ("command", "spool", "flow", "p_a", "p_b"):
-                    s = mdf.get(name, group=i)
-                    assert s.unit == h5[name].attrs["units"]
-                    assert s.comment  # what the channel is
-                    np.testing.assert_array_equal(s.samples, h5[name][()])
-                    # the group's time axis is seconds since the run's start
-                    np.testing.assert_allclose(s.timestamps, h5["t"][()] + offset, atol=1e-9)
+                    s = mdf.get(f"{prefix}.{name}")  # unique: no group needed
+                    assert s.display_names == {name: "display"} and name in s.comment
+                    if name in ("command", "spool"):  # the record's rel, in % as reported
+                        assert s.unit == "%" and h5[name].attrs["units"] == "rel"
+                        np.testing.assert_allclose(s.samples, h5[name][()] * 100, rtol=1e-12)
+                    else:
+                        assert s.unit == h5[name].attrs["units"]
+                        np.testing.assert_array_equal(s.samples, h5[name][()])
+                    # acquisitions laid end to end in the order run, one sample apart
+                    np.testing.assert_allclose(np.diff(s.timestamps), np.diff(t), atol=1e-9)
+                    assert s.timestamps[0] > end
+                rate = float(h5.attrs["sample_rate_hz"])
+                if i:
+                    assert s.timestamps[0] == pytest.approx(end + 1 / rate)
+                end = s.timestamps[-1]
     finally:
         mdf.close()
 
@@ -76,19 +88,29 @@ def test_tdms_reads_back_with_nptdms(record, tmp_path):
     assert tdms.properties["check.step.t90_ms_a100"] == "pass"
     files = hdf5_files(folder)
     assert [g.name for g in tdms.groups()] == [p.stem for p in files]
+    assert "simulated time" in tdms.properties["time_base"]
+    end = -np.inf
     for group, path in zip(tdms.groups(), files, strict=True):
         assert group.properties["procedure"] == "step"
         with h5py.File(path) as h5:
             rate = float(h5.attrs["sample_rate_hz"])
             assert group.properties["sample_rate_hz"] == rate
-            np.testing.assert_array_equal(group["t"][:], h5["t"][()])
+            t = group["t"][:]
+            np.testing.assert_allclose(np.diff(t), np.diff(h5["t"][()]), atol=1e-9)
+            assert t[0] > end  # one time base, no overlap
+            end = t[-1]
             assert group["t"].properties["unit_string"] == "s"
             for name in ("command", "spool", "flow", "p_a", "p_b", "p_p"):
                 ch = group[name]
-                assert ch.properties["unit_string"] == h5[name].attrs["units"]
                 assert ch.properties["description"]
                 assert ch.properties["wf_increment"] == pytest.approx(1 / rate)
-                np.testing.assert_array_equal(ch[:], h5[name][()])
+                np.testing.assert_allclose(ch.time_track(), t, atol=1e-9)
+                if name in ("command", "spool"):
+                    assert ch.properties["unit_string"] == "%"
+                    np.testing.assert_allclose(ch[:], h5[name][()] * 100, rtol=1e-12)
+                else:
+                    assert ch.properties["unit_string"] == h5[name].attrs["units"]
+                    np.testing.assert_array_equal(ch[:], h5[name][()])
 
 
 def test_several_runs_into_one_file_is_bad_usage(record, tmp_path):
