@@ -5,9 +5,26 @@ mdf4|tdms``.
 One file per run. Every completed acquisition of the run, every channel it sampled (a
 channel the DAQ did not sample is left out), each with its unit and a comment saying what
 it is; the run's metadata (run id, bench, valve, serial, operator, device, recipe and its
-hash, software, outcome) and its results (``result.<procedure>.<characteristic>``) on the
-file; each acquisition's own (procedure, step, circuit, sample rate, supply, waveform) on
-its group.
+hash, software, outcome, time base) on the file; each acquisition's own (procedure,
+step, circuit, sample rate, supply) on its group, with a one-line description; its
+waveform (JSON, tens of kB for a long one) apart, under a name: the MDF attachment
+``<acquisition>.waveform.json``, the TDMS group property ``waveform_json``.
+
+Results (``result.<procedure>.<characteristic>``, every finite characteristic) are
+typed, as the tools show them:
+
+- MDF: the last channel group, ``results``: one float64 channel per result, one sample
+  (its value, at the end of the run), with its unit — the channel list and plot of
+  asammdf's GUI, CANape and ``MDF.get("result.flow.hysteresis_pct")`` show it; its
+  comment says it in words (``Hysteresis: 0.202 ± 0.017 % (max 1: pass, rule
+  simple)``) and holds the other fields as ASAM ``common_properties``: ``U``,
+  ``nominal``, ``min``, ``max`` (``type="float"`` with the unit), ``k``, ``title``,
+  ``decision``, ``rule``.
+- TDMS: file (root) properties, as DIAdem's and LabVIEW's property views list them:
+  ``result.<p>.<c>`` the value (double), and beside it ``.unit``, ``.title``, ``.U``,
+  ``.k``, ``.nominal``, ``.min``, ``.max`` (doubles) and ``.decision``, ``.rule``.
+
+A field that does not apply (no limit, no U) is left out.
 
 One time base per run: a twin's samples are at simulated time, so its acquisitions are
 laid end to end in the order run (each starts one sample period after the previous one
@@ -16,7 +33,8 @@ run's start). The file says which (``time_base``). ``command`` and ``spool``, re
 (``rel``) in the record, are exported in % (unit ``%``) as the reports show them.
 
 - MDF 4.10: one channel group per acquisition, named by its acquisition name
-  (``01-flow-001``), its comment the acquisition's metadata as JSON. Channel names are
+  (``01-flow-001``), its comment a ``CGcomment``: the description as its text and the
+  acquisition's metadata as typed ``common_properties``. Channel names are
   unique in the file — ``s01a02.flow`` (step 1, acquisition 2), so ``MDF.get(name)``
   needs no group — with the plain name (``flow``) as display name and in the comment.
   The header's start time is the run's start and every group's time channel is on the
@@ -88,13 +106,97 @@ def run_metadata(record: RunRecord) -> dict[str, str | float | int]:
     }
     if record.reason:
         props["reason"] = record.reason
-    for step in record.steps:
-        for name, value in step.characteristics.items():
-            if isinstance(value, int | float) and np.isfinite(value):
-                props[f"result.{step.procedure}.{name}"] = float(value)
-        for c in step.checks:
-            props[f"check.{step.procedure}.{c.name}"] = "pass" if c.passed else "FAIL"
     return {k: v for k, v in props.items() if v != ""}
+
+
+def _num(v: Any) -> float | None:
+    return float(v) if isinstance(v, int | float) and np.isfinite(v) else None
+
+
+def _first(*vs: Any) -> float | None:
+    return next((f for f in map(_num, vs) if f is not None), None)
+
+
+def results(record: RunRecord) -> dict[str, dict[str, str | float]]:
+    """Each finite characteristic of the run as ``result.<procedure>.<name>`` → its typed
+    fields: ``value`` (float), ``unit``, ``title``, ``U`` (expanded uncertainty, same
+    unit) and ``k``; of a checked one also ``nominal``, ``min``, ``max`` (floats),
+    ``decision`` and ``rule``. Absent fields are left out."""
+    from procedures import PROCEDURES
+
+    out: dict[str, dict[str, str | float]] = {}
+    for step in record.steps:
+        proc = PROCEDURES.get(step.procedure)
+        checks = {c.name: c for c in step.checks}
+        for name, raw in step.characteristics.items():
+            value = _num(raw)
+            if value is None:
+                continue
+            desc = proc.describe(name, step.params) if proc else None
+            c = checks.get(name)
+            fields: dict[str, str | float | None] = {
+                "value": value,
+                "unit": desc.unit if desc else "",
+                "title": desc.title if desc else "",
+                "U": _first(c.uncertainty if c else None, step.uncertainty.get(name)),
+                "k": _first(c.k if c else None, step.coverage_factor.get(name)),
+            }
+            if c is not None:
+                fields |= {
+                    "nominal": _num(c.nominal),
+                    "min": _num(c.min),
+                    "max": _num(c.max),
+                    "decision": c.decision,
+                    "rule": c.rule,
+                }
+            out[f"result.{step.procedure}.{name}"] = {
+                k: v for k, v in fields.items() if v is not None and v != ""
+            }
+    return out
+
+
+def _xml_e(name: str, value: str | float | int, unit: str = "") -> str:
+    kind = "float" if isinstance(value, float) else "integer" if isinstance(value, int) else ""
+    attrs = f' type="{kind}"' if kind else ""
+    attrs += f' unit="{escape(unit)}"' if unit else ""
+    return f'<e name="{escape(name)}"{attrs}>{escape(str(value))}</e>'
+
+
+def _results_group(record: RunRecord, at: float) -> list[Any]:
+    """The results as the MDF channel group ``results``: one channel per result, named
+    ``result.<procedure>.<name>``, one sample (the value, float64, at ``at`` s) with its
+    unit; its comment says it in words and holds the other fields as typed ASAM
+    common_properties (``<e name="U" type="float" unit="%">``, decision, rule …)."""
+    from asammdf import Signal
+
+    signals = []
+    for key, fields in results(record).items():
+        unit = str(fields.get("unit", ""))
+        rest = {k: v for k, v in fields.items() if k not in ("value", "unit")}
+        items = "".join(
+            _xml_e(k, v, unit if k in ("U", "nominal", "min", "max") else "")
+            for k, v in rest.items()
+        )
+        said = f"{fields.get('title') or key}: {fields['value']:.6g}"
+        if "U" in fields:
+            said += f" ± {fields['U']:.2g}"
+        said += f" {unit}".rstrip()
+        if "decision" in fields:
+            bounds = [f"{b} {fields[b]:g}" for b in ("min", "max") if b in fields]
+            said += f" ({', '.join(bounds)}: {fields['decision']}, rule {fields.get('rule')})"
+        signals.append(
+            Signal(
+                samples=np.array([float(fields["value"])]),
+                timestamps=np.array([at]),
+                name=key,
+                unit=unit,
+                comment=(
+                    f"<CNcomment><TX>{escape(said)}</TX>"
+                    f"<common_properties>{items}</common_properties></CNcomment>"
+                ),
+            )
+        )
+    return signals
 
 
 def time_base(record: RunRecord) -> str:
@@ -165,7 +267,6 @@ def _acq_props(attrs: dict[str, Any]) -> dict[str, str | float | int]:
         "supply_pressure_bar",
         "duration_s",
         "samples",
-        "waveform",
     )
     props: dict[str, str | float | int] = {}
     for k in keys:
@@ -178,6 +279,26 @@ def _acq_props(attrs: dict[str, Any]) -> dict[str, str | float | int]:
     return props
 
 
+def _waveform(attrs: dict[str, Any]) -> str:
+    """The acquisition's waveform as JSON ('' if it has none)."""
+    v = attrs.get("waveform")
+    if v is None or v == "":
+        return ""
+    return v if isinstance(v, str) else json.dumps(v)
+
+
+def _describe(name: str, attrs: dict[str, Any], waveform_at: str) -> str:
+    """A line saying what the acquisition is (a group's comment or description)."""
+    parts = [str(attrs.get(k)) for k in ("label", "procedure") if attrs.get(k)]
+    if attrs.get("circuit"):
+        parts.append(f"{attrs['circuit']} circuit")
+    for k, unit in (("sample_rate_hz", "Hz"), ("supply_pressure_bar", "bar"), ("duration_s", "s")):
+        if isinstance(attrs.get(k), int | float):
+            parts.append(f"{attrs[k]:g} {unit}")
+    text = f"{name}: {', '.join(parts)}"
+    return f"{text}; waveform in {waveform_at}" if waveform_at else text
+
+
 def write_mdf4(record: RunRecord, path: Path) -> Path:
     """The run as an MDF 4.10 file (asammdf)."""
     from asammdf import MDF, Signal
@@ -185,7 +306,7 @@ def write_mdf4(record: RunRecord, path: Path) -> Path:
     mdf = MDF(version="4.10")
     meta = run_metadata(record)
     mdf.header.start_time = _utc(record.started)
-    props = "".join(f'<e name="{escape(k)}">{escape(str(v))}</e>' for k, v in meta.items())
+    props = "".join(_xml_e(k, v) for k, v in meta.items())
     mdf.header.comment = (  # first: setting the comment replaces the common properties
         f"<HDcomment><TX>ValveBench run {escape(record.run_id)}; time base: "
         f"{escape(time_base(record))}</TX>"
@@ -195,8 +316,10 @@ def write_mdf4(record: RunRecord, path: Path) -> Path:
     mdf.header.department = record.bench
     mdf.header.project = str(record.meta.get("recipe") or "")
     mdf.header.subject = f"{record.valve} {record.serial}".strip()
+    end = 0.0
     for name, prefix, cols, units, attrs in _acquisitions(record):
         t = cols["t"]
+        end = float(t[-1]) if t.size else end
         signals = [
             Signal(
                 samples=values,
@@ -211,10 +334,38 @@ def write_mdf4(record: RunRecord, path: Path) -> Path:
         ]
         if not signals:
             continue
+        waveform = _waveform(attrs)
+        attached = f"{name}.waveform.json" if waveform else ""
+        if waveform:
+            mdf.attach(
+                waveform.encode(),
+                file_name=attached,
+                comment=f"waveform of acquisition {name} (JSON)",
+                mime="application/json",
+                embedded=True,
+            )
+        items = "".join(_xml_e(k, v) for k, v in _acq_props(attrs).items())
+        where = f"attachment {attached}" if attached else ""
+        if attached:
+            items += _xml_e("waveform_attachment", attached)
         mdf.append(
             signals,
-            comment=json.dumps({"acquisition": name, **_acq_props(attrs)}),
+            comment=(
+                f"<CGcomment><TX>{escape(_describe(name, attrs, where))}</TX>"
+                f"<common_properties>{items}</common_properties></CGcomment>"
+            ),
             acq_name=name,
+        )
+    result_signals = _results_group(record, end)
+    if result_signals:
+        mdf.append(
+            result_signals,
+            comment=(
+                "<CGcomment><TX>results of the run: one channel per characteristic, "
+                "its value at the end of the run; U, limits, decision and rule in each "
+                "channel's comment</TX></CGcomment>"
+            ),
+            acq_name="results",
         )
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp.mf4")
@@ -232,12 +383,29 @@ def write_tdms(record: RunRecord, path: Path) -> Path:
     from nptdms import ChannelObject, GroupObject, RootObject, TdmsWriter
 
     objects: list[Any] = [
-        RootObject(properties={"name": f"ValveBench run {record.run_id}", **run_metadata(record)})
+        RootObject(
+            properties={
+                "name": f"ValveBench run {record.run_id}",
+                **run_metadata(record),
+                **{
+                    (key if field == "value" else f"{key}.{field}"): v
+                    for key, fields in results(record).items()
+                    for field, v in fields.items()
+                },
+            }
+        )
     ]
     start = np.datetime64(_utc(record.started).replace(tzinfo=None), "us")
     for name, prefix, cols, units, attrs in _acquisitions(record):
-        props = _acq_props(attrs)
-        objects.append(GroupObject(name, properties={"channel_prefix": prefix, **props}))
+        waveform = _waveform(attrs)
+        props: dict[str, Any] = {
+            "description": _describe(name, attrs, "property waveform_json" if waveform else ""),
+            "channel_prefix": prefix,
+            **_acq_props(attrs),
+        }
+        if waveform:
+            props["waveform_json"] = waveform
+        objects.append(GroupObject(name, properties=props))
         t = cols["t"]
         increment = _increment(t, attrs)
         for channel, values in cols.items():

@@ -42,17 +42,26 @@ def test_mdf4_reads_back_with_asammdf(record, tmp_path):
         assert props["run_id"] == folder.name and props["serial"] == "SN-42"
         assert props["bench"] == "bench-X" and props["operator"] == "ada"
         assert props["valve"] == "example-servo-40" and props["status"] == "passed"
-        assert float(props["result.step.t90_ms_a100"]) > 0
+        assert not any(k.startswith(("result.", "check.")) for k in props)  # not as text
         assert mdf.header.author == "ada" and mdf.header.department == "bench-X"
         files = hdf5_files(folder)
-        assert len(mdf.groups) == len(files) == 2
+        assert len(mdf.groups) == len(files) + 1 == 3  # the acquisitions and "results"
         assert "simulated time" in props["time_base"]  # the twin: one simulated time base
         assert "simulated time" in header.findtext("TX")
         end = -np.inf
         for i, path in enumerate(files):
             group = mdf.groups[i].channel_group
             assert group.acq_name == path.stem
-            assert json.loads(group.comment)["procedure"] == "step"
+            # a short comment; the waveform's JSON in a named attachment
+            comment = ET.fromstring(group.comment)
+            assert "waveform in attachment" in comment.findtext("TX")
+            assert len(group.comment) < 2000
+            cg = {e.get("name"): e for e in comment.iter("e")}
+            assert cg["procedure"].text == "step" and cg["sample_rate_hz"].get("type") == "integer"
+            data, file_name, _ = mdf.extract_attachment(i)
+            assert file_name.name == cg["waveform_attachment"].text == f"{path.stem}.waveform.json"
+            with h5py.File(path) as h5:
+                assert json.loads(bytes(data)) == json.loads(h5.attrs["waveform"])
             prefix = f"s01a{i + 1:02d}"
             with h5py.File(path) as h5:
                 t = h5["t"][()]
@@ -72,6 +81,21 @@ def test_mdf4_reads_back_with_asammdf(record, tmp_path):
                 if i:
                     assert s.timestamps[0] == pytest.approx(end + 1 / rate)
                 end = s.timestamps[-1]
+        # the results: one typed channel each, U, limits, decision and rule in its comment
+        assert mdf.groups[-1].channel_group.acq_name == "results"
+        s = mdf.get("result.step.t90_ms_a100")
+        assert s.samples.dtype == np.float64 and 0 < s.samples[0] < 50 and s.unit == "ms"
+        res = json.loads((folder / "results.json").read_text())
+        check = next(
+            c for step in res["procedures"] for c in step["checks"] if c["name"] == "t90_ms_a100"
+        )
+        assert s.samples[0] == check["value"]
+        fields = {e.get("name"): e for e in ET.fromstring(s.comment).iter("e")}
+        assert fields["U"].get("type") == "float" and fields["U"].get("unit") == "ms"
+        assert float(fields["U"].text) == pytest.approx(check["uncertainty"])
+        assert fields["max"].get("type") == "float" and float(fields["max"].text) == 50.0
+        assert fields["decision"].text == "pass" and fields["rule"].text == "simple"
+        assert "min" not in fields  # a bound not set is left out
     finally:
         mdf.close()
 
@@ -85,14 +109,24 @@ def test_tdms_reads_back_with_nptdms(record, tmp_path):
     tdms = nptdms.TdmsFile.read(target)
     assert tdms.properties["run_id"] == folder.name
     assert tdms.properties["serial"] == "SN-42" and tdms.properties["bench"] == "bench-X"
-    assert tdms.properties["check.step.t90_ms_a100"] == "pass"
+    # results typed: the value a float with unit, U, limits, decision and rule beside it
+    key = "result.step.t90_ms_a100"
+    assert isinstance(tdms.properties[key], float) and 0 < tdms.properties[key] < 50
+    assert tdms.properties[f"{key}.unit"] == "ms"
+    assert isinstance(tdms.properties[f"{key}.U"], float) and tdms.properties[f"{key}.U"] > 0
+    assert tdms.properties[f"{key}.max"] == 50.0 and f"{key}.min" not in tdms.properties
+    assert tdms.properties[f"{key}.decision"] == "pass"
+    assert tdms.properties[f"{key}.rule"] == "simple"
     files = hdf5_files(folder)
     assert [g.name for g in tdms.groups()] == [p.stem for p in files]
     assert "simulated time" in tdms.properties["time_base"]
     end = -np.inf
     for group, path in zip(tdms.groups(), files, strict=True):
         assert group.properties["procedure"] == "step"
+        assert "waveform in property waveform_json" in group.properties["description"]
+        assert "waveform" not in group.properties
         with h5py.File(path) as h5:
+            assert json.loads(group.properties["waveform_json"]) == json.loads(h5.attrs["waveform"])
             rate = float(h5.attrs["sample_rate_hz"])
             assert group.properties["sample_rate_hz"] == rate
             t = group["t"][:]
