@@ -305,7 +305,7 @@ def cmd_export(args: argparse.Namespace) -> int:
             target = Path(args.output or default / "export.xlsx")
             if target.suffix != ".xlsx":
                 raise UsageError(f"-o {target}: an xlsx export is a .xlsx file")
-            files = [write_xlsx(records, target)]
+            files = [write_xlsx(records, target, all_samples=args.all_samples)]
         else:
             target = Path(args.output or default)
             if target.suffix.lower() == ".csv":  # a file: the curves go beside it
@@ -357,6 +357,12 @@ def register(sub: Any) -> None:
         "one run, else a folder of RUN_ID.mf4/.tdms files (default RUNS/export)",
     )
     ex.add_argument("--curves", metavar="DIR", help="csv: the folder for the curves")
+    ex.add_argument(
+        "--all-samples",
+        action="store_true",
+        help="xlsx: every sample of each curve (default: thinned evenly to 2000 rows; the "
+        "samples sheet says which rows)",
+    )
     add_out(ex)
     add_db(ex)
     add_bench(ex)

@@ -9,6 +9,7 @@ import json
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
+from datetime import datetime
 from pathlib import Path
 
 import pytest
@@ -162,6 +163,8 @@ def test_csv_export_of_several_runs_reads_back(runs, tmp_path):
     bias = [r for r in rows if r["characteristic"] == "null_bias_pct"]
     assert [round(float(r["measured"]), 1) for r in bias] == [0.9, 0.4, 0.1]
     assert bias[0]["unit"] == "%" and bias[0]["lower"] == "-1.0" and bias[0]["passed"] == "True"
+    assert bias[0]["bench"]  # the bench it ran on (the host name here)
+    assert datetime.strptime(bias[0]["date"], "%Y-%m-%d %H:%M:%S")
     curve = tmp_path / "x" / "curves" / ids[0] / "01-flow-001.csv"
     with open(curve, newline="") as f:
         header = next(csv.reader(f))
@@ -175,17 +178,58 @@ def test_xlsx_export_reads_back_with_openpyxl(runs, tmp_path):
     target = tmp_path / "qa.xlsx"
     r = bench("export", *ids, "--out", str(out), "--format", "xlsx", "-o", str(target))
     assert r.returncode == 0, r.stderr
-    wb = load_workbook(target, read_only=True)
-    assert wb.sheetnames == ["checks", "flow"]  # one sheet per procedure
+    wb = load_workbook(target)
+    assert wb.sheetnames == ["checks", "flow", "samples"]  # one sheet per procedure
+    for ws in wb.worksheets:  # every sheet: the header frozen, an autofilter over it all
+        assert ws.freeze_panes == "A2" and ws.auto_filter.ref == ws.dimensions
     checks = list(wb["checks"].iter_rows(values_only=True))
-    assert checks[0][:3] == ("run_id", "date", "serial") and len(checks) == 1 + 4 * 8
+    assert checks[0][:4] == ("run_id", "bench", "date", "serial") and len(checks) == 1 + 4 * 8
+    date = wb["checks"]["C2"]
+    assert isinstance(date.value, datetime) and date.is_date  # a date, not text
+    assert date.number_format == "yyyy-mm-dd hh:mm:ss"
+    assert checks[1][1]  # the bench
     flow = list(wb["flow"].iter_rows(values_only=True))
-    assert flow[0][:3] == ("run_id", "acquisition", "t [s]")
+    assert flow[0][:5] == ("run_id", "bench", "acquisition", "sample", "t [s]")
     # every run's acquisition, thinned evenly to ≤ 2000 rows (every 23rd of 45001 samples:
-    # the approach to +A, one whole cycle and the return to 0)
+    # the approach to +A, one whole cycle and the return to 0), and the workbook says so
     assert len(flow) == 1 + 4 * 1957
-    assert flow[1][:3] == (ids[0], "01-flow-001", 0.0)
-    assert flow[2][2] == pytest.approx(0.023)
+    assert flow[1][2:5] == ("01-flow-001", 0, 0.0)
+    assert flow[2][3] == 23 and flow[2][4] == pytest.approx(0.023)
+    samples = list(wb["samples"].iter_rows(values_only=True))
+    assert samples[0] == (
+        "run_id",
+        "bench",
+        "acquisition",
+        "sheet",
+        "samples",
+        "rows",
+        "stride",
+        "rows are",
+    )
+    assert samples[1] == (
+        ids[0],
+        checks[1][1],
+        "01-flow-001",
+        "flow",
+        45001,
+        1957,
+        23,
+        "every 23rd sample of 45001",
+    )
+    assert len(samples) == 1 + 4
+    # every sample when asked
+    full = tmp_path / "full.xlsx"
+    r = bench(
+        "export", ids[0], "--out", str(out), "--format", "xlsx", "-o", str(full), "--all-samples"
+    )
+    assert r.returncode == 0, r.stderr
+    wb = load_workbook(full, read_only=True)
+    assert wb["flow"].max_row == 1 + 45001
+    assert list(wb["samples"].iter_rows(values_only=True))[1][5:] == (
+        45001,
+        1,
+        "every sample",
+    )
 
 
 def test_a_trend_across_runs_of_one_serial(runs):
