@@ -164,3 +164,30 @@ def test_several_runs_into_one_file_is_bad_usage(record, tmp_path):
         "--json",
     )
     assert r.returncode == 2 and "folder" in json.loads(r.stdout)["reason"]
+
+
+def test_a_rig_run_is_on_the_wall_clock(record, tmp_path):
+    """A run on a real rig: each acquisition where it started (s since the run's start),
+    said in the file."""
+    import shutil
+
+    _, folder = record
+    rig = tmp_path / "runs" / f"{folder.name}-rig"
+    shutil.copytree(folder, rig)
+    meta = json.loads((rig / "run.json").read_text())
+    meta["run_id"], meta["device"] = rig.name, {**meta.get("device", {}), "kind": "can"}
+    (rig / "run.json").write_text(json.dumps(meta))
+    target = tmp_path / "rig.mf4"
+    r = bench("export", rig.name, "--out", rig.parent, "--format", "mdf4", "-o", target)
+    assert r.returncode == 0, r.stderr
+    mdf = asammdf.MDF(target)
+    try:
+        props = {e.get("name"): e.text for e in ET.fromstring(mdf.header.comment).iter("e")}
+        assert props["time_base"].startswith("wall clock")
+        for i, path in enumerate(hdf5_files(rig)):
+            s = mdf.get(f"s01a{i + 1:02d}.flow")
+            with h5py.File(path) as h5:
+                offset = float(h5.attrs["start_time"]) - meta["started"]
+                np.testing.assert_allclose(s.timestamps, h5["t"][()] + offset, atol=1e-9)
+    finally:
+        mdf.close()
