@@ -432,6 +432,41 @@ def test_out_of_range_parameter_and_nan_input_are_errors_with_a_logged_message(f
         assert all(math.isfinite(x) for x in s.get("x_s", "p_A", "p_B", "Q_a", "Q_t"))
 
 
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_a_setter_call_with_one_bad_value_sets_none_of_them(fmus, fmi):
+    """circuit twice, 3 then 99: an error, and the circuit is still what it was (not 3);
+    a boolean call with a reference of another type leaves the stuck spool alone."""
+    with fmu_session(fmus["example-servo-40", fmi], logger=lambda *a: None) as s:
+        s.initialize(circuit=1)
+        f, vr = s.fmu, s.vr
+        set_int = f.setInteger if fmi == 2 else f.setInt32
+        get_int = f.getInteger if fmi == 2 else f.getInt32
+        for state in ("step", "init"):
+            if state == "init":
+                f.reset()
+                if fmi == 2:
+                    f.setupExperiment(startTime=0.0)
+                    f.enterInitializationMode()
+                else:
+                    f.enterInitializationMode(startTime=0.0)
+            circuit = list(get_int([vr["circuit"]]))
+            assert circuit != [3]
+            with pytest.raises(FMICallException) as e:
+                set_int([vr["circuit"], vr["circuit"]], [3, 99])
+            assert e.value.status == 3
+            assert list(get_int([vr["circuit"]])) == circuit
+            with pytest.raises(FMICallException):
+                set_int([vr["fault_sensor_dropout"], vr["circuit"]], [5, -1])
+            assert list(get_int([vr["fault_sensor_dropout"]])) == [0]
+            with pytest.raises(FMICallException):
+                f.setBoolean([vr["fault_spool_stuck"], vr["circuit"]], [True, True])
+            assert list(f.getBoolean([vr["fault_spool_stuck"]])) == [False]
+            u0 = s.get("u")
+            with pytest.raises(FMICallException):
+                (f.setReal if fmi == 2 else f.setFloat64)([vr["u"], vr["u"]], [1.0, math.nan])
+            assert s.get("u") == u0
+
+
 def test_faults_stuck_spool_and_sensor_dropout(fmus):
     with fmu_session(fmus["example-prop-24", 2]) as s:  # 4–20 mA command
         sig = signal_of("example-prop-24")

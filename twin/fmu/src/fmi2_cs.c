@@ -166,9 +166,11 @@ fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t
                           const fmi2Integer value[]) {
     size_t i;
     CHECK(c);
-    for (i = 0; i < nvr; i++)
-        if (fmu_set_integer(INST(c), vr[i], value[i]) != FMU_OK)
+    for (i = 0; i < nvr; i++) /* all or nothing: check every value before setting one */
+        if (fmu_check_integer(INST(c), vr[i], value[i]) != FMU_OK)
             return fmi2Error;
+    for (i = 0; i < nvr; i++)
+        fmu_apply_integer(INST(c), vr[i], value[i]);
     return fmi2OK;
 }
 
@@ -176,9 +178,11 @@ fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t
                           const fmi2Boolean value[]) {
     size_t i;
     CHECK(c);
-    for (i = 0; i < nvr; i++)
-        if (fmu_set_boolean(INST(c), vr[i], value[i]) != FMU_OK)
+    for (i = 0; i < nvr; i++) /* all or nothing: check every value before setting one */
+        if (fmu_check_boolean(INST(c), vr[i]) != FMU_OK)
             return fmi2Error;
+    for (i = 0; i < nvr; i++)
+        fmu_apply_boolean(INST(c), vr[i], value[i]);
     return fmi2OK;
 }
 

@@ -187,9 +187,11 @@ fmi3Status fmi3SetInt32(fmi3Instance instance, const fmi3ValueReference valueRef
     CHECK(instance);
     if (scalar_count(instance, nValueReferences, nValues) != fmi3OK)
         return fmi3Error;
-    for (i = 0; i < nValueReferences; i++)
-        if (fmu_set_integer(INST(instance), valueReferences[i], values[i]) != FMU_OK)
+    for (i = 0; i < nValueReferences; i++) /* all or nothing: check every value first */
+        if (fmu_check_integer(INST(instance), valueReferences[i], values[i]) != FMU_OK)
             return fmi3Error;
+    for (i = 0; i < nValueReferences; i++)
+        fmu_apply_integer(INST(instance), valueReferences[i], values[i]);
     return fmi3OK;
 }
 
@@ -214,9 +216,11 @@ fmi3Status fmi3SetBoolean(fmi3Instance instance, const fmi3ValueReference valueR
     CHECK(instance);
     if (scalar_count(instance, nValueReferences, nValues) != fmi3OK)
         return fmi3Error;
-    for (i = 0; i < nValueReferences; i++)
-        if (fmu_set_boolean(INST(instance), valueReferences[i], values[i]) != FMU_OK)
+    for (i = 0; i < nValueReferences; i++) /* all or nothing: check every value first */
+        if (fmu_check_boolean(INST(instance), valueReferences[i]) != FMU_OK)
             return fmi3Error;
+    for (i = 0; i < nValueReferences; i++)
+        fmu_apply_boolean(INST(instance), valueReferences[i], values[i]);
     return fmi3OK;
 }
 

@@ -455,18 +455,32 @@ int fmu_get_real(fmu_instance *f, const unsigned *vr, size_t n, double *value) {
     return FMU_OK;
 }
 
-int fmu_set_integer(fmu_instance *f, unsigned vr, long value) {
+/* whether integer variable vr may be set to value now; logs why not, changes nothing */
+int fmu_check_integer(fmu_instance *f, unsigned vr, long value) {
     const fmu_var *v = lookup(f, vr, FMU_INTEGER);
     if (!v || !settable(f, v))
         return FMU_ERROR;
+    if (v->role == R_CIRCUIT && (value < 0 || value >= FMU_NCIRCUIT)) {
+        fmu_log(f, FMU_ERROR, "logStatusError",
+                "circuit = %ld: must be 0 isolated, 1 flow, 2 blocked, 3 leakage or 4 load; "
+                "value not set",
+                value);
+        return FMU_ERROR;
+    }
+    if (v->role == R_DROPOUT && (value < 0 || value > 15)) {
+        fmu_log(f, FMU_ERROR, "logStatusError",
+                "fault_sensor_dropout = %ld: a sum of 1 x_s, 2 Q_a, 4 p_A, 8 p_B (0..15); "
+                "value not set",
+                value);
+        return FMU_ERROR;
+    }
+    return FMU_OK;
+}
+
+/* sets a value fmu_check_integer accepted */
+void fmu_apply_integer(fmu_instance *f, unsigned vr, long value) {
+    const fmu_var *v = &CFG_VARS[vr];
     if (v->role == R_CIRCUIT) {
-        if (value < 0 || value >= FMU_NCIRCUIT) {
-            fmu_log(f, FMU_ERROR, "logStatusError",
-                    "circuit = %ld: must be 0 isolated, 1 flow, 2 blocked, 3 leakage or 4 load; "
-                    "value not set",
-                    value);
-            return FMU_ERROR;
-        }
         if (value != f->circuit) {
             fmu_log(f, FMU_OK, "logEvents", "circuit %s -> %s", CIRCUIT_NAMES[f->circuit],
                     CIRCUIT_NAMES[value]);
@@ -479,16 +493,8 @@ int fmu_set_integer(fmu_instance *f, unsigned vr, long value) {
             }
         }
     } else if (v->role == R_DROPOUT) {
-        if (value < 0 || value > 15) {
-            fmu_log(f, FMU_ERROR, "logStatusError",
-                    "fault_sensor_dropout = %ld: a sum of 1 x_s, 2 Q_a, 4 p_A, 8 p_B (0..15); "
-                    "value not set",
-                    value);
-            return FMU_ERROR;
-        }
         f->dropout = (int)value;
     }
-    return FMU_OK;
 }
 
 int fmu_get_integer(fmu_instance *f, unsigned vr, long *value) {
@@ -499,11 +505,16 @@ int fmu_get_integer(fmu_instance *f, unsigned vr, long *value) {
     return FMU_OK;
 }
 
-int fmu_set_boolean(fmu_instance *f, unsigned vr, int value) {
+/* whether boolean variable vr may be set now; logs why not, changes nothing */
+int fmu_check_boolean(fmu_instance *f, unsigned vr) {
     const fmu_var *v = lookup(f, vr, FMU_BOOLEAN);
+    return v && settable(f, v) ? FMU_OK : FMU_ERROR;
+}
+
+/* sets a value fmu_check_boolean accepted */
+void fmu_apply_boolean(fmu_instance *f, unsigned vr, int value) {
     int stuck = value != 0;
-    if (!v || !settable(f, v))
-        return FMU_ERROR;
+    (void)vr; /* the one boolean variable: fault_spool_stuck */
     if (stuck != f->stuck) {
         fmu_log(f, FMU_OK, "logEvents", "fault_spool_stuck %s", stuck ? "on" : "off");
         f->stuck = stuck;
@@ -515,7 +526,6 @@ int fmu_set_boolean(fmu_instance *f, unsigned vr, int value) {
             f->settled = 0;
         }
     }
-    return FMU_OK;
 }
 
 int fmu_get_boolean(fmu_instance *f, unsigned vr, int *value) {

@@ -95,9 +95,13 @@ int fmu_do_step(fmu_instance *f, double t, double h);
 
 int fmu_set_real(fmu_instance *f, const unsigned *vr, size_t n, const double *value);
 int fmu_get_real(fmu_instance *f, const unsigned *vr, size_t n, double *value);
-int fmu_set_integer(fmu_instance *f, unsigned vr, long value);
+/* integer and boolean setters in two passes, so that a call applies all its values or
+ * none: check every value (logs, changes nothing), then apply them */
+int fmu_check_integer(fmu_instance *f, unsigned vr, long value);
+void fmu_apply_integer(fmu_instance *f, unsigned vr, long value);
 int fmu_get_integer(fmu_instance *f, unsigned vr, long *value);
-int fmu_set_boolean(fmu_instance *f, unsigned vr, int value);
+int fmu_check_boolean(fmu_instance *f, unsigned vr);
+void fmu_apply_boolean(fmu_instance *f, unsigned vr, int value);
 int fmu_get_boolean(fmu_instance *f, unsigned vr, int *value);
 
 /* log through the importer's logger: errors and warnings always, events if enabled */
