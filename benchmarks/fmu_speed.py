@@ -82,7 +82,12 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--valve", default="example-servo-40")
     ap.add_argument("--fmi", type=int, choices=(2, 3), default=2)
-    ap.add_argument("--seconds", type=float, default=20.0, help="simulated time per run")
+    ap.add_argument(
+        "--seconds",
+        type=float,
+        default=20.0,
+        help="simulated time per run (at most 100: the long doStep is one call)",
+    )
     a = ap.parse_args()
     if hasattr(os, "sched_setaffinity"):  # one core, the same for both (the driver inherits it)
         os.sched_setaffinity(0, {max(os.sched_getaffinity(0))})

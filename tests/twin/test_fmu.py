@@ -467,6 +467,26 @@ def test_a_setter_call_with_one_bad_value_sets_none_of_them(fmus, fmi):
             assert s.get("u") == u0
 
 
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_a_dostep_beyond_a_million_internal_steps_is_an_error_at_once(fmus, fmi):
+    """doStep(0, 1e4) at 100 µs is 1e8 internal steps (12 s of CPU): refused with a logged
+    message, at once, the instance still at t = 0 and usable; 100 s (1e6 steps) is fine."""
+    import time
+
+    with fmu_session(fmus["example-servo-40", fmi], logger=lambda *a: None) as s:
+        s.initialize()
+        t0 = time.perf_counter()
+        with pytest.raises(FMICallException) as e:
+            s.fmu.doStep(0.0, 1e4)
+        assert time.perf_counter() - t0 < 0.5
+        assert e.value.status == 3
+        assert [m for st, _, m in s.messages if st == 3 and "1000000 internal steps" in m]
+        get_real = s.fmu.getReal if fmi == 2 else s.fmu.getFloat64
+        assert list(get_real([0])) == [0.0]  # value reference 0: the time
+        s.fmu.doStep(0.0, 100.0)
+        assert list(get_real([0])) == pytest.approx([100.0])
+
+
 def test_faults_stuck_spool_and_sensor_dropout(fmus):
     with fmu_session(fmus["example-prop-24", 2]) as s:  # 4–20 mA command
         sig = signal_of("example-prop-24")

@@ -223,8 +223,11 @@ int fmu_do_step(fmu_instance *f, double t, double h) {
                          "");
     /* whole internal steps up to t + h (a hair of tolerance for the importer's rounding) */
     target = floor((t + h - f->start_time) / dt + 1e-6);
-    if (target - (double)f->steps > 1e12)
-        return log_error(f, "doStep: %s%s", "more than 1e12 internal steps in one call", "");
+    if (target - (double)f->steps > FMU_MAX_STEPS_PER_DOSTEP)
+        return log_error(f, "doStep: %s%s",
+                         "the communication step is more than 1000000 internal steps (100 s "
+                         "at step_us = 100); split it into several doSteps",
+                         "");
     now = f->start_time + (double)f->steps * dt;
     /* the importer's time and ours differ by less than a step (a step that is no whole
      * number of internal steps leaves the rest for the next); more is a confused caller */

@@ -58,6 +58,10 @@ enum { FMU_ISOLATED = 0, FMU_NCIRCUIT = 5 };
 /* sensors with a *_signal output, in the order of CFG_SENSOR and of the dropout bits */
 enum { S_X_S, S_Q_A, S_P_A, S_P_B, S_NSENSOR };
 
+/* the most internal steps one doStep takes (about 0.1 s of CPU time); a longer
+ * communication step is an error (docs/fmu.md) */
+#define FMU_MAX_STEPS_PER_DOSTEP 1000000.0
+
 enum fmu_mode { MODE_INSTANTIATED, MODE_INIT, MODE_STEP, MODE_TERMINATED };
 
 typedef void (*fmu_logger)(void *env, const char *instance, int status, const char *category,
