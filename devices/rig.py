@@ -161,6 +161,8 @@ def rig_problems(doc: Document, path: KeyPath, raw: Any) -> list[Problem]:
             high = over.get("high", known[name].high)
             if not low < high:
                 bad.append(doc.problem(spath, f"low {low:g} must be below high {high:g}"))
+            else:
+                bad += span_problems(doc, spath, over, high - low, known[name].unit)
         found += bad
     if "hydraulics" in typed:
         try:
@@ -191,6 +193,24 @@ def accuracy_problems(doc: Document, path: KeyPath, raw: Mapping[str, Any]) -> l
         if not bad and (why := calibration_problem(cal)):
             bad = [doc.problem((*path, "calibration", why[0]), why[1])]
         found += bad
+    return found
+
+
+def span_problems(
+    doc: Document, path: KeyPath, raw: Mapping[str, Any], span: float, unit: str
+) -> list[Problem]:
+    """A sensor's ``noise_rms`` and ``accuracy: offset`` beyond its span (high − low):
+    a noise or an offset larger than the whole range is no transducer (a typing slip
+    such as ``1e+300`` would null every uncertainty), at their file, line and key."""
+    limit = Range(0, span, unit="" if unit == "rel" else unit)
+    found = []
+    acc = raw.get("accuracy")
+    for key, value in (
+        (("noise_rms",), raw.get("noise_rms")),
+        (("accuracy", "offset"), acc.get("offset") if isinstance(acc, dict) else None),
+    ):
+        if value is not None and (bad := limit(value)):
+            found.append(doc.problem((*path, *key), f"{bad}: at most the sensor's span"))
     return found
 
 

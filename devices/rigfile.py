@@ -54,6 +54,7 @@ from .rig import (
     command_sensor,
     default_sensors,
     rig_problems,
+    span_problems,
 )
 
 #: the environment variable naming the rig file when ``--rig`` is not given
@@ -74,8 +75,9 @@ DEVICE_NAME = re.compile(rf"^{_NAME}$")
 #: what a signal range may span: ±10.5 V is the widest NI analogue range of a DAQ card,
 #: ±50 mA the largest servovalve coil current
 SIGNAL_LIMIT = {"voltage": 60.0, "current": 60.0}
-#: the settling wait of configure: never more than this [s]
+#: the settling wait of configure: never more than this, never less than SETTLE_MIN_S [s]
 SETTLE_LIMIT_S = 120.0
+SETTLE_MIN_S = 1e-3
 
 _ENGINEERING = Range(-1e6, 1e6)
 SCALE_KEYS = {
@@ -135,7 +137,7 @@ TOP = {
     "load_valve": Key(dict),
     "sensors": Key(dict),
     "hydraulics": Key(dict),
-    "settle_timeout_s": Key(NUMBER, False, (Range(0, SETTLE_LIMIT_S, low_open=True),)),
+    "settle_timeout_s": Key(NUMBER, False, (Range(SETTLE_MIN_S, SETTLE_LIMIT_S, unit="s"),)),
     "supply_ramp_bar_per_s": Key(NUMBER, False, (Range(0, 1e5, low_open=True),)),
 }
 
@@ -557,11 +559,12 @@ def _nidaqmx(doc: Document, problems: list[Problem], daq_kind: str) -> RigFile:
     for w in wired:
         if w is None:
             continue
-        other = used.get(w.physical)
+        # NI-DAQmx names are case-insensitive: DEV1/ai2 is Dev1/ai2
+        other = used.get(w.physical.lower())
         if other:
             problems.append(w.origin.problem(f"{w.physical} is wired to {other} already"))
-        used[w.physical] = w.origin.key
-    if enable and any(enable in ls for ls in manifold.values()):
+        used[w.physical.lower()] = w.origin.key
+    if enable and any(enable.lower() in map(str.lower, ls) for ls in manifold.values()):
         problems.append(doc.problem(("supply", "enable"), f"{enable} is a manifold line too"))
     if problems:
         raise SpecError(problems)
@@ -667,6 +670,7 @@ def _analog(
         low, high = float(scale["low"]), float(scale["high"])
         if direction == "ai" and not low < high:
             bad.append(doc.problem((*path, "scale"), f"low {low:g} must be below high {high:g}"))
+    bad += span_problems(doc, path, raw, abs(high - low), "rel" if command else "")
     rng = (signal.min, signal.max)
     if "range" in raw:
         r = raw["range"]
@@ -719,6 +723,8 @@ def _counter(
     found += [] if found else accuracy_problems(doc, path, raw)
     if not found and not PHYSICAL["ctr"].match(raw["counter"]):
         found.append(doc.problem((*path, "counter"), _bad_physical(raw["counter"], "ctr")))
+    if not found:  # the meter's range is ±max_lpm
+        found += span_problems(doc, path, raw, 2 * float(raw["max_lpm"]), "l/min")
     if found:
         problems += found
         return None
@@ -755,7 +761,7 @@ def _manifold(
             if not isinstance(line, str) or not PHYSICAL["line"].match(line):
                 problems.append(doc.problem((*path, i), _bad_physical(str(line), "line")))
                 ok = False
-        if ok and len(set(lines)) != len(lines):
+        if ok and len({line.lower() for line in lines}) != len(lines):  # case-insensitive
             problems.append(doc.problem(path, "a line is named twice"))
             ok = False
         if ok:
@@ -763,7 +769,7 @@ def _manifold(
             origins[dotted(path)] = Origin(doc.file, doc.line(path), dotted(path))
     seen: dict[tuple[str, ...], str] = {}
     for circuit, lines in out.items():
-        key = tuple(sorted(lines))
+        key = tuple(sorted(line.lower() for line in lines))
         if key in seen:
             problems.append(
                 doc.problem(

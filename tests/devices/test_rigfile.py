@@ -157,6 +157,32 @@ def _problems(tmp_path, text):
             "opening",
         ),
         ("settle_timeout_s: 5", "settle_timeout_s: -1", "settle_timeout_s", "outside"),
+        # hostile numbers out of all proportion, and an NI name in another case
+        ("settle_timeout_s: 5", "settle_timeout_s: 1.0e-300", "settle_timeout_s", "0.001 ≤"),
+        (
+            "    accuracy: {pct_fs: 0.1}\n    calibration",
+            "    accuracy: {offset: 1.0e+300}\n    calibration",
+            "channels.p_a.accuracy.offset",
+            "at most the sensor's span",
+        ),
+        (
+            "noise_rms: 0.05\n    accuracy: {pct_fs: 0.1}\n    calibration",
+            "noise_rms: 1.0e+300\n    accuracy: {pct_fs: 0.1}\n    calibration",
+            "channels.p_a.noise_rms",
+            "0 ≤ x ≤ 400",
+        ),
+        (
+            "physical: Dev1/ai2",
+            "physical: DEV1/ai1",
+            "channels.p_a.physical",
+            "wired to channels.flow",
+        ),
+        (
+            "blocked: [Dev1/port0/line1]",
+            "blocked: [DEV1/port0/line0]",
+            "manifold.blocked",
+            "the same lines as flow",
+        ),
         (
             "    accuracy: {pct_fs: 0.1}\n    calibration",
             "    accuracy: {pct_fs: -0.1}\n    calibration",
@@ -247,3 +273,26 @@ def test_accuracy_and_calibration_reach_the_sensors_and_the_command(tmp_path):
     assert str(p_a.calibration) == "K-17 (2026-03-01)"
     assert profile.command.accuracy.pct_fs == 0.02
     assert profile.sensors["p_b"].accuracy is None  # not stated: not assumed
+
+
+@pytest.mark.parametrize(
+    ("sensor", "key", "words"),
+    [
+        ("flow: {accuracy: {offset: 1.0e+300}}", "rig.sensors.flow.accuracy.offset", "200 l/min"),
+        ("p_a: {noise_rms: 1.0e+300}", "rig.sensors.p_a.noise_rms", "0 ≤ x ≤ 400 bar"),
+        ("p_a: {high: 10, noise_rms: 20}", "rig.sensors.p_a.noise_rms", "0 ≤ x ≤ 10 bar"),
+        ("command: {accuracy: {offset: 3}}", "rig.sensors.command.accuracy.offset", "x ≤ 2"),
+    ],
+)
+def test_a_recipes_noise_or_offset_beyond_the_sensors_span_is_refused(tmp_path, sensor, key, words):
+    """An offset of 1e300 made every uncertainty null and a noise of 1e300 every reading
+    noise; both are bounded by the sensor's span, named at file, line and key."""
+    from core.yamlspec import load
+    from devices.rig import rig_problems
+
+    path = tmp_path / "r.yaml"
+    path.write_text(f"rig:\n  sensors:\n    {sensor}\n")
+    doc = load(path)
+    (problem,) = rig_problems(doc, ("rig",), doc.data["rig"])
+    assert problem.key == key and problem.line == 3 and problem.file == str(path)
+    assert words in problem.message and "at most the sensor's span" in problem.message
