@@ -456,6 +456,24 @@ def test_serve_with_a_port_in_use_or_a_bad_host_is_a_clear_exit_2(served):
     assert r.returncode == 2 and "allow-remote" in json.loads(r.stdout)["reason"]
 
 
+def test_the_nidaq_twin_on_a_port_in_use_is_one_clear_line_exit_2():
+    """gRPC printed its own ``E… add_port.cc`` line before ours; now one line, exit 2."""
+    pytest.importorskip("grpc")
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        r = bench(
+            *("twin", "serve", "example-servo-40", "--protocol", "nidaqmx"),
+            *("--rig", "rigs/ni-example.yaml", "--port", str(port), "--seconds", "1"),
+            env=dict(os.environ),  # a fresh process: gRPC's C core writes to its stderr
+        )
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"127.0.0.1:{port}" in lines[0], r.stderr
+    assert "in use" in lines[0] and "add_port" not in r.stderr
+
+
 def test_serve_on_ipv6_loopback_or_a_clear_error():
     r = bench(
         "twin", "serve", "example-servo-40", "--host", "::1", "--port", "0", "--seconds", "0.5"

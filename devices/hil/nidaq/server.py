@@ -3,7 +3,9 @@
 
 from __future__ import annotations
 
+import errno
 import logging
+import socket
 import threading
 from collections.abc import Iterable
 from concurrent import futures
@@ -30,6 +32,26 @@ log = logging.getLogger(__name__)
 
 
 # ---- the server ---------------------------------------------------------------------------------
+def _probe_bind(host: str, port: int) -> None:
+    """Bind ``host:port`` with a plain socket and let it go: an OSError naming the address
+    if it cannot be bound (a port in use), before gRPC tries — gRPC's C core would print
+    its own ``add_port.cc`` line to stderr beside ours. Port 0 (any free one) binds."""
+    if port == 0:
+        return
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except socket.gaierror as e:
+        raise OSError(f"cannot listen on {host}:{port}: {e.strerror}") from None
+    family, kind, proto, _, address = infos[0]
+    with socket.socket(family, kind, proto) as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as gRPC binds
+        try:
+            probe.bind(address)
+        except OSError as e:
+            why = "the port is in use" if e.errno == errno.EADDRINUSE else e.strerror
+            raise OSError(f"cannot listen on {host}:{port}: {why}") from None
+
+
 class NidaqHilServer:
     """The twin of ``valve`` (parameters, command ``signal``) as an NI-DAQmx device named
     by ``rig`` (a nidaqmx rig file), on NI's gRPC device API at ``host:port``.
@@ -94,6 +116,11 @@ class NidaqHilServer:
         )
         _bind(self.servicer, server)
         host = f"[{self.host}]" if ":" in self.host else self.host
+        try:
+            _probe_bind(self.host, self.requested_port)
+        except OSError:
+            self.rig.close()
+            raise
         try:
             port = server.add_insecure_port(f"{host}:{self.requested_port}")
         except RuntimeError as e:
