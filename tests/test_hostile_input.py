@@ -474,6 +474,26 @@ def test_the_nidaq_twin_on_a_port_in_use_is_one_clear_line_exit_2():
     assert "in use" in lines[0] and "add_port" not in r.stderr
 
 
+@pytest.mark.parametrize(
+    ("address", "words"),
+    [
+        ("not a host:::", "the port must be a number"),
+        ("localhost", "is not HOST:PORT"),
+        ("localhost:70000", "the port must be a number 1 … 65535"),
+        ("::1:31763", "an IPv6 address goes in brackets"),
+        ("bad host:31763", "is not a host name or address"),
+    ],
+)
+def test_a_bad_nidaq_grpc_address_is_refused_as_the_command_line_is_read(address, words):
+    """``--nidaq-grpc 'not a host:::'`` reached the device and exited 3; now exit 2."""
+    r = bench(
+        *("validate", "recipes/flow.yaml", "--device", "nidaq"),
+        *("--rig", "rigs/ni-example.yaml", "--nidaq-grpc", address),
+    )
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    assert "--nidaq-grpc" in r.stderr and words in r.stderr and "Traceback" not in r.stderr
+
+
 def test_serve_on_ipv6_loopback_or_a_clear_error():
     r = bench(
         "twin", "serve", "example-servo-40", "--host", "::1", "--port", "0", "--seconds", "0.5"

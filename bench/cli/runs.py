@@ -8,7 +8,7 @@ from typing import Any
 
 from rich.text import Text
 
-from core.net import is_loopback
+from core.net import host_port_problem, is_loopback
 from devices.registry import KINDS, kind
 
 from .common import (
@@ -388,11 +388,20 @@ def add_device(p: argparse.ArgumentParser, help: str | None = None) -> None:
     )
 
 
+def _host_port(text: str) -> str:
+    """``--nidaq-grpc``'s HOST:PORT, checked as the command line is read (exit 2)."""
+    bad = host_port_problem(text)
+    if bad:
+        raise argparse.ArgumentTypeError(bad)
+    return text
+
+
 def _rig_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rig", metavar="FILE", help="the bench's rig file (default $BENCH_RIG)")
     p.add_argument(
         "--nidaq-grpc",
         metavar="HOST:PORT",
+        type=_host_port,
         help="--device nidaq through NI's gRPC device API (NI's server, or the twin)",
     )
 
