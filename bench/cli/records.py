@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -35,10 +36,24 @@ def results_db(
     args: argparse.Namespace | None, root: Path, readonly: bool = True
 ) -> ResultsDatabase | None:
     """The results database of ``--db`` (default ``$VALVEBENCH_DB``, else the runs
-    folder's index); for reading, None when that is an SQLite file not there yet."""
+    folder's index); for reading, None when that is an SQLite file not there yet — the
+    runs folder's own index only: an SQLite file named by ``--db`` or ``$VALVEBENCH_DB``
+    that does not exist is a UsageError (a mistyped path would show no runs silently)."""
     from ..record.db import open_database
+    from ..record.db.url import ENV
 
-    return open_database(db_url(args, root), root, readonly=readonly)
+    url = db_url(args, root)
+    given = getattr(args, "db", None)
+    if (
+        readonly
+        and (given or os.environ.get(ENV))
+        and not url.is_postgres
+        and url.path is not None
+        and not url.path.exists()
+    ):
+        where = "--db" if given else f"${ENV}"
+        raise UsageError(f"{where} {url.masked}: no such SQLite file ({url.path} does not exist)")
+    return open_database(url, root, readonly=readonly)
 
 
 def index_rows(

@@ -316,3 +316,19 @@ def test_an_address_without_password_is_accepted_for_libpq_to_complete():
     command line where ps shows it."""
     u = parse("postgresql://qa@db.shop:5433/results")
     assert u.password == "" and u.text == "postgresql://qa@db.shop:5433/results"
+
+
+def test_an_explicit_sqlite_file_that_does_not_exist_is_exit_2(tmp_path, monkeypatch):
+    """``--db sqlite:////nonexistent/dir/x.sqlite`` showed an empty history silently; the
+    runs folder's own index not being there yet is still no runs."""
+    missing = tmp_path / "nowhere" / "x.sqlite"
+    r = bench("history", "--out", tmp_path / "runs", "--db", f"sqlite:///{missing}")
+    assert r.returncode == 2 and "--db" in r.stderr and "does not exist" in r.stderr, r.stderr
+    assert str(missing) in r.stderr
+    monkeypatch.setenv("VALVEBENCH_DB", f"sqlite:///{missing}")
+    r = bench("history", "--out", tmp_path / "runs", "--json")
+    assert r.returncode == 2 and "$VALVEBENCH_DB" in json.loads(r.stdout)["reason"]
+    monkeypatch.delenv("VALVEBENCH_DB")
+    r = bench("history", "--out", tmp_path / "runs", "--json")
+    assert r.returncode == 0 and json.loads(r.stdout) == {"runs": []}
+    assert not missing.exists()
