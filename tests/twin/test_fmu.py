@@ -432,6 +432,61 @@ def test_out_of_range_parameter_and_nan_input_are_errors_with_a_logged_message(f
         assert all(math.isfinite(x) for x in s.get("x_s", "p_A", "p_B", "Q_a", "Q_t"))
 
 
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_a_setter_call_with_one_bad_value_sets_none_of_them(fmus, fmi):
+    """circuit twice, 3 then 99: an error, and the circuit is still what it was (not 3);
+    a boolean call with a reference of another type leaves the stuck spool alone."""
+    with fmu_session(fmus["example-servo-40", fmi], logger=lambda *a: None) as s:
+        s.initialize(circuit=1)
+        f, vr = s.fmu, s.vr
+        set_int = f.setInteger if fmi == 2 else f.setInt32
+        get_int = f.getInteger if fmi == 2 else f.getInt32
+        for state in ("step", "init"):
+            if state == "init":
+                f.reset()
+                if fmi == 2:
+                    f.setupExperiment(startTime=0.0)
+                    f.enterInitializationMode()
+                else:
+                    f.enterInitializationMode(startTime=0.0)
+            circuit = list(get_int([vr["circuit"]]))
+            assert circuit != [3]
+            with pytest.raises(FMICallException) as e:
+                set_int([vr["circuit"], vr["circuit"]], [3, 99])
+            assert e.value.status == 3
+            assert list(get_int([vr["circuit"]])) == circuit
+            with pytest.raises(FMICallException):
+                set_int([vr["fault_sensor_dropout"], vr["circuit"]], [5, -1])
+            assert list(get_int([vr["fault_sensor_dropout"]])) == [0]
+            with pytest.raises(FMICallException):
+                f.setBoolean([vr["fault_spool_stuck"], vr["circuit"]], [True, True])
+            assert list(f.getBoolean([vr["fault_spool_stuck"]])) == [False]
+            u0 = s.get("u")
+            with pytest.raises(FMICallException):
+                (f.setReal if fmi == 2 else f.setFloat64)([vr["u"], vr["u"]], [1.0, math.nan])
+            assert s.get("u") == u0
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_a_dostep_beyond_a_million_internal_steps_is_an_error_at_once(fmus, fmi):
+    """doStep(0, 1e4) at 100 µs is 1e8 internal steps (12 s of CPU): refused with a logged
+    message, at once, the instance still at t = 0 and usable; 100 s (1e6 steps) is fine."""
+    import time
+
+    with fmu_session(fmus["example-servo-40", fmi], logger=lambda *a: None) as s:
+        s.initialize()
+        t0 = time.perf_counter()
+        with pytest.raises(FMICallException) as e:
+            s.fmu.doStep(0.0, 1e4)
+        assert time.perf_counter() - t0 < 0.5
+        assert e.value.status == 3
+        assert [m for st, _, m in s.messages if st == 3 and "1000000 internal steps" in m]
+        get_real = s.fmu.getReal if fmi == 2 else s.fmu.getFloat64
+        assert list(get_real([0])) == [0.0]  # value reference 0: the time
+        s.fmu.doStep(0.0, 100.0)
+        assert list(get_real([0])) == pytest.approx([100.0])
+
+
 def test_faults_stuck_spool_and_sensor_dropout(fmus):
     with fmu_session(fmus["example-prop-24", 2]) as s:  # 4–20 mA command
         sig = signal_of("example-prop-24")

@@ -58,6 +58,10 @@ enum { FMU_ISOLATED = 0, FMU_NCIRCUIT = 5 };
 /* sensors with a *_signal output, in the order of CFG_SENSOR and of the dropout bits */
 enum { S_X_S, S_Q_A, S_P_A, S_P_B, S_NSENSOR };
 
+/* the most internal steps one doStep takes (about 0.1 s of CPU time); a longer
+ * communication step is an error (docs/fmu.md) */
+#define FMU_MAX_STEPS_PER_DOSTEP 1000000.0
+
 enum fmu_mode { MODE_INSTANTIATED, MODE_INIT, MODE_STEP, MODE_TERMINATED };
 
 typedef void (*fmu_logger)(void *env, const char *instance, int status, const char *category,
@@ -95,9 +99,13 @@ int fmu_do_step(fmu_instance *f, double t, double h);
 
 int fmu_set_real(fmu_instance *f, const unsigned *vr, size_t n, const double *value);
 int fmu_get_real(fmu_instance *f, const unsigned *vr, size_t n, double *value);
-int fmu_set_integer(fmu_instance *f, unsigned vr, long value);
+/* integer and boolean setters in two passes, so that a call applies all its values or
+ * none: check every value (logs, changes nothing), then apply them */
+int fmu_check_integer(fmu_instance *f, unsigned vr, long value);
+void fmu_apply_integer(fmu_instance *f, unsigned vr, long value);
 int fmu_get_integer(fmu_instance *f, unsigned vr, long *value);
-int fmu_set_boolean(fmu_instance *f, unsigned vr, int value);
+int fmu_check_boolean(fmu_instance *f, unsigned vr);
+void fmu_apply_boolean(fmu_instance *f, unsigned vr, int value);
 int fmu_get_boolean(fmu_instance *f, unsigned vr, int *value);
 
 /* log through the importer's logger: errors and warnings always, events if enabled */
