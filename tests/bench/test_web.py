@@ -326,3 +326,90 @@ def test_the_dashboard_in_a_real_browser(server, shop, tmp_path):
         driver.quit()
     if os.environ.get("VALVEBENCH_SCREENSHOTS"):
         shutil.copy(tmp_path / "live.png", os.environ["VALVEBENCH_SCREENSHOTS"])
+
+
+# ---- the live page: synced runs, stale rows, rows on the first response, errors --------
+def live_row(run_id: str, **kw) -> dict:
+    now = time.time()
+    row = {
+        "run_id": run_id,
+        "bench": "bench-A",
+        "recipe": "short.yaml",
+        "valve": "V",
+        "serial": "SN-1",
+        "operator": "qa",
+        "state": "running",
+        "status": "running",
+        "procedure": "step_response",
+        "step": 1,
+        "steps": 2,
+        "progress": 0.4,
+        "latest": {"spool": 0.5, "p_a": 101.25},
+        "started": now - 10,
+        "event_time": now,
+        "updated": now,
+    }
+    return row | kw
+
+
+@pytest.fixture
+def own_shop(shop, tmp_path):
+    """A copy of the shop's runs folder index and database this test may change."""
+    out, _, ids, _ = shop
+    db_path = tmp_path / "shop.sqlite"
+    shutil.copy(out.parent / "shop.sqlite", db_path)
+    return out, f"sqlite:///{db_path}", ids
+
+
+def test_sync_closes_the_live_row_of_a_run_the_server_lost(own_shop):
+    """A run whose bench lost the database mid-run: its row says running, its live row
+    running 40 %; ``bench db sync`` brings the run and ends its live row (its outcome,
+    progress 1 for a decided run, updated now so the stream carries it)."""
+    import sqlite3
+
+    from bench.record.db import open_database
+    from bench.record.db.sync import sync
+
+    out, url, ids = own_shop
+    path = url.removeprefix("sqlite:///")
+    con = sqlite3.connect(path)
+    con.execute("UPDATE runs SET status = 'running', ended = NULL WHERE id = ?", (ids[0],))
+    con.commit()
+    con.close()
+    db = open_database(parse(url), out)
+    stale = time.time() - 600
+    db.publish_live(live_row(ids[0], updated=stale, event_time=stale))
+    db.publish_live(live_row("other-run", updated=stale))  # not in the folder: untouched
+    before = time.time()
+    result = sync(out, db)
+    assert result.pushed == 1
+    rows = {r["run_id"]: r for r in db.live(0)}
+    assert rows[ids[0]]["status"] == "failed" and rows[ids[0]]["state"] == "failed"
+    assert rows[ids[0]]["progress"] == 1.0 and rows[ids[0]]["updated"] >= before
+    assert rows["other-run"]["status"] == "running" and rows["other-run"]["updated"] == stale
+    db.close()
+
+
+
+def test_the_live_row_has_the_outcome_as_soon_as_the_sequencer_ends():
+    """The state "done" comes before the run's end (its report is written between):
+    the row says passed at once, not "done (running)"."""
+    from bench.events import StateChanged
+    from bench.record.db.live import FINAL, LivePublisher
+    from bench.sequencer import STATUS
+
+    assert FINAL == {state: str(status) for state, status in STATUS.items()}
+    rows = []
+
+    class Db:
+        def publish_live(self, row):
+            rows.append(row)
+
+    class Remote:
+        def submit(self, job, key=None):
+            job(Db())
+
+    pub = LivePublisher(Remote(), "bench-A")
+    pub.row = live_row("r")
+    pub._state(StateChanged(time=time.time(), run_id="r", state="done", trigger="close_done"))
+    assert rows[-1]["status"] == "passed" and rows[-1]["progress"] == 1.0

@@ -50,6 +50,8 @@ LIVE_COLUMNS = (
     "event_time",
     "updated",
 )
+#: the sequencer's final state of a run by its outcome (a synced run's live row)
+FINAL_STATE = {"passed": "done", "failed": "failed", "aborted": "aborted", "error": "fault"}
 CAMPAIGN_COLUMNS = (
     "id",
     "bench",
@@ -256,6 +258,19 @@ class SqlIndex:
                     _upsert("reports", ["run_id", "html", "written"], ["run_id"]),
                     (row["id"], report, time.time()),
                 )
+            if row.get("status") not in (None, Outcome.RUNNING):
+                self._close_live(str(row["id"]), str(row["status"]))
+
+    def _close_live(self, run_id: str, status: str) -> None:
+        """A finished run's live row, if it still says running (the bench lost the
+        database before its end, and ``bench db sync`` brought the run later): its
+        outcome, touched now so the live page's stream shows it."""
+        done = status in (Outcome.PASSED, Outcome.FAILED)
+        self._raw(
+            "UPDATE live SET status = ?, state = ?, progress = CASE WHEN ? THEN 1.0 "
+            "ELSE progress END, updated = ? WHERE run_id = ? AND status = ?",
+            [status, FINAL_STATE.get(status, status), done, time.time(), run_id, "running"],
+        )
 
     def put_report(self, run_id: str, html: str) -> None:
         """A run's report (kept only where :attr:`keeps_reports`)."""

@@ -37,6 +37,8 @@ from .remote import Remote
 
 log = logging.getLogger(__name__)
 
+#: a run's outcome by the sequencer's final state (as :data:`bench.sequencer.STATUS`)
+FINAL = {"done": "passed", "failed": "failed", "aborted": "aborted", "fault": "error"}
 #: the shortest time between two progress rows while samples come in [s]
 PUBLISH_S = 0.2
 
@@ -100,6 +102,12 @@ class LivePublisher(Handlers):
     def _state(self, e: StateChanged) -> None:
         if self.row:
             self.row["state"] = e.state
+            status = FINAL.get(e.state)
+            if status is not None:  # the outcome is known now, not when the report is made
+                self.row["status"] = status
+                if status in ("passed", "failed"):
+                    self.row["progress"] = 1.0
+                    self.total_s = 0.0
             self._publish(e.time, force=True)
 
     @handles(StepStarted)
