@@ -358,7 +358,12 @@ def create_app(url: DbUrl, roots: list[Path], token: str | None = None) -> ASGIA
 
     # ---- live --------------------------------------------------------------------------
     async def live(request: Request) -> Response:
-        return HTMLResponse(pages.live_page())
+        try:
+            rows = await run_in_threadpool(live_rows, time.time() - LIVE_WINDOW_S)
+        except StoreError as e:
+            log.warning("dashboard: %s", e)
+            return HTMLResponse(pages.live_page([], error=str(e)), status_code=503)
+        return HTMLResponse(pages.live_page(strict(rows)))
 
     def live_rows(since: float) -> list[dict[str, Any]]:
         with pool.get() as db:
@@ -380,28 +385,10 @@ def create_app(url: DbUrl, roots: list[Path], token: str | None = None) -> ASGIA
             since = 0.0
         since = max(since, time.time() - LIVE_WINDOW_S)
 
-        async def events() -> Any:
-            nonlocal since
-            quiet = time.monotonic()
+        async def events() -> AsyncIterator[str]:
             try:
-                yield "retry: 1000\n\n"
-                while True:
-                    try:
-                        rows = await run_in_threadpool(live_rows, since)
-                    except StoreError as e:
-                        yield f"event: error\ndata: {json.dumps(str(e))}\n\n"
-                        await asyncio.sleep(2.0)
-                        continue
-                    for r in rows:
-                        since = max(since, float(r["updated"] or 0))
-                        data = json.dumps(strict(r), allow_nan=False)
-                        yield f"id: {since!r}\nevent: run\ndata: {data}\n\n"
-                    if rows:
-                        quiet = time.monotonic()
-                    elif time.monotonic() - quiet > KEEPALIVE_S:
-                        quiet = time.monotonic()
-                        yield ": keepalive\n\n"
-                    await asyncio.sleep(POLL_S)
+                async for chunk in live_stream(live_rows, since):
+                    yield chunk
             finally:
                 streams.release()
 
@@ -438,6 +425,39 @@ def create_app(url: DbUrl, roots: list[Path], token: str | None = None) -> ASGIA
     if token:
         wrapped = TokenGate(wrapped, token)
     return wrapped
+
+
+async def live_stream(
+    fetch: Callable[[float], list[dict[str, Any]]], since: float
+) -> AsyncIterator[str]:
+    """The live page's server-sent events: ``run`` for each live row changed after
+    ``since`` (``fetch(since)``, run in a thread), ``dberror`` with why while the database
+    cannot be read (not ``error``: EventSource's own event for a lost connection) and
+    ``dbok`` once it can again, a comment on an idle stream."""
+    quiet = time.monotonic()
+    failing = False
+    yield "retry: 1000\n\n"
+    while True:
+        try:
+            rows = await run_in_threadpool(fetch, since)
+        except StoreError as e:
+            failing = True
+            yield f"event: dberror\ndata: {json.dumps(str(e))}\n\n"
+            await asyncio.sleep(2.0)
+            continue
+        if failing:
+            failing = False
+            yield "event: dbok\ndata: {}\n\n"
+        for r in rows:
+            since = max(since, float(r["updated"] or 0))
+            data = json.dumps(strict(r), allow_nan=False)
+            yield f"id: {since!r}\nevent: run\ndata: {data}\n\n"
+        if rows:
+            quiet = time.monotonic()
+        elif time.monotonic() - quiet > KEEPALIVE_S:
+            quiet = time.monotonic()
+            yield ": keepalive\n\n"
+        await asyncio.sleep(POLL_S)
 
 
 def _folders(run_id: str, row: dict[str, Any] | None, roots: list[Path]) -> list[Path]:

@@ -29,7 +29,9 @@ td.num{text-align:right;font-variant-numeric:tabular-nums;white-space:nowrap}
 form.filters{display:flex;flex-wrap:wrap;gap:.6em;align-items:end;margin:.6em 0}
 form.filters label{display:flex;flex-direction:column;font-size:.85em;color:#555}
 .pages{display:flex;gap:1em;margin:.6em 0} .note{color:#666;font-size:.9em}
-progress{width:12em} svg{max-width:100%;height:auto} code{font-size:.95em}
+progress{width:12em} .stale{color:#b3261e;font-weight:600}
+.banner{background:#fde7e9;border:1px solid #b3261e;color:#7a1a14;padding:.5em .8em}
+ svg{max-width:100%;height:auto} code{font-size:.95em}
 """
 
 ICON = (
@@ -180,12 +182,75 @@ def trend_page(
     return page(title, form + content, "runs")
 
 
-def live_page() -> str:
-    """Runs in progress on every bench, kept up to date by server-sent events."""
+#: a running run's live row not updated for longer than this is shown stale [s]
+STALE_S = 30.0
+
+
+def live_status(row: Mapping[str, Any], now: float) -> tuple[str, str]:
+    """What the live page shows of a run's state, and its class: a finished run its
+    outcome (never "running"), a running one not updated for :data:`STALE_S` as stale."""
+    status = str(row.get("status") or "")
+    if status != "running":
+        return status, status
+    updated = float(row.get("updated") or 0)
+    if now - updated > STALE_S:
+        clock = time.strftime("%H:%M:%S", time.localtime(updated))
+        return f"stale — no update since {clock}", "stale"
+    return str(row.get("state") or status), "running"
+
+
+def latest_text(latest: Mapping[str, Any] | None) -> str:
+    """The latest values with their units (``spool 0.5012 rel, p_a 101.3 bar``)."""
+    from core.channels import UNITS
+
+    parts = []
+    for k, v in (latest or {}).items():
+        unit = UNITS.get(k, "")
+        parts.append(f"{k} {num(v)}" + (f" {unit}" if unit else ""))
+    return ", ".join(parts)
+
+
+def live_cells(r: Mapping[str, Any], now: float) -> str:
+    """One live row's cells (as the page's script makes them from a stream's row)."""
+    pct = round(100 * float(r.get("progress") or 0))
+    text, cls = live_status(r, now)
+    run = quote(str(r["run_id"]))
+    return (
+        f"<td><a href='/runs/{run}'>{esc(r['run_id'])}</a></td><td>{esc(r.get('bench'))}</td>"
+        f"<td>{esc(r.get('recipe'))}</td><td>{esc(r.get('serial'))}</td>"
+        f"<td>{esc(r.get('step') or 0)}/{esc(r.get('steps') or 0)} "
+        f"{esc(r.get('procedure') or '')}</td>"
+        f"<td class='progress'><progress max='100' value='{pct}'></progress> {pct} %</td>"
+        f"<td class='{esc(cls)}'>{esc(text)}</td><td>{esc(latest_text(r.get('latest')))}</td>"
+        f"<td>{time.strftime('%H:%M:%S', time.localtime(float(r.get('updated') or 0)))}</td>"
+    )
+
+
+def live_page(
+    rows: Sequence[Mapping[str, Any]] = (), error: str | None = None, now: float | None = None
+) -> str:
+    """Runs in progress on every bench: the rows as they are now, kept up to date by
+    server-sent events; ``error``: why the database could not be read (a banner, also
+    raised and cleared by the stream)."""
+    from core.channels import UNITS
+
+    now = time.time() if now is None else now
     script = """
 <script>
+const UNITS = %UNITS%;
+const STALE_S = %STALE%;
+const skew = Date.now() / 1000 - %NOW%;
 const fmt = v => (typeof v === 'number') ? v.toPrecision(4) : String(v);
+const clock = t => new Date(1000 * t).toLocaleTimeString([], {hour12: false});
+function shown(r) {
+  if (r.status !== 'running') return [r.status, r.status];
+  if (Date.now() / 1000 - skew - r.updated > STALE_S)
+    return ['stale \u2014 no update since ' + clock(r.updated), 'stale'];
+  return [r.state, 'running'];
+}
+const rows = {};
 function upsert(r) {
+  rows[r.run_id] = r;
   const id = 'live-' + r.run_id;
   let tr = document.getElementById(id);
   if (!tr) {
@@ -195,13 +260,14 @@ function upsert(r) {
     document.getElementById('live-rows').prepend(tr);
     document.getElementById('none').hidden = true;
   }
-  const latest = Object.entries(r.latest || {}).map(([k, v]) => k + ' ' + fmt(v)).join(', ');
+  const latest = Object.entries(r.latest || {})
+    .map(([k, v]) => k + ' ' + fmt(v) + (UNITS[k] ? ' ' + UNITS[k] : '')).join(', ');
   const pct = Math.round(100 * (r.progress || 0));
+  const [text, cls] = shown(r);
   const cells = [
     ['a', r.run_id], ['', r.bench], ['', r.recipe], ['', r.serial],
     ['', (r.step || 0) + '/' + (r.steps || 0) + ' ' + (r.procedure || '')],
-    ['p', pct], ['s', r.state + ' (' + r.status + ')'], ['', latest],
-    ['', new Date(1000 * r.updated).toLocaleTimeString()]
+    ['p', pct], ['s', text], ['', latest], ['', clock(r.updated)]
   ];
   tr.replaceChildren(...cells.map(([kind, v]) => {
     const td = document.createElement('td');
@@ -217,28 +283,57 @@ function upsert(r) {
       td.className = 'progress';
     } else {
       td.textContent = v;
-      if (kind === 's') td.className = r.status;
+      if (kind === 's') td.className = cls;
     }
     return td;
   }));
   tr.dataset.progress = r.progress || 0;
   tr.dataset.state = r.state;
   tr.dataset.status = r.status;
+  tr.dataset.shown = cls;
   tr.dataset.eventTime = r.event_time;
 }
+function banner(text) {
+  const b = document.getElementById('db-error');
+  b.hidden = !text;
+  b.textContent = text ? 'Results database unavailable: ' + text : '';
+}
+for (const r of %ROWS%) rows[r.run_id] = r;
+setInterval(() => { for (const r of Object.values(rows)) upsert(r); }, 5000);
 const source = new EventSource('/live/events');
-source.addEventListener('run', e => upsert(JSON.parse(e.data)));
+source.addEventListener('run', e => { banner(''); upsert(JSON.parse(e.data)); });
+source.addEventListener('dberror', e => banner(JSON.parse(e.data)));
+source.addEventListener('dbok', () => banner(''));
 source.onopen = () => { document.getElementById('conn').textContent = 'connected'; };
 source.onerror = () => { document.getElementById('conn').textContent = 'reconnecting…'; };
 </script>"""
+    data = json.dumps(list(rows), allow_nan=False, default=str).replace("<", "\\u003c")
+    script = (
+        script.replace("%UNITS%", json.dumps(UNITS).replace("<", "\\u003c"))
+        .replace("%STALE%", repr(STALE_S))
+        .replace("%NOW%", repr(now))
+        .replace("%ROWS%", data)
+    )
+    ordered = sorted(rows, key=lambda r: float(r.get("updated") or 0), reverse=True)
+    trs = "".join(
+        f"<tr class='live' id='live-{esc(r['run_id'])}' data-status='{esc(r.get('status'))}' "
+        f"data-shown='{esc(live_status(r, now)[1])}'>{live_cells(r, now)}</tr>"
+        for r in ordered
+    )
+    banner = (
+        f"<p id='db-error' class='banner' role='alert'>Results database unavailable: "
+        f"{esc(error)}</p>"
+        if error
+        else "<p id='db-error' class='banner' role='alert' hidden></p>"
+    )
     body = (
-        "<p class='note'>Runs in progress on every bench, and those that ended in the last "
-        "hour; updated as the benches publish (server-sent events): "
+        banner + "<p class='note'>Runs in progress on every bench, and those that ended in the "
+        "last hour; updated as the benches publish (server-sent events): "
         "<span id='conn'>connecting…</span></p>"
         "<table><thead><tr><th>run</th><th>bench</th><th>recipe</th><th>serial</th>"
         "<th>step</th><th>progress</th><th>state</th><th>latest values</th><th>updated</th>"
-        "</tr></thead><tbody id='live-rows'></tbody></table>"
-        "<p id='none'>No run in progress.</p>"
+        f"</tr></thead><tbody id='live-rows'>{trs}</tbody></table>"
+        f"<p id='none'{' hidden' if rows else ''}>No run in progress.</p>"
     )
     return page("Live", body + script, "live")
 

@@ -390,6 +390,20 @@ def test_sync_closes_the_live_row_of_a_run_the_server_lost(own_shop):
     db.close()
 
 
+def test_the_live_page_never_shows_a_finished_run_as_running_and_marks_stale_rows():
+    from bench.web import pages
+
+    now = time.time()
+    text, cls = pages.live_status(live_row("a", state="done", status="passed"), now)
+    assert (text, cls) == ("passed", "passed")
+    assert pages.live_status(live_row("a", updated=now - 5), now) == ("running", "running")
+    old = now - pages.STALE_S - 1
+    text, cls = pages.live_status(live_row("a", updated=old), now)
+    assert cls == "stale" and text == "stale — no update since " + time.strftime(
+        "%H:%M:%S", time.localtime(old)
+    )
+    assert "stale" in pages.live_page([]) and "STALE_S = 30.0" in pages.live_page([])
+
 
 def test_the_live_row_has_the_outcome_as_soon_as_the_sequencer_ends():
     """The state "done" comes before the run's end (its report is written between):
@@ -413,3 +427,69 @@ def test_the_live_row_has_the_outcome_as_soon_as_the_sequencer_ends():
     pub.row = live_row("r")
     pub._state(StateChanged(time=time.time(), run_id="r", state="done", trigger="close_done"))
     assert rows[-1]["status"] == "passed" and rows[-1]["progress"] == 1.0
+
+
+def test_the_live_page_shows_the_rows_in_its_first_response(own_shop):
+    from starlette.testclient import TestClient
+
+    from bench.record.db import open_database
+    from bench.web.app import create_app
+
+    out, url, _ = own_shop
+    db = open_database(parse(url), out)
+    db.publish_live(live_row("20991231-235959-V-run1"))
+    db.close()
+    with TestClient(create_app(parse(url), [out])) as c:
+        r = c.get("/live")
+    assert r.status_code == 200
+    row = re.search(r"<tr class='live' id='live-20991231-235959-V-run1'.*?</tr>", r.text)
+    assert row, r.text
+    assert "40 %" in row[0] and "<td class='running'>running</td>" in row[0]
+    assert "spool 0.5 rel, p_a 101.2 bar" in row[0]  # the latest values with their units
+    assert "<p id='none' hidden>" in r.text
+    assert "<p id='db-error' class='banner' role='alert' hidden>" in r.text
+
+
+def test_the_live_page_says_when_the_database_cannot_be_read():
+    import asyncio
+
+    from starlette.testclient import TestClient
+
+    from bench.events import StoreError
+    from bench.web.app import create_app, live_stream
+
+    url = parse("postgresql://qa:secret@127.0.0.1:1/nope")
+    with TestClient(create_app(url, [ROOT])) as c:
+        r = c.get("/live")
+    assert r.status_code == 503
+    banner = re.search(r"<p id='db-error'[^>]*>(.*?)</p>", r.text)
+    assert banner and "unreachable" in banner[1] and "secret" not in r.text
+    assert "hidden" not in banner[0]
+
+    calls = []
+
+    def fetch(since):
+        calls.append(since)
+        if len(calls) == 1:
+            raise StoreError("the results database is unreachable: x")
+        return [live_row("r", updated=5.0)]
+
+    async def first(n):
+        out = []
+        gen = live_stream(fetch, 0.0)
+        async for chunk in gen:
+            out.append(chunk)
+            if len(out) == n:
+                break
+        await gen.aclose()
+        return out
+
+    import bench.web.app as app_module
+
+    slow, app_module.asyncio.sleep = app_module.asyncio.sleep, lambda s: slow(0)
+    try:
+        chunks = asyncio.run(first(4))
+    finally:
+        app_module.asyncio.sleep = slow
+    assert chunks[1].startswith("event: dberror\n") and "unreachable" in chunks[1]
+    assert chunks[2] == "event: dbok\ndata: {}\n\n" and chunks[3].startswith("id: 5.0\nevent: run")
