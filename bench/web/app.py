@@ -32,7 +32,7 @@ import time
 from collections.abc import AsyncIterator, Callable, Iterator
 from contextlib import asynccontextmanager, contextmanager
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 from starlette.applications import Starlette
 from starlette.concurrency import run_in_threadpool
@@ -51,6 +51,7 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 from .. import trend as trends
 from ..events import StoreError
 from ..record.db import DbUrl, open_database
+from ..record.db.base import Unreachable
 from ..record.filters import FilterError, RunFilter
 from ..record.format import RUN_JSON, strict
 from ..record.protocols import CampaignStore, LiveFeed, ReportStore, RunIndex
@@ -81,31 +82,58 @@ LIVE_WINDOW_S = 3600.0
 POOL_SIZE = 4
 
 
+T = TypeVar("T")
+
+
 class BadRequest(Exception):
     pass
 
 
 class Pool:
     """A few database connections shared by the request threads (a connection that
-    failed is dropped: the next request opens a new one)."""
+    failed is dropped: the next request opens a new one). :meth:`call` runs a read on a
+    pooled connection and, if that connection turns out dead (the server restarted since:
+    :class:`~bench.record.db.base.Unreachable`), once more on a new one — so a restarted
+    server costs no failed request."""
 
     def __init__(self, opener: Callable[[], DashboardDb | None], size: int = POOL_SIZE) -> None:
         self.opener = opener
         self._free: queue.LifoQueue[DashboardDb | None] = queue.LifoQueue()
         self._slots = threading.BoundedSemaphore(size)
 
+    def call(self, fn: Callable[[DashboardDb | None], T]) -> T:
+        reused = False
+        try:
+            with self._get() as (db, reused):
+                return fn(db)
+        except Unreachable:
+            if not reused:
+                raise
+        log.info("dashboard: a pooled database connection was lost; reconnecting")
+        with self._get(fresh=True) as (db, _):
+            return fn(db)
+
     @contextmanager
     def get(self) -> Iterator[DashboardDb | None]:
+        with self._get() as (db, _):
+            yield db
+
+    @contextmanager
+    def _get(self, fresh: bool = False) -> Iterator[tuple[DashboardDb | None, bool]]:
         if not self._slots.acquire(timeout=30):
             raise StoreError("the results database is busy")
         db: DashboardDb | None = None
         ok = False
+        reused = False
         try:
             try:
+                if fresh:
+                    raise queue.Empty
                 db = self._free.get_nowait()
+                reused = True
             except queue.Empty:
                 db = self.opener()
-            yield db
+            yield db, reused
             ok = True
         finally:
             if ok:
@@ -223,8 +251,7 @@ def create_app(url: DbUrl, roots: list[Path], token: str | None = None) -> ASGIA
 
     def with_db(fn: Callable[[DashboardDb | None], Response]) -> Response:
         try:
-            with pool.get() as db:
-                return fn(db)
+            return pool.call(fn)
         except StoreError as e:
             log.warning("dashboard: %s", e)
             return HTMLResponse(
@@ -366,8 +393,7 @@ def create_app(url: DbUrl, roots: list[Path], token: str | None = None) -> ASGIA
         return HTMLResponse(pages.live_page(strict(rows)))
 
     def live_rows(since: float) -> list[dict[str, Any]]:
-        with pool.get() as db:
-            return db.live(since, limit=100) if db else []
+        return pool.call(lambda db: db.live(since, limit=100) if db else [])
 
     async def api_live(request: Request) -> Response:
         try:

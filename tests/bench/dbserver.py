@@ -89,6 +89,11 @@ class PgServer:
         """Stop the server at once (connections are cut)."""
         self._ctl("-m", "immediate", "-w", "stop")
 
+    def restart(self) -> None:
+        """``pg_ctl restart`` (fast: open connections are cut, committed data kept)."""
+        self._ctl("-m", "fast", "-w", "-t", "60", "-l", str(self.data / "server.log"), "restart")
+        wait_ready(self.admin)
+
     def start(self) -> None:
         self._ctl("-w", "-t", "60", "-l", str(self.data / "server.log"), "start")
         wait_ready(self.admin)

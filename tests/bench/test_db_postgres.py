@@ -252,3 +252,21 @@ def test_two_benches_syncing_at_once_never_double_or_lose_a_row(pg, record, tmp_
     for d in (a, b):
         r = bench("db", "sync", "--out", d, "--db", pg, "--json")
         assert json.loads(r.stdout)["pushed"] == 0
+
+
+def test_the_dashboard_answers_at_once_after_the_server_restarts(restartable, tmp_path):
+    """Its pooled connections die with the server: the first requests after a restart
+    reconnect instead of answering 503."""
+    from starlette.testclient import TestClient
+
+    from bench.record.db import parse
+    from bench.web.app import create_app
+
+    url = restartable.create_db()
+    assert bench("db", "upgrade", "--db", url).returncode == 0
+    with TestClient(create_app(parse(url), [tmp_path])) as c:
+        for route in ("/", "/api/runs", "/live", "/api/live"):
+            assert c.get(route).status_code == 200, route
+        restartable.restart()
+        for route in ("/", "/api/runs", "/live", "/api/live", "/", "/api/runs"):
+            assert c.get(route).status_code == 200, route

@@ -493,3 +493,39 @@ def test_the_live_page_says_when_the_database_cannot_be_read():
         app_module.asyncio.sleep = slow
     assert chunks[1].startswith("event: dberror\n") and "unreachable" in chunks[1]
     assert chunks[2] == "event: dbok\ndata: {}\n\n" and chunks[3].startswith("id: 5.0\nevent: run")
+
+
+def test_a_lost_pooled_connection_is_replaced_without_a_failed_request():
+    """A pooled connection found dead (the server restarted) is dropped and the read runs
+    once more on a new one; a new connection that fails is not retried (the error)."""
+    from bench.record.db.base import Unreachable
+    from bench.web.app import Pool
+
+    opened, closed = [], []
+
+    class Conn:
+        def __init__(self):
+            self.dead = False
+            opened.append(self)
+
+        def read(self):
+            if self.dead:
+                raise Unreachable("the results database is unreachable: x (server closed)")
+            return "rows"
+
+        def close(self):
+            closed.append(self)
+
+    pool = Pool(Conn)
+    assert pool.call(lambda db: db.read()) == "rows"
+    opened[0].dead = True  # the server restarted
+    assert pool.call(lambda db: db.read()) == "rows"
+    assert len(opened) == 2 and closed == [opened[0]]
+    assert pool.call(lambda db: db.read()) == "rows" and len(opened) == 2  # kept
+
+    def refused():
+        raise Unreachable("the results database is unreachable: x (refused)")
+
+    pool = Pool(refused)
+    with pytest.raises(Unreachable):
+        pool.call(lambda db: db.read())
