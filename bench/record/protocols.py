@@ -68,6 +68,10 @@ class RunIndex(Closable, Protocol):
         """The check rows ``where`` selects (the newest ``where.limit``), oldest first."""
         ...
 
+    def run_checks(self, run_id: str) -> list[dict[str, Any]]:
+        """The check rows of one run, by step and characteristic."""
+        ...
+
     def characteristics(self, limit: int = 500) -> list[str]:
         """The names of the recorded characteristics, sorted."""
         ...
@@ -97,6 +101,8 @@ class LiveFeed(Protocol):
     def forget_live(self, older_than: float) -> None: ...
 
     def live(self, since: float = 0.0, limit: int = 100) -> list[dict[str, Any]]: ...
+
+    def live_run(self, run_id: str) -> dict[str, Any] | None: ...
 
 
 @runtime_checkable

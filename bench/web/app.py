@@ -4,7 +4,10 @@ database, served by uvicorn.
 Routes (GET only): ``/`` the runs (filters ``serial, valve, status, bench, since, until,
 page``), ``/runs/<run id>`` the run's certificate and report (the HTML ``bench report``
 writes, rendered from the run folder when it lies in one of the runs folders, else the
-copy a shared database keeps), ``/trend/<characteristic>`` (``valve, serial, bench,
+copy a shared database keeps) under a bar linking back to the runs, to the trend of
+each of its characteristics, its PDF (``/runs/<run id>/report.pdf``, if ``bench report
+--pdf`` made one) and its checks (``/runs/<run id>/checks.csv``, ``.json``) — a run in
+progress its progress from the live table —, ``/trend/<characteristic>`` (``valve, serial, bench,
 procedure``), ``/campaigns`` and ``/campaigns/<id>``, ``/live`` with its event stream
 ``/live/events`` (server-sent events, fed from the ``live`` table the running benches
 write), ``/api/runs`` (a JSON list, the same filters), ``/api/live``.
@@ -22,7 +25,9 @@ from __future__ import annotations
 import asyncio
 import base64
 import binascii
+import csv
 import hmac
+import io
 import json
 import logging
 import queue
@@ -38,6 +43,7 @@ from starlette.applications import Starlette
 from starlette.concurrency import run_in_threadpool
 from starlette.requests import Request
 from starlette.responses import (
+    FileResponse,
     HTMLResponse,
     JSONResponse,
     PlainTextResponse,
@@ -80,6 +86,8 @@ KEEPALIVE_S = 15.0
 LIVE_WINDOW_S = 3600.0
 #: database connections the application keeps
 POOL_SIZE = 4
+#: the PDF ``bench report --pdf`` writes in a run folder
+PDF = "report.pdf"
 
 
 T = TypeVar("T")
@@ -326,14 +334,67 @@ def create_app(url: DbUrl, roots: list[Path], token: str | None = None) -> ASGIA
             from ..report import render as render_report
 
             row = db.run(run_id) if db else None
+            report: str | None = None
+            pdf = False
             for folder in _folders(run_id, row, roots):
-                record = RunRecord.open(folder, row)
-                return HTMLResponse(render_report(record))
-            stored = db.report(run_id) if db and db.keeps_reports else None
-            if stored is not None:
-                return HTMLResponse(stored)
-            why = "no such run" if row is None else "its report is not reachable from here"
-            return HTMLResponse(pages.message_page(f"Run {run_id}", why), 404)
+                report = render_report(RunRecord.open(folder, row))
+                pdf = (folder / PDF).is_file()
+            if report is None and db and db.keeps_reports:
+                report = db.report(run_id)
+            if report is None:
+                in_progress = row is None or row.get("status") == "running"
+                live = db.live_run(run_id) if db and in_progress else None
+                if live is not None:  # in progress: not in the database yet, or no report
+                    return HTMLResponse(pages.run_live_page(strict(live)))
+                why = "no such run" if row is None else "its report is not reachable from here"
+                return HTMLResponse(pages.message_page(f"Run {run_id}", why), 404)
+            names = sorted({str(c["characteristic"]) for c in db.run_checks(run_id)}) if db else []
+            return HTMLResponse(pages.with_nav(report, pages.run_nav(run_id, names, pdf)))
+
+        return await handle(request, render)
+
+    async def run_pdf(request: Request) -> Response:
+        run_id = request.path_params["run_id"]
+        if not ID.fullmatch(run_id) or ".." in run_id:
+            return HTMLResponse(pages.message_page("Bad request", "not a run id"), 400)
+
+        def render(db: DashboardDb | None) -> Response:
+            row = db.run(run_id) if db else None
+            for folder in _folders(run_id, row, roots):
+                if (folder / PDF).is_file():
+                    return FileResponse(
+                        folder / PDF, media_type="application/pdf", filename=f"{run_id}.pdf"
+                    )
+            return HTMLResponse(
+                pages.message_page(
+                    f"Run {run_id}",
+                    f"no PDF of this run here: make it on the bench with "
+                    f"`bench report {run_id} --pdf` (it writes report.pdf in the run folder)",
+                ),
+                404,
+            )
+
+        return await handle(request, render)
+
+    async def run_checks(request: Request) -> Response:
+        run_id, kind = request.path_params["run_id"], request.path_params["kind"]
+        if not ID.fullmatch(run_id) or ".." in run_id or kind not in ("csv", "json"):
+            return HTMLResponse(pages.message_page("Bad request", "not a run id"), 400)
+
+        def render(db: DashboardDb | None) -> Response:
+            if db is None or db.run(run_id) is None:
+                return HTMLResponse(pages.message_page(f"Run {run_id}", "no such run"), 404)
+            rows = strict(db.run_checks(run_id))
+            name = f"{run_id}-checks.{kind}"
+            disposition = {"Content-Disposition": f'attachment; filename="{name}"'}
+            if kind == "json":
+                return JSONResponse(rows, headers=disposition)
+            buf = io.StringIO()
+            if rows:
+                w = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+                w.writeheader()
+                w.writerows(rows)
+            return Response(buf.getvalue(), media_type="text/csv", headers=disposition)
 
         return await handle(request, render)
 
@@ -431,6 +492,8 @@ def create_app(url: DbUrl, roots: list[Path], token: str | None = None) -> ASGIA
         Route("/", runs),
         Route("/api/runs", api_runs),
         Route("/runs/{run_id}", run_report),
+        Route("/runs/{run_id}/report.pdf", run_pdf),
+        Route("/runs/{run_id}/checks.{kind}", run_checks),
         Route("/trend", trend_query),
         Route("/trend/{name}", trend),
         Route("/campaigns", campaigns),

@@ -338,6 +338,70 @@ source.onerror = () => { document.getElementById('conn').textContent = 'reconnec
     return page("Live", body + script, "live")
 
 
+def run_nav(run_id: str, characteristics: Sequence[str], pdf: bool) -> str:
+    """The dashboard's bar above a run's report: back to the runs, the trend of each of
+    its characteristics, the PDF (or how to make it) and the exports."""
+    rid = quote(run_id)
+    link = "color:#fff;margin-right:1em"
+    trends = " ".join(
+        f"<a style='{link}' href='/trend/{quote(c)}'>{esc(c)}</a>" for c in characteristics
+    )
+    pdf_part = (
+        f"<a style='{link}' id='pdf' href='/runs/{rid}/report.pdf'>PDF</a>"
+        if pdf
+        else f"<span id='pdf'>no PDF yet: <code>bench report {esc(run_id)} --pdf</code></span> "
+    )
+    return (
+        "<nav id='dash-nav' style='background:#1f2d3d;color:#fff;padding:.5em 1.5em;"
+        "font:14px system-ui,sans-serif'>"
+        f"<a style='{link}' id='back' href='/'>← runs</a>{pdf_part}"
+        f"<a style='{link}' id='csv' href='/runs/{rid}/checks.csv'>checks.csv</a>"
+        f"<a style='{link}' id='json' href='/runs/{rid}/checks.json'>checks.json</a>"
+        f"<span>curves: <code>bench export {esc(run_id)} --format mdf4|tdms|xlsx</code></span>"
+        + (f"<div id='trends'>trends: {trends}</div>" if trends else "")
+        + "</nav>"
+    )
+
+
+def with_nav(report: str, nav: str) -> str:
+    """The report with the bar right after its ``<body>`` (else first)."""
+    i = report.find("<body")
+    j = report.find(">", i) + 1 if i >= 0 else 0
+    return report[:j] + nav + report[j:]
+
+
+def run_live_page(r: Mapping[str, Any], now: float | None = None) -> str:
+    """A run in progress whose record this dashboard cannot read (yet): its progress and
+    latest values, from the live table."""
+    now = time.time() if now is None else now
+    text, cls = live_status(r, now)
+    pct = round(100 * float(r.get("progress") or 0))
+    items = (
+        ("bench", esc(r.get("bench"))),
+        ("recipe", esc(r.get("recipe"))),
+        ("valve", esc(r.get("valve"))),
+        ("serial", esc(r.get("serial"))),
+        ("operator", esc(r.get("operator"))),
+        ("started", when(r.get("started"))),
+        (
+            "step",
+            f"{esc(r.get('step') or 0)}/{esc(r.get('steps') or 0)} {esc(r.get('procedure'))}",
+        ),
+        ("progress", f"<progress max='100' value='{pct}'></progress> {pct} %"),
+        ("state", f"<span class='{esc(cls)}' id='state'>{esc(text)}</span>"),
+        ("latest values", esc(latest_text(r.get("latest")))),
+        ("updated", when(r.get("updated"))),
+    )
+    table = "".join(f"<tr><th>{k}</th><td>{v}</td></tr>" for k, v in items)
+    note = (
+        "<p class='note'>The run's report is made when it ends; until then its progress "
+        "as its bench publishes it (<a href='/live'>live page</a>). "
+        "<a href='/' id='back'>← runs</a></p>"
+    )
+    head = "<meta http-equiv='refresh' content='5'>" if r.get("status") == "running" else ""
+    return page(f"Run {r['run_id']}", note + f"<table id='run-live'>{table}</table>", "", head)
+
+
 def campaigns_page(rows: Sequence[Mapping[str, Any]]) -> str:
     head = (
         "<tr><th>campaign</th><th>started</th><th>bench</th><th>name</th><th>status</th>"

@@ -97,7 +97,9 @@ def test_a_run_shows_the_report_bench_report_writes(client, shop):
     # the same page as the file, but for the plots' own time stamps and random ids
     plots = re.compile(r"<svg.*?</svg>", re.S)
     written = (out / ids[0] / "report.html").read_text()
-    assert plots.sub("", r.text) == plots.sub("", written)
+    nav = re.compile(r"<nav id='dash-nav'.*?</nav>", re.S)  # the dashboard's bar (below)
+    assert len(nav.findall(r.text)) == 1
+    assert plots.sub("", nav.sub("", r.text)) == plots.sub("", written)
     assert len(plots.findall(r.text)) == len(plots.findall(written)) >= 1
     assert r.headers["x-content-type-options"] == "nosniff"
 
@@ -529,3 +531,51 @@ def test_a_lost_pooled_connection_is_replaced_without_a_failed_request():
     pool = Pool(refused)
     with pytest.raises(Unreachable):
         pool.call(lambda db: db.read())
+
+
+def test_a_run_page_links_back_to_the_trends_the_pdf_and_the_exports(own_shop, tmp_path):
+    from starlette.testclient import TestClient
+
+    from bench.web.app import create_app
+
+    out, url, ids = own_shop
+    runs = tmp_path / "runs"
+    shutil.copytree(out / ids[0], runs / ids[0])
+    with TestClient(create_app(parse(url), [runs])) as c:
+        r = c.get(f"/runs/{ids[0]}")
+        assert r.status_code == 200
+        bar = re.search(r"<nav id='dash-nav'.*?</nav>", r.text, re.S)[0]
+        assert "id='back' href='/'" in bar and "href='/trend/t90_ms_a100'" in bar
+        assert f"bench report {ids[0]} --pdf" in bar  # no PDF yet: how to make it
+        assert c.get(f"/runs/{ids[0]}/report.pdf").status_code == 404
+        csv_ = c.get(f"/runs/{ids[0]}/checks.csv")
+        assert csv_.status_code == 200 and csv_.headers["content-type"].startswith("text/csv")
+        lines = csv_.text.splitlines()
+        assert "characteristic" in lines[0] and any("t90_ms_a100" in x for x in lines[1:])
+        doc = c.get(f"/runs/{ids[0]}/checks.json").json()
+        assert len(doc) == len(lines) - 1 and {x["run_id"] for x in doc} == {ids[0]}
+        assert c.get("/runs/nope/checks.csv").status_code == 404
+        (runs / ids[0] / "report.pdf").write_bytes(b"%PDF-1.4 test")
+        assert f"href='/runs/{ids[0]}/report.pdf'" in c.get(f"/runs/{ids[0]}").text
+        pdf = c.get(f"/runs/{ids[0]}/report.pdf")
+        assert pdf.status_code == 200 and pdf.content == b"%PDF-1.4 test"
+        assert pdf.headers["content-type"] == "application/pdf"
+
+
+def test_a_run_in_progress_has_a_page(own_shop):
+    """Linked from the runs and the live page before its record is in the database."""
+    from starlette.testclient import TestClient
+
+    from bench.record.db import open_database
+    from bench.web.app import create_app
+
+    out, url, _ = own_shop
+    db = open_database(parse(url), out)
+    db.publish_live(live_row("20991231-235959-V-run2"))
+    db.close()
+    with TestClient(create_app(parse(url), [out])) as c:
+        r = c.get("/runs/20991231-235959-V-run2")
+        assert r.status_code == 200
+        assert "40 %" in r.text and "spool 0.5 rel, p_a 101.2 bar" in r.text
+        assert "<span class='running' id='state'>running</span>" in r.text
+        assert c.get("/runs/20991231-235959-V-none").status_code == 404

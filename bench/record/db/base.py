@@ -447,6 +447,18 @@ class SqlIndex:
                 r["latest"] = {}
         return rows
 
+    def live_run(self, run_id: str) -> dict[str, Any] | None:
+        """The live row of one run (None: it has none)."""
+        rows = self._query("SELECT * FROM live WHERE run_id = ?", [run_id])
+        if not rows:
+            return None
+        r = rows[0]
+        try:
+            r["latest"] = json.loads(r["latest"]) if r["latest"] else {}
+        except ValueError:
+            r["latest"] = {}
+        return r
+
     # ---- campaigns ---------------------------------------------------------------------
     def put_campaign(self, row: dict[str, Any]) -> None:
         """A campaign's summary (keys: :data:`CAMPAIGN_COLUMNS`; ``summary`` a JSON
