@@ -317,6 +317,7 @@ source.onerror = () => { document.getElementById('conn').textContent = 'reconnec
     ordered = sorted(rows, key=lambda r: float(r.get("updated") or 0), reverse=True)
     trs = "".join(
         f"<tr class='live' id='live-{esc(r['run_id'])}' data-status='{esc(r.get('status'))}' "
+        f"data-state='{esc(r.get('state'))}' data-progress='{esc(r.get('progress') or 0)}' "
         f"data-shown='{esc(live_status(r, now)[1])}'>{live_cells(r, now)}</tr>"
         for r in ordered
     )

@@ -270,3 +270,31 @@ def test_the_dashboard_answers_at_once_after_the_server_restarts(restartable, tm
         restartable.restart()
         for route in ("/", "/api/runs", "/live", "/api/live", "/", "/api/runs"):
             assert c.get(route).status_code == 200, route
+
+
+def test_a_synced_run_ends_its_live_row(pg):
+    """``put_run`` of a finished run (what ``bench db sync`` writes) ends a live row that
+    still says running; a run still running keeps its row."""
+    from pathlib import Path
+
+    from bench.record.db import open_database
+
+    db = open_database(pg, Path("."))
+    for run_id in ("r-done", "r-going"):
+        db.publish_live(
+            {
+                "run_id": run_id,
+                "state": "running",
+                "status": "running",
+                "progress": 0.4,
+                "latest": {},
+                "updated": 1.0,
+            }
+        )
+    db.put_run({"id": "r-done", "started": 1.0, "status": "aborted"}, [])
+    db.put_run({"id": "r-going", "started": 1.0, "status": "running"}, [])
+    rows = {r["run_id"]: r for r in db.live(0)}
+    assert (rows["r-done"]["status"], rows["r-done"]["state"]) == ("aborted", "aborted")
+    assert rows["r-done"]["progress"] == 0.4 and rows["r-done"]["updated"] > 1.0
+    assert rows["r-going"]["status"] == "running" and rows["r-going"]["updated"] == 1.0
+    db.close()
