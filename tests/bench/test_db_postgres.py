@@ -170,8 +170,11 @@ def test_postgres_stopped_during_a_run(restartable, tmp_path):
     local = json.loads(bench("history", "--out", out, "--json").stdout)["runs"]
     assert [(x["run_id"], x["status"]) for x in local] == [(result["run_id"], "passed")]
     assert count(url, "SELECT count(*) FROM runs WHERE status = 'passed'") == 0
+    assert count(url, "SELECT count(*) FROM live WHERE status = 'running'") == 1  # stuck
     r = bench("db", "sync", "--out", out, "--db", url, "--json")
     assert json.loads(r.stdout) == {"pushed": 1, "already": 0, "failed": 0}, r.stderr
+    # the live page no longer shows it running
+    assert count(url, "SELECT count(*) FROM live WHERE status = 'passed' AND progress = 1") == 1
     r = bench("db", "sync", "--out", out, "--db", url, "--json")
     assert json.loads(r.stdout) == {"pushed": 0, "already": 1, "failed": 0}
     rows = json.loads(bench("history", "--db", url, "--json").stdout)["runs"]
