@@ -4,7 +4,10 @@ database, served by uvicorn.
 Routes (GET only): ``/`` the runs (filters ``serial, valve, status, bench, since, until,
 page``), ``/runs/<run id>`` the run's certificate and report (the HTML ``bench report``
 writes, rendered from the run folder when it lies in one of the runs folders, else the
-copy a shared database keeps), ``/trend/<characteristic>`` (``valve, serial, bench,
+copy a shared database keeps) under a bar linking back to the runs, to the trend of
+each of its characteristics, its PDF (``/runs/<run id>/report.pdf``, if ``bench report
+--pdf`` made one) and its checks (``/runs/<run id>/checks.csv``, ``.json``) — a run in
+progress its progress from the live table —, ``/trend/<characteristic>`` (``valve, serial, bench,
 procedure``), ``/campaigns`` and ``/campaigns/<id>``, ``/live`` with its event stream
 ``/live/events`` (server-sent events, fed from the ``live`` table the running benches
 write), ``/api/runs`` (a JSON list, the same filters), ``/api/live``.
@@ -22,7 +25,9 @@ from __future__ import annotations
 import asyncio
 import base64
 import binascii
+import csv
 import hmac
+import io
 import json
 import logging
 import queue
@@ -32,12 +37,13 @@ import time
 from collections.abc import AsyncIterator, Callable, Iterator
 from contextlib import asynccontextmanager, contextmanager
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 from starlette.applications import Starlette
 from starlette.concurrency import run_in_threadpool
 from starlette.requests import Request
 from starlette.responses import (
+    FileResponse,
     HTMLResponse,
     JSONResponse,
     PlainTextResponse,
@@ -51,6 +57,7 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 from .. import trend as trends
 from ..events import StoreError
 from ..record.db import DbUrl, open_database
+from ..record.db.base import Unreachable
 from ..record.filters import FilterError, RunFilter
 from ..record.format import RUN_JSON, strict
 from ..record.protocols import CampaignStore, LiveFeed, ReportStore, RunIndex
@@ -79,6 +86,11 @@ KEEPALIVE_S = 15.0
 LIVE_WINDOW_S = 3600.0
 #: database connections the application keeps
 POOL_SIZE = 4
+#: the PDF ``bench report --pdf`` writes in a run folder
+PDF = "report.pdf"
+
+
+T = TypeVar("T")
 
 
 class BadRequest(Exception):
@@ -87,25 +99,49 @@ class BadRequest(Exception):
 
 class Pool:
     """A few database connections shared by the request threads (a connection that
-    failed is dropped: the next request opens a new one)."""
+    failed is dropped: the next request opens a new one). :meth:`call` runs a read on a
+    pooled connection and, if that connection turns out dead (the server restarted since:
+    :class:`~bench.record.db.base.Unreachable`), once more on a new one — so a restarted
+    server costs no failed request."""
 
     def __init__(self, opener: Callable[[], DashboardDb | None], size: int = POOL_SIZE) -> None:
         self.opener = opener
         self._free: queue.LifoQueue[DashboardDb | None] = queue.LifoQueue()
         self._slots = threading.BoundedSemaphore(size)
 
+    def call(self, fn: Callable[[DashboardDb | None], T]) -> T:
+        reused = False
+        try:
+            with self._get() as (db, reused):
+                return fn(db)
+        except Unreachable:
+            if not reused:
+                raise
+        log.info("dashboard: a pooled database connection was lost; reconnecting")
+        with self._get(fresh=True) as (db, _):
+            return fn(db)
+
     @contextmanager
     def get(self) -> Iterator[DashboardDb | None]:
+        with self._get() as (db, _):
+            yield db
+
+    @contextmanager
+    def _get(self, fresh: bool = False) -> Iterator[tuple[DashboardDb | None, bool]]:
         if not self._slots.acquire(timeout=30):
             raise StoreError("the results database is busy")
         db: DashboardDb | None = None
         ok = False
+        reused = False
         try:
             try:
+                if fresh:
+                    raise queue.Empty
                 db = self._free.get_nowait()
+                reused = True
             except queue.Empty:
                 db = self.opener()
-            yield db
+            yield db, reused
             ok = True
         finally:
             if ok:
@@ -223,8 +259,7 @@ def create_app(url: DbUrl, roots: list[Path], token: str | None = None) -> ASGIA
 
     def with_db(fn: Callable[[DashboardDb | None], Response]) -> Response:
         try:
-            with pool.get() as db:
-                return fn(db)
+            return pool.call(fn)
         except StoreError as e:
             log.warning("dashboard: %s", e)
             return HTMLResponse(
@@ -299,14 +334,67 @@ def create_app(url: DbUrl, roots: list[Path], token: str | None = None) -> ASGIA
             from ..report import render as render_report
 
             row = db.run(run_id) if db else None
+            report: str | None = None
+            pdf = False
             for folder in _folders(run_id, row, roots):
-                record = RunRecord.open(folder, row)
-                return HTMLResponse(render_report(record))
-            stored = db.report(run_id) if db and db.keeps_reports else None
-            if stored is not None:
-                return HTMLResponse(stored)
-            why = "no such run" if row is None else "its report is not reachable from here"
-            return HTMLResponse(pages.message_page(f"Run {run_id}", why), 404)
+                report = render_report(RunRecord.open(folder, row))
+                pdf = (folder / PDF).is_file()
+            if report is None and db and db.keeps_reports:
+                report = db.report(run_id)
+            if report is None:
+                in_progress = row is None or row.get("status") == "running"
+                live = db.live_run(run_id) if db and in_progress else None
+                if live is not None:  # in progress: not in the database yet, or no report
+                    return HTMLResponse(pages.run_live_page(strict(live)))
+                why = "no such run" if row is None else "its report is not reachable from here"
+                return HTMLResponse(pages.message_page(f"Run {run_id}", why), 404)
+            names = sorted({str(c["characteristic"]) for c in db.run_checks(run_id)}) if db else []
+            return HTMLResponse(pages.with_nav(report, pages.run_nav(run_id, names, pdf)))
+
+        return await handle(request, render)
+
+    async def run_pdf(request: Request) -> Response:
+        run_id = request.path_params["run_id"]
+        if not ID.fullmatch(run_id) or ".." in run_id:
+            return HTMLResponse(pages.message_page("Bad request", "not a run id"), 400)
+
+        def render(db: DashboardDb | None) -> Response:
+            row = db.run(run_id) if db else None
+            for folder in _folders(run_id, row, roots):
+                if (folder / PDF).is_file():
+                    return FileResponse(
+                        folder / PDF, media_type="application/pdf", filename=f"{run_id}.pdf"
+                    )
+            return HTMLResponse(
+                pages.message_page(
+                    f"Run {run_id}",
+                    f"no PDF of this run here: make it on the bench with "
+                    f"`bench report {run_id} --pdf` (it writes report.pdf in the run folder)",
+                ),
+                404,
+            )
+
+        return await handle(request, render)
+
+    async def run_checks(request: Request) -> Response:
+        run_id, kind = request.path_params["run_id"], request.path_params["kind"]
+        if not ID.fullmatch(run_id) or ".." in run_id or kind not in ("csv", "json"):
+            return HTMLResponse(pages.message_page("Bad request", "not a run id"), 400)
+
+        def render(db: DashboardDb | None) -> Response:
+            if db is None or db.run(run_id) is None:
+                return HTMLResponse(pages.message_page(f"Run {run_id}", "no such run"), 404)
+            rows = strict(db.run_checks(run_id))
+            name = f"{run_id}-checks.{kind}"
+            disposition = {"Content-Disposition": f'attachment; filename="{name}"'}
+            if kind == "json":
+                return JSONResponse(rows, headers=disposition)
+            buf = io.StringIO()
+            if rows:
+                w = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+                w.writeheader()
+                w.writerows(rows)
+            return Response(buf.getvalue(), media_type="text/csv", headers=disposition)
 
         return await handle(request, render)
 
@@ -358,11 +446,15 @@ def create_app(url: DbUrl, roots: list[Path], token: str | None = None) -> ASGIA
 
     # ---- live --------------------------------------------------------------------------
     async def live(request: Request) -> Response:
-        return HTMLResponse(pages.live_page())
+        try:
+            rows = await run_in_threadpool(live_rows, time.time() - LIVE_WINDOW_S)
+        except StoreError as e:
+            log.warning("dashboard: %s", e)
+            return HTMLResponse(pages.live_page([], error=str(e)), status_code=503)
+        return HTMLResponse(pages.live_page(strict(rows)))
 
     def live_rows(since: float) -> list[dict[str, Any]]:
-        with pool.get() as db:
-            return db.live(since, limit=100) if db else []
+        return pool.call(lambda db: db.live(since, limit=100) if db else [])
 
     async def api_live(request: Request) -> Response:
         try:
@@ -380,28 +472,10 @@ def create_app(url: DbUrl, roots: list[Path], token: str | None = None) -> ASGIA
             since = 0.0
         since = max(since, time.time() - LIVE_WINDOW_S)
 
-        async def events() -> Any:
-            nonlocal since
-            quiet = time.monotonic()
+        async def events() -> AsyncIterator[str]:
             try:
-                yield "retry: 1000\n\n"
-                while True:
-                    try:
-                        rows = await run_in_threadpool(live_rows, since)
-                    except StoreError as e:
-                        yield f"event: error\ndata: {json.dumps(str(e))}\n\n"
-                        await asyncio.sleep(2.0)
-                        continue
-                    for r in rows:
-                        since = max(since, float(r["updated"] or 0))
-                        data = json.dumps(strict(r), allow_nan=False)
-                        yield f"id: {since!r}\nevent: run\ndata: {data}\n\n"
-                    if rows:
-                        quiet = time.monotonic()
-                    elif time.monotonic() - quiet > KEEPALIVE_S:
-                        quiet = time.monotonic()
-                        yield ": keepalive\n\n"
-                    await asyncio.sleep(POLL_S)
+                async for chunk in live_stream(live_rows, since):
+                    yield chunk
             finally:
                 streams.release()
 
@@ -418,6 +492,8 @@ def create_app(url: DbUrl, roots: list[Path], token: str | None = None) -> ASGIA
         Route("/", runs),
         Route("/api/runs", api_runs),
         Route("/runs/{run_id}", run_report),
+        Route("/runs/{run_id}/report.pdf", run_pdf),
+        Route("/runs/{run_id}/checks.{kind}", run_checks),
         Route("/trend", trend_query),
         Route("/trend/{name}", trend),
         Route("/campaigns", campaigns),
@@ -438,6 +514,39 @@ def create_app(url: DbUrl, roots: list[Path], token: str | None = None) -> ASGIA
     if token:
         wrapped = TokenGate(wrapped, token)
     return wrapped
+
+
+async def live_stream(
+    fetch: Callable[[float], list[dict[str, Any]]], since: float
+) -> AsyncIterator[str]:
+    """The live page's server-sent events: ``run`` for each live row changed after
+    ``since`` (``fetch(since)``, run in a thread), ``dberror`` with why while the database
+    cannot be read (not ``error``: EventSource's own event for a lost connection) and
+    ``dbok`` once it can again, a comment on an idle stream."""
+    quiet = time.monotonic()
+    failing = False
+    yield "retry: 1000\n\n"
+    while True:
+        try:
+            rows = await run_in_threadpool(fetch, since)
+        except StoreError as e:
+            failing = True
+            yield f"event: dberror\ndata: {json.dumps(str(e))}\n\n"
+            await asyncio.sleep(2.0)
+            continue
+        if failing:
+            failing = False
+            yield "event: dbok\ndata: {}\n\n"
+        for r in rows:
+            since = max(since, float(r["updated"] or 0))
+            data = json.dumps(strict(r), allow_nan=False)
+            yield f"id: {since!r}\nevent: run\ndata: {data}\n\n"
+        if rows:
+            quiet = time.monotonic()
+        elif time.monotonic() - quiet > KEEPALIVE_S:
+            quiet = time.monotonic()
+            yield ": keepalive\n\n"
+        await asyncio.sleep(POLL_S)
 
 
 def _folders(run_id: str, row: dict[str, Any] | None, roots: list[Path]) -> list[Path]:

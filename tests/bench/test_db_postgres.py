@@ -170,8 +170,11 @@ def test_postgres_stopped_during_a_run(restartable, tmp_path):
     local = json.loads(bench("history", "--out", out, "--json").stdout)["runs"]
     assert [(x["run_id"], x["status"]) for x in local] == [(result["run_id"], "passed")]
     assert count(url, "SELECT count(*) FROM runs WHERE status = 'passed'") == 0
+    assert count(url, "SELECT count(*) FROM live WHERE status = 'running'") == 1  # stuck
     r = bench("db", "sync", "--out", out, "--db", url, "--json")
     assert json.loads(r.stdout) == {"pushed": 1, "already": 0, "failed": 0}, r.stderr
+    # the live page no longer shows it running
+    assert count(url, "SELECT count(*) FROM live WHERE status = 'passed' AND progress = 1") == 1
     r = bench("db", "sync", "--out", out, "--db", url, "--json")
     assert json.loads(r.stdout) == {"pushed": 0, "already": 1, "failed": 0}
     rows = json.loads(bench("history", "--db", url, "--json").stdout)["runs"]
@@ -252,3 +255,49 @@ def test_two_benches_syncing_at_once_never_double_or_lose_a_row(pg, record, tmp_
     for d in (a, b):
         r = bench("db", "sync", "--out", d, "--db", pg, "--json")
         assert json.loads(r.stdout)["pushed"] == 0
+
+
+def test_the_dashboard_answers_at_once_after_the_server_restarts(restartable, tmp_path):
+    """Its pooled connections die with the server: the first requests after a restart
+    reconnect instead of answering 503."""
+    from starlette.testclient import TestClient
+
+    from bench.record.db import parse
+    from bench.web.app import create_app
+
+    url = restartable.create_db()
+    assert bench("db", "upgrade", "--db", url).returncode == 0
+    with TestClient(create_app(parse(url), [tmp_path])) as c:
+        for route in ("/", "/api/runs", "/live", "/api/live"):
+            assert c.get(route).status_code == 200, route
+        restartable.restart()
+        for route in ("/", "/api/runs", "/live", "/api/live", "/", "/api/runs"):
+            assert c.get(route).status_code == 200, route
+
+
+def test_a_synced_run_ends_its_live_row(pg):
+    """``put_run`` of a finished run (what ``bench db sync`` writes) ends a live row that
+    still says running; a run still running keeps its row."""
+    from pathlib import Path
+
+    from bench.record.db import open_database
+
+    db = open_database(pg, Path("."))
+    for run_id in ("r-done", "r-going"):
+        db.publish_live(
+            {
+                "run_id": run_id,
+                "state": "running",
+                "status": "running",
+                "progress": 0.4,
+                "latest": {},
+                "updated": 1.0,
+            }
+        )
+    db.put_run({"id": "r-done", "started": 1.0, "status": "aborted"}, [])
+    db.put_run({"id": "r-going", "started": 1.0, "status": "running"}, [])
+    rows = {r["run_id"]: r for r in db.live(0)}
+    assert (rows["r-done"]["status"], rows["r-done"]["state"]) == ("aborted", "aborted")
+    assert rows["r-done"]["progress"] == 0.4 and rows["r-done"]["updated"] > 1.0
+    assert rows["r-going"]["status"] == "running" and rows["r-going"]["updated"] == 1.0
+    db.close()

@@ -97,7 +97,9 @@ def test_a_run_shows_the_report_bench_report_writes(client, shop):
     # the same page as the file, but for the plots' own time stamps and random ids
     plots = re.compile(r"<svg.*?</svg>", re.S)
     written = (out / ids[0] / "report.html").read_text()
-    assert plots.sub("", r.text) == plots.sub("", written)
+    nav = re.compile(r"<nav id='dash-nav'.*?</nav>", re.S)  # the dashboard's bar (below)
+    assert len(nav.findall(r.text)) == 1
+    assert plots.sub("", nav.sub("", r.text)) == plots.sub("", written)
     assert len(plots.findall(r.text)) == len(plots.findall(written)) >= 1
     assert r.headers["x-content-type-options"] == "nosniff"
 
@@ -326,3 +328,254 @@ def test_the_dashboard_in_a_real_browser(server, shop, tmp_path):
         driver.quit()
     if os.environ.get("VALVEBENCH_SCREENSHOTS"):
         shutil.copy(tmp_path / "live.png", os.environ["VALVEBENCH_SCREENSHOTS"])
+
+
+# ---- the live page: synced runs, stale rows, rows on the first response, errors --------
+def live_row(run_id: str, **kw) -> dict:
+    now = time.time()
+    row = {
+        "run_id": run_id,
+        "bench": "bench-A",
+        "recipe": "short.yaml",
+        "valve": "V",
+        "serial": "SN-1",
+        "operator": "qa",
+        "state": "running",
+        "status": "running",
+        "procedure": "step_response",
+        "step": 1,
+        "steps": 2,
+        "progress": 0.4,
+        "latest": {"spool": 0.5, "p_a": 101.25},
+        "started": now - 10,
+        "event_time": now,
+        "updated": now,
+    }
+    return row | kw
+
+
+@pytest.fixture
+def own_shop(shop, tmp_path):
+    """A copy of the shop's runs folder index and database this test may change."""
+    out, _, ids, _ = shop
+    db_path = tmp_path / "shop.sqlite"
+    shutil.copy(out.parent / "shop.sqlite", db_path)
+    return out, f"sqlite:///{db_path}", ids
+
+
+def test_sync_closes_the_live_row_of_a_run_the_server_lost(own_shop):
+    """A run whose bench lost the database mid-run: its row says running, its live row
+    running 40 %; ``bench db sync`` brings the run and ends its live row (its outcome,
+    progress 1 for a decided run, updated now so the stream carries it)."""
+    import sqlite3
+
+    from bench.record.db import open_database
+    from bench.record.db.sync import sync
+
+    out, url, ids = own_shop
+    path = url.removeprefix("sqlite:///")
+    con = sqlite3.connect(path)
+    con.execute("UPDATE runs SET status = 'running', ended = NULL WHERE id = ?", (ids[0],))
+    con.commit()
+    con.close()
+    db = open_database(parse(url), out)
+    stale = time.time() - 600
+    db.publish_live(live_row(ids[0], updated=stale, event_time=stale))
+    db.publish_live(live_row("other-run", updated=stale))  # not in the folder: untouched
+    before = time.time()
+    result = sync(out, db)
+    assert result.pushed == 1
+    rows = {r["run_id"]: r for r in db.live(0)}
+    assert rows[ids[0]]["status"] == "failed" and rows[ids[0]]["state"] == "failed"
+    assert rows[ids[0]]["progress"] == 1.0 and rows[ids[0]]["updated"] >= before
+    assert rows["other-run"]["status"] == "running" and rows["other-run"]["updated"] == stale
+    db.close()
+
+
+def test_the_live_page_never_shows_a_finished_run_as_running_and_marks_stale_rows():
+    from bench.web import pages
+
+    now = time.time()
+    text, cls = pages.live_status(live_row("a", state="done", status="passed"), now)
+    assert (text, cls) == ("passed", "passed")
+    assert pages.live_status(live_row("a", updated=now - 5), now) == ("running", "running")
+    old = now - pages.STALE_S - 1
+    text, cls = pages.live_status(live_row("a", updated=old), now)
+    assert cls == "stale" and text == "stale — no update since " + time.strftime(
+        "%H:%M:%S", time.localtime(old)
+    )
+    assert "stale" in pages.live_page([]) and "STALE_S = 30.0" in pages.live_page([])
+
+
+def test_the_live_row_has_the_outcome_as_soon_as_the_sequencer_ends():
+    """The state "done" comes before the run's end (its report is written between):
+    the row says passed at once, not "done (running)"."""
+    from bench.events import StateChanged
+    from bench.record.db.live import FINAL, LivePublisher
+    from bench.sequencer import STATUS
+
+    assert FINAL == {state: str(status) for state, status in STATUS.items()}
+    rows = []
+
+    class Db:
+        def publish_live(self, row):
+            rows.append(row)
+
+    class Remote:
+        def submit(self, job, key=None):
+            job(Db())
+
+    pub = LivePublisher(Remote(), "bench-A")
+    pub.row = live_row("r")
+    pub._state(StateChanged(time=time.time(), run_id="r", state="done", trigger="close_done"))
+    assert rows[-1]["status"] == "passed" and rows[-1]["progress"] == 1.0
+
+
+def test_the_live_page_shows_the_rows_in_its_first_response(own_shop):
+    from starlette.testclient import TestClient
+
+    from bench.record.db import open_database
+    from bench.web.app import create_app
+
+    out, url, _ = own_shop
+    db = open_database(parse(url), out)
+    db.publish_live(live_row("20991231-235959-V-run1"))
+    db.close()
+    with TestClient(create_app(parse(url), [out])) as c:
+        r = c.get("/live")
+    assert r.status_code == 200
+    row = re.search(r"<tr class='live' id='live-20991231-235959-V-run1'.*?</tr>", r.text)
+    assert row, r.text
+    assert "40 %" in row[0] and "<td class='running'>running</td>" in row[0]
+    assert "spool 0.5 rel, p_a 101.2 bar" in row[0]  # the latest values with their units
+    assert "<p id='none' hidden>" in r.text
+    assert "<p id='db-error' class='banner' role='alert' hidden>" in r.text
+
+
+def test_the_live_page_says_when_the_database_cannot_be_read():
+    import asyncio
+
+    from starlette.testclient import TestClient
+
+    from bench.events import StoreError
+    from bench.web.app import create_app, live_stream
+
+    url = parse("postgresql://qa:secret@127.0.0.1:1/nope")
+    with TestClient(create_app(url, [ROOT])) as c:
+        r = c.get("/live")
+    assert r.status_code == 503
+    banner = re.search(r"<p id='db-error'[^>]*>(.*?)</p>", r.text)
+    assert banner and "unreachable" in banner[1] and "secret" not in r.text
+    assert "hidden" not in banner[0]
+
+    calls = []
+
+    def fetch(since):
+        calls.append(since)
+        if len(calls) == 1:
+            raise StoreError("the results database is unreachable: x")
+        return [live_row("r", updated=5.0)]
+
+    async def first(n):
+        out = []
+        gen = live_stream(fetch, 0.0)
+        async for chunk in gen:
+            out.append(chunk)
+            if len(out) == n:
+                break
+        await gen.aclose()
+        return out
+
+    import bench.web.app as app_module
+
+    slow, app_module.asyncio.sleep = app_module.asyncio.sleep, lambda s: slow(0)
+    try:
+        chunks = asyncio.run(first(4))
+    finally:
+        app_module.asyncio.sleep = slow
+    assert chunks[1].startswith("event: dberror\n") and "unreachable" in chunks[1]
+    assert chunks[2] == "event: dbok\ndata: {}\n\n" and chunks[3].startswith("id: 5.0\nevent: run")
+
+
+def test_a_lost_pooled_connection_is_replaced_without_a_failed_request():
+    """A pooled connection found dead (the server restarted) is dropped and the read runs
+    once more on a new one; a new connection that fails is not retried (the error)."""
+    from bench.record.db.base import Unreachable
+    from bench.web.app import Pool
+
+    opened, closed = [], []
+
+    class Conn:
+        def __init__(self):
+            self.dead = False
+            opened.append(self)
+
+        def read(self):
+            if self.dead:
+                raise Unreachable("the results database is unreachable: x (server closed)")
+            return "rows"
+
+        def close(self):
+            closed.append(self)
+
+    pool = Pool(Conn)
+    assert pool.call(lambda db: db.read()) == "rows"
+    opened[0].dead = True  # the server restarted
+    assert pool.call(lambda db: db.read()) == "rows"
+    assert len(opened) == 2 and closed == [opened[0]]
+    assert pool.call(lambda db: db.read()) == "rows" and len(opened) == 2  # kept
+
+    def refused():
+        raise Unreachable("the results database is unreachable: x (refused)")
+
+    pool = Pool(refused)
+    with pytest.raises(Unreachable):
+        pool.call(lambda db: db.read())
+
+
+def test_a_run_page_links_back_to_the_trends_the_pdf_and_the_exports(own_shop, tmp_path):
+    from starlette.testclient import TestClient
+
+    from bench.web.app import create_app
+
+    out, url, ids = own_shop
+    runs = tmp_path / "runs"
+    shutil.copytree(out / ids[0], runs / ids[0])
+    with TestClient(create_app(parse(url), [runs])) as c:
+        r = c.get(f"/runs/{ids[0]}")
+        assert r.status_code == 200
+        bar = re.search(r"<nav id='dash-nav'.*?</nav>", r.text, re.S)[0]
+        assert "id='back' href='/'" in bar and "href='/trend/t90_ms_a100'" in bar
+        assert f"bench report {ids[0]} --pdf" in bar  # no PDF yet: how to make it
+        assert c.get(f"/runs/{ids[0]}/report.pdf").status_code == 404
+        csv_ = c.get(f"/runs/{ids[0]}/checks.csv")
+        assert csv_.status_code == 200 and csv_.headers["content-type"].startswith("text/csv")
+        lines = csv_.text.splitlines()
+        assert "characteristic" in lines[0] and any("t90_ms_a100" in x for x in lines[1:])
+        doc = c.get(f"/runs/{ids[0]}/checks.json").json()
+        assert len(doc) == len(lines) - 1 and {x["run_id"] for x in doc} == {ids[0]}
+        assert c.get("/runs/nope/checks.csv").status_code == 404
+        (runs / ids[0] / "report.pdf").write_bytes(b"%PDF-1.4 test")
+        assert f"href='/runs/{ids[0]}/report.pdf'" in c.get(f"/runs/{ids[0]}").text
+        pdf = c.get(f"/runs/{ids[0]}/report.pdf")
+        assert pdf.status_code == 200 and pdf.content == b"%PDF-1.4 test"
+        assert pdf.headers["content-type"] == "application/pdf"
+
+
+def test_a_run_in_progress_has_a_page(own_shop):
+    """Linked from the runs and the live page before its record is in the database."""
+    from starlette.testclient import TestClient
+
+    from bench.record.db import open_database
+    from bench.web.app import create_app
+
+    out, url, _ = own_shop
+    db = open_database(parse(url), out)
+    db.publish_live(live_row("20991231-235959-V-run2"))
+    db.close()
+    with TestClient(create_app(parse(url), [out])) as c:
+        r = c.get("/runs/20991231-235959-V-run2")
+        assert r.status_code == 200
+        assert "40 %" in r.text and "spool 0.5 rel, p_a 101.2 bar" in r.text
+        assert "<span class='running' id='state'>running</span>" in r.text
+        assert c.get("/runs/20991231-235959-V-none").status_code == 404
