@@ -136,6 +136,7 @@ def test_a_static_run_fits_the_static_parameters_and_says_what_it_kept(tmp_path)
     assert doc["parameters"]["natural_frequency_hz"] == catalogue.natural_frequency_hz
 
 
+@pytest.mark.slow  # three runs of the twin: the full suite's
 def test_bad_runs_get_clear_errors(tmp_path):
     faulted = tmp_path / "faulted.yaml"
     faulted.write_text(

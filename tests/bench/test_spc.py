@@ -41,6 +41,7 @@ def checks_of(out: Path, run_id: str) -> dict:
     return {c["name"]: c for p in doc["procedures"] for c in p["checks"]}
 
 
+@pytest.mark.slow  # five runs of the twin: the full suite's
 def test_spc_matches_figures_computed_by_hand(runs):
     out, ids = runs
     r = bench("spc", "null_bias_pct", "--out", out, "--json")
@@ -82,6 +83,7 @@ def test_spc_matches_figures_computed_by_hand(runs):
     assert text.returncode == 0 and "Cpk" in text.stdout
 
 
+@pytest.mark.slow  # five runs of the twin: the full suite's
 def test_spc_filters_and_unknown_names(runs):
     out, _ = runs
     r = bench("spc", "null_bias_pct", "--out", out, "--serial", "SN-A", "--json")
