@@ -246,6 +246,21 @@ def with_orders(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
+def read_characteristic(args: argparse.Namespace, root: Path, load: Any, where: Any) -> Any:
+    """``load(index, where)`` on the results database of ``--db`` (closed after), a
+    characteristic no check has being a UsageError that lists the known ones."""
+    from .. import trend
+
+    index = results_db(args, root)
+    try:
+        return load(index, where)
+    except trend.UnknownCharacteristic as e:
+        raise UsageError(f"{e} (in {db_url(args, root).masked})") from None
+    finally:
+        if index is not None:
+            index.close()
+
+
 def cmd_trend(args: argparse.Namespace) -> int:
     """One characteristic over time, across runs: a table and a plot (exit 2 for a name
     no check in the database has, listing the known ones)."""
@@ -255,14 +270,7 @@ def cmd_trend(args: argparse.Namespace) -> int:
 
     root = runs_dir(args.out)
     where = RunFilter.from_args(args)
-    index = results_db(args, root)
-    try:
-        t = trend.load(index, where)
-    except trend.UnknownCharacteristic as e:
-        raise UsageError(f"{e} (in {db_url(args, root).masked})") from None
-    finally:
-        if index is not None:
-            index.close()
+    t = read_characteristic(args, root, trend.load, where)
     doc = t.as_dict(where)
     if args.plot and t.rows:
         try:

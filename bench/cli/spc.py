@@ -7,35 +7,26 @@ from typing import Any
 
 from .common import (
     EXIT_OK,
-    UsageError,
     add_bench,
     add_db,
     add_json,
     add_out,
-    db_url,
     emit_json,
     out,
 )
 
 
 def cmd_spc(args: argparse.Namespace) -> int:
-    from .. import spc, trend
+    from .. import spc
     from ..record import runs_dir
     from ..record.filters import RunFilter
-    from .records import results_db
+    from .records import read_characteristic
     from .runs import part_of
 
     root = runs_dir(args.out)
     part = part_of(args)
     where = RunFilter.from_args(args, **({"valve": part.valve_id} if part else {}))
-    index = results_db(args, root)
-    try:
-        cap = spc.load(index, where)
-    except trend.UnknownCharacteristic as e:
-        raise UsageError(f"{e} (in {db_url(args, root).masked})") from None
-    finally:
-        if index is not None:
-            index.close()
+    cap = read_characteristic(args, root, spc.load, where)
     doc = {**cap.as_dict(), "filter": where.query()}
     if args.json:
         emit_json(doc)
