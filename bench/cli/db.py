@@ -82,7 +82,8 @@ def cmd_sync(args: argparse.Namespace) -> int:
     else:
         out.print(
             f"{url.masked}: {result.pushed} run(s) pushed, {result.already} already there, "
-            f"{result.failed} failed; {result.campaigns} campaign summaries"
+            f"{result.failed} failed; {result.campaigns} campaign summaries, "
+            f"{result.notes} order notes"
         )
         for p in result.problems:
             out.print(styled("  [red]not synced:[/] ", p), soft_wrap=True)

@@ -210,14 +210,14 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 def report_order(args: argparse.Namespace) -> int:
     """``bench report --order``: the order's certificate, as found and as left."""
-    from ..orders import OrderError, write_order_report
+    from ..orders import write_order_report
     from ..record import runs_dir
+    from .orders import load
 
     root = runs_dir(args.out)
+    rep = load(args)  # from the results database where --db names one, else the folders
     try:
-        rep, path, pdf = write_order_report(root, args.order, pdf=args.pdf)
-    except OrderError as e:
-        raise UsageError(str(e)) from None
+        rep, path, pdf = write_order_report(root, args.order, pdf=args.pdf, rep=rep)
     except OSError as e:
         raise UsageError(f"cannot write the order's report: {e.strerror or e}") from None
     except RuntimeError as e:  # no browser, or it failed
@@ -236,6 +236,9 @@ def with_orders(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     import json
 
     for r in rows:
+        if r.get("repair_order"):  # the database has it (schema version 4)
+            r["order"], r["stage"] = r["repair_order"], r.get("stage") or None
+            continue
         meta: Any = {}
         try:
             meta = json.loads((Path(r.get("dir") or "") / "run.json").read_text("utf-8"))

@@ -30,6 +30,9 @@ RUN_COLUMNS = (
     "host",
     "dir",
 )
+#: a run row's repair order, its stage (``as-found``/``as-left``) and the part's ordering
+#: code (schema version 4; '' where the run has none): ``order`` is an SQL keyword
+ORDER_COLUMNS = ("repair_order", "stage", "part")
 #: the columns of a check row, in order
 CHECK_COLUMNS = (
     "run_id",
@@ -91,6 +94,16 @@ def check_row(
         "decision": check.decision,
         "rule": check.rule,
         "bench": bench,
+    }
+
+
+def order_columns(meta: dict[str, Any]) -> dict[str, str]:
+    """The :data:`ORDER_COLUMNS` of a run from its run.json (``order``, ``stage``,
+    ``part``; '' where it has none)."""
+    return {
+        "repair_order": str(meta.get("order") or ""),
+        "stage": str(meta.get("stage") or ""),
+        "part": str(meta.get("part") or ""),
     }
 
 

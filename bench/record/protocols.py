@@ -2,7 +2,8 @@
 capability): :class:`RunIndex` the reads every reader needs (history, trends, finding a
 run), :class:`RunSink` the writes of a run as it happens (the run store), and the
 capabilities some databases have and some wrappers lack — :class:`ReportStore`,
-:class:`LiveFeed`, :class:`CampaignStore`, :class:`SyncTarget`, :class:`Migratable`.
+:class:`LiveFeed`, :class:`CampaignStore`, :class:`OrderStore`, :class:`SyncTarget`,
+:class:`Migratable`.
 :class:`ResultsDatabase` is all of them: what :func:`bench.record.db.open_database`
 returns (the SQLite index, a PostgreSQL server).
 
@@ -117,6 +118,19 @@ class CampaignStore(Protocol):
 
 
 @runtime_checkable
+class OrderStore(Protocol):
+    """Repair orders: their runs (by the runs' ``repair_order``) and notes."""
+
+    def order_runs(self, order: str) -> list[dict[str, Any]]: ...
+
+    def order_rows(self, limit: int = ...) -> list[dict[str, Any]]: ...
+
+    def put_notes(self, order: str, notes: Sequence[dict[str, Any]]) -> None: ...
+
+    def order_notes(self, order: str) -> list[dict[str, Any]]: ...
+
+
+@runtime_checkable
 class SyncTarget(Protocol):
     """What ``bench db sync`` compares and writes, a whole run at a time."""
 
@@ -129,6 +143,8 @@ class SyncTarget(Protocol):
     ) -> None: ...
 
     def put_campaign(self, row: dict[str, Any]) -> None: ...
+
+    def put_notes(self, order: str, notes: Sequence[dict[str, Any]]) -> None: ...
 
 
 @runtime_checkable
@@ -149,6 +165,7 @@ class ResultsDatabase(
     ReportStore,
     LiveFeed,
     CampaignStore,
+    OrderStore,
     SyncTarget,
     Migratable,
     Protocol,

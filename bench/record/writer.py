@@ -28,7 +28,7 @@ from ..events import (
     handles,
 )
 from ..outcome import Outcome
-from .columns import check_row
+from .columns import check_row, order_columns
 from .format import (
     DATA_DIR,
     DATA_NUMBERING,
@@ -209,6 +209,7 @@ class RunStore(Handlers):
             host=socket.gethostname(),
             dir=str(folder.resolve()),
             bench=self.bench,
+            **order_columns(self.meta),
         )
 
     def _keep_valve_file(self, folder: Path) -> None:

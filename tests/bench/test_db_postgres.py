@@ -301,3 +301,56 @@ def test_a_synced_run_ends_its_live_row(pg):
     assert rows["r-done"]["progress"] == 0.4 and rows["r-done"]["updated"] > 1.0
     assert rows["r-going"]["status"] == "running" and rows["r-going"]["updated"] == 1.0
     db.close()
+
+
+def test_an_order_across_two_benches_on_postgresql(pg, tmp_path):
+    """As found on bench A (slow: fails), as left on bench B (passes), a note made on
+    bench A: the order, read from the server alone, holds both runs with their checks as
+    each run's results.json has them, and the note; a sync afterwards writes nothing."""
+    a, b = tmp_path / "bench-a", tmp_path / "bench-b"
+    found = run(
+        a, pg, "bench-A", "SN-7", twin={"stroke_time_ms": 80.0},
+        extra_meta={"order": "RO-PG-1", "stage": "as-found"},
+    )  # fmt: skip
+    left = run(b, pg, "bench-B", "SN-7", extra_meta={"order": "RO-PG-1", "stage": "as-left"})
+    r = bench(
+        "order", "note", "RO-PG-1", "--finding", "pilot stage sluggish", "--part", "PLT-9",
+        "--out", a, "--db", pg, "--bench", "bench-A", "--json",
+    )  # fmt: skip
+    assert r.returncode == 0 and json.loads(r.stdout)["database"]["reached"], r.stdout
+    office = tmp_path / "office"
+    r = bench("report", "--order", "RO-PG-1", "--db", pg, "--out", office, "--json")
+    assert r.returncode == 0, r.stdout
+    doc = json.loads(r.stdout)
+    assert doc["runs"] == [
+        {"run_id": found.run_id, "stage": "as-found", "status": "failed"},
+        {"run_id": left.run_id, "stage": "as-left", "status": "passed"},
+    ]
+    assert (doc["findings"], doc["parts"]) == (["pilot stage sluggish"], ["PLT-9"])
+
+    def results(folder, run_id):
+        d = json.loads((folder / run_id / "results.json").read_text())
+        return {c["name"]: c for p in d["procedures"] for c in p["checks"]}
+
+    fa, lb = results(a, found.run_id), results(b, left.run_id)
+    assert {c["characteristic"] for c in doc["changes"]} == set(fa)
+    for c in doc["changes"]:
+        name = c["characteristic"]
+        assert c["as_found"]["value"] == fa[name]["value"]  # float64 both ways: exact
+        assert c["as_left"]["value"] == lb[name]["value"]
+        assert c["as_found"]["uncertainty"] == fa[name]["uncertainty"]
+        assert c["as_left"]["decision"] == lb[name]["decision"]
+        assert c["change"] == pytest.approx(lb[name]["value"] - fa[name]["value"], rel=1e-12)
+    assert server_free(doc, pg)
+    assert count(pg, "SELECT count(*) FROM order_notes") == 1
+    for folder in (a, b):
+        r = bench("db", "sync", "--out", folder, "--db", pg, "--json")
+        assert json.loads(r.stdout)["pushed"] == 0, r.stdout
+    assert count(pg, "SELECT count(*) FROM order_notes") == 1  # the sync's upsert: once
+
+
+def server_free(doc: dict, url: str) -> bool:
+    """The password is not in the document (its source is the masked address)."""
+    from bench.record.db import mask
+
+    return doc["source"] == mask(url) and ":***@" in doc["source"]

@@ -332,3 +332,38 @@ def test_an_explicit_sqlite_file_that_does_not_exist_is_exit_2(tmp_path, monkeyp
     r = bench("history", "--out", tmp_path / "runs", "--json")
     assert r.returncode == 0 and json.loads(r.stdout) == {"runs": []}
     assert not missing.exists()
+
+
+def test_an_index_of_version_3_on_read_only_media_shows_no_orders(tmp_path):
+    """Before schema version 4 runs had no repair order: through the views they have
+    none ('' stored, None shown) and the orders' notes are an empty table."""
+    from bench.record.db.sqlite import SqliteIndex
+
+    path = tmp_path / "index.sqlite"
+    old = sqlite3.connect(path)
+    old.execute(migrations.VERSION_TABLE.format(**migrations.TYPES["sqlite"]))
+    for m in migrations.MIGRATIONS[:3]:
+        for statement in m.statements("sqlite"):
+            old.execute(statement)
+        old.execute("INSERT INTO schema_version VALUES (?, ?, 0)", [m.version, m.description])
+    old.execute(
+        "INSERT INTO runs (id, started, status, reason, valve, serial, pid, host, dir, bench) "
+        "VALUES ('20260101-000000-v3', 1.0, 'passed', '', 'v', 'SN-0', 1, 'elsewhere', '/x', 'A')"
+    )
+    old.commit()
+    old.close()
+    before = path.read_bytes()
+    index = SqliteIndex.__new__(SqliteIndex)
+    index.url, index.path, index._depth = parse(f"sqlite:///{path}"), path, 0
+    index.db = sqlite3.connect(f"{path.as_uri()}?mode=ro", uri=True)
+    index._compat(3)
+    (row,) = index.rows()
+    assert (row["order"], row["stage"], row["repair_order"]) == (None, None, "")
+    assert index.order_runs("RO-1") == [] and index.order_notes("RO-1") == []
+    assert index.order_rows() == []
+    index.db.close()
+    assert path.read_bytes() == before
+    migrated = SqliteIndex(tmp_path)  # writable: migrated on open, the run kept
+    assert migrated.version() == migrations.LATEST
+    assert [r["order"] for r in migrated.rows()] == [None]
+    migrated.close()

@@ -117,3 +117,101 @@ def test_notes_are_appended_whole(tmp_path):
     doc = read_order(tmp_path, "RO-9")
     assert sorted(n["finding"] for n in doc["notes"]) == [f"finding {i}" for i in range(8)]
     assert not [p for p in (tmp_path / "orders").iterdir() if p.suffix == ".tmp"]
+
+
+def two_bench_copies(out: Path, ids: dict, base: Path) -> tuple[Path, Path]:
+    """The order's runs as two benches recorded them: the as-found run and the notes in
+    one runs folder (bench A), the as-left run in another (bench B)."""
+    import shutil
+
+    folders = {}
+    for stage, name in (("as-found", "bench-A"), ("as-left", "bench-B")):
+        dst = base / name / ids[stage]
+        shutil.copytree(out / ids[stage], dst)
+        meta = json.loads((dst / "run.json").read_text())
+        (dst / "run.json").write_text(json.dumps({**meta, "bench": name}))
+        folders[stage] = dst.parent
+    shutil.copytree(out / "orders", folders["as-found"] / "orders", ignore=_no_reports)
+    return folders["as-found"], folders["as-left"]
+
+
+def _no_reports(folder, names):
+    return [n for n in names if not n.endswith(".json")]
+
+
+def test_the_database_keeps_the_order_across_benches(order, tmp_path):
+    """Synced from two benches into one SQLite results database, the order reads back
+    whole from it — runs of both benches, the notes — and its certificate from the
+    database equals the one from the run folders."""
+    out, ids = order
+    a, b = two_bench_copies(out, ids, tmp_path)
+    db = f"sqlite:///{tmp_path / 'shop.sqlite'}"
+    for folder in (a, b):
+        r = bench("db", "sync", "--out", folder, "--db", db, "--json")
+        assert json.loads(r.stdout)["pushed"] == 1, r.stdout
+    here = tmp_path / "office"
+    r = bench("report", "--order", "RO-2026-17", "--db", db, "--out", here, "--json")
+    assert r.returncode == 0, r.stdout
+    from_db = json.loads(r.stdout)
+    from_folders = json.loads(
+        bench("report", "--order", "RO-2026-17", "--out", out, "--json").stdout
+    )
+    assert from_db["source"] == db and from_folders["source"] == str(out)
+    assert from_db["runs"] == from_folders["runs"]
+    assert (from_db["findings"], from_db["parts"]) == (
+        from_folders["findings"],
+        from_folders["parts"],
+    )
+    key = ("characteristic", "change")
+    assert [[c[k] for k in key] for c in from_db["changes"]] == [
+        [c[k] for k in key] for c in from_folders["changes"]
+    ]
+    for a_row, f_row in zip(from_db["changes"], from_folders["changes"], strict=True):
+        for side in ("as_found", "as_left"):
+            for k in ("value", "uncertainty", "decision", "passed", "min", "max"):
+                assert a_row[side][k] == f_row[side][k], (a_row["characteristic"], side, k)
+    page = Path(from_db["report"]).read_text()
+    assert Path(from_db["report"]) == here / "orders" / "RO-2026-17" / "report.html"
+    assert "(bench bench-A)" in page and "(bench bench-B)" in page
+    assert "worn &lt;nozzle&gt;" in page
+    show = json.loads(bench("order", "show", "RO-2026-17", "--db", db, "--json").stdout)
+    assert show["runs"] == from_db["runs"]
+    rows = json.loads(bench("history", "--db", db, "--json").stdout)["runs"]
+    assert {(r["run_id"], r["order"], r["stage"], r["bench"]) for r in rows} == {
+        (ids["as-found"], "RO-2026-17", "as-found", "bench-A"),
+        (ids["as-left"], "RO-2026-17", "as-left", "bench-B"),
+    }
+    # a second sync writes nothing new: the notes are there once
+    r = bench("db", "sync", "--out", a, "--db", db, "--json")
+    assert json.loads(r.stdout) == {"pushed": 0, "already": 1, "failed": 0}
+    import sqlite3
+
+    with sqlite3.connect(tmp_path / "shop.sqlite") as c:
+        assert c.execute("SELECT count(*) FROM order_notes").fetchone()[0] == 1
+    # a note made on the office's machine goes to the database at once
+    r = bench(
+        "order", "note", "RO-2026-17", "--finding", "spool re-lapped", "--db", db,
+        "--out", here, "--bench", "office", "--json",
+    )  # fmt: skip
+    assert json.loads(r.stdout)["database"] == {"url": db, "reached": True}
+    show = json.loads(bench("order", "show", "RO-2026-17", "--db", db, "--json").stdout)
+    assert show["findings"] == ["null bias off: worn <nozzle>", "spool re-lapped"]
+    r = bench("report", "--order", "RO-none", "--db", db, "--json")
+    assert r.returncode == 2 and "in the results database" in json.loads(r.stdout)["reason"]
+
+
+def test_a_sync_writes_the_order_into_rows_an_older_version_wrote(order, tmp_path):
+    """Rows of schema version 3 (no order): migrated, their order '' — the next sync
+    rewrites them from the records."""
+    import sqlite3
+
+    out, ids = order
+    path = tmp_path / "old.sqlite"
+    db = f"sqlite:///{path}"
+    assert json.loads(bench("db", "sync", "--out", out, "--db", db, "--json").stdout)["pushed"] == 2
+    with sqlite3.connect(path) as c:
+        c.execute("UPDATE runs SET repair_order = '', stage = '' WHERE id = ?", [ids["as-left"]])
+    r = bench("db", "sync", "--out", out, "--db", db, "--json")
+    assert json.loads(r.stdout) == {"pushed": 1, "already": 1, "failed": 0}
+    show = json.loads(bench("order", "show", "RO-2026-17", "--db", db, "--json").stdout)
+    assert [r["stage"] for r in show["runs"]] == ["as-found", "as-left"]

@@ -18,7 +18,7 @@ from typing import Any
 
 from ...events import StoreError
 from ...outcome import Outcome
-from ..columns import CHECK_COLUMNS, RUN_COLUMNS, shown_status
+from ..columns import CHECK_COLUMNS, ORDER_COLUMNS, RUN_COLUMNS, shown_status
 from ..filters import EVERY, RunFilter
 from . import migrations
 from .url import DbUrl
@@ -66,7 +66,11 @@ CAMPAIGN_COLUMNS = (
     "dir",
 )
 #: every column of a run row this version writes
-ALL_RUN_COLUMNS = (*RUN_COLUMNS, "bench")
+ALL_RUN_COLUMNS = (*RUN_COLUMNS, "bench", *ORDER_COLUMNS)
+#: the columns of an order's note (a finding and/or replaced parts), in order
+NOTE_COLUMNS = ("id", "repair_order", "bench", "time", "operator", "finding", "parts")
+#: the most runs of repair orders the orders' list reads (the newest)
+MAX_ORDER_RUNS = 5000
 ALL_CHECK_COLUMNS = (*CHECK_COLUMNS, "bench")
 
 
@@ -343,6 +347,9 @@ class SqlIndex:
         r["status"], r["reason"] = shown_status(r["status"], r["reason"] or "", r["pid"], r["host"])
         r["run_id"] = r["id"]
         r.setdefault("bench", "")
+        for col in ORDER_COLUMNS:
+            r[col] = r.get(col) or ""
+        r["order"], r["stage"] = r["repair_order"] or None, r["stage"] or None
         return r
 
     def run(self, run_id: str) -> dict[str, Any] | None:
@@ -395,17 +402,68 @@ class SqlIndex:
             [run_id, 10_000],
         )
 
+    # ---- repair orders -----------------------------------------------------------------
+    def order_runs(self, order: str) -> list[dict[str, Any]]:
+        """The runs recorded with the repair order ``order``, oldest first (status as
+        shown), at most :data:`MAX_PAGE`."""
+        rows = self._query(
+            "SELECT * FROM runs WHERE repair_order = ? ORDER BY started, id LIMIT ?",
+            [order, MAX_PAGE],
+        )
+        return [self._shown(r) for r in rows]
+
+    def order_rows(self, limit: int = MAX_ORDER_RUNS) -> list[dict[str, Any]]:
+        """The runs of every repair order (the newest ``limit``), newest first."""
+        rows = self._query(
+            "SELECT * FROM runs WHERE repair_order <> '' ORDER BY started DESC, id LIMIT ?",
+            [min(limit, MAX_ORDER_RUNS)],
+        )
+        return [self._shown(r) for r in rows]
+
+    def put_notes(self, order: str, notes: Sequence[dict[str, Any]]) -> None:
+        """An order's notes (keys: :data:`NOTE_COLUMNS`, ``parts`` a list), upserted by
+        their id in one transaction: written again, nothing changes."""
+        rows = [
+            [
+                n["id"],
+                order,
+                n.get("bench") or "",
+                float(n["time"]),
+                n.get("operator") or "",
+                n.get("finding") or "",
+                json.dumps(list(n.get("parts") or [])),
+            ]
+            for n in notes
+        ]
+        if rows:
+            with self.transaction():
+                self._raw_many(_upsert("order_notes", NOTE_COLUMNS, ["id"]), rows)
+
+    def order_notes(self, order: str) -> list[dict[str, Any]]:
+        """An order's notes, oldest first (``parts`` a list), from every bench."""
+        rows = self._query(
+            "SELECT * FROM order_notes WHERE repair_order = ? ORDER BY time, id LIMIT ?",
+            [order, 10_000],
+        )
+        for r in rows:
+            try:
+                parts = json.loads(r["parts"] or "[]")
+            except ValueError:
+                parts = []
+            r["parts"] = [str(p) for p in parts] if isinstance(parts, list) else []
+        return rows
+
     # ---- what sync compares ------------------------------------------------------------
     def sync_state(self, ids: Sequence[str]) -> dict[str, tuple[Any, ...]]:
         """For each of ``ids`` the database has: (status, ended, checks, report kept,
         bench, checks written before the index held decisions — an older version's rows,
-        which a sync rewrites)."""
+        which a sync rewrites —, repair order, stage)."""
         out: dict[str, tuple[Any, ...]] = {}
         for i in range(0, len(ids), 400):
             batch = list(ids[i : i + 400])
             marks = ", ".join("?" * len(batch))
             rows = self._query(
-                "SELECT r.id, r.status, r.ended, r.bench, "
+                "SELECT r.id, r.status, r.ended, r.bench, r.repair_order, r.stage, "
                 "(SELECT count(*) FROM checks c WHERE c.run_id = r.id) AS n, "
                 "(SELECT count(*) FROM reports p WHERE p.run_id = r.id) AS k, "
                 "(SELECT count(*) FROM checks c WHERE c.run_id = r.id AND c.decision = '') AS d "
@@ -420,6 +478,8 @@ class SqlIndex:
                     bool(r["k"]),
                     r["bench"],
                     int(r["d"]),
+                    r["repair_order"] or "",
+                    r["stage"] or "",
                 )
         return out
 

@@ -89,6 +89,22 @@ MIGRATIONS: tuple[Migration, ...] = (
         ALTER TABLE checks ADD COLUMN rule TEXT NOT NULL DEFAULT ''
         """,
     ),
+    Migration(
+        4,
+        "repair orders: each run's order, stage and part number; the orders' findings and parts",
+        """
+        ALTER TABLE runs ADD COLUMN repair_order TEXT NOT NULL DEFAULT '';
+        ALTER TABLE runs ADD COLUMN stage TEXT NOT NULL DEFAULT '';
+        ALTER TABLE runs ADD COLUMN part TEXT NOT NULL DEFAULT '';
+        CREATE INDEX runs_by_order ON runs (repair_order, started);
+        CREATE TABLE order_notes (
+            id TEXT PRIMARY KEY, repair_order TEXT NOT NULL, bench TEXT NOT NULL DEFAULT '',
+            time {real}, operator TEXT NOT NULL DEFAULT '', finding TEXT NOT NULL DEFAULT '',
+            parts TEXT NOT NULL DEFAULT '[]'
+        );
+        CREATE INDEX order_notes_by_order ON order_notes (repair_order, time)
+        """,
+    ),
 )
 #: the schema version this program writes and reads
 LATEST = MIGRATIONS[-1].version

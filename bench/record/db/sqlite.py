@@ -105,28 +105,37 @@ class SqliteIndex(SqlIndex):
         """An old index on read-only media: temporary views in front of its tables show
         what it lacks as empty (the file is not touched): before version 2 the bench of
         every row and the tables of migration 2, before 3 the checks' uncertainty,
-        decision and rule."""
+        decision and rule, before 4 the runs' repair order, stage and part and the
+        orders' notes."""
         has_checks = self._table_exists("checks")
         lacking = []  # what the checks table lacks, as select expressions
+        run_lacking = []  # and the runs table
         if current < 2:
-            self.db.execute("CREATE TEMP VIEW runs AS SELECT *, '' AS bench FROM main.runs")
+            run_lacking.append("'' AS bench")
             lacking.append("'' AS bench")
         if current < 3:
             lacking += ["NULL AS uncertainty", "'' AS decision", "'' AS rule"]
-        if has_checks:
+        if current < 4:
+            run_lacking += ["'' AS repair_order", "'' AS stage", "'' AS part"]
+        if run_lacking:
+            self.db.execute(
+                f"CREATE TEMP VIEW runs AS SELECT *, {', '.join(run_lacking)} FROM main.runs"
+            )
+        if has_checks and lacking:
             self.db.execute(
                 f"CREATE TEMP VIEW checks AS SELECT *, {', '.join(lacking)} FROM main.checks"
             )
-        else:  # an index of 0.1 that never held a check: an empty one, as written now
+        elif not has_checks:  # an index of 0.1 that never held a check: an empty one
             for statement in migrations.MIGRATIONS[0].statements("sqlite")[1:2]:
                 self.db.execute(statement.replace("TABLE IF NOT EXISTS", "TEMP TABLE"))
             self.db.execute("ALTER TABLE temp.checks ADD COLUMN bench TEXT NOT NULL DEFAULT ''")
             for statement in migrations.MIGRATIONS[2].statements("sqlite"):
                 self.db.execute(statement.replace("ALTER TABLE checks", "ALTER TABLE temp.checks"))
-        if current < 2:
-            for statement in migrations.MIGRATIONS[1].statements("sqlite"):
-                if statement.startswith("CREATE TABLE"):
-                    self.db.execute(statement.replace("CREATE TABLE", "CREATE TEMP TABLE", 1))
+        for m in migrations.MIGRATIONS[1:4]:  # the tables of migrations 2 and 4, empty
+            if current < m.version:
+                for statement in m.statements("sqlite"):
+                    if statement.startswith("CREATE TABLE"):
+                        self.db.execute(statement.replace("CREATE TABLE", "CREATE TEMP TABLE", 1))
 
     # ---- SqlIndex ----------------------------------------------------------------------
     def _raw(self, sql: str, values: Sequence[Any]) -> Any:

@@ -8,7 +8,8 @@ report — in one transaction per run (an upsert keyed by the run id and, for ch
 run, step and characteristic). So a sync killed at any
 point (even ``kill -9``) leaves every run either whole in the database or not there, and
 the next sync brings the rest; two benches syncing at once never double or lose a row.
-Campaign summaries (``campaigns/<id>/summary.json``) go along.
+Campaign summaries (``campaigns/<id>/summary.json``) and repair orders' notes
+(``orders/<order>.json``, each note upserted by its id) go along.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from typing import Any
 
 from ...events import StoreError
 from ...outcome import Outcome
-from ..columns import check_row
+from ..columns import check_row, order_columns
 from ..format import EVENTS, REPORT, RUN_JSON
 from ..protocols import SyncTarget
 from ..reader import RecordError, RunRecord
@@ -42,6 +43,7 @@ class SyncResult:
     failed: int = 0
     problems: list[str] = field(default_factory=list)
     campaigns: int = 0
+    notes: int = 0
 
     def as_dict(self) -> dict[str, int]:
         """The ``bench db sync --json`` document."""
@@ -99,6 +101,7 @@ def record_rows(record: RunRecord, bench: str = "") -> tuple[dict[str, Any], lis
         "host": meta.get("host"),
         "dir": str(record.path.resolve()),
         "bench": bench,
+        **order_columns(meta),
     }
     times = step_times(record.path)
     rows = [
@@ -167,7 +170,14 @@ def sync(root: Path, db: SyncTarget, bench: str = "") -> SyncResult:
         keep_report = db.keeps_reports and report_path.exists()
         have = state.get(row["id"])
         want = (row["status"], row["ended"], len(checks))
-        if have is not None and have[:3] == want and not have[5] and (have[3] or not keep_report):
+        same_order = have is not None and have[6:] == (row["repair_order"], row["stage"])
+        if (
+            have is not None
+            and have[:3] == want
+            and not have[5]
+            and same_order
+            and (have[3] or not keep_report)
+        ):
             result.already += 1
             continue
         try:
@@ -186,7 +196,41 @@ def sync(root: Path, db: SyncTarget, bench: str = "") -> SyncResult:
             continue
         result.pushed += 1
     result.campaigns = sync_campaigns(root, db, default_bench)
+    result.notes = sync_orders(root, db, default_bench)
     return result
+
+
+def sync_orders(root: Path, db: SyncTarget, bench: str) -> int:
+    """The notes of every order file under ``root/orders`` (upserted by their id: a note
+    already there is written again unchanged); how many notes. A file that cannot be
+    read is logged and skipped."""
+    from ...orders import OrderError, note_id, read_order
+
+    folder = root / "orders"
+    if not folder.is_dir():
+        return 0
+    n = 0
+    for path in sorted(folder.glob("*.json")):
+        order = path.stem
+        try:
+            notes = read_order(root, order)["notes"]
+        except OrderError as e:
+            log.warning("order notes not synced: %s", e)
+            continue
+        rows = [
+            {**note, "id": note_id(order, note), "bench": note.get("bench") or bench}
+            for note in notes
+            if isinstance(note, dict) and isinstance(note.get("time"), int | float)
+        ]
+        try:
+            db.put_notes(order, rows)
+        except Unreachable:
+            raise
+        except StoreError as e:
+            log.warning("order %s: notes not synced: %s", order, e)
+            continue
+        n += len(rows)
+    return n
 
 
 def sync_campaigns(root: Path, db: SyncTarget, bench: str) -> int:
