@@ -116,6 +116,7 @@ def _certificate(record: RunRecord) -> str:
         ("Certificate number", meta.get("run_id")),
         ("Laboratory", _laboratory(meta)),
         ("Customer", meta.get("customer") or "—"),
+        *_order(meta),
         ("Item tested", _item(meta)),
         ("Valve file SHA-256", meta.get("valve_sha256") or "not recorded"),
         ("Item received", meta.get("received") or "not stated"),
@@ -175,6 +176,26 @@ def _certificate(record: RunRecord) -> str:
         f"<div>Authorised by {authorised or '(name, function, signature)'}</div>"
         "<div>Date</div></div></section>"
     )
+
+
+#: how the certificate names a repair order's stages
+STAGE_TEXT = {
+    "as-found": "as found (the valve as received, before adjustment or repair)",
+    "as-left": "as left (the valve as returned, after adjustment and repair)",
+}
+
+
+def _order(meta: dict[str, Any]) -> list[tuple[str, str]]:
+    """The rows of the run's repair order, its stage and the part's ordering code (none
+    for a run without them)."""
+    rows = []
+    if meta.get("order"):
+        rows.append(("Repair order", str(meta["order"])))
+        stage = str(meta.get("stage") or "")
+        rows.append(("Stage", STAGE_TEXT.get(stage, stage or "not stated")))
+    if meta.get("part"):
+        rows.append(("Part number", str(meta["part"])))
+    return rows
 
 
 #: how the certificate states the uncertainty (JCGM 100 §7.2.3, ILAC P14:09/2020 §5)

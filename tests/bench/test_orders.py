@@ -215,3 +215,20 @@ def test_a_sync_writes_the_order_into_rows_an_older_version_wrote(order, tmp_pat
     assert json.loads(r.stdout) == {"pushed": 1, "already": 1, "failed": 0}
     show = json.loads(bench("order", "show", "RO-2026-17", "--db", db, "--json").stdout)
     assert [r["stage"] for r in show["runs"]] == ["as-found", "as-left"]
+
+
+def test_each_runs_certificate_states_its_order_and_stage(order):
+    """The run's own certificate (report.html, which its PDF prints) names the repair
+    order and the stage; a run without an order has no such rows."""
+    import re
+
+    from bench.report import _order
+
+    out, ids = order
+    for stage, run_id in ids.items():
+        page = (out / run_id / "report.html").read_text()
+        cert = page[page.index("id='certificate'") : page.index("</section>")]
+        assert re.search(r"<td>Repair order</td><td>RO-2026-17</td>", cert)
+        word = {"as-found": "as found (the valve as received", "as-left": "as left (the valve"}
+        assert f"<td>Stage</td><td>{word[stage]}" in cert
+    assert _order({"serial": "SN-1"}) == []
