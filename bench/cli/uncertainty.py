@@ -5,8 +5,6 @@ the same evaluations, from the run's own recordings and its recipe's transducers
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import time
 from concurrent.futures import Executor, ProcessPoolExecutor
 from typing import Any
@@ -26,9 +24,6 @@ def validate_run(
     """Each step of ``record`` re-evaluated from its recordings: the GUM uncertainty
     (procedures.uncertainty, seeded by the step's index as the run was) and its Monte
     Carlo validation (procedures.montecarlo)."""
-    import numpy as np
-
-    from devices.base import Recording
     from procedures import PROCEDURES
     from procedures.montecarlo import validate_step
     from procedures.uncertainty import prepared, step_uncertainty
@@ -47,27 +42,8 @@ def validate_run(
         if proc is None or step.index >= len(plans):
             continue
         plan = plans[step.index]
-        recs = []
-        for a in record.acquisitions(step.index):
-            cols, units, attrs = a.read()
-            wave = attrs.get("waveform", {})
-            if isinstance(wave, str):
-                try:
-                    wave = json.loads(wave)
-                except ValueError:
-                    wave = {}
-            recs.append(
-                Recording(
-                    np.asarray(cols["t"], dtype=float),
-                    {k: np.asarray(v, dtype=float) for k, v in cols.items() if k != "t"},
-                    float(attrs.get("sample_rate_hz", plan.actions[0].sample_rate_hz)),
-                    float(attrs.get("start_time", 0.0)),
-                    units,
-                    waveform=wave if isinstance(wave, dict) else {},
-                    circuit=str(attrs.get("circuit", "")),
-                    supply_pressure_bar=float(attrs.get("supply_pressure_bar", math.nan)),
-                )
-            )
+        rate = plan.actions[0].sample_rate_hz  # for files that predate their own rate
+        recs = [a.recording(rate) for a in record.acquisitions(step.index)]
         if len(recs) != len(plan.actions):
             continue
         res = proc.evaluate(recs, plan, recipe.info)

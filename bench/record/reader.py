@@ -10,6 +10,7 @@ finished a step: it is ``running`` while its process lives, ``interrupted`` afte
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -36,6 +37,8 @@ from .format import (
 from .index import open_index
 
 if TYPE_CHECKING:
+    from devices.base import Recording
+
     from .protocols import RunIndex
 
 
@@ -215,6 +218,37 @@ class Acquisition:
         except (OSError, KeyError) as e:
             raise RecordError(self.path, f"is not a readable HDF5 acquisition ({e})") from None
         return cols, units, attrs
+
+    def recording(self, sample_rate_hz: float | None = None) -> Recording:
+        """The acquisition as the device delivered it (a
+        :class:`~devices.base.Recording`: time base [s], every channel as float64, units,
+        rate, start, waveform, circuit, supply [bar], complete or not), to evaluate again;
+        ``sample_rate_hz`` where a file of an older version lacks its rate (the plan's).
+        RecordError if damaged or without a rate."""
+        from devices.base import Recording
+
+        cols, units, attrs = self.read()
+        wave = attrs.get("waveform", {})
+        if isinstance(wave, str):
+            try:
+                wave = json.loads(wave)
+            except ValueError:
+                wave = {}
+        rate = attrs.get("sample_rate_hz", sample_rate_hz)
+        if not isinstance(rate, int | float) or not rate > 0:
+            raise RecordError(self.path, "states no sample rate (sample_rate_hz)")
+        supply = attrs.get("supply_pressure_bar", math.nan)
+        return Recording(
+            np.asarray(cols["t"], dtype=float),
+            {k: np.asarray(v, dtype=float) for k, v in cols.items() if k != "t"},
+            float(rate),
+            float(attrs.get("start_time", 0.0)),
+            units,
+            waveform=wave if isinstance(wave, dict) else {},
+            circuit=str(attrs.get("circuit", "")),
+            supply_pressure_bar=float(supply) if isinstance(supply, int | float) else math.nan,
+            complete=self.complete,
+        )
 
 
 def _attr(v: Any) -> Any:

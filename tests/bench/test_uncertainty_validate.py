@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from conftest import bench
 
 from procedures.montecarlo import tolerance
@@ -18,15 +19,21 @@ def test_tolerance_from_the_significant_digits_of_u():
     assert tolerance(0.158, 2) == 0.005
 
 
-def test_validate_a_short_flow_run(tmp_path):
+@pytest.fixture(scope="module")
+def flow_run(tmp_path_factory):
+    """A short flow run on the twin: its runs folder and run id."""
+    runs = tmp_path_factory.mktemp("validate") / "runs"
+    r = bench("run", "tests/data/hil_flow.yaml", "--json", "--out", runs)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return runs, json.loads(r.stdout)["run_id"]
+
+
+def test_validate_a_short_flow_run(flow_run):
     """The Monte Carlo reproduces the GUM's standard uncertainty of the static flow results
     to within a third (the GUM's linearisation and k against the Monte Carlo's
     distribution), and states per JCGM 101 §8 whether each GUM interval is validated at
     its tolerance δ — whichever the verdict, with the numbers that give it."""
-    runs = tmp_path / "runs"
-    r = bench("run", "tests/data/hil_flow.yaml", "--json", "--out", runs)
-    assert r.returncode == 0, r.stderr[-2000:]
-    run_id = json.loads(r.stdout)["run_id"]
+    runs, run_id = flow_run
     r = bench("uncertainty", "validate", run_id, "--json", "--out", runs, "--max-trials", "2000")
     assert r.returncode == 0, r.stderr[-2000:]
     doc = json.loads(r.stdout)
@@ -42,3 +49,37 @@ def test_validate_a_short_flow_run(tmp_path):
         d_low = abs(x["value"] - x["gum_U"] - x["mc_low"])
         assert x["d_low"] == d_low
         assert x["validated"] == (x["d_low"] <= x["delta"] and x["d_high"] <= x["delta"])
+
+
+def test_a_recording_read_back_is_the_acquisition_as_recorded(flow_run):
+    """``Acquisition.recording()``: each acquisition of a flow step as a Recording — every
+    column of its file unchanged (float64), the rate, circuit, supply and waveform the
+    plan ran it with — which the step's procedure evaluates to every characteristic the
+    run recorded."""
+    import numpy as np
+
+    from bench.recipe import load_recipe
+    from bench.record import RunRecord
+    from procedures import PROCEDURES
+
+    runs, run_id = flow_run
+    record = RunRecord.open(runs / run_id)
+    recipe = load_recipe(record.path / "recipe.yaml", str(record.valve_path))
+    (step,) = [s for s in record.steps if s.procedure == "flow"]
+    plan = recipe.plans()[step.index]
+    acqs = list(record.acquisitions(step.index))
+    assert len(acqs) == len(plan.actions)
+    recs = []
+    for a, action in zip(acqs, plan.actions, strict=True):
+        rec = a.recording()
+        cols, units, _ = a.read()
+        assert np.array_equal(rec.t, cols["t"]) and rec.t.dtype == np.float64
+        assert set(rec.data) == set(cols) - {"t"} and rec.units == units
+        assert all(np.array_equal(rec.data[k], cols[k], equal_nan=True) for k in rec.data)
+        assert rec.sample_rate_hz == action.sample_rate_hz and rec.complete
+        assert rec.circuit == str(action.circuit)
+        assert rec.supply_pressure_bar == action.supply_pressure_bar
+        assert rec.waveform == json.loads(json.dumps(action.waveform.describe()))
+        recs.append(rec)
+    res = PROCEDURES["flow"].evaluate(recs, plan, recipe.info)
+    assert set(step.characteristics) <= set(res.characteristics)

@@ -431,7 +431,13 @@ def test_the_live_row_has_the_outcome_as_soon_as_the_sequencer_ends():
     assert rows[-1]["status"] == "passed" and rows[-1]["progress"] == 1.0
 
 
-def test_the_live_page_shows_the_rows_in_its_first_response(own_shop):
+LIVE_ID = "20991231-235959-V-live"
+
+
+@pytest.fixture
+def live_client(own_shop):
+    """The dashboard on a copy of the shop's database whose live table has a run in
+    progress (``LIVE_ID``: 40 %, latest spool 0.5 and p_a 101.25) not recorded yet."""
     from starlette.testclient import TestClient
 
     from bench.record.db import open_database
@@ -439,12 +445,16 @@ def test_the_live_page_shows_the_rows_in_its_first_response(own_shop):
 
     out, url, _ = own_shop
     db = open_database(parse(url), out)
-    db.publish_live(live_row("20991231-235959-V-run1"))
+    db.publish_live(live_row(LIVE_ID))
     db.close()
     with TestClient(create_app(parse(url), [out])) as c:
-        r = c.get("/live")
+        yield c
+
+
+def test_the_live_page_shows_the_rows_in_its_first_response(live_client):
+    r = live_client.get("/live")
     assert r.status_code == 200
-    row = re.search(r"<tr class='live' id='live-20991231-235959-V-run1'.*?</tr>", r.text)
+    row = re.search(rf"<tr class='live' id='live-{LIVE_ID}'.*?</tr>", r.text)
     assert row, r.text
     assert "40 %" in row[0] and "<td class='running'>running</td>" in row[0]
     assert "spool 0.5 rel, p_a 101.2 bar" in row[0]  # the latest values with their units
@@ -562,20 +572,10 @@ def test_a_run_page_links_back_to_the_trends_the_pdf_and_the_exports(own_shop, t
         assert pdf.headers["content-type"] == "application/pdf"
 
 
-def test_a_run_in_progress_has_a_page(own_shop):
+def test_a_run_in_progress_has_a_page(live_client):
     """Linked from the runs and the live page before its record is in the database."""
-    from starlette.testclient import TestClient
-
-    from bench.record.db import open_database
-    from bench.web.app import create_app
-
-    out, url, _ = own_shop
-    db = open_database(parse(url), out)
-    db.publish_live(live_row("20991231-235959-V-run2"))
-    db.close()
-    with TestClient(create_app(parse(url), [out])) as c:
-        r = c.get("/runs/20991231-235959-V-run2")
-        assert r.status_code == 200
-        assert "40 %" in r.text and "spool 0.5 rel, p_a 101.2 bar" in r.text
-        assert "<span class='running' id='state'>running</span>" in r.text
-        assert c.get("/runs/20991231-235959-V-none").status_code == 404
+    r = live_client.get(f"/runs/{LIVE_ID}")
+    assert r.status_code == 200
+    assert "40 %" in r.text and "spool 0.5 rel, p_a 101.2 bar" in r.text
+    assert "<span class='running' id='state'>running</span>" in r.text
+    assert live_client.get("/runs/20991231-235959-V-none").status_code == 404
