@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING, Any
 from .record import RunRecord
 
 if TYPE_CHECKING:
-    from .record.protocols import ResultsDatabase
+    from .record.protocols import OrderIndex
 
 STAGES = ("as-found", "as-left")
 ORDER_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
@@ -344,7 +344,7 @@ def _report(
     return OrderReport(order, runs, found, left, notes, changes(found, left), source)
 
 
-def load_order_db(db: ResultsDatabase, order: str) -> OrderReport:
+def load_order_db(db: OrderIndex, order: str) -> OrderReport:
     """The order as the results database holds it: its runs on every bench, each with
     its checks, and the notes made on any bench; OrderError when it holds no run of it."""
     check_order(order)
@@ -362,7 +362,7 @@ def load_order_db(db: ResultsDatabase, order: str) -> OrderReport:
     return _report(order, runs, notes, db.url.masked)
 
 
-def order_list(db: ResultsDatabase) -> list[dict[str, Any]]:
+def order_list(db: OrderIndex) -> list[dict[str, Any]]:
     """Every repair order the database holds, the newest first: its serial, valve,
     benches, number of runs, first and last run, and the as-found and as-left run's
     id and status (the first as-found, the last as-left)."""

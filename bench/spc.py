@@ -64,6 +64,8 @@ class Capability:
     pareto: list[dict[str, Any]] = field(default_factory=list)
     unit: str = ""
     limits_varied: bool = False
+    #: the values charted, in the order measured: (run id, value, time [epoch s])
+    points: tuple[tuple[str, float, float], ...] = ()
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -257,6 +259,10 @@ def capability(
         pareto=pareto(c for c in all_checks if str(c.get("run_id")) in ran),
         unit=str(newest.get("unit") or ""),
         limits_varied=varied,
+        points=tuple(
+            (i, v, float(_num(c.get("time")) or 0.0))
+            for i, v, c in zip(ids, values, rows, strict=True)
+        ),
     )
 
 

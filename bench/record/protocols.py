@@ -131,6 +131,11 @@ class OrderStore(Protocol):
 
 
 @runtime_checkable
+class OrderIndex(RunIndex, OrderStore, Protocol):
+    """What reads a repair order: its runs, their checks, its notes."""
+
+
+@runtime_checkable
 class SyncTarget(Protocol):
     """What ``bench db sync`` compares and writes, a whole run at a time."""
 

@@ -10,7 +10,10 @@ each of its characteristics, its PDF (``/runs/<run id>/report.pdf``, if ``bench 
 progress its progress from the live table —, ``/trend/<characteristic>`` (``valve, serial, bench,
 procedure``), ``/campaigns`` and ``/campaigns/<id>``, ``/live`` with its event stream
 ``/live/events`` (server-sent events, fed from the ``live`` table the running benches
-write), ``/api/runs`` (a JSON list, the same filters), ``/api/live``.
+write), ``/api/runs`` (a JSON list, the same filters), ``/api/live``; the repair shop's
+``/orders``, ``/orders/<order>`` (its certificate, as found and as left), ``/spc`` and
+``/spc/<characteristic>`` (``valve, serial, bench, procedure, since, until``: its
+capability) — :mod:`.shop`.
 
 Safety: with a token every route needs ``Authorization: Bearer TOKEN`` (or HTTP Basic
 with the token as password, so a plain browser can log in), compared in constant time,
@@ -60,8 +63,8 @@ from ..record.db import DbUrl, open_database
 from ..record.db.base import Unreachable
 from ..record.filters import FilterError, RunFilter
 from ..record.format import RUN_JSON, strict
-from ..record.protocols import CampaignStore, LiveFeed, ReportStore, RunIndex
-from . import pages
+from ..record.protocols import CampaignStore, LiveFeed, OrderStore, ReportStore, RunIndex
+from . import pages, shop
 
 log = logging.getLogger(__name__)
 
@@ -246,7 +249,7 @@ def _filter(request: Request, **kw: Any) -> RunFilter:
         raise BadRequest(str(e)) from None
 
 
-class DashboardDb(RunIndex, ReportStore, CampaignStore, LiveFeed, Protocol):
+class DashboardDb(RunIndex, ReportStore, CampaignStore, LiveFeed, OrderStore, Protocol):
     """What the dashboard reads of a results database."""
 
 
@@ -444,6 +447,60 @@ def create_app(url: DbUrl, roots: list[Path], token: str | None = None) -> ASGIA
 
         return await handle(request, render)
 
+    # ---- repair orders, capability -----------------------------------------------------
+    async def orders(request: Request) -> Response:
+        from ..orders import order_list
+
+        return await handle(
+            request, lambda db: HTMLResponse(shop.orders_page(order_list(db) if db else []))
+        )
+
+    async def order(request: Request) -> Response:
+        from ..orders import ORDER_RE, OrderError, load_order_db
+
+        ident = request.path_params["ident"]
+        if not ORDER_RE.fullmatch(ident):
+            return HTMLResponse(pages.message_page("Bad request", "not a repair order"), 400)
+
+        def render(db: DashboardDb | None) -> Response:
+            try:
+                if db is None:
+                    raise OrderError(f"no run of order {ident!r}: the database holds no runs")
+                rep = load_order_db(db, ident)
+            except OrderError as e:
+                return HTMLResponse(pages.message_page(f"Repair order {ident}", str(e)), 404)
+            return HTMLResponse(shop.order_page(rep))
+
+        return await handle(request, render)
+
+    async def spc_index(request: Request) -> Response:
+        return await handle(
+            request,
+            lambda db: HTMLResponse(shop.spc_index_page(db.characteristics() if db else [])),
+        )
+
+    async def spc(request: Request) -> Response:
+        from .. import spc as capability
+
+        name = request.path_params["name"]
+        if not NAME.fullmatch(name):
+            return HTMLResponse(pages.message_page("Bad request", "not a characteristic"), 400)
+        try:
+            where = _filter(request, names=shop.SPC_FILTERS, characteristic=name, limit=0)
+        except BadRequest as e:
+            return HTMLResponse(pages.message_page("Bad request", str(e)), status_code=400)
+        shown = {k: request.query_params.get(k) for k in shop.SPC_FILTERS}
+
+        def render(db: DashboardDb | None) -> Response:
+            try:
+                cap = capability.load(db, where)
+            except trends.UnknownCharacteristic as e:
+                return HTMLResponse(pages.message_page(f"Capability of {name}", str(e)), 404)
+            benches = [b["name"] for b in db.benches()] if db else []
+            return HTMLResponse(shop.spc_page(cap, shown, benches))
+
+        return await handle(request, render)
+
     # ---- live --------------------------------------------------------------------------
     async def live(request: Request) -> Response:
         try:
@@ -496,6 +553,10 @@ def create_app(url: DbUrl, roots: list[Path], token: str | None = None) -> ASGIA
         Route("/runs/{run_id}/checks.{kind}", run_checks),
         Route("/trend", trend_query),
         Route("/trend/{name}", trend),
+        Route("/orders", orders),
+        Route("/orders/{ident}", order),
+        Route("/spc", spc_index),
+        Route("/spc/{name}", spc),
         Route("/campaigns", campaigns),
         Route("/campaigns/{ident}", campaign),
         Route("/live", live),

@@ -40,7 +40,13 @@ ICON = (
     "<path d='M3 11h10M8 3v8' stroke='#fff' stroke-width='2'/></svg>"
 )
 
-NAV = (("/", "Runs", "runs"), ("/live", "Live", "live"), ("/campaigns", "Campaigns", "campaigns"))
+NAV = (
+    ("/", "Runs", "runs"),
+    ("/live", "Live", "live"),
+    ("/orders", "Orders", "orders"),
+    ("/spc", "SPC", "spc"),
+    ("/campaigns", "Campaigns", "campaigns"),
+)
 
 
 def esc(value: Any) -> str:

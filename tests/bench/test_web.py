@@ -60,6 +60,7 @@ def test_every_route_needs_the_token(client, shop):
     _, _, ids, _ = shop
     routes = ["/", "/api/runs", f"/runs/{ids[0]}", "/trend/t90_ms_a100", "/live", "/api/live"]
     routes += ["/live/events", "/campaigns", "/favicon.ico", "/nope"]
+    routes += ["/orders", "/orders/RO-1", "/spc", "/spc/t90_ms_a100"]
     for route in routes:
         for auth in (None, "Bearer wrong-token", "Basic " + base64.b64encode(b"x:wrong").decode()):
             headers = {"Authorization": auth} if auth else {}
@@ -579,3 +580,134 @@ def test_a_run_in_progress_has_a_page(live_client):
     assert "40 %" in r.text and "spool 0.5 rel, p_a 101.2 bar" in r.text
     assert "<span class='running' id='state'>running</span>" in r.text
     assert live_client.get("/runs/20991231-235959-V-none").status_code == 404
+
+
+# ---- the repair shop: orders and capability ------------------------------------------
+@pytest.fixture(scope="module")
+def order_client(shop, tmp_path_factory):
+    """The dashboard on a copy of the shop's database in which SN-1's two runs on bench
+    A are repair order RO-WEB-1 (the worn valve as found, failing; as left, passing)
+    with one note."""
+    import sqlite3
+
+    from starlette.testclient import TestClient
+
+    from bench.record.db import open_database
+    from bench.web.app import create_app
+
+    out, _, ids, _ = shop
+    path = tmp_path_factory.mktemp("orders") / "shop.sqlite"
+    shutil.copy(out.parent / "shop.sqlite", path)
+    con = sqlite3.connect(path)
+    for run_id, stage in ((ids[0], "as-found"), (ids[1], "as-left")):
+        con.execute(
+            "UPDATE runs SET repair_order = 'RO-WEB-1', stage = ? WHERE id = ?", (stage, run_id)
+        )
+    con.commit()
+    con.close()
+    db = open_database(parse(f"sqlite:///{path}"), out)
+    note = {"id": "n1", "time": 1.7e9, "finding": "pilot <worn>", "parts": ["PLT-9"]}
+    db.put_notes("RO-WEB-1", [note])
+    db.close()
+    with TestClient(create_app(parse(f"sqlite:///{path}"), [out])) as c:
+        yield c
+
+
+def test_the_orders_pages_show_the_order_as_found_and_as_left(order_client, shop):
+    out, _, ids, _ = shop
+    r = order_client.get("/orders")
+    assert r.status_code == 200 and "href='/orders'" in r.text
+    (row,) = re.findall(r"<tr class='order' data-order='RO-WEB-1'>.*?</tr>", r.text)
+    assert "SN-1" in row and "bench-A" in row
+    assert f"href='/runs/{ids[0]}'>failed</a>" in row and f"href='/runs/{ids[1]}'>passed</a>" in row
+    r = order_client.get("/orders/RO-WEB-1")
+    assert r.status_code == 200
+    cert = r.text[r.text.index("id=order") :]
+    # each check's value ± U and decision, as the runs' own results.json have them
+    from bench.report import fmt
+
+    def results(run_id):
+        doc = json.loads((out / run_id / "results.json").read_text())
+        return {c["name"]: c for p in doc["procedures"] for c in p["checks"]}
+
+    found, left = results(ids[0]), results(ids[1])
+    table = cert[cert.index("id=changes") : cert.index("</table>", cert.index("id=changes"))]
+    t90 = table[table.index("<td>t90_ms_a100</td>") :].split("</tr>")[0]
+    a, b = found["t90_ms_a100"], left["t90_ms_a100"]
+    assert f"{fmt(a['value'])} ± {fmt(a['uncertainty'])}</td><td class=fail>fail" in t90
+    assert f"{fmt(b['value'])} ± {fmt(b['uncertainty'])}</td><td class=pass>pass" in t90
+    assert fmt(b["value"] - a["value"]) in t90
+    assert "pilot &lt;worn&gt;" in cert and "PLT-9" in cert
+    assert f"<a href='/runs/{ids[0]}'>" in r.text  # the runs linked
+    assert order_client.get("/orders/RO-none").status_code == 404
+    assert order_client.get("/orders/..%2Fx").status_code in (400, 404)
+
+
+def test_the_capability_page_against_statistics_of_its_own(order_client, shop):
+    """n, mean, s, Cp, Cpk, the chart's limits and rule-1 points, the first-pass yield
+    and the Pareto, each computed here from the database's check rows."""
+    import sqlite3
+    import statistics
+
+    out, _, ids, _ = shop
+    r = order_client.get("/spc")
+    assert r.status_code == 200 and "href='/spc/t90_ms_a100'" in r.text
+    r = order_client.get("/spc/t90_ms_a100")
+    assert r.status_code == 200
+    con = sqlite3.connect(out.parent / "shop.sqlite")
+    rows = con.execute(
+        "SELECT run_id, value, min, max FROM checks WHERE characteristic = 't90_ms_a100' "
+        "ORDER BY time, run_id"
+    ).fetchall()
+    runs = con.execute("SELECT serial, status, started FROM runs").fetchall()
+    failing = con.execute(
+        "SELECT characteristic, count(*) FROM checks WHERE passed = 0 GROUP BY characteristic"
+    ).fetchall()
+    con.close()
+    values = [v for _, v, _, _ in rows]
+    mean, s = statistics.fmean(values), statistics.stdev(values)
+    usl = rows[-1][3]
+    lsl = rows[-1][2]
+
+    def shown(key):
+        return re.search(rf"id='spc-{key}'>([^<]*)<", r.text)[1]
+
+    assert shown("n") == str(len(values)) == "63"
+    assert shown("mean").startswith(f"{mean:.4g}") and shown("s").startswith(f"{s:.4g}")
+    sides = [d for d in ((usl - mean) if usl is not None else None,
+                         (mean - lsl) if lsl is not None else None) if d is not None]  # fmt: skip
+    assert shown("cpk") == f"{min(sides) / (3 * s):.3f}"
+    if lsl is not None and usl is not None:
+        assert shown("cp") == f"{(usl - lsl) / (6 * s):.3f}"
+    else:  # one-sided: Cp undefined
+        assert shown("cp") == "—"
+    low, high = (float(x) for x in shown("cpk_ci").split(" … "))
+    assert low < min(sides) / (3 * s) < high
+    # the chart: one circle per value, rule 1 the values beyond x̄ ± 2.66·MR̄
+    mr = statistics.fmean(abs(values[i] - values[i - 1]) for i in range(1, len(values)))
+    ucl, lcl = mean + 2.66 * mr, mean - 2.66 * mr
+    circles = re.findall(
+        r"<circle class='(point|rule1)' data-run='([^']*)' data-value='([^']*)'", r.text
+    )
+    assert [float(v) for _, _, v in circles] == values
+    beyond = [run for cls, run, _ in circles if cls == "rule1"]
+    assert beyond == [run for run, v, _, _ in rows if v > ucl or v < lcl]
+    assert beyond == [ids[0]]  # the worn valve's slow response, among 62 good ones
+    lines = dict(re.findall(r"data-line='(\w+)' data-value='([^']*)'", r.text))
+    assert float(lines["ucl"]) == pytest.approx(ucl, rel=1e-12)
+    assert float(lines["lcl"]) == pytest.approx(lcl, rel=1e-12)
+    assert float(lines["usl"]) == usl
+    # first-pass yield: of each serial's earliest run
+    first = {}
+    for serial, status, _started in sorted(runs, key=lambda x: x[2]):
+        first.setdefault(serial, status)
+    passed = sum(1 for v in first.values() if v == "passed")
+    assert f"{passed} of {len(first)} serials" in r.text
+    assert f"= {100 * passed / len(first):.1f} %" in r.text
+    pareto = re.findall(
+        r"<tr class='pareto'><td>[^<]*</td><td>([^<]*)</td><td class='num'>(\d+)", r.text
+    )
+    assert sorted((n, int(k)) for n, k in pareto) == sorted(failing)
+    assert order_client.get("/spc/nope_pct").status_code == 404
+    assert order_client.get("/spc/t90_ms_a100", params={"since": "x"}).status_code == 400
+    assert "0 serials" not in order_client.get("/spc/t90_ms_a100", params={"serial": "SN-2"}).text
