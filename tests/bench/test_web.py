@@ -174,9 +174,15 @@ def test_a_non_loopback_host_needs_a_token():
 @pytest.fixture
 def server(shop):
     """``bench web`` with a token on a free loopback port."""
+    out, db, _, _ = shop
+    yield from serve(db, out)
+
+
+def serve(db: str, out) -> object:
+    """``bench web --db DB --out OUT`` with a token on a free loopback port: its URL, once
+    it answers; stopped after."""
     import httpx
 
-    out, db, _, _ = shop
     p, doc = spawn("web", "--db", db, "--out", str(out), "--token", TOKEN, stderr=subprocess.PIPE)
     url = doc["url"].rstrip("/")
     assert doc["host"] == "127.0.0.1" and url == f"http://127.0.0.1:{doc['port']}"
@@ -584,16 +590,12 @@ def test_a_run_in_progress_has_a_page(live_client):
 
 # ---- the repair shop: orders and capability ------------------------------------------
 @pytest.fixture(scope="module")
-def order_client(shop, tmp_path_factory):
-    """The dashboard on a copy of the shop's database in which SN-1's two runs on bench
-    A are repair order RO-WEB-1 (the worn valve as found, failing; as left, passing)
-    with one note."""
+def order_db(shop, tmp_path_factory):
+    """A copy of the shop's database in which SN-1's two runs on bench A are repair order
+    RO-WEB-1 (the worn valve as found, failing; as left, passing) with one note."""
     import sqlite3
 
-    from starlette.testclient import TestClient
-
     from bench.record.db import open_database
-    from bench.web.app import create_app
 
     out, _, ids, _ = shop
     path = tmp_path_factory.mktemp("orders") / "shop.sqlite"
@@ -609,7 +611,18 @@ def order_client(shop, tmp_path_factory):
     note = {"id": "n1", "time": 1.7e9, "finding": "pilot <worn>", "parts": ["PLT-9"]}
     db.put_notes("RO-WEB-1", [note])
     db.close()
-    with TestClient(create_app(parse(f"sqlite:///{path}"), [out])) as c:
+    return f"sqlite:///{path}"
+
+
+@pytest.fixture(scope="module")
+def order_client(shop, order_db):
+    """The dashboard on :func:`order_db`, in this process."""
+    from starlette.testclient import TestClient
+
+    from bench.web.app import create_app
+
+    out = shop[0]
+    with TestClient(create_app(parse(order_db), [out])) as c:
         yield c
 
 
@@ -711,3 +724,63 @@ def test_the_capability_page_against_statistics_of_its_own(order_client, shop):
     assert order_client.get("/spc/nope_pct").status_code == 404
     assert order_client.get("/spc/t90_ms_a100", params={"since": "x"}).status_code == 400
     assert "0 serials" not in order_client.get("/spc/t90_ms_a100", params={"serial": "SN-2"}).text
+
+
+@pytest.mark.browser
+def test_the_orders_and_capability_pages_in_a_real_browser(shop, order_db, tmp_path):
+    """From the navigation to the orders, one order's certificate (both decisions), and
+    the capability page with its chart: the SVG drawn, one point per value, the rule-1
+    point marked, no console errors; screenshots of both pages."""
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    out, _, ids, _ = shop
+    servers = serve(order_db, out)
+    url = next(servers)
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = BROWSER
+    for flag in ("--headless=new", *QUIET_BROWSER_FLAGS, f"--user-data-dir={tmp_path / 'p'}"):
+        opts.add_argument(flag)
+    opts.add_argument("--window-size=1280,1400")
+    opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    driver = webdriver.Chrome(service=Service(DRIVER), options=opts)
+    try:
+        driver.execute_cdp_cmd("Network.enable", {})
+        driver.execute_cdp_cmd(
+            "Network.setExtraHTTPHeaders", {"headers": {"Authorization": f"Bearer {TOKEN}"}}
+        )
+        driver.get(url + "/")
+        driver.find_element(By.LINK_TEXT, "Orders").click()
+        WebDriverWait(driver, 10).until(lambda d: d.title.startswith("Repair orders"))
+        rows = driver.find_elements(By.CSS_SELECTOR, "tr.order")
+        assert [r.get_attribute("data-order") for r in rows] == ["RO-WEB-1"]
+        driver.find_element(By.LINK_TEXT, "RO-WEB-1").click()
+        WebDriverWait(driver, 10).until(lambda d: d.title.startswith("Repair order RO-WEB-1"))
+        table = driver.find_element(By.ID, "changes")
+        assert table.is_displayed()
+        t90 = [r for r in table.find_elements(By.TAG_NAME, "tr") if "t90_ms_a100" in r.text]
+        cells = [c.text for c in t90[0].find_elements(By.TAG_NAME, "td")]
+        assert cells[5] == "fail" and cells[7] == "pass"  # as found, as left
+        assert "pilot <worn>" in driver.find_element(By.ID, "findings").text
+        driver.save_screenshot(str(tmp_path / "order.png"))
+        driver.find_element(By.LINK_TEXT, "SPC").click()
+        driver.find_element(By.LINK_TEXT, "t90_ms_a100").click()
+        WebDriverWait(driver, 10).until(lambda d: d.title.startswith("Capability of"))
+        chart = driver.find_element(By.ID, "chart")
+        assert chart.size["width"] > 300 and chart.size["height"] > 100  # drawn
+        n = int(driver.find_element(By.ID, "spc-n").text)
+        assert len(driver.find_elements(By.CSS_SELECTOR, "#chart circle")) == n
+        marked = driver.find_elements(By.CSS_SELECTOR, "#chart circle.rule1")
+        assert [m.get_attribute("data-run") for m in marked] == [ids[0]]
+        colour = driver.execute_script("return getComputedStyle(arguments[0]).fill", marked[0])
+        assert colour == "rgb(179, 38, 30)"  # marked red
+        driver.save_screenshot(str(tmp_path / "spc.png"))
+        assert [e for e in driver.get_log("browser") if e["level"] == "SEVERE"] == []
+    finally:
+        driver.quit()
+        next(servers, None)
+    if os.environ.get("VALVEBENCH_SCREENSHOTS"):
+        for name in ("order.png", "spc.png"):
+            shutil.copy(tmp_path / name, os.environ["VALVEBENCH_SCREENSHOTS"])
