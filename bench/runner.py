@@ -202,18 +202,42 @@ def prepare(
 
 
 def starter(
-    recipe: Recipe, device: str = "twin", **options: Any
-) -> Callable[[str, str, Listener], RunHandle]:
-    """The ``start(serial, operator, model)`` the operator UI calls once the operator has
-    confirmed the start dialog: :func:`prepare` with those, the UI's model listening, and
-    ``options`` (``realtime``, ``out``, ``device_options``)."""
+    recipe: Recipe,
+    device: str = "twin",
+    *,
+    for_part: Callable[[str], Recipe] | None = None,
+    **options: Any,
+) -> Callable[..., RunHandle]:
+    """The ``start(serial, operator, model, order="", stage="", part="")`` the operator UI
+    calls once the operator has confirmed the start dialog: :func:`prepare` with those,
+    the UI's model listening, and ``options`` (``realtime``, ``out``, ``device_options``,
+    ``extra_meta``…). A repair order and its stage, and a part's ordering code, go into
+    the run's metadata (in place of those of ``extra_meta``); with a part the recipe is
+    ``for_part(code)`` (its valve, recipe and limits from the parts table)."""
 
-    def start(serial: str, operator: str, model: Listener) -> RunHandle:
-        return prepare(
-            recipe, device, serial=serial, operator=operator, listeners=[model], **options
-        )
+    def start(
+        serial: str,
+        operator: str,
+        model: Listener,
+        order: str = "",
+        stage: str = "",
+        part: str = "",
+    ) -> RunHandle:
+        meta = {k: v for k, v in (options.get("extra_meta") or {}).items() if k not in ORDER_META}
+        meta.update({k: v for k, v in (("order", order), ("stage", stage), ("part", part)) if v})
+        chosen = recipe
+        if part:
+            if for_part is None:
+                raise ValueError(f"part {part!r}: this bench has no parts table to resolve it")
+            chosen = for_part(part)
+        kw = {**options, "extra_meta": meta}
+        return prepare(chosen, device, serial=serial, operator=operator, listeners=[model], **kw)
 
     return start
+
+
+#: the run metadata the start dialog sets: a repair order, its stage, the part's code
+ORDER_META = ("order", "stage", "part")
 
 
 def execute(

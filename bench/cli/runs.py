@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
 from typing import Any
 
 from rich.text import Text
@@ -296,10 +297,12 @@ def run_with_ui(args: argparse.Namespace, recipe: Any) -> int:
     from ..runner import starter
     from ..ui.app import RunApp
 
+    resolve, for_part = part_resolver(args)
     app = RunApp(
         starter(
             recipe,
             args.device,
+            for_part=for_part,
             realtime=args.realtime,
             out=args.out,
             device_options=device_options(args),
@@ -317,6 +320,10 @@ def run_with_ui(args: argparse.Namespace, recipe: Any) -> int:
         operator=args.operator or "",
         device=device_label(args),
         confirm_pressure=kind(args.device).real_rig and not args.yes,
+        order=getattr(args, "order", None) or "",
+        stage=getattr(args, "stage", None) or "",
+        part=getattr(args, "part", None) or "",
+        resolve_part=resolve,
     )
     result = app.run() or app.result
     if result is None:
@@ -324,6 +331,36 @@ def run_with_ui(args: argparse.Namespace, recipe: Any) -> int:
         return EXIT_ABORTED
     out.print(f"{result.status.upper()} {result.reason}  record: {result.record_dir}")
     return exit_code(result.status)
+
+
+def part_resolver(args: argparse.Namespace) -> tuple[Callable[[str], str], Callable[[str], Any]]:
+    """For the start dialog: ``describe(code)`` — what a part number resolves to (its
+    entry, valve and recipe), ValueError with the parts table's words (the close matches
+    of an unknown or ambiguous code) — and ``recipe(code)``, the recipe a run of that part
+    runs (the command line's recipe, else the entry's; the entry's valve and limits), each
+    resolved once."""
+    import copy
+
+    from core.yamlspec import SpecError
+
+    cache: dict[str, Any] = {}
+
+    def recipe(code: str) -> Any:
+        if code not in cache:
+            given = copy.copy(args)
+            given.part = code
+            try:
+                cache[code] = (load(given), part_of(given))
+            except (UsageError, SpecError) as e:
+                raise ValueError(str(e)) from None
+        return cache[code][0]
+
+    def describe(code: str) -> str:
+        r = recipe(code)
+        part = cache[code][1]
+        return f"{part.name or part.pattern}: valve {r.valve.id}, recipe {r.name}"
+
+    return describe, recipe
 
 
 def _max_duration(p: argparse.ArgumentParser) -> None:

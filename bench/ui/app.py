@@ -12,6 +12,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
@@ -54,29 +55,151 @@ STATE_COLOURS = {
 REFRESH_HZ = 20
 
 
-class StartDialog(ModalScreen[tuple[str, str] | None]):
-    """Serial number and operator, pre-filled from --serial / --operator."""
+@dataclass(frozen=True)
+class StartAnswer:
+    """What the start dialog was answered with ('' where left empty): the part's
+    ordering code and what it resolved to, serial, repair order, its stage, operator."""
 
-    def __init__(self, serial: str, operator: str) -> None:
+    serial: str
+    operator: str
+    order: str = ""
+    stage: str = ""
+    part: str = ""
+    part_label: str = ""
+
+
+#: the start dialog's fields, in the order a barcode scanner fills them
+FIELDS = (
+    ("part", "part number (ordering code)"),
+    ("serial", "serial number"),
+    ("order", "repair order"),
+    ("stage", "stage: as-found | as-left"),
+    ("operator", "operator"),
+)
+
+
+class StartDialog(ModalScreen[StartAnswer | None]):
+    """Part number, serial number, repair order and stage, operator — pre-filled from
+    the command line. Made for a barcode scanner (it types a code and Enter): Enter on a
+    field with text checks it (a part number resolves through ``resolve_part``: its valve
+    and recipe are shown, an unknown or ambiguous one is refused with the close matches)
+    and moves to the next empty field; Enter on an empty field, or with no empty field
+    after it, starts once every field is valid (an order needs its stage). The focus
+    starts on the first empty field."""
+
+    def __init__(
+        self,
+        serial: str,
+        operator: str,
+        order: str = "",
+        stage: str = "",
+        part: str = "",
+        resolve_part: Callable[[str], str] | None = None,
+    ) -> None:
         super().__init__()
-        self.serial, self.operator = serial, operator
+        self.values = {
+            "serial": serial,
+            "operator": operator,
+            "order": order,
+            "stage": stage,
+            "part": part,
+        }
+        self.resolve_part = resolve_part
+        self.part_label = ""
 
     def compose(self) -> ComposeResult:
         with Vertical(id="dialog"):
             yield Label("Valve under test")
-            yield Input(self.serial, placeholder="serial number", id="serial")
-            yield Input(self.operator, placeholder="operator", id="operator")
+            for key, hint in FIELDS:
+                if key == "part" and self.resolve_part is None:
+                    continue
+                yield Input(self.values[key], placeholder=hint, id=key)
+                if key == "part":
+                    yield Label("", id="part-info")
+            yield Label("", id="problem")
             with Horizontal():
                 yield Button("Start", variant="success", id="start")
                 yield Button("Cancel", id="cancel")
 
-    @on(Button.Pressed, "#start")
+    def on_mount(self) -> None:
+        """The focus on the first empty field (where the scanner's first code goes; an
+        Enter there starts a dialog the command line filled), else the first."""
+        fields = self._fields()
+        next((f for f in fields if not f.value.strip()), fields[0]).focus()
+
+    def _fields(self) -> list[Input]:
+        return list(self.query(Input))
+
+    def _value(self, key: str) -> str:
+        try:
+            return self.query_one(f"#{key}", Input).value.strip()
+        except NoMatches:
+            return ""
+
+    def _problem(self, key: str) -> str | None:
+        """Why the field ``key`` is not valid (None: it is); a part shows what it is."""
+        v = self._value(key)
+        if key == "part":
+            info = self.query_one("#part-info", Label)
+            if not v or self.resolve_part is None:
+                info.update("")
+                self.part_label = ""
+                return None
+            try:
+                self.part_label = self.resolve_part(v)
+            except Exception as e:  # the resolver's refusal, in its own words
+                self.part_label = ""
+                info.update("")
+                return str(e)
+            info.update(Text(self.part_label, "green"))
+            return None
+        if key == "stage" and v not in ("", "as-found", "as-left"):
+            return f"stage {v!r}: as-found or as-left"
+        if key == "order" and v:
+            from ..orders import OrderError, check_order
+
+            try:
+                check_order(v)
+            except OrderError as e:
+                return str(e)
+        return None
+
+    def _show(self, problem: str | None) -> bool:
+        self.query_one("#problem", Label).update(Text(problem or "", "bold red"))
+        return problem is None
+
     @on(Input.Submitted)
+    def submitted(self, event: Input.Submitted) -> None:
+        key = event.input.id or ""
+        if not self._show(self._problem(key)):
+            return
+        fields = self._fields()
+        later = fields[fields.index(event.input) + 1 :]
+        empty = [f for f in later if not f.value.strip()]
+        if event.input.value.strip() and empty:
+            empty[0].focus()  # the scanner's next code goes there
+            return
+        self.start()
+
+    @on(Button.Pressed, "#start")
     def start(self) -> None:
+        for f in self._fields():
+            if not self._show(self._problem(f.id or "")):
+                f.focus()
+                return
+        order, stage = self._value("order"), self._value("stage")
+        if bool(order) != bool(stage):
+            self._show("a repair order and its stage go together (as-found or as-left)")
+            self.query_one("#stage" if order else "#order", Input).focus()
+            return
         self.dismiss(
-            (
-                self.query_one("#serial", Input).value.strip(),
-                self.query_one("#operator", Input).value.strip(),
+            StartAnswer(
+                self._value("serial"),
+                self._value("operator"),
+                order,
+                stage,
+                self._value("part"),
+                self.part_label,
             )
         )
 
@@ -114,9 +237,10 @@ class Confirm(ModalScreen[bool]):
 
 
 class RunApp(App):
-    """``start(serial, operator, model)`` builds and returns the sequencer; the app runs it
-    in a worker thread. If the app ends while the run is active, the run is aborted to the
-    safe state."""
+    """``start(serial, operator, model, order=, stage=, part=)`` builds and returns the
+    sequencer (the start dialog's answers; :func:`bench.runner.starter` makes one); the
+    app runs it in a worker thread. If the app ends while the run is active, the run is
+    aborted to the safe state."""
 
     CSS = """
     #header { height: 3; padding: 0 1; background: $boost; }
@@ -147,7 +271,7 @@ class RunApp(App):
 
     def __init__(
         self,
-        start: Callable[[str, str, RunModel], Any],
+        start: Callable[..., Any],
         *,
         title: str,
         valve: str,
@@ -156,11 +280,17 @@ class RunApp(App):
         device: str = "twin",
         confirm_pressure: bool = False,
         ask_start: bool = True,
+        order: str = "",
+        stage: str = "",
+        part: str = "",
+        resolve_part: Callable[[str], str] | None = None,
     ) -> None:
         super().__init__()
         self.start_run = start
         self.run_title, self.valve, self.device_kind = title, valve, device
         self.serial, self.operator = serial, operator
+        self.answer = StartAnswer(serial, operator, order, stage, part)
+        self.resolve_part = resolve_part
         self.confirm_pressure, self.ask_start = confirm_pressure, ask_start
         self.model = RunModel()
         self.sequencer: Any = None
@@ -197,10 +327,12 @@ class RunApp(App):
         t.add_columns("procedure", "characteristic", "value", "limit", "result")
         self._header()
         self.set_interval(1 / REFRESH_HZ, self._refresh)
+        a = self.answer
         if self.ask_start:
-            self.push_screen(StartDialog(self.serial, self.operator), self._started)
+            dialog = StartDialog(a.serial, a.operator, a.order, a.stage, a.part, self.resolve_part)
+            self.push_screen(dialog, self._started)
         else:
-            self._started((self.serial, self.operator))
+            self._started(a)
 
     def _header(self) -> None:
         dev = {"twin": "embedded twin", "can": "CAN DAQ", "hil": "HiL (twin server over CAN)"}.get(
@@ -220,12 +352,15 @@ class RunApp(App):
             )
         )
 
-    def _started(self, answer: tuple[str, str] | None) -> None:
+    def _started(self, answer: StartAnswer | None) -> None:
         if answer is None:
             self.model.note("cancelled before the start")
             self.exit()
             return
-        self.serial, self.operator = answer
+        self.answer = answer
+        self.serial, self.operator = answer.serial, answer.operator
+        if answer.part_label:
+            self.valve = answer.part_label
         self._header()
         if self.confirm_pressure:
             self.push_screen(Confirm("Valve mounted — start pressure?"), self._pressure_ok)
@@ -240,7 +375,9 @@ class RunApp(App):
             self.exit()
 
     def _launch(self) -> None:
-        self.sequencer = self.start_run(self.serial, self.operator, self.model)
+        a = self.answer
+        extra = {"order": a.order, "stage": a.stage, "part": a.part}
+        self.sequencer = self.start_run(self.serial, self.operator, self.model, **extra)
         self._thread = threading.Thread(target=self._run, daemon=True, name="sequencer")
         self._thread.start()
 

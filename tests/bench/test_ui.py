@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import ROOT
 
 from bench.recipe import load_recipe
 from bench.runner import starter
@@ -314,3 +315,149 @@ def test_picker_returns_the_chosen_recipe_or_run(tmp_path):
 
     assert asyncio.run(go(["down", "enter"])) == ("recipe", Path("recipes/step.yaml"))
     assert asyncio.run(go(["tab", "enter"]))[0] == "run"
+
+
+# ---- the start dialog: part number, repair order and stage, as a scanner enters them ---
+def cli_args(*words):
+    """The namespace ``bench run …`` parses (what the CLI hands the operator UI)."""
+    from bench.cli import build_parser
+
+    return build_parser().parse_args(["run", *words])
+
+
+class DialogApp:
+    """A bare app showing only the start dialog; ``answer`` what it was dismissed with."""
+
+    def __new__(cls, dialog):
+        from textual.app import App
+
+        class _App(App):
+            answer = "pending"
+
+            def on_mount(self):
+                self.push_screen(dialog, self._done)
+
+            def _done(self, a):
+                self.answer = a
+
+        return _App()
+
+
+async def scan(pilot, text):
+    """A barcode scanner: the code's characters, then Enter."""
+    for ch in text:
+        await pilot.press("space" if ch == " " else ch)
+    await pilot.press("enter")
+    await pilot.pause(0.05)
+
+
+def test_the_start_dialog_takes_a_scanned_part_order_and_stage():
+    """Scanned one after another (each code and Enter), the fields fill in order: the
+    part resolves through the parts table (its valve and recipe shown), an unknown code
+    stays refused with the close matches, a stage that is none is refused, and an empty
+    Enter starts with every answer."""
+    from bench.cli.runs import part_resolver
+
+    resolve, _ = part_resolver(cli_args("--no-ui"))
+    dialog = StartDialog("", "ada", resolve_part=resolve)
+
+    async def go():
+        app = DialogApp(dialog)
+        async with app.run_test(size=(120, 40)) as pilot:
+            await until(lambda: app.screen is dialog)
+            assert app.focused.id == "part"
+            await scan(pilot, "G772K200A")  # no such part: refused, close matches shown
+            problem = str(dialog.query_one("#problem").render())
+            assert "G771K200A" in problem and "G773K200A" in problem
+            assert app.focused.id == "part" and app.answer == "pending"
+            app.focused.value = ""
+            await scan(pilot, "EX-SERVO-40-T")
+            assert "valve example-servo-40" in str(dialog.query_one("#part-info").render())
+            assert app.focused.id == "serial"  # the next empty field
+            await scan(pilot, "SN-4711")
+            assert app.focused.id == "order"
+            await scan(pilot, "RO-2026-88")
+            assert app.focused.id == "stage"
+            await scan(pilot, "as-foud")  # mistyped: refused, the focus stays
+            assert "as-found or as-left" in str(dialog.query_one("#problem").render())
+            app.focused.value = ""
+            await scan(pilot, "as-found")  # the operator is filled: nothing empty after it
+            await until(lambda: app.answer != "pending")
+        return app.answer
+
+    a = run_async(go())
+    assert (a.part, a.serial, a.order, a.stage, a.operator) == (
+        "EX-SERVO-40-T", "SN-4711", "RO-2026-88", "as-found", "ada",
+    )  # fmt: skip
+    assert "valve example-servo-40, recipe" in a.part_label
+
+
+def test_the_start_dialog_refuses_an_order_without_stage_and_an_ambiguous_part(tmp_path):
+    from bench.cli.runs import part_resolver
+
+    table = tmp_path / "parts.yaml"
+    table.write_text(
+        "parts: 1\nentries:\n"
+        "  - {name: any D661, regex: 'D661-.*', valve: moog-d661-20, recipe: "
+        f"{ROOT / 'recipes/flow.yaml'}}}\n"
+        "  - {name: the 5628, glob: 'D661-5628*', valve: moog-d661-20, recipe: "
+        f"{ROOT / 'recipes/flow.yaml'}}}\n"
+    )
+    resolve, _ = part_resolver(cli_args("--no-ui", "--parts", str(table)))
+    dialog = StartDialog("SN-1", "ada", order="RO-1", resolve_part=resolve)
+
+    async def go():
+        app = DialogApp(dialog)
+        async with app.run_test(size=(120, 40)) as pilot:
+            await until(lambda: app.screen is dialog)
+            await scan(pilot, "D661-5628C")
+            problem = str(dialog.query_one("#problem").render())
+            assert "ambiguous" in problem and "any D661" in problem and "the 5628" in problem
+            app.focused.value = ""
+            await pilot.press("enter")  # an empty Enter: start — but the order lacks its stage
+            await pilot.pause(0.05)
+            assert "go together" in str(dialog.query_one("#problem").render())
+            assert app.focused.id == "stage" and app.answer == "pending"
+            await pilot.click("#cancel")
+            await until(lambda: app.answer != "pending")
+        return app.answer
+
+    assert run_async(go()) is None
+
+
+def run_async(coro):
+    return asyncio.run(coro)
+
+
+@pytest.mark.realtime
+def test_a_run_started_from_the_dialog_records_its_part_order_and_stage(tmp_path):
+    """The part entered in the dialog chooses the valve (and its limits): the run is of
+    the part's valve, and run.json holds the part, the order and the stage."""
+    from bench.cli.runs import part_resolver
+
+    recipe = load_recipe(DATA / "slow_steps.yaml")
+    args = cli_args(str(DATA / "slow_steps.yaml"), "--no-ui")
+    resolve, for_part = part_resolver(args)
+    app = RunApp(
+        starter(recipe, "twin", for_part=for_part, out=tmp_path),
+        title=recipe.name,
+        valve="example valve",
+        serial="",
+        operator="ada",
+        resolve_part=resolve,
+    )
+
+    async def go():
+        async with app.run_test(size=(140, 45)) as pilot:
+            await until(lambda: isinstance(app.screen, StartDialog))
+            for code in ("EX-PROP-24", "SN-99", "RO-UI-1", "as-left"):
+                await scan(pilot, code)
+            await until(lambda: app.model.state == "running")
+            app.sequencer.request_abort("enough: the test reads the record")
+            await until(lambda: app.result is not None, timeout=30)
+            await pilot.press("q")
+
+    run_async(go())
+    meta = json.loads((Path(app.result.record_dir) / "run.json").read_text())
+    assert (meta["part"], meta["order"], meta["stage"]) == ("EX-PROP-24", "RO-UI-1", "as-left")
+    assert meta["valve"] == "example-prop-24" and meta["serial"] == "SN-99"
