@@ -319,6 +319,8 @@ def create_app(url: DbUrl, roots: list[Path], token: str | None = None) -> ASGIA
                 "device",
                 "recipe",
                 "summary",
+                "order",
+                "stage",
             )
             return JSONResponse(strict([{k: r.get(k) for k in keep} for r in rows]))
 

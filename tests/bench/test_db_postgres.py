@@ -354,3 +354,27 @@ def server_free(doc: dict, url: str) -> bool:
     from bench.record.db import mask
 
     return doc["source"] == mask(url) and ":***@" in doc["source"]
+
+
+def test_a_server_at_schema_3_is_refused_then_upgraded_to_4_keeping_its_runs(server):
+    """A server of the previous version: refused by this program until `bench db
+    upgrade`, which applies migration 4 alone; its runs are kept, without an order."""
+    url = server.create_db()
+    with psycopg.connect(url, autocommit=True) as c:
+        c.execute(migrations.VERSION_TABLE.format(**migrations.TYPES["postgresql"]))
+        for m in migrations.MIGRATIONS[:3]:
+            for statement in m.statements("postgresql"):
+                c.execute(statement)
+            c.execute("INSERT INTO schema_version VALUES (%s, %s, 0)", [m.version, m.description])
+        c.execute(
+            "INSERT INTO runs (id, started, status, reason, valve, serial, pid, host, dir, "
+            "bench) VALUES ('20260101-000000-v3', 1.0, 'passed', '', 'v', 'SN-0', 1, "
+            "'elsewhere', '/x', 'A')"
+        )
+    r = bench("history", "--db", url, "--json")
+    assert r.returncode == 2 and "schema version 3" in json.loads(r.stdout)["reason"]
+    r = bench("db", "upgrade", "--db", url, "--json")
+    assert json.loads(r.stdout)["applied"] == [4], r.stdout
+    (row,) = json.loads(bench("history", "--db", url, "--json").stdout)["runs"]
+    assert (row["run_id"], row["order"], row["stage"]) == ("20260101-000000-v3", None, None)
+    assert count(url, "SELECT count(*) FROM order_notes") == 0

@@ -652,6 +652,13 @@ def test_the_orders_pages_show_the_order_as_found_and_as_left(order_client, shop
     assert fmt(b["value"] - a["value"]) in t90
     assert "pilot &lt;worn&gt;" in cert and "PLT-9" in cert
     assert f"<a href='/runs/{ids[0]}'>" in r.text  # the runs linked
+    sn1 = order_client.get("/api/runs", params={"serial": "SN-1"}).json()
+    assert [(x["run_id"], x["order"], x["stage"]) for x in sn1] == [
+        (ids[1], "RO-WEB-1", "as-left"),
+        (ids[0], "RO-WEB-1", "as-found"),
+    ]
+    sn2 = order_client.get("/api/runs", params={"bench": "bench-B"}).json()
+    assert sn2 and {(x["order"], x["stage"]) for x in sn2} == {(None, None)}
     assert order_client.get("/orders/RO-none").status_code == 404
     assert order_client.get("/orders/..%2Fx").status_code in (400, 404)
 
