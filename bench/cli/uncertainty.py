@@ -43,7 +43,7 @@ def validate_run(
             continue
         plan = plans[step.index]
         rate = plan.actions[0].sample_rate_hz  # for files that predate their own rate
-        recs = [a.recording(rate) for a in record.acquisitions(step.index)]
+        recs = record.recordings(step.index, rate)
         if len(recs) != len(plan.actions):
             continue
         res = proc.evaluate(recs, plan, recipe.info)

@@ -219,12 +219,17 @@ class Acquisition:
             raise RecordError(self.path, f"is not a readable HDF5 acquisition ({e})") from None
         return cols, units, attrs
 
-    def recording(self, sample_rate_hz: float | None = None) -> Recording:
+    def recording(
+        self, sample_rate_hz: float | None = None, device: dict[str, Any] | None = None
+    ) -> Recording:
         """The acquisition as the device delivered it (a
         :class:`~devices.base.Recording`: time base [s], every channel as float64, units,
         rate, start, waveform, circuit, supply [bar], complete or not), to evaluate again;
-        ``sample_rate_hz`` where a file of an older version lacks its rate (the plan's).
-        RecordError if damaged or without a rate."""
+        ``sample_rate_hz`` where a file of an older version lacks its rate (the plan's);
+        ``device`` the device's description (run.json's ``device``: an evaluation reads
+        the rig's figures from it, e.g. the flow meter's lag — without it the run's values
+        are not reproduced). :meth:`RunRecord.recordings` passes it. RecordError if
+        damaged or without a rate."""
         from devices.base import Recording
 
         cols, units, attrs = self.read()
@@ -244,6 +249,7 @@ class Acquisition:
             float(rate),
             float(attrs.get("start_time", 0.0)),
             units,
+            device=dict(device or {}),
             waveform=wave if isinstance(wave, dict) else {},
             circuit=str(attrs.get("circuit", "")),
             supply_pressure_bar=float(supply) if isinstance(supply, int | float) else math.nan,
@@ -480,6 +486,15 @@ class RunRecord:
         }
 
     # ---- the data ----------------------------------------------------------------------
+    def recordings(self, step: int, sample_rate_hz: float | None = None) -> list[Recording]:
+        """The completed acquisitions of ``step`` as the device delivered them (with the
+        run's device description), to evaluate again: the step's procedure evaluates them
+        to the values the run recorded, before the corrections the run's uncertainty
+        evaluation made (each stated in the step's notes)."""
+        device = self.meta.get("device")
+        device = device if isinstance(device, dict) else {}
+        return [a.recording(sample_rate_hz, device) for a in self.acquisitions(step)]
+
     def acquisitions(
         self, step: int | None = None, complete_only: bool = True
     ) -> Iterator[Acquisition]:

@@ -51,11 +51,15 @@ def test_validate_a_short_flow_run(flow_run):
         assert x["validated"] == (x["d_low"] <= x["delta"] and x["d_high"] <= x["delta"])
 
 
-def test_a_recording_read_back_is_the_acquisition_as_recorded(flow_run):
-    """``Acquisition.recording()``: each acquisition of a flow step as a Recording — every
-    column of its file unchanged (float64), the rate, circuit, supply and waveform the
-    plan ran it with — which the step's procedure evaluates to every characteristic the
-    run recorded."""
+def test_a_recording_read_back_evaluates_to_the_run_s_own_values(flow_run):
+    """``Acquisition.recording()`` / ``RunRecord.recordings()``: each acquisition of a flow
+    step as a Recording — every column of its file unchanged (float64), the rate, circuit,
+    supply and waveform the plan ran it with, the run's device description — evaluates
+    to the values the run recorded: exactly (the same samples, the same evaluation),
+    except a value the run corrected for its noise's bias, which is the recorded one less
+    the correction its note states (printed to 4 significant digits)."""
+    import re
+
     import numpy as np
 
     from bench.recipe import load_recipe
@@ -68,10 +72,9 @@ def test_a_recording_read_back_is_the_acquisition_as_recorded(flow_run):
     (step,) = [s for s in record.steps if s.procedure == "flow"]
     plan = recipe.plans()[step.index]
     acqs = list(record.acquisitions(step.index))
-    assert len(acqs) == len(plan.actions)
-    recs = []
-    for a, action in zip(acqs, plan.actions, strict=True):
-        rec = a.recording()
+    recs = record.recordings(step.index)
+    assert len(acqs) == len(recs) == len(plan.actions)
+    for a, rec, action in zip(acqs, recs, plan.actions, strict=True):
         cols, units, _ = a.read()
         assert np.array_equal(rec.t, cols["t"]) and rec.t.dtype == np.float64
         assert set(rec.data) == set(cols) - {"t"} and rec.units == units
@@ -80,6 +83,19 @@ def test_a_recording_read_back_is_the_acquisition_as_recorded(flow_run):
         assert rec.circuit == str(action.circuit)
         assert rec.supply_pressure_bar == action.supply_pressure_bar
         assert rec.waveform == json.loads(json.dumps(action.waveform.describe()))
-        recs.append(rec)
+        assert rec.device == record.meta["device"] and "meter_lag_ms" in rec.device["rig"]
     res = PROCEDURES["flow"].evaluate(recs, plan, recipe.info)
-    assert set(step.characteristics) <= set(res.characteristics)
+    recorded = {k: step.value(k) for k in step.characteristics if step.value(k) is not None}
+    assert set(STATIC) <= set(recorded)
+    corrected = 0
+    for name, value in recorded.items():
+        m = re.search(r"corrected by ([-+][0-9.e+-]+)", step.notes.get(name, ""))
+        if m is None:
+            assert res.characteristics[name] == value, name
+            continue
+        corrected += 1
+        correction = float(m.group(1))
+        # half a unit of the printed correction's 4th significant digit
+        tol = 5e-4 * abs(correction)
+        assert abs(res.characteristics[name] - (value - correction)) <= tol, name
+    assert corrected < len(recorded)  # most values are the run's own, unchanged
