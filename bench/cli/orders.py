@@ -65,13 +65,14 @@ def cmd_note(args: argparse.Namespace) -> int:
 
     root = runs_dir(args.out)
     bench = args.bench or socket.gethostname()
+    shared = shared_db(args)  # a bad --db is exit 2 before anything is written
     try:
         doc = add_note(root, args.order, args.finding, args.part or [], args.operator or "", bench)
     except OrderError as e:
         raise UsageError(str(e)) from None
     except OSError as e:
         raise UsageError(f"cannot write the orders file: {e.strerror or e}") from None
-    if shared_db(args):  # the file is the record; the database gets it as a sync would
+    if shared:  # the file is the record; the database gets it as a sync would
         note = doc["notes"][-1]
         reached: dict[str, object] = {"url": db_url(args, root).masked, "reached": True}
         try:

@@ -232,3 +232,24 @@ def test_each_runs_certificate_states_its_order_and_stage(order):
         word = {"as-found": "as found (the valve as received", "as-left": "as left (the valve"}
         assert f"<td>Stage</td><td>{word[stage]}" in cert
     assert _order({"serial": "SN-1"}) == []
+
+
+def test_a_note_with_a_bad_database_address_writes_nothing(tmp_path):
+    r = bench(
+        "order", "note", "RO-3", "--finding", "x", "--db", "mysql://qa:s3cret@h/db",
+        "--out", tmp_path, "--json",
+    )  # fmt: skip
+    assert r.returncode == 2 and "s3cret" not in r.stdout
+    assert not (tmp_path / "orders").exists()
+
+
+def test_a_note_is_kept_locally_when_the_database_is_unreachable(tmp_path):
+    """The orders file is the record: an unreachable server is said (masked), the note
+    is kept, and ``bench db sync`` pushes it later."""
+    url = "postgresql://qa:s3cret@127.0.0.1:1/nope"
+    r = bench("order", "note", "RO-4", "--finding", "x", "--db", url, "--out", tmp_path, "--json")
+    assert r.returncode == 0, r.stdout
+    doc = json.loads(r.stdout)
+    assert doc["database"]["reached"] is False and "bench db sync" in doc["database"]["reason"]
+    assert "s3cret" not in r.stdout and ":***@" in doc["database"]["url"]
+    assert [n["finding"] for n in read_order(tmp_path, "RO-4")["notes"]] == ["x"]
