@@ -29,6 +29,7 @@ SPC_FILTERS = ("valve", "serial", "bench", "procedure", "since", "until")
 SHOP_CSS = (
     "<style>.pass{color:#0a7d2c;font-weight:600}.fail{color:#b3261e;font-weight:600}"
     ".certificate table.meta td:first-child{width:12em;color:#555}"
+    ".certificate>h1{display:none}"  # the page's own heading says it
     ".signatures{display:flex;gap:3em;margin-top:2em}.signatures div{border-top:1px solid"
     " #999;padding-top:.3em;min-width:14em;color:#555}"
     "svg .rule1{fill:#b3261e}svg .point{fill:#1f5fa8}</style>"
