@@ -9,7 +9,10 @@ The as-found run is the order's first as-found run (the valve as received), the 
 run its last as-left run (the valve as returned); every run of the order is listed.
 
 The results database keeps orders across benches (schema version 4): each run's row its
-order and stage, the ``order_notes`` table the notes (each with an id, so writing one
+order and stage, the ``order_notes`` table the notes; since version 5 also what the
+certificate states beyond the values (each run's valve model and customer, each check's
+step name and limit wording), so the certificate from the database is the one from the
+folders (each with an id, so writing one
 again changes nothing). :func:`load_order` reads the run folders of one runs folder,
 :func:`load_order_db` the database (``--db``): the runs of every bench, the notes made on
 any of them.
@@ -204,8 +207,11 @@ class OrderRun:
 
     @classmethod
     def of_rows(cls, run: dict[str, Any], checks: list[dict[str, Any]]) -> OrderRun:
-        """From the database: a run row and its check rows (a step is named by its
-        procedure, and by its number where the run has that procedure twice)."""
+        """From the database: a run row and its check rows, each named by its step's
+        name and its limit worded as the recipe has it (schema version 5: what the run
+        folder's certificate states). Rows an older version wrote (no step name until a
+        ``bench db sync`` rewrites them): a step is named by its procedure, and by its
+        number where the run has that procedure twice; the limit as min … max."""
         from .limits import Limit
 
         procs = [str(c.get("procedure") or "") for c in checks]
@@ -214,7 +220,7 @@ class OrderRun:
         out: dict[tuple[str, str], dict[str, Any]] = {}
         for p, c in zip(procs, checks, strict=True):
             passed = bool(c.get("passed"))
-            step = f"{p} #{c['step']}" if p in twice else p
+            step = str(c.get("step_name") or "") or (f"{p} #{c['step']}" if p in twice else p)
             out[(step, str(c["characteristic"]))] = {
                 "name": str(c["characteristic"]),
                 "value": c.get("value"),
@@ -225,7 +231,7 @@ class OrderRun:
                 "passed": passed,
                 "decision": str(c.get("decision") or ("pass" if passed else "fail")),
                 "rule": str(c.get("rule") or "simple"),
-                "limit": str(Limit(c.get("min"), c.get("max"))),
+                "limit": str(c.get("limit_text") or "") or str(Limit(c.get("min"), c.get("max"))),
                 "unit": str(c.get("unit") or ""),
                 "run_id": str(run["id"]),
                 "procedure": p,
@@ -238,9 +244,9 @@ class OrderRun:
             str(run.get("bench") or ""),
             str(run.get("serial") or ""),
             str(run.get("valve") or ""),
-            str(run.get("valve") or ""),
+            str(run.get("valve_model") or run.get("valve") or ""),
             str(run.get("part") or ""),
-            "",
+            str(run.get("customer") or ""),
             out,
         )
 
@@ -280,10 +286,15 @@ def _checks(record: RunRecord | None) -> dict[tuple[str, str], dict[str, Any]]:
     out: dict[tuple[str, str], dict[str, Any]] = {}
     if record is None:
         return out
+    from procedures import PROCEDURES
+
     for step, check in record.checks:
         d = check.as_dict()
         d["run_id"] = record.run_id
         d["procedure"] = step.procedure
+        proc = PROCEDURES.get(step.procedure)  # the unit as the database row has it
+        described = proc.describe(check.name, step.params) if proc else None
+        d["unit"] = described.unit if described else ""
         out[(step.name, check.name)] = d
     return out
 

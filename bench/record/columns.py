@@ -33,6 +33,9 @@ RUN_COLUMNS = (
 #: a run row's repair order, its stage (``as-found``/``as-left``) and the part's ordering
 #: code (schema version 4; '' where the run has none): ``order`` is an SQL keyword
 ORDER_COLUMNS = ("repair_order", "stage", "part")
+#: what a certificate states of a run beyond its catalogue id (schema version 5; ''
+#: where unknown): the valve's manufacturer and model, the customer
+CERTIFICATE_COLUMNS = ("valve_model", "customer")
 #: the columns of a check row, in order
 CHECK_COLUMNS = (
     "run_id",
@@ -52,6 +55,8 @@ CHECK_COLUMNS = (
     "uncertainty",
     "decision",
     "rule",
+    "step_name",
+    "limit_text",
 )
 
 
@@ -62,6 +67,7 @@ def check_row(
     check: Any,
     params: dict[str, Any],
     *,
+    step_name: str,
     time: float,
     serial: str,
     valve: str,
@@ -70,7 +76,8 @@ def check_row(
 ) -> dict[str, Any]:
     """The index row of one check (a :class:`~bench.record.reader.CheckRecord`) of a
     run's step: its value with its expanded uncertainty (k = 2, None where not
-    determined), limits, decision under its rule, and where and when it was measured."""
+    determined), limits (and their wording in the recipe: ``limit_text``), decision under
+    its rule, the step's name, and where and when it was measured."""
     from procedures import PROCEDURES
 
     proc = PROCEDURES.get(procedure)
@@ -93,6 +100,8 @@ def check_row(
         "uncertainty": check.uncertainty,
         "decision": check.decision,
         "rule": check.rule,
+        "step_name": step_name,
+        "limit_text": check.limit,
         "bench": bench,
     }
 
@@ -104,6 +113,14 @@ def order_columns(meta: dict[str, Any]) -> dict[str, str]:
         "repair_order": str(meta.get("order") or ""),
         "stage": str(meta.get("stage") or ""),
         "part": str(meta.get("part") or ""),
+    }
+
+
+def certificate_columns(meta: dict[str, Any]) -> dict[str, str]:
+    """The :data:`CERTIFICATE_COLUMNS` of a run from its run.json ('' where it has none)."""
+    return {
+        "valve_model": str(meta.get("valve_model") or ""),
+        "customer": str(meta.get("customer") or ""),
     }
 
 

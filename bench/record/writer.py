@@ -28,7 +28,7 @@ from ..events import (
     handles,
 )
 from ..outcome import Outcome
-from .columns import check_row, order_columns
+from .columns import certificate_columns, check_row, order_columns
 from .format import (
     DATA_DIR,
     DATA_NUMBERING,
@@ -210,6 +210,7 @@ class RunStore(Handlers):
             dir=str(folder.resolve()),
             bench=self.bench,
             **order_columns(self.meta),
+            **certificate_columns(meta),
         )
 
     def _keep_valve_file(self, folder: Path) -> None:
@@ -300,6 +301,7 @@ class RunStore(Handlers):
                 result["name"],
                 CheckRecord.from_dict(c),
                 params,
+                step_name=str(result.get("step") or result["name"]),
                 time=when,
                 serial=self.meta.get("serial", ""),
                 valve=self.recipe.valve.id,

@@ -310,9 +310,12 @@ def test_an_order_across_two_benches_on_postgresql(pg, tmp_path):
     a, b = tmp_path / "bench-a", tmp_path / "bench-b"
     found = run(
         a, pg, "bench-A", "SN-7", twin={"stroke_time_ms": 80.0},
-        extra_meta={"order": "RO-PG-1", "stage": "as-found"},
+        extra_meta={"order": "RO-PG-1", "stage": "as-found"}, customer="Hydraulik Nord",
     )  # fmt: skip
-    left = run(b, pg, "bench-B", "SN-7", extra_meta={"order": "RO-PG-1", "stage": "as-left"})
+    left = run(
+        b, pg, "bench-B", "SN-7", extra_meta={"order": "RO-PG-1", "stage": "as-left"},
+        customer="Hydraulik Nord",
+    )  # fmt: skip
     r = bench(
         "order", "note", "RO-PG-1", "--finding", "pilot stage sluggish", "--part", "PLT-9",
         "--out", a, "--db", pg, "--bench", "bench-A", "--json",
@@ -343,6 +346,29 @@ def test_an_order_across_two_benches_on_postgresql(pg, tmp_path):
         assert c["change"] == pytest.approx(lb[name]["value"] - fa[name]["value"], rel=1e-12)
     assert server_free(doc, pg)
     assert count(pg, "SELECT count(*) FROM order_notes") == 1
+    # the certificate from the server (rows the benches wrote as they ran) is the one
+    # the two run folders and bench A's orders file give: model, customer, step names,
+    # the limits' wording
+    from bench.orders import OrderRun, _report, certificate, load_order_db, read_order
+    from bench.record import RunRecord
+    from bench.record.db import open_database
+
+    folders = _report(
+        "RO-PG-1",
+        [OrderRun.of_record(RunRecord.open(a / found.run_id)),
+         OrderRun.of_record(RunRecord.open(b / left.run_id))],
+        read_order(a, "RO-PG-1")["notes"],
+        "",
+    )  # fmt: skip
+    db = open_database(pg, office, readonly=True)
+    assert db is not None
+    try:
+        from_db = load_order_db(db, "RO-PG-1")
+    finally:
+        db.close()
+    assert from_db.found is not None and from_db.found.customer == "Hydraulik Nord"
+    assert from_db.found.valve_model != from_db.found.valve
+    assert certificate(from_db) == certificate(folders)
     for folder in (a, b):
         r = bench("db", "sync", "--out", folder, "--db", pg, "--json")
         assert json.loads(r.stdout)["pushed"] == 0, r.stdout
@@ -356,9 +382,9 @@ def server_free(doc: dict, url: str) -> bool:
     return doc["source"] == mask(url) and ":***@" in doc["source"]
 
 
-def test_a_server_at_schema_3_is_refused_then_upgraded_to_4_keeping_its_runs(server):
-    """A server of the previous version: refused by this program until `bench db
-    upgrade`, which applies migration 4 alone; its runs are kept, without an order."""
+def test_a_server_at_schema_3_is_refused_then_upgraded_keeping_its_runs(server):
+    """A server of an older version: refused by this program until `bench db upgrade`,
+    which applies migrations 4 and 5 alone; its runs are kept, without an order."""
     url = server.create_db()
     with psycopg.connect(url, autocommit=True) as c:
         c.execute(migrations.VERSION_TABLE.format(**migrations.TYPES["postgresql"]))
@@ -374,7 +400,7 @@ def test_a_server_at_schema_3_is_refused_then_upgraded_to_4_keeping_its_runs(ser
     r = bench("history", "--db", url, "--json")
     assert r.returncode == 2 and "schema version 3" in json.loads(r.stdout)["reason"]
     r = bench("db", "upgrade", "--db", url, "--json")
-    assert json.loads(r.stdout)["applied"] == [4], r.stdout
+    assert json.loads(r.stdout)["applied"] == [4, 5], r.stdout
     (row,) = json.loads(bench("history", "--db", url, "--json").stdout)["runs"]
     assert (row["run_id"], row["order"], row["stage"]) == ("20260101-000000-v3", None, None)
     assert count(url, "SELECT count(*) FROM order_notes") == 0

@@ -4,6 +4,7 @@ U and decisions and the change, checked against the two runs' own results.json."
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import threading
 from pathlib import Path
@@ -21,11 +22,17 @@ def order(tmp_path_factory):
         short_flow_recipe(tmp, str(ROOT / "recipes/valves/example-servo-40.yaml")),
         tmp / "runs",
     )
+    import yaml
+
+    doc = yaml.safe_load(recipe.read_text())
+    doc["steps"][0]["name"] = "flow at 70 bar"  # a step named otherwise than its procedure
+    recipe.write_text(yaml.safe_dump(doc))
     ids = {}
     for stage, bias, code in (("as-found", 1.2, 1), ("as-left", 0.1, 0)):
         r = bench(
             "run", recipe, "--no-ui", "--json", "--out", out, "--serial", "SN-77",
             "--order", "RO-2026-17", "--stage", stage, "--twin-set", f"null_bias_pct={bias}",
+            "--customer", "Hydraulik <Nord> GmbH",
         )  # fmt: skip
         assert r.returncode == code, r.stdout[-2000:] + r.stderr[-2000:]
         ids[stage] = json.loads(r.stdout)["run_id"]
@@ -253,3 +260,92 @@ def test_a_note_is_kept_locally_when_the_database_is_unreachable(tmp_path):
     assert doc["database"]["reached"] is False and "bench db sync" in doc["database"]["reason"]
     assert "s3cret" not in r.stdout and ":***@" in doc["database"]["url"]
     assert [n["finding"] for n in read_order(tmp_path, "RO-4")["notes"]] == ["x"]
+
+
+def _same_certificate(from_db, from_folders) -> None:
+    """The two reports of one order state the same: the certificate's HTML is the same,
+    and every change row's values, with every key the database row has."""
+    from bench.orders import certificate
+
+    assert certificate(from_db) == certificate(from_folders)
+    a, b = from_db.as_dict()["changes"], from_folders.as_dict()["changes"]
+    assert [(c["step"], c["characteristic"], c["unit"], c["limit"]) for c in a] == [
+        (c["step"], c["characteristic"], c["unit"], c["limit"]) for c in b
+    ]
+    for x, y in zip(a, b, strict=True):
+        for side in ("as_found", "as_left"):
+            assert x[side].items() <= y[side].items(), (x["characteristic"], side)
+
+
+def test_the_certificate_from_the_database_is_the_one_from_the_folders(order, tmp_path):
+    """The same order's certificate read from the run folders and from the database —
+    the runs folder's own index (written as the runs ran) and a shop database filled by
+    ``bench db sync`` — is the same page: the valve's model (not its catalogue id), the
+    customer, the steps by their names, the limits as the recipe words them."""
+    from bench.orders import load_order, load_order_db
+    from bench.record.db import open_database
+
+    out, _ = order
+    folders = load_order(out, "RO-2026-17")
+    ref = folders.found
+    assert ref is not None and ref.valve_model != ref.valve  # "<maker> <model>", not the id
+    assert ref.customer == "Hydraulik <Nord> GmbH"
+    assert {c.step for c in folders.rows} == {"flow at 70 bar"}
+    rated = next(c for c in folders.rows if c.characteristic == "rated_flow_pos_lpm")
+    assert rated.limit.endswith("± 10 %")  # the recipe's words, not min … max
+    db_url = f"sqlite:///{tmp_path / 'shop.sqlite'}"
+    assert (
+        json.loads(bench("db", "sync", "--out", out, "--db", db_url, "--json").stdout)["pushed"]
+        == 2
+    )
+    for url in (None, db_url):  # None: the runs folder's index.sqlite, the writer's rows
+        db = open_database(url, out, readonly=True)
+        assert db is not None
+        try:
+            rep = load_order_db(db, "RO-2026-17")
+            if url is None:  # the runs folder's own index holds runs, not the orders file
+                assert rep.notes == []
+                rep = dataclasses.replace(rep, notes=folders.notes)
+            _same_certificate(rep, folders)
+        finally:
+            db.close()
+    page = json.loads(
+        bench("report", "--order", "RO-2026-17", "--db", db_url, "--out", tmp_path / "o",
+              "--json").stdout
+    )["report"]  # fmt: skip
+    text = Path(page).read_text()
+    assert f"<td>Valve</td><td>{ref.valve_model}</td>" in text
+    assert "<td>Customer</td><td>Hydraulik &lt;Nord&gt; GmbH</td>" in text
+
+
+def test_a_sync_rewrites_check_rows_without_step_names(order, tmp_path):
+    """Rows written before schema version 5 (no step name, no limit wording, no valve
+    model): the next sync rewrites them from the records, and the certificate from the
+    database is then the one from the folders."""
+    import sqlite3
+
+    from bench.orders import load_order, load_order_db
+    from bench.record.db import open_database
+
+    out, ids = order
+    path = tmp_path / "old.sqlite"
+    url = f"sqlite:///{path}"
+    r = bench("db", "sync", "--out", out, "--db", url, "--json")
+    assert json.loads(r.stdout)["pushed"] == 2
+    with sqlite3.connect(path) as c:
+        c.execute("UPDATE checks SET step_name = '', limit_text = '' WHERE run_id = ?",
+                  [ids["as-left"]])  # fmt: skip
+        c.execute("UPDATE runs SET valve_model = '', customer = '' WHERE id = ?", [ids["as-left"]])
+    db = open_database(url, out, readonly=True)
+    assert db is not None
+    thin = load_order_db(db, "RO-2026-17")
+    db.close()
+    assert thin.left is not None and thin.left.valve_model == thin.left.valve  # the id alone
+    r = bench("db", "sync", "--out", out, "--db", url, "--json")
+    assert json.loads(r.stdout) == {"pushed": 1, "already": 1, "failed": 0}
+    db = open_database(url, out, readonly=True)
+    assert db is not None
+    try:
+        _same_certificate(load_order_db(db, "RO-2026-17"), load_order(out, "RO-2026-17"))
+    finally:
+        db.close()

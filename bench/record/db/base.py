@@ -18,7 +18,13 @@ from typing import Any
 
 from ...events import StoreError
 from ...outcome import Outcome
-from ..columns import CHECK_COLUMNS, ORDER_COLUMNS, RUN_COLUMNS, shown_status
+from ..columns import (
+    CERTIFICATE_COLUMNS,
+    CHECK_COLUMNS,
+    ORDER_COLUMNS,
+    RUN_COLUMNS,
+    shown_status,
+)
 from ..filters import EVERY, RunFilter
 from . import migrations
 from .url import DbUrl
@@ -66,7 +72,7 @@ CAMPAIGN_COLUMNS = (
     "dir",
 )
 #: every column of a run row this version writes
-ALL_RUN_COLUMNS = (*RUN_COLUMNS, "bench", *ORDER_COLUMNS)
+ALL_RUN_COLUMNS = (*RUN_COLUMNS, "bench", *ORDER_COLUMNS, *CERTIFICATE_COLUMNS)
 #: the columns of an order's note (a finding and/or replaced parts), in order
 NOTE_COLUMNS = ("id", "repair_order", "bench", "time", "operator", "finding", "parts")
 #: the most runs of repair orders the orders' list reads (the newest)
@@ -347,7 +353,7 @@ class SqlIndex:
         r["status"], r["reason"] = shown_status(r["status"], r["reason"] or "", r["pid"], r["host"])
         r["run_id"] = r["id"]
         r.setdefault("bench", "")
-        for col in ORDER_COLUMNS:
+        for col in (*ORDER_COLUMNS, *CERTIFICATE_COLUMNS):
             r[col] = r.get(col) or ""
         r["order"], r["stage"] = r["repair_order"] or None, r["stage"] or None
         return r
@@ -456,8 +462,8 @@ class SqlIndex:
     # ---- what sync compares ------------------------------------------------------------
     def sync_state(self, ids: Sequence[str]) -> dict[str, tuple[Any, ...]]:
         """For each of ``ids`` the database has: (status, ended, checks, report kept,
-        bench, checks written before the index held decisions — an older version's rows,
-        which a sync rewrites —, repair order, stage)."""
+        bench, checks written by an older version — before the index held decisions, or
+        step names and the limits' wording: a sync rewrites them —, repair order, stage)."""
         out: dict[str, tuple[Any, ...]] = {}
         for i in range(0, len(ids), 400):
             batch = list(ids[i : i + 400])
@@ -466,7 +472,8 @@ class SqlIndex:
                 "SELECT r.id, r.status, r.ended, r.bench, r.repair_order, r.stage, "
                 "(SELECT count(*) FROM checks c WHERE c.run_id = r.id) AS n, "
                 "(SELECT count(*) FROM reports p WHERE p.run_id = r.id) AS k, "
-                "(SELECT count(*) FROM checks c WHERE c.run_id = r.id AND c.decision = '') AS d "
+                "(SELECT count(*) FROM checks c WHERE c.run_id = r.id "
+                "AND (c.decision = '' OR c.step_name = '')) AS d "
                 f"FROM runs r WHERE r.id IN ({marks})",
                 batch,
             )

@@ -105,6 +105,17 @@ MIGRATIONS: tuple[Migration, ...] = (
         CREATE INDEX order_notes_by_order ON order_notes (repair_order, time)
         """,
     ),
+    Migration(
+        5,
+        "what an order's certificate states: each run's valve model and customer; each "
+        "check's step name and its limit as the recipe words it",
+        """
+        ALTER TABLE runs ADD COLUMN valve_model TEXT NOT NULL DEFAULT '';
+        ALTER TABLE runs ADD COLUMN customer TEXT NOT NULL DEFAULT '';
+        ALTER TABLE checks ADD COLUMN step_name TEXT NOT NULL DEFAULT '';
+        ALTER TABLE checks ADD COLUMN limit_text TEXT NOT NULL DEFAULT ''
+        """,
+    ),
 )
 #: the schema version this program writes and reads
 LATEST = MIGRATIONS[-1].version

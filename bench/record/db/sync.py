@@ -24,7 +24,7 @@ from typing import Any
 
 from ...events import StoreError
 from ...outcome import Outcome
-from ..columns import check_row, order_columns
+from ..columns import certificate_columns, check_row, order_columns
 from ..format import EVENTS, REPORT, RUN_JSON
 from ..protocols import SyncTarget
 from ..reader import RecordError, RunRecord
@@ -102,6 +102,7 @@ def record_rows(record: RunRecord, bench: str = "") -> tuple[dict[str, Any], lis
         "dir": str(record.path.resolve()),
         "bench": bench,
         **order_columns(meta),
+        **certificate_columns(meta),
     }
     times = step_times(record.path)
     rows = [
@@ -111,6 +112,7 @@ def record_rows(record: RunRecord, bench: str = "") -> tuple[dict[str, Any], lis
             step.procedure,
             c,
             step.params,
+            step_name=step.name,
             time=times.get(step.index, ended or record.started),
             serial=record.serial,
             valve=record.valve,
