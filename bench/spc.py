@@ -16,8 +16,24 @@ deviation, ``ddof = 1``; LSL/USL the runs' limits — the newest check's):
 * Confidence interval of Cpk (Bissell's normal approximation, 1 − α):
   Cpk ∓ z_{1−α/2}·√(1/(9n) + Cpk² / (2(n−1))).
 * Individuals chart: centre x̄, MR̄ the mean moving range |xᵢ − xᵢ₋₁|, limits
-  x̄ ± 2.66·MR̄ (2.66 = 3/d₂, d₂ = 1.128 for ranges of two); rule 1: a point beyond
-  either limit.
+  x̄ ± 2.66·MR̄ (2.66 = 3/d₂, d₂ = 1.128 for ranges of two, as the tables round it).
+* Moving-range chart: centre MR̄, UCL = 3.267·MR̄ (D₄ for ranges of two), LCL = 0; a
+  moving range above its UCL is flagged.
+* Run rules (the Western Electric rules, Western Electric Statistical Quality Control
+  Handbook, 1956) with σ̂ = MR̄/d₂ = MR̄/1.128 the short-term sigma of the individuals,
+  zones at x̄ ± 1σ̂ and ± 2σ̂; a point is flagged where it completes the pattern (so a
+  pattern is named once, at the point where it is first seen, and again at each later
+  point that continues it), each flag naming its rule:
+
+  1. one point beyond the control limits (x̄ ± 2.66·MR̄, i.e. 3σ̂);
+  2. two of three successive points beyond 2σ̂ on the same side — the flagged point
+     itself among them;
+  3. four of five successive points beyond 1σ̂ on the same side — the flagged point
+     itself among them;
+  4. eight successive points on the same side of the centre line (a point on it
+     breaks the run).
+
+  Rules 2–4 need their whole window (the 3rd, 5th, 8th point on): no flag before.
 * First-pass yield: the share of serial numbers whose first run (the earliest started)
   passed.
 * Measurement uncertainty: Ū the mean expanded uncertainty of the values; where
@@ -42,6 +58,21 @@ K = 2.0
 E2 = 2.66
 #: the confidence level of the intervals
 CONFIDENCE = 0.95
+#: d₂ for moving ranges of two: σ̂ = MR̄/d₂
+D2 = 1.128
+#: D₄ for moving ranges of two: the moving-range chart's UCL = D₄·MR̄
+D4 = 3.267
+#: the Western Electric rules: number → what it flags
+RULES = {
+    1: "one point beyond the control limits (3σ)",
+    2: "2 of 3 successive points beyond 2σ on the same side",
+    3: "4 of 5 successive points beyond 1σ on the same side",
+    4: "8 successive points on the same side of the centre line",
+}
+#: the rules of zones: rule → (window length, points needed, zone in σ)
+_ZONE_RULES = {2: (3, 2, 2.0), 3: (5, 4, 1.0)}
+#: the run rule's length
+RUN = 8
 
 
 @dataclass(frozen=True)
@@ -134,22 +165,103 @@ def cpk_interval(cpk: float, n: int, confidence: float = CONFIDENCE) -> tuple[fl
     return cpk - half, cpk + half
 
 
+def run_rules(
+    values: Sequence[float], center: float, sigma: float, ucl: float, lcl: float
+) -> dict[int, list[int]]:
+    """The indices each Western Electric rule (:data:`RULES`) flags in ``values`` (in the
+    order measured) about ``center`` with short-term sigma ``sigma`` and control limits
+    ``lcl`` … ``ucl``; see the module for where a point is flagged."""
+    side = [1 if v > center else -1 if v < center else 0 for v in values]
+    out: dict[int, list[int]] = {1: [i for i, v in enumerate(values) if v > ucl or v < lcl]}
+    for rule, (window, needed, k) in _ZONE_RULES.items():
+        beyond = [
+            s if abs(v - center) > k * sigma else 0 for v, s in zip(values, side, strict=True)
+        ]
+        out[rule] = [
+            i
+            for i in range(window - 1, len(values))
+            if beyond[i] != 0 and beyond[i - window + 1 : i + 1].count(beyond[i]) >= needed
+        ]
+    out[4] = [
+        i
+        for i in range(RUN - 1, len(values))
+        if side[i] != 0 and all(s == side[i] for s in side[i - RUN + 1 : i + 1])
+    ]
+    return out
+
+
 def individuals_chart(values: Sequence[float], run_ids: Sequence[str]) -> dict[str, Any]:
-    """Centre, MR̄ and the limits x̄ ± 2.66·MR̄ of the values in the order measured, and
-    the points beyond them (Western Electric rule 1)."""
+    """The individuals chart of the values in the order measured: centre, MR̄, the
+    limits x̄ ± 2.66·MR̄, σ̂ = MR̄/1.128, the points each run rule flags (``rules``: per
+    rule its description and indices; ``violations``: per flagged point its rules;
+    ``rule1``: the points beyond the limits, as before) and the moving-range chart
+    (centre MR̄, UCL 3.267·MR̄, LCL 0, the ranges above it)."""
     n = len(values)
     if n < 2:
         center0 = values[0] if values else None
-        return {"center": center0, "mr_bar": None, "ucl": None, "lcl": None, "rule1": []}
+        return {
+            "center": center0,
+            "mr_bar": None,
+            "ucl": None,
+            "lcl": None,
+            "sigma": None,
+            "sigma_estimate": "MR̄/1.128",
+            "rule1": [],
+            "rules": [],
+            "violations": [],
+            "moving_range": None,
+        }
     center = sum(values) / n
-    mr_bar = sum(abs(values[i] - values[i - 1]) for i in range(1, n)) / (n - 1)
+    mrs = [abs(values[i] - values[i - 1]) for i in range(1, n)]
+    mr_bar = sum(mrs) / (n - 1)
     ucl, lcl = center + E2 * mr_bar, center - E2 * mr_bar
+    sigma = mr_bar / D2
+    flagged = run_rules(values, center, sigma, ucl, lcl) if mr_bar > 0 else {r: [] for r in RULES}
     rule1 = [
-        {"index": i, "run_id": run_ids[i], "value": v, "side": "above" if v > ucl else "below"}
-        for i, v in enumerate(values)
-        if v > ucl or v < lcl
+        {
+            "index": i,
+            "run_id": run_ids[i],
+            "value": values[i],
+            "side": "above" if values[i] > ucl else "below",
+        }
+        for i in flagged[1]
     ]
-    return {"center": center, "mr_bar": mr_bar, "ucl": ucl, "lcl": lcl, "rule1": rule1}
+    by_point: dict[int, list[int]] = {}
+    for rule, idx in flagged.items():
+        for i in idx:
+            by_point.setdefault(i, []).append(rule)
+    violations = [
+        {
+            "index": i,
+            "run_id": run_ids[i],
+            "value": values[i],
+            "side": "above" if values[i] > center else "below",
+            "rules": sorted(by_point[i]),
+        }
+        for i in sorted(by_point)
+    ]
+    mr_ucl = D4 * mr_bar
+    return {
+        "center": center,
+        "mr_bar": mr_bar,
+        "ucl": ucl,
+        "lcl": lcl,
+        "sigma": sigma,
+        "sigma_estimate": "MR̄/1.128",
+        "rule1": rule1,
+        "rules": [
+            {"rule": r, "description": RULES[r], "indices": flagged[r]} for r in sorted(RULES)
+        ],
+        "violations": violations,
+        "moving_range": {
+            "center": mr_bar,
+            "ucl": mr_ucl,
+            "lcl": 0.0,
+            "values": mrs,
+            # the range between value i−1 and value i is numbered i
+            "beyond": [i + 1 for i, m in enumerate(mrs) if m > mr_ucl],
+        },
+    }
 
 
 def first_pass_yield(runs: Iterable[Mapping[str, Any]]) -> dict[str, Any]:

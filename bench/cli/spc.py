@@ -64,6 +64,24 @@ def text(d: dict[str, Any]) -> str:
             f"limits {_f(c['lcl'])} … {_f(c['ucl'])}; rule 1: {len(c['rule1'])} point(s) beyond"
         )
         lines += [f"  {p['run_id']}: {_f(p['value'])} ({p['side']})" for p in c["rule1"]]
+        mr = c["moving_range"]
+        lines.append(
+            f"moving-range chart: centre MR̄ {_f(mr['center'])}, UCL 3.267·MR̄ = "
+            f"{_f(mr['ucl'])}, LCL 0; {len(mr['beyond'])} range(s) above"
+        )
+        lines.append(
+            f"run rules (Western Electric), σ̂ = {c['sigma_estimate']} = {_f(c['sigma'])}{unit}:"
+        )
+        lines += [
+            f"  rule {r['rule']} ({r['description']}): {len(r['indices'])} point(s)"
+            for r in c["rules"]
+        ]
+        lines += [
+            f"  value #{p['index'] + 1} {p['run_id']}: {_f(p['value'])}{unit} ({p['side']} "
+            f"the centre) — rule{'s' if len(p['rules']) > 1 else ''} "
+            + ", ".join(str(r) for r in p["rules"])
+            for p in c["violations"]
+        ]
     y = d["first_pass_yield"]
     if y["serials"]:
         lines.append(

@@ -3,11 +3,15 @@ database holds), ``/orders/<order>`` (its certificate: as found and as left side
 each with U and its decision, the change, the findings and parts — the page ``bench report
 --order`` writes), ``/spc`` and ``/spc/<characteristic>`` (the capability ``bench spc``
 reports: n, mean, s, Cp and Cpk with their 95 % intervals, the individuals chart with its
-limits and rule-1 points, the first-pass yield, the Pareto of the failing checks).
+limits and the points its Western Electric run rules flag, the moving-range chart, the
+first-pass yield, the Pareto of the failing checks).
 
-The chart is drawn here as plain SVG (no plotting library): each value a circle carrying
-its run id and value (``data-run``, ``data-value``), a rule-1 point ``class='rule1'``,
-the centre line, the control limits (x̄ ± 2.66·MR̄) and the specification limits as lines.
+The charts are drawn here as plain SVG (no plotting library): each value a circle carrying
+its run id, value and the rules that flag it (``data-run``, ``data-value``,
+``data-rules``), its class the most serious of them (``rule1`` … ``rule4``, each its own
+colour, with the rule numbers written beside it; ``point`` when none does), the centre
+line, the control limits (x̄ ± 2.66·MR̄) and the specification limits as lines; the
+moving ranges with their centre MR̄ and UCL 3.267·MR̄ (a range above it ``mr-beyond``).
 """
 
 from __future__ import annotations
@@ -32,7 +36,10 @@ SHOP_CSS = (
     ".certificate>h1{display:none}"  # the page's own heading says it
     ".signatures{display:flex;gap:3em;margin-top:2em}.signatures div{border-top:1px solid"
     " #999;padding-top:.3em;min-width:14em;color:#555}"
-    "svg .rule1{fill:#b3261e}svg .point{fill:#1f5fa8}</style>"
+    "svg .rule1{fill:#b3261e}svg .point{fill:#1f5fa8}svg .rule2{fill:#d98c00}"
+    "svg .rule3{fill:#7b3fa0}svg .rule4{fill:#00838f}svg .mr-beyond{fill:#b3261e}"
+    ".legend span{margin-right:1.2em}.legend i{display:inline-block;width:.8em;height:.8em;"
+    "border-radius:50%;margin-right:.3em;vertical-align:middle}</style>"
 )
 
 
@@ -160,10 +167,17 @@ def spc_page(cap: Capability, filters: Mapping[str, Any], benches: Sequence[str]
         else "<p id='pareto-none'>No failing checks.</p>"
     )
     c = cap.chart
+    mr = c.get("moving_range") or {}
     chart_note = (
         f"<p class='note'>Individuals chart: centre {num(c['center'])}, MR̄ {num(c['mr_bar'])}, "
         f"limits {num(c['lcl'])} … {num(c['ucl'])} (x̄ ± 2.66·MR̄); rule 1: "
-        f"{len(c['rule1'])} point(s) beyond them.</p>"
+        f"{len(c['rule1'])} point(s) beyond them. Run rules (Western Electric) with "
+        f"σ̂ = {esc(c['sigma_estimate'])} = {num(c['sigma'])}{unit}.</p>"
+        + legend(cap)
+        + f"<div class='plot'>{mr_chart_svg(cap)}</div>"
+        f"<p class='note' id='mr-note'>Moving-range chart: centre MR̄ {num(mr.get('center'))}, "
+        f"UCL 3.267·MR̄ = {num(mr.get('ucl'))}, LCL 0; {len(mr.get('beyond', []))} range(s) "
+        "above.</p>"
         if c.get("ucl") is not None
         else ""
     )
@@ -179,6 +193,71 @@ def spc_page(cap: Capability, filters: Mapping[str, Any], benches: Sequence[str]
         f"<code>bench spc {esc(name)} --db URL --json</code></p>"
     )
     return page(f"Capability of {name}", content, "spc", SHOP_CSS)
+
+
+def legend(cap: Capability) -> str:
+    """What the marks of the individuals chart mean: each run rule, its colour, how many
+    points it flags."""
+    rules = cap.chart.get("rules") or []
+    if not rules:
+        return ""
+    items = "".join(
+        f"<span class='rule{r['rule']}' data-rule='{r['rule']}'><svg width='10' height='10'>"
+        f"<circle class='rule{r['rule']}' cx='5' cy='5' r='5'/></svg> rule {r['rule']}: "
+        f"{esc(r['description'])} — {len(r['indices'])}</span>"
+        for r in rules
+    )
+    return f"<p class='legend note' id='rules'>{items}</p>"
+
+
+def mr_chart_svg(cap: Capability, width: int = 720, height: int = 160) -> str:
+    """The moving-range chart of ``cap``: |xᵢ − xᵢ₋₁| in the order measured, the centre
+    MR̄ and the UCL 3.267·MR̄; empty with fewer than two values."""
+    mr = cap.chart.get("moving_range")
+    if not mr or not mr["values"]:
+        return ""
+    vals = list(mr["values"])
+    hi = max([*vals, mr["ucl"]]) * 1.08 or 1.0
+    left, right, top, bottom = 60, 90, 8, 22
+    w, h = width - left - right, height - top - bottom
+    n = len(vals)
+
+    def x(i: int) -> float:  # range i joins values i and i + 1 (numbered from 1)
+        return left + (w * i / n if n > 1 else w / 2)
+
+    def y(v: float) -> float:
+        return top + h * (hi - v) / hi
+
+    out = [
+        f"<svg xmlns='http://www.w3.org/2000/svg' id='mr-chart' viewBox='0 0 {width} {height}' "
+        f"width='{width}' height='{height}' role='img' aria-label='moving-range chart'>",
+        f"<rect x='{left}' y='{top}' width='{w}' height='{h}' fill='none' stroke='#999'/>",
+    ]
+    for key, v, colour, dash in (
+        ("mr_center", mr["center"], "#444", ""),
+        ("mr_ucl", mr["ucl"], "#d98c00", "6 3"),
+    ):
+        out.append(
+            f"<line class='limit' data-line='{key}' data-value='{v!r}' x1='{left}' "
+            f"x2='{left + w}' y1='{y(v):.2f}' y2='{y(v):.2f}' stroke='{colour}' "
+            f"stroke-dasharray='{dash}'/><text x='{left + w + 4}' y='{y(v) + 4:.2f}' "
+            f"font-size='11' fill='{colour}'>{'MR̄' if key == 'mr_center' else 'UCL'} "
+            f"{v:.4g}</text>"
+        )
+    path = " ".join(f"{x(i + 1):.2f},{y(v):.2f}" for i, v in enumerate(vals))
+    out.append(f"<polyline points='{path}' fill='none' stroke='#1f5fa8' stroke-width='1'/>")
+    beyond = set(mr["beyond"])
+    for i, v in enumerate(vals):
+        cls = "mr-beyond" if i + 1 in beyond else "point"
+        out.append(
+            f"<circle class='{cls}' data-value='{v!r}' cx='{x(i + 1):.2f}' cy='{y(v):.2f}' "
+            f"r='{5 if cls != 'point' else 3}'/>"
+        )
+    out.append(
+        f"<text x='{left + w / 2}' y='{height - 5}' font-size='11' text-anchor='middle'>"
+        f"moving range |xᵢ − xᵢ₋₁| [{esc(cap.unit)}]</text></svg>"
+    )
+    return "".join(out)
 
 
 def chart_svg(cap: Capability, width: int = 720, height: int = 300) -> str:
@@ -235,15 +314,23 @@ def chart_svg(cap: Capability, width: int = 720, height: int = 300) -> str:
         )
     path = " ".join(f"{x(i):.2f},{y(v):.2f}" for i, (_, v, _) in enumerate(pts))
     out.append(f"<polyline points='{path}' fill='none' stroke='#1f5fa8' stroke-width='1'/>")
-    beyond = {p["index"] for p in c.get("rule1", [])}
+    flagged = {p["index"]: p["rules"] for p in c.get("violations", [])}
     for i, (run_id, v, t) in enumerate(pts):
-        cls = "rule1" if i in beyond else "point"
+        rules = flagged.get(i, [])
+        cls = f"rule{min(rules)}" if rules else "point"
         stamp = time.strftime("%Y-%m-%d %H:%M", time.localtime(t)) if t else ""
+        said = f" — rule {', '.join(map(str, rules))}" if rules else ""
         out.append(
             f"<circle class='{cls}' data-run='{esc(run_id)}' data-value='{v!r}' "
-            f"cx='{x(i):.2f}' cy='{y(v):.2f}' r='{5 if cls == 'rule1' else 3.5}'>"
-            f"<title>{esc(run_id)} {stamp}: {v:.4g}</title></circle>"
+            f"data-rules='{' '.join(map(str, rules))}' "
+            f"cx='{x(i):.2f}' cy='{y(v):.2f}' r='{5 if rules else 3.5}'>"
+            f"<title>{esc(run_id)} {stamp}: {v:.4g}{said}</title></circle>"
         )
+        if rules:
+            out.append(
+                f"<text class='rule-label' x='{x(i):.2f}' y='{y(v) - 8:.2f}' font-size='10' "
+                f"text-anchor='middle'>{','.join(map(str, rules))}</text>"
+            )
     for v in (lo + pad, hi - pad):
         out.append(
             f"<text x='{left - 4}' y='{y(v) + 4:.2f}' font-size='11' text-anchor='end'>"

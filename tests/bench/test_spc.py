@@ -109,3 +109,106 @@ def test_a_large_uncertainty_gives_a_second_figure_without_it():
     assert got["uncertainty"]["cpk_corr"] == pytest.approx((1 - xbar) / (3 * s_corr))
     small = capability("null_bias_pct", [{**r, "uncertainty": 0.05} for r in rows]).as_dict()
     assert not small["uncertainty"]["large"] and "cp_corr" not in small["uncertainty"]
+
+
+# ---- run rules on the individuals chart: hand-constructed series -----------------------
+# Centre 0, σ̂ = 1, control limits ±3: each series is built so that one rule fires at the
+# points listed (worked out by hand in the comments) and no other rule fires at all.
+from bench.spc import individuals_chart, run_rules  # noqa: E402
+
+NONE = [0.5, -0.5] * 6  # inside 1σ, alternating sides: nothing
+RULE1 = [0.5, 3.5, -0.5, 0.5, -3.2, 0.5]  # #1 above +3, #4 below −3
+# #0/#1 beyond 2σ on opposite sides: not rule 2; #4 #6 above 2σ (window 4–6: flags 6;
+# the window ending at 4 holds one); #8 #10 below −2σ (window 8–10: flags 10)
+RULE2 = [2.5, -2.5, 0.5, 0.5, 2.2, -0.5, 2.4, 0.5, -2.5, 0.5, -2.1]
+# #0 #1 #3 #4 above +1σ (window 0–4: flags 4); #6 #7 #9 #10 below −1σ (window 6–10:
+# flags 10); the windows ending at 5 and 9 hold only three
+RULE3 = [1.5, 1.2, -0.5, 1.8, 1.1, -0.5, -1.5, -1.5, 0.5, -1.5, -1.5, 0.5]
+# #1–#9 above (nine: the 8th and 9th flagged); #10 on the centre line breaks the run;
+# #11–#17 above (seven: none); #18 below
+RULE4 = [-0.2, *[0.3] * 9, 0.0, *[0.3] * 7, -0.3]
+
+
+@pytest.mark.parametrize(
+    ("series", "expected"),
+    [
+        (NONE, {}),
+        (RULE1, {1: [1, 4]}),
+        (RULE2, {2: [6, 10]}),
+        (RULE3, {3: [4, 10]}),
+        (RULE4, {4: [8, 9]}),
+    ],
+    ids=["none", "rule1", "rule2", "rule3", "rule4"],
+)
+def test_each_run_rule_fires_exactly_where_the_series_has_its_pattern(series, expected):
+    got = run_rules(series, center=0.0, sigma=1.0, ucl=3.0, lcl=-3.0)
+    assert got == {r: expected.get(r, []) for r in (1, 2, 3, 4)}
+
+
+def test_the_chart_estimates_sigma_from_the_moving_range_and_names_each_flags_rule():
+    """Ten alternating values ±1 and one at 12: x̄ = 12/21, MR̄ = (19·2 + 13)/20 = 2.55,
+    σ̂ = MR̄/1.128; only the 12 is beyond x̄ ± 2.66·MR̄ (rule 1) — beyond 1σ̂ and 2σ̂ it is
+    alone, and the others alternate sides —; its moving range 13 is above 3.267·MR̄."""
+    x = [1.0, -1.0] * 10 + [12.0]
+    ids = [f"r{i}" for i in range(len(x))]
+    c = individuals_chart(x, ids)
+    mean, mr_bar = 12 / 21, (19 * 2 + 13) / 20
+    assert c["center"] == pytest.approx(mean) and c["mr_bar"] == pytest.approx(mr_bar)
+    assert c["sigma"] == pytest.approx(mr_bar / 1.128) and c["sigma_estimate"] == "MR̄/1.128"
+    assert (c["ucl"], c["lcl"]) == pytest.approx((mean + 2.66 * mr_bar, mean - 2.66 * mr_bar))
+    assert c["violations"] == [
+        {"index": 20, "run_id": "r20", "value": 12.0, "side": "above", "rules": [1]}
+    ]
+    assert [p["index"] for p in c["rule1"]] == [20]  # the key of before, kept
+    assert [(r["rule"], r["indices"]) for r in c["rules"]] == [(1, [20]), (2, []), (3, []), (4, [])]
+    mr = c["moving_range"]
+    assert mr["ucl"] == pytest.approx(3.267 * mr_bar) and mr["lcl"] == 0.0
+    assert mr["values"] == pytest.approx([2.0] * 19 + [13.0])
+    assert mr["beyond"] == [20]  # the range between value 19 and value 20
+
+
+def test_a_point_flagged_by_several_rules_names_them_all_in_the_json_text_and_chart():
+    """Eight values between 2σ̂ and 3σ̂ above the centre after a calm start (±0.1
+    alternating, inside 1σ̂): rules 2, 3 and 4 on the same points; the text table and the
+    dashboard's chart say which."""
+    from bench.cli.spc import text
+    from bench.web.shop import spc_page
+
+    calm = [0.1, -0.1] * 50
+    x = calm + [0.45] * 8
+    rows = [
+        {"run_id": f"r{i:02d}", "value": v, "min": -1.0, "max": 1.0, "time": 1.7e9 + i}
+        for i, v in enumerate(x)
+    ]
+    cap = capability("null_bias_pct", rows)
+    c = cap.chart
+    # reference: σ̂ and the zones from numpy, the patterns counted here
+    xa = np.array(x)
+    sigma = np.abs(np.diff(xa)).mean() / 1.128
+    z = (xa - xa.mean()) / sigma
+    assert c["sigma"] == pytest.approx(sigma)
+    assert 2 < z[-1] < 3  # beyond 2σ̂, inside the limits (2.66·MR̄ = 2.9925σ̂)
+    assert all(abs(v) < 1 for v in z[:100])  # the calm ones inside 1σ̂, alternating
+    last = len(x) - 1
+    want = {
+        2: list(range(101, last + 1)),  # from the 2nd of the eight
+        3: list(range(103, last + 1)),  # from the 4th
+        4: [last],  # the 8th
+    }
+    got = {r["rule"]: r["indices"] for r in c["rules"]}
+    assert got == {1: [], **want}
+    assert next(p for p in c["violations"] if p["index"] == last)["rules"] == [2, 3, 4]
+    doc = {**cap.as_dict()}
+    assert json.loads(json.dumps(doc))["chart"]["violations"][-1]["rules"] == [2, 3, 4]
+    t = text(doc)
+    assert f"value #{last + 1} r{last}: 0.45 (above the centre) — rules 2, 3, 4" in t
+    assert "σ̂ = MR̄/1.128" in t and "UCL 3.267·MR̄" in t
+    page = spc_page(cap, {}, [])
+    import re
+
+    circles = re.findall(r"<circle class='(\w+)' data-run='(r\d+)'[^>]*data-rules='([^']*)'", page)
+    assert len(circles) == len(x)
+    marks = {run: (cls, rules) for cls, run, rules in circles}
+    assert marks[f"r{last}"] == ("rule2", "2 3 4")  # the most serious rule's mark
+    assert marks["r101"] == ("rule2", "2") and marks["r00"] == ("point", "")
+    assert "id='mr-chart'" in page and "data-line='mr_ucl'" in page

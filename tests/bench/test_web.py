@@ -706,11 +706,19 @@ def test_the_capability_page_against_statistics_of_its_own(order_client, shop):
     # the chart: one circle per value, rule 1 the values beyond x̄ ± 2.66·MR̄
     mr = statistics.fmean(abs(values[i] - values[i - 1]) for i in range(1, len(values)))
     ucl, lcl = mean + 2.66 * mr, mean - 2.66 * mr
-    circles = re.findall(
-        r"<circle class='(point|rule1)' data-run='([^']*)' data-value='([^']*)'", r.text
+    found = re.findall(
+        r"<circle class='(point|rule\d)' data-run='([^']*)' data-value='([^']*)' "
+        r"data-rules='([^']*)'",
+        r.text,
     )
+    circles = [(cls, run, v) for cls, run, v, _ in found]
     assert [float(v) for _, _, v in circles] == values
     beyond = [run for cls, run, _ in circles if cls == "rule1"]
+    # rule 4, counted here: the 8th and later of successive values on one side of x̄
+    side = [(v > mean) - (v < mean) for v in values]
+    run4 = [i for i in range(7, len(values)) if side[i] and len(set(side[i - 7 : i + 1])) == 1]
+    assert [i for i, (*_, rules) in enumerate(found) if "4" in rules.split()] == run4
+    assert run4  # the 60 copies of one run sit on one side of the centre
     assert beyond == [run for run, v, _, _ in rows if v > ucl or v < lcl]
     assert beyond == [ids[0]]  # the worn valve's slow response, among 62 good ones
     lines = dict(re.findall(r"data-line='(\w+)' data-value='([^']*)'", r.text))
@@ -783,6 +791,21 @@ def test_the_orders_and_capability_pages_in_a_real_browser(shop, order_db, tmp_p
         assert [m.get_attribute("data-run") for m in marked] == [ids[0]]
         colour = driver.execute_script("return getComputedStyle(arguments[0]).fill", marked[0])
         assert colour == "rgb(179, 38, 30)"  # marked red
+        # the other rules' points: each rule its own colour, none the plain points' blue
+        fills = {}
+        for rule in (2, 3, 4):
+            for m in driver.find_elements(By.CSS_SELECTOR, f"#chart circle.rule{rule}"):
+                fills.setdefault(rule, set()).add(
+                    driver.execute_script("return getComputedStyle(arguments[0]).fill", m)
+                )
+        assert fills, "no point flagged by rules 2-4"  # the 60 copies: rule 4 at least
+        plain = driver.execute_script(
+            "return getComputedStyle(document.querySelector('#chart circle.point')).fill"
+        )
+        seen = [f for fs in fills.values() for f in fs]
+        assert len(set(seen)) == len(fills) and plain not in seen and colour not in seen
+        assert driver.find_element(By.ID, "mr-chart").size["height"] > 50
+        assert "rule 4" in driver.find_element(By.ID, "rules").text
         driver.save_screenshot(str(tmp_path / "spc.png"))
         assert [e for e in driver.get_log("browser") if e["level"] == "SEVERE"] == []
     finally:
