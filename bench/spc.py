@@ -1,10 +1,10 @@
 """Process capability of one characteristic across runs (``bench spc``): from the check
 rows of a results database (:meth:`RunIndex.checks` under a :class:`RunFilter`, every
 bench's), the sample statistics, Cp and Cpk with confidence intervals, an individuals
-control chart's limits and its Western Electric rule 1 violations, the first-pass yield of
-the runs' serials and a Pareto of their failing checks; and, where the measurement's own
-uncertainty is a large share of the tolerance, Cp and Cpk with it removed from the
-observed spread.
+control chart's limits and the points its Western Electric run rules flag, the
+moving-range chart's limits, the first-pass yield of the runs' serials and a Pareto of
+their failing checks; and, where the measurement's own uncertainty is a large share of
+the tolerance, Cp and Cpk with it removed from the observed spread.
 
 Formulas (n values x₁ … xₙ in the order measured, x̄ their mean, s their sample standard
 deviation, ``ddof = 1``; LSL/USL the runs' limits — the newest check's):

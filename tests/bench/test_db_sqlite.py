@@ -367,3 +367,43 @@ def test_an_index_of_version_3_on_read_only_media_shows_no_orders(tmp_path):
     assert migrated.version() == migrations.LATEST
     assert [r["order"] for r in migrated.rows()] == [None]
     migrated.close()
+
+
+def test_an_index_of_version_4_on_read_only_media_gives_the_thinner_certificate(tmp_path):
+    """Before schema version 5 the rows had no valve model, customer, step name or limit
+    wording: through the views the order still reads, its step named by its procedure,
+    its valve by its catalogue id, its limit as min … max."""
+    from bench.orders import load_order_db
+    from bench.record.db.sqlite import SqliteIndex
+
+    path = tmp_path / "index.sqlite"
+    old = sqlite3.connect(path)
+    old.execute(migrations.VERSION_TABLE.format(**migrations.TYPES["sqlite"]))
+    for m in migrations.MIGRATIONS[:4]:
+        for statement in m.statements("sqlite"):
+            old.execute(statement)
+        old.execute("INSERT INTO schema_version VALUES (?, ?, 0)", [m.version, m.description])
+    old.execute(
+        "INSERT INTO runs (id, started, status, reason, valve, serial, pid, host, dir, bench, "
+        "repair_order, stage) VALUES ('20260101-000000-v4', 1.0, 'passed', '', 'v', 'SN-0', "
+        "1, 'elsewhere', '/x', 'A', 'RO-1', 'as-found')"
+    )
+    old.execute(
+        "INSERT INTO checks (run_id, step, procedure, characteristic, unit, value, min, max, "
+        "passed, time, serial, valve, device, bench, decision, rule) VALUES "
+        "('20260101-000000-v4', 0, 'flow', 'null_bias_pct', '%', 0.2, -1.0, 1.0, 1, 1.0, "
+        "'SN-0', 'v', 'twin', 'A', 'pass', 'simple')"
+    )
+    old.commit()
+    old.close()
+    before = path.read_bytes()
+    index = SqliteIndex.__new__(SqliteIndex)
+    index.url, index.path, index._depth = parse(f"sqlite:///{path}"), path, 0
+    index.db = sqlite3.connect(f"{path.as_uri()}?mode=ro", uri=True)
+    index._compat(4)
+    rep = load_order_db(index, "RO-1")
+    (row,) = rep.rows
+    assert (row.step, row.limit) == ("flow", "-1 … 1")
+    assert rep.found is not None and (rep.found.valve_model, rep.found.customer) == ("v", "")
+    index.db.close()
+    assert path.read_bytes() == before

@@ -106,7 +106,8 @@ class SqliteIndex(SqlIndex):
         what it lacks as empty (the file is not touched): before version 2 the bench of
         every row and the tables of migration 2, before 3 the checks' uncertainty,
         decision and rule, before 4 the runs' repair order, stage and part and the
-        orders' notes."""
+        orders' notes, before 5 the runs' valve model and customer and the checks' step
+        name and limit wording."""
         has_checks = self._table_exists("checks")
         lacking = []  # what the checks table lacks, as select expressions
         run_lacking = []  # and the runs table
@@ -117,6 +118,9 @@ class SqliteIndex(SqlIndex):
             lacking += ["NULL AS uncertainty", "'' AS decision", "'' AS rule"]
         if current < 4:
             run_lacking += ["'' AS repair_order", "'' AS stage", "'' AS part"]
+        if current < 5:
+            run_lacking += ["'' AS valve_model", "'' AS customer"]
+            lacking += ["'' AS step_name", "'' AS limit_text"]
         if run_lacking:
             self.db.execute(
                 f"CREATE TEMP VIEW runs AS SELECT *, {', '.join(run_lacking)} FROM main.runs"
@@ -129,8 +133,12 @@ class SqliteIndex(SqlIndex):
             for statement in migrations.MIGRATIONS[0].statements("sqlite")[1:2]:
                 self.db.execute(statement.replace("TABLE IF NOT EXISTS", "TEMP TABLE"))
             self.db.execute("ALTER TABLE temp.checks ADD COLUMN bench TEXT NOT NULL DEFAULT ''")
-            for statement in migrations.MIGRATIONS[2].statements("sqlite"):
-                self.db.execute(statement.replace("ALTER TABLE checks", "ALTER TABLE temp.checks"))
+            for m in (migrations.MIGRATIONS[2], migrations.MIGRATIONS[4]):
+                for statement in m.statements("sqlite"):
+                    if statement.startswith("ALTER TABLE checks"):
+                        self.db.execute(
+                            statement.replace("ALTER TABLE checks", "ALTER TABLE temp.checks")
+                        )
         for m in migrations.MIGRATIONS[1:4]:  # the tables of migrations 2 and 4, empty
             if current < m.version:
                 for statement in m.statements("sqlite"):
