@@ -399,6 +399,19 @@ class TwinDevice(BaseDevice):
         with self._lock:
             self._command = float(np.clip(u, -1.0, 1.0))
 
+    def retarget(
+        self, circuit: Circuit, supply_pressure_bar: float, tank_pressure_bar: float | None
+    ) -> None:
+        """Switch the manifold and set the supply's (and tank's) target at once, without
+        waiting for the pressures to settle: a DAQ's outputs changed while it streams
+        (the supply ramps toward the target in the samples that follow)."""
+        self._set_tank(tank_pressure_bar)
+        with self._lock:
+            self._twin.set_circuit(circuit)
+            self.circuit = circuit
+            self._supply_target_pa = max(0.0, supply_pressure_bar) * BAR
+            self._is_safe = False
+
     def idle(self, duration_s: float) -> None:
         """Let ``duration_s`` pass with the held command and supply (paced if real time)."""
         self._check_usable()

@@ -16,8 +16,8 @@ from core.channels import Circuit
 from ...base import DeviceFault, FaultCode
 from ...rigfile import AnalogWiring, CounterWiring, RigFile
 from ...twin import TwinDevice
+from .engine import Engine
 from .status import (
-    CONTINUOUS_SEGMENT_S,
     E_INVALID_ATTRIBUTE_VALUE,
     E_RESOURCE_RESERVED,
     IDLE_S,
@@ -43,6 +43,9 @@ class TwinRig:
             w.physical: w for w in (*rig.channels.values(), *rig.outputs)
         }
         self.lines: dict[str, bool] = dict.fromkeys(rig.lines, False)
+        #: every digital line's level (the rig file's lines and any other a DO drove);
+        #: a line nothing drives reads low (an X-series line's pull-down)
+        self.levels: dict[str, bool] = {}
         self.ao: dict[str, float] = {}  # physical → held value, SI (V or A)
         self.counts: dict[str, float] = {}  # counter physical → pulses so far
         self.state = "idle"
@@ -51,6 +54,8 @@ class TwinRig:
         self.pacing: list[Any] = []
         self.acquisition: Acquisition | None = None
         self._pending: Acquisition | None = None
+        #: the timing engine of streaming tasks while it runs (or is about to)
+        self.engine: Engine | None = None
         self._applied: tuple[Circuit, float, float | None] | None = None
         self._lock = threading.Lock()
         self._wake = threading.Event()
@@ -70,6 +75,8 @@ class TwinRig:
         acq = self.acquisition or self._pending
         if acq is not None:
             acq.stop.set()
+        if self.engine is not None:
+            self.engine.stop.set()
         self.device.stop()
         self._wake.set()
         if self._thread:
@@ -84,24 +91,98 @@ class TwinRig:
     def write_lines(self, values: dict[str, bool]) -> None:
         with self._lock:
             for line, v in values.items():
+                self.levels[line] = bool(v)
                 if line in self.lines:
                     self.lines[line] = bool(v)
         self._wake.set()
 
+    def level(self, line: str) -> bool:
+        """A digital line's level (what a DI reads: a DO's own output read back)."""
+        with self._lock:
+            return self.levels.get(line, False)
+
     def write_ao(self, values: dict[str, float]) -> None:
+        self.hold_ao(values)
+
+    def hold_ao(self, values: dict[str, float], wake: bool = True) -> None:
+        """Analogue outputs held at ``values`` (physical → SI, V or A)."""
         with self._lock:
             self.ao.update(values)
         cmd = self.rig.command
         if cmd.physical in values:
             self.device.hold_command(float(cmd.to_value(values[cmd.physical] / cmd.si_factor)))
+        if wake:
+            self._wake.set()
+
+    def held_signal(self, w: AnalogWiring) -> float:
+        """The value an AO holds, in the wiring's signal unit (V, mA)."""
+        return self._held(w)
+
+    def retarget(self) -> None:
+        """While the engine streams: take up a manifold, supply or tank change at once
+        (the supply ramps in the samples that follow), without waiting to settle."""
+        want = self._wanted()
+        if want != self._applied:
+            self._applied = want
+            log.info("while streaming: manifold %s, supply %g bar, tank %s bar", *want)
+            self.device.retarget(*want)
+
+    # ---- the timing engine ---------------------------------------------------------------
+    def start_streaming(self, tasks: list[Task], rate: float) -> Engine:
+        """Start ``tasks`` on the timing engine (started at ``rate`` if it is not
+        running; it must run at least as fast as each of them)."""
+        top = max(t.rate for t in tasks)
+        for _ in range(3):  # an engine that is ending is let end, then a new one starts
+            with self._lock:
+                if self.acquisition is not None or self._pending is not None:
+                    raise DaqmxStatus(
+                        E_RESOURCE_RESERVED,
+                        "the device's timing engine is in use by a finite acquisition",
+                    )
+                engine = self.engine
+                if engine is None:
+                    engine = self.engine = Engine(self, rate)
+            if top > engine.rate * (1 + 1e-9):
+                raise DaqmxStatus(
+                    E_RESOURCE_RESERVED,
+                    f"the twin's timing engine runs at {engine.rate:g} Hz for the tasks "
+                    f"already running; a task at {top:g} Hz must start first (or alone)",
+                )
+            if engine.add(tasks):
+                break
+            engine.finished.wait(5.0)
+            with self._lock:
+                if self.engine is engine:
+                    self.engine = None
+        else:
+            raise DaqmxStatus(E_RESOURCE_RESERVED, "the device's timing engine did not restart")
         self._wake.set()
+        return engine
+
+    def stop_streaming(self, task: Task, wait_s: float = 5.0) -> None:
+        """Take ``task`` off the engine; the engine ends (synchronously) with its last task."""
+        engine = self.engine
+        if engine is None:
+            return
+        if engine.remove(task):
+            engine.stop.set()
+            if engine.running.is_set() or self.engine is engine:
+                self.device.stop()
+                self._wake.set()
+                if not engine.finished.wait(wait_s):
+                    log.warning("twin rig: the timing engine did not end within %g s", wait_s)
 
     def sample_now(self, chans: list[Chan]) -> np.ndarray:
-        """One on-demand sample of ``chans`` (SI signals; counters in pulses)."""
+        """One on-demand sample of ``chans`` (SI signals; counters in pulses; digital
+        levels 0/1)."""
+        if all(c.kind in ("di", "do") for c in chans):
+            return np.array([float(self.level(c.line)) for c in chans])
         values = self.device.read().values
         return np.array([self._signal(c, values) for c in chans])
 
     def _signal(self, c: Chan, values: dict[str, float]) -> float:
+        if c.kind in ("di", "do"):
+            return float(self.level(c.line))
         w = c.wiring
         if isinstance(w, CounterWiring):
             return float(math.floor(self.counts.get(c.physical, 0.0)))
@@ -124,7 +205,7 @@ class TwinRig:
 
     def submit(self, acq: Acquisition) -> None:
         with self._lock:
-            if self.acquisition is not None or self._pending is not None:
+            if self.engine is not None or self.acquisition is not None or self._pending is not None:
                 raise DaqmxStatus(
                     E_RESOURCE_RESERVED,
                     "the device's timing engine is in use by another running task",
@@ -170,6 +251,10 @@ class TwinRig:
                             self.acquisition = None
                         acq.finished.set()
                     continue
+                engine = self.engine
+                if engine is not None:
+                    self._stream(engine)
+                    continue
                 want = self._wanted()
                 if want != self._applied:
                     self._configure(*want)
@@ -182,6 +267,32 @@ class TwinRig:
                 log.exception("twin rig: unexpected error")
                 self.state = "fault"
                 time.sleep(IDLE_S)
+
+    def _stream(self, engine: Engine) -> None:
+        self.state = "streaming"
+        produced = 0
+        try:
+            if not engine.stop.is_set():
+                produced = engine.run()
+        except DeviceFault as e:
+            if e.code is not FaultCode.NO_ANSWER:
+                log.warning("twin rig: streaming: %s", e.reason)
+            self._on_fault(e)
+        finally:
+            with engine.lock:
+                engine.stop.set()  # no task joins an engine that has ended
+            with self._lock:
+                if self.engine is engine:
+                    self.engine = None
+            with engine.lock:
+                left = list(engine.members)
+                engine.members.clear()
+            if self.answering:
+                for task in left:
+                    task.end()
+            engine.finished.set()
+            self.state = "settled"
+            log.info("timing engine at %g Hz ended: %d samples", engine.rate, produced)
 
     def _on_fault(self, e: DeviceFault) -> None:
         if e.code is FaultCode.NO_ANSWER:
@@ -236,9 +347,6 @@ class TwinRig:
         self.state = "running"
         produced = 0
         try:
-            if acq.continuous:
-                produced = self._acquire_continuous(acq)
-                return
             if n < 2:
                 raise DaqmxStatus(E_INVALID_ATTRIBUTE_VALUE, "a finite task needs 2 samples")
             chunks = self.device.acquire(ao_waveform(command, rate), rate, load)
@@ -248,7 +356,7 @@ class TwinRig:
                 k = len(chunk)
                 for task in acq.inputs:
                     if task.running:
-                        task.push(self._block(task, chunk.data, 1.0 / rate))
+                        task.push(self.block(task, chunk.data, 1.0 / rate))
                 produced += k
                 self.frames_sent += k
             self.pacing.append(self.device.pacing_stats)
@@ -267,34 +375,19 @@ class TwinRig:
             self.state = "settled"
             log.info("acquisition of %d samples at %g Hz: %d played", n, rate, produced)
 
-    def _acquire_continuous(self, acq: Acquisition) -> int:
-        """A continuous run: segments of ``CONTINUOUS_SEGMENT_S`` on the twin's clock, one
-        after another, with the outputs as held at each segment's start, until stopped."""
-        rig, rate, produced = self.rig, acq.rate, 0
-        seg = max(2, round(rate * CONTINUOUS_SEGMENT_S))
-        while not acq.stop.is_set() and not self._halt.is_set():
-            command = np.full(seg, float(rig.command.to_value(self._held(rig.command))))
-            for chunk in self.device.acquire(ao_waveform(command, rate), rate, None):
-                if acq.stop.is_set():
-                    self.device.stop()
-                for task in acq.inputs:
-                    if task.running:
-                        task.push(self._block(task, chunk.data, 1.0 / rate))
-                produced += len(chunk)
-                self.frames_sent += len(chunk)
-            self.pacing.append(self.device.pacing_stats)
-            self.pacing[:] = self.pacing[-100:]
-        return produced
-
     def _held(self, w: AnalogWiring) -> float:
         return float(self.ao.get(w.physical, w.to_signal(0.0) * w.si_factor) / w.si_factor)
 
-    def _block(self, task: Task, data: dict[str, np.ndarray], dt_s: float) -> np.ndarray:
+    def block(self, task: Task, data: dict[str, np.ndarray], dt_s: float) -> np.ndarray:
+        """The task's channels over a chunk of the twin's samples (channels × samples):
+        the signals its transducers emit (SI), counts, digital levels (0/1)."""
         n = len(next(iter(data.values())))
         rows = np.zeros((len(task.chans), n))
         for i, c in enumerate(task.chans):
             w = c.wiring
-            if isinstance(w, CounterWiring):
+            if c.kind in ("di", "do"):
+                rows[i] = float(self.level(c.line))
+            elif isinstance(w, CounterWiring):
                 q = np.nan_to_num(data["flow"])
                 start = self.counts.get(c.physical, 0.0)
                 cum = start + np.cumsum(_pulses(w, q, dt_s))

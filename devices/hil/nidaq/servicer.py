@@ -17,13 +17,16 @@ from nidaqmx._stubs import nidaqmx_pb2_grpc as pb_grpc
 from session_pb2 import Session
 
 from .device import ServedDevice, expand
+from .engine import clock_ticks
 from .peers import peer_port
 from .rig import TwinRig
 from .status import (
+    ALLOW_REGEN,
     BUS_PCIE,
     CHAN_TYPES,
     CONTINUOUS,
     COUNT_EDGES,
+    DONT_ALLOW_REGEN,
     DRIVER_VERSION,
     E_ATTRIBUTE_NOT_SUPPORTED,
     E_CHAN_ALREADY_IN_TASK,
@@ -35,20 +38,29 @@ from .status import (
     E_INVALID_TERM,
     E_NO_CHANS,
     E_NO_MORE_SPACE,
+    E_NUM_LINES_MISMATCH,
     E_OUTPUT_BUFFER_EMPTY,
     E_PHYS_CHAN_MEAS_TYPE,
     E_PHYSICAL_CHAN_DOES_NOT_EXIST,
     E_READ_BUFFER_TOO_SMALL,
     E_SAMP_RATE_TOO_HIGH,
+    E_SAMPLES_CAN_NOT_YET_BE_WRITTEN,
     E_SAMPLES_NO_LONGER_AVAILABLE,
     E_SAMPLES_NOT_YET_AVAILABLE,
     E_SAMPLES_WILL_NEVER_BE_AVAILABLE,
     E_SAMPS_PER_CHAN_TOO_BIG,
+    E_TASK_NOT_RUNNING,
     E_TASK_RUNNING,
     E_TOO_MANY,
+    E_WAIT_NEXT_CLK_MISSED,
+    E_WAIT_NEXT_CLK_MISSED_3,
+    E_WAIT_NEXT_CLK_NOT_SUPPORTED,
+    E_WAIT_UNTIL_DONE,
+    E_WRITE_FAILS_BUFFER_SIZE_AUTO,
     E_WRITE_NUM_CHANS_MISMATCH,
     FINITE,
     GROUP_BY_SCAN,
+    HWTSP,
     MAX_BUFFER_VALUES,
     MAX_CHANNELS,
     MAX_ON_DEMAND_SAMPLES,
@@ -85,7 +97,7 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
         self.calls: dict[str, int] = {}
         #: errors answered, by DAQmx code ("internal": an unexpected exception)
         self.error_codes: dict[str, int] = {}
-        names = {k: set(device.physical(k)) for k in ("ai", "ao", "ctr", "line")}
+        names = {k: set(device.physical(k)) for k in ("ai", "ao", "ctr", "line", "port")}
         self._physical = names
         self._canonical = {k: {n.lower(): n for n in v} for k, v in names.items()}
 
@@ -260,14 +272,18 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
 
     def IsTaskDone(self, request, context):
         task = self._task(request.task)
+        self._raise_async(task)
         return pb.IsTaskDoneResponse(is_task_done=task.done or not task.running)
 
     def WaitUntilTaskDone(self, request, context):
         task = self._task(request.task)
         wait = _wait_s(request.time_to_wait)
         with task.cond:
-            if not task.cond.wait_for(lambda: task.done or not task.running, wait):
-                raise DaqmxStatus(-200560, "Wait Until Done did not indicate completion")
+            if not task.cond.wait_for(
+                lambda: task.done or not task.running or task.error is not None, wait
+            ):
+                raise DaqmxStatus(E_WAIT_UNTIL_DONE, "Wait Until Done did not indicate completion")
+        self._raise_async(task)
         return pb.WaitUntilTaskDoneResponse()
 
     def _start(self, task: Task) -> None:
@@ -280,64 +296,112 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
         if not task.chans:
             raise DaqmxStatus(E_NO_CHANS, f"task {task.name} has no channels")
         if not task.timed:
+            task.running, task.done = True, False
             return  # on-demand: reads and writes act at once
+        if task.kind == "do":
+            raise DaqmxStatus(
+                E_INVALID_ATTRIBUTE_VALUE,
+                f"{task.name}: the twin's device writes digital lines on demand only "
+                "(no sample clock for digital outputs)",
+            )
+        self._check_output_written(task)
         with task.cond:
             task.blocks, task.available, task.produced = [], 0, 0
             task.ended = task.done = task.overrun = False
-        if task.kind == "ao" and task.written < task.samps_per_chan:
+            task.error = None
+        task.started_at = time.monotonic()
+        if task.slave:
+            self._check_source(task)
+            master = self._master_of(task)
+            if master is not None and task.clocked_by_other and self.rig.engine is not None:
+                self.rig.start_streaming([task], master.rate)  # the next edge of its clock
+                return
+            task.running, task.armed = True, True  # armed: it starts with its master
+            return
+        self._check_rate(task)
+        with self._lock:
+            others = [t for t in self.tasks.values() if t is not task and t.armed and t.timed]
+        followers = [t for t in others if self._follows(t, task)]
+        group = [task, *followers]
+        for t in followers:
+            if t.clocked_by_other:
+                t.rate = task.rate  # on the master's clock: its rate
+        n = task.samps_per_chan
+        if task.sample_mode == FINITE and n < 2:
+            raise DaqmxStatus(
+                E_INVALID_ATTRIBUTE_VALUE,
+                f"{task.name}: a finite task takes at least 2 samples a channel ({n} given)",
+            )
+        if self._classic(task, followers):
+            inputs = [t for t in group if t.kind in ("ai", "ci", "di")]
+            outputs = [t for t in group if t.kind == "ao"]
+            task.running = True
+            for t in followers:
+                t.armed = False
+            try:
+                self.rig.submit(Acquisition(task, inputs, outputs, n, task.rate, False))
+            except DaqmxStatus:
+                task.running = False
+                raise
+            return
+        self.rig.start_streaming(group, max(t.rate for t in group))
+
+    def _classic(self, master: Task, followers: list[Task]) -> bool:
+        """A finite run the twin plays in one piece (as the bench's driver makes it: a
+        finite master and finite tasks on its sample clock, of its length), when no
+        streaming task runs; everything else runs on the timing engine."""
+        if self.rig.engine is not None or master.sample_mode != FINITE:
+            return False
+        return all(
+            t.sample_mode == FINITE
+            and t.clocked_by_other
+            and t.samps_per_chan == master.samps_per_chan
+            for t in followers
+        )
+
+    def _check_output_written(self, task: Task) -> None:
+        if task.kind != "ao" or task.hwtsp:
+            return
+        if task.sample_mode == FINITE and task.written < task.samps_per_chan:
             raise DaqmxStatus(
                 E_OUTPUT_BUFFER_EMPTY,
                 f"{task.name}: {task.written} of {task.samps_per_chan} samples written; "
                 "write the whole finite buffer before starting",
             )
-        task.started_at = time.monotonic()
-        if task.slave:
-            self._check_source(task)
-            task.running = True  # armed: it runs on the master's clock
-            return
-        self._check_rate(task)
+        if task.sample_mode == CONTINUOUS and task.written < 2:
+            raise DaqmxStatus(
+                E_OUTPUT_BUFFER_EMPTY,
+                f"{task.name}: the output buffer is empty: write at least 2 samples a "
+                "channel before starting a continuous generation",
+            )
+
+    def _master_of(self, task: Task) -> Task | None:
+        """The running task whose clock or start trigger ``task`` follows."""
         with self._lock:
-            others = [t for t in self.tasks.values() if t is not task and t.running and t.timed]
-        clocked = [t for t in others if self._follows(t, task)]
-        inputs = [t for t in [task, *clocked] if t.kind in ("ai", "ci")]
-        outputs = [t for t in [task, *clocked] if t.kind == "ao"]
-        for t in clocked:
-            if t.kind == "ao" and t.written < task.samps_per_chan:
-                raise DaqmxStatus(E_OUTPUT_BUFFER_EMPTY, f"{t.name}: buffer not written")
-        n = task.samps_per_chan
-        continuous = task.sample_mode == CONTINUOUS
-        if not continuous and n < 2:
-            raise DaqmxStatus(
-                E_INVALID_ATTRIBUTE_VALUE,
-                f"{task.name}: a finite task takes at least 2 samples a channel ({n} given)",
-            )
-        if continuous and outputs:
-            raise DaqmxStatus(
-                E_INVALID_ATTRIBUTE_VALUE,
-                "the twin's device generates finite analogue outputs only (sample mode "
-                "FINITE); continuous acquisition is for inputs",
-            )
-        task.running = True
-        try:
-            self.rig.submit(Acquisition(task, inputs, outputs, n, task.rate, continuous))
-        except DaqmxStatus:
-            task.running = False
-            raise
+            tasks = [t for t in self.tasks.values() if t is not task and t.running and t.timed]
+        for t in tasks:
+            if not t.slave and self._follows(task, t):
+                return t
+        return None
 
     def _check_source(self, task: Task) -> None:
-        src = task.clock_source.lstrip("/").lower()
-        ok = {f"{self.dev.name.lower()}/{k}/sampleclock" for k in ("ai", "ao")}
-        ok |= {f"{self.dev.name.lower()}/{k}/starttrigger" for k in ("ai", "ao")}
-        if src not in ok:
-            raise DaqmxStatus(
-                E_INVALID_TERM,
-                f"{task.clock_source}: the twin's device routes /{self.dev.name}/ai|ao/"
-                "SampleClock (or StartTrigger) between its tasks",
-            )
+        for src in (task.clock_source if task.clocked_by_other else "", task.trigger_source):
+            if not src:
+                continue
+            s = src.lstrip("/").lower()
+            ok = {f"{self.dev.name.lower()}/{k}/sampleclock" for k in ("ai", "ao", "di")}
+            ok |= {f"{self.dev.name.lower()}/{k}/starttrigger" for k in ("ai", "ao", "di")}
+            if s not in ok:
+                raise DaqmxStatus(
+                    E_INVALID_TERM,
+                    f"{src}: the twin's device routes /{self.dev.name}/ai|ao|di/"
+                    "SampleClock and StartTrigger between its tasks",
+                )
 
     def _follows(self, t: Task, master: Task) -> bool:
-        src = (t.clock_source or t.trigger_source).lstrip("/").lower()
-        return src.startswith(f"{self.dev.name.lower()}/{master.kind}/")
+        prefix = f"{self.dev.name.lower()}/{master.kind}/"
+        srcs = [t.clock_source if t.clocked_by_other else "", t.trigger_source]
+        return any(s.lstrip("/").lower().startswith(prefix) for s in srcs if s)
 
     def _check_rate(self, task: Task) -> None:
         d = self.dev
@@ -351,11 +415,21 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
 
     def _halt(self, task: Task) -> None:
         """Stop ``task``, synchronously: when it clocks the running acquisition, that
-        has ended on the twin when this returns."""
+        has ended on the twin when this returns; off the timing engine at once."""
         acq = self.rig.acquisition or self.rig._pending
         if acq is not None and task is acq.master:
             self.rig.cancel(acq)
-        task.running = False
+        if self.rig.engine is not None:
+            self.rig.stop_streaming(task)
+            with self._lock:  # tasks on its sample clock get no more clocks
+                followers = [
+                    t
+                    for t in self.tasks.values()
+                    if t is not task and t.clocked_by_other and self._follows(t, task)
+                ]
+            for t in followers:
+                self.rig.stop_streaming(t)
+        task.running = task.armed = False
         with task.cond:
             task.cond.notify_all()
 
@@ -377,17 +451,42 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
         return pb.CreateAOCurrentChanResponse()
 
     def CreateDOChan(self, request, context):
-        task = self._task(request.task)
-        names = [self._check_physical(n, "line") for n in expand(request.lines, required=True)]
-        if request.line_grouping_raw == 1:  # one channel for all lines
-            chans = [
-                Chan(request.name_to_assign_to_lines or names[0], names[0], "do", line=n)
-                for n in names
-            ]
-        else:
-            chans = [Chan(n, n, "do", line=n) for n in names]
-        self._add(task, chans)
+        self._digital(request, "do")
         return pb.CreateDOChanResponse()
+
+    def CreateDIChan(self, request, context):
+        self._digital(request, "di")
+        return pb.CreateDIChanResponse()
+
+    def _digital(self, request: Any, kind: str) -> None:
+        """Digital channels of ``lines`` (line names, ranges, whole ports): one channel a
+        line (``CHAN_PER_LINE``) or one for all of them (``CHAN_FOR_ALL_LINES``)."""
+        task = self._task(request.task)
+        given = expand(request.lines, required=True)
+        lines = [line for name in given for line in self._port_lines(name)]
+        assign = request.name_to_assign_to_lines
+        if request.line_grouping_raw == 1:  # one channel for all lines
+            name = assign or (given[0] if len(given) == 1 else request.lines.strip())
+            chans = [Chan(name, line, kind, line=line) for line in lines]
+        else:
+            chans = [
+                Chan(
+                    f"{assign}{i}" if assign and len(lines) > 1 else assign or line,
+                    line,
+                    kind,
+                    line=line,
+                )
+                for i, line in enumerate(lines)
+            ]
+        self._add(task, chans)
+
+    def _port_lines(self, name: str) -> list[str]:
+        """The lines a digital name stands for: a port's every line, or the line."""
+        port = self._canonical["port"].get(name.lstrip("/").lower())
+        if port is None:
+            return [self._check_physical(name.lstrip("/"), "line")]
+        width = self.dev.ports[int(port.rsplit("port", 1)[1])]
+        return [f"{port}/line{i}" for i in range(width)]
 
     def CreateCICountEdgesChan(self, request, context):
         task = self._task(request.task)
@@ -405,8 +504,21 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
         rate, n = float(request.rate), int(request.samps_per_chan)
         if not (math.isfinite(rate) and rate > 0):
             raise DaqmxStatus(E_INVALID_ATTRIBUTE_VALUE, f"sample rate {rate!r}")
-        if request.sample_mode_raw not in (FINITE, CONTINUOUS):
+        if request.sample_mode_raw not in (FINITE, CONTINUOUS, HWTSP):
             raise DaqmxStatus(E_INVALID_ATTRIBUTE_VALUE, f"sample mode {request.sample_mode_raw}")
+        if task.running and not task.done:
+            raise DaqmxStatus(E_TASK_RUNNING, f"task {task.name} is running")
+        if task.kind == "do":
+            raise DaqmxStatus(
+                E_INVALID_ATTRIBUTE_VALUE,
+                f"{task.name}: the twin's device writes digital lines on demand only "
+                "(no sample clock for digital outputs)",
+            )
+        if request.sample_mode_raw == HWTSP and task.kind not in ("ai", "ao"):
+            raise DaqmxStatus(
+                E_INVALID_ATTRIBUTE_VALUE,
+                f"{task.name}: hardware-timed single point is served for AI and AO tasks",
+            )
         channels = max(1, len(task.chans))
         if n < 1:
             raise DaqmxStatus(
@@ -421,16 +533,16 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
         task.rate, task.samps_per_chan = rate, n
         task.sample_mode = request.sample_mode_raw
         task.clock_source = request.source
-        if task.kind == "ao":
-            task.out = np.zeros((channels, n))
+        if task.kind == "ao":  # finite: the buffer is the samples; continuous: auto-sized
+            task.out = np.zeros((channels, n)) if task.sample_mode == FINITE else None
             task.written = 0
         return pb.CfgSampClkTimingResponse()
 
     def CfgDigEdgeStartTrig(self, request, context):
         task = self._task(request.task)
+        if task.running and not task.done:
+            raise DaqmxStatus(E_TASK_RUNNING, f"task {task.name} is running")
         task.trigger_source = request.trigger_source
-        if not task.clock_source:
-            task.clock_source = request.trigger_source
         return pb.CfgDigEdgeStartTrigResponse()
 
     def DisableStartTrig(self, request, context):
@@ -455,6 +567,20 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
             if request.data_layout_raw != GROUP_BY_SCAN
             else data.reshape(n, nch).T
         )
+        self._write_ao(task, x, bool(request.auto_start), request.timeout)
+        return pb.WriteAnalogF64Response(samps_per_chan_written=n)
+
+    def WriteAnalogScalarF64(self, request, context):
+        task = self._task(request.task)
+        if task.kind != "ao" or len(task.chans) != 1:
+            raise DaqmxStatus(E_WRITE_NUM_CHANS_MISMATCH, "one analogue output expected")
+        x = np.array([[float(request.value)]])
+        self._write_ao(task, x, bool(request.auto_start), request.timeout)
+        return pb.WriteAnalogScalarF64Response()
+
+    def _write_ao(self, task: Task, x: np.ndarray, auto_start: bool, timeout: float) -> None:
+        """Write samples ``x`` (channels × n, SI): on demand and HWTSP at once, else into
+        the task's buffer; ``auto_start`` starts a stopped task after the write."""
         for i, c in enumerate(task.chans):
             if (
                 not np.all(np.isfinite(x[i]))
@@ -465,34 +591,106 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
                     E_INVALID_ATTRIBUTE_VALUE,
                     f"{c.name}: a value outside the channel's {c.min:g} … {c.max:g}",
                 )
-        if task.timed:
-            if task.running:
+        self._raise_async(task)
+        if not task.timed or task.hwtsp:
+            if task.hwtsp and x.shape[1] != 1:
                 raise DaqmxStatus(
-                    E_TASK_RUNNING, f"{task.name} is running (stop it first): its buffer is fixed"
+                    E_INVALID_ATTRIBUTE_VALUE,
+                    f"{task.name}: a hardware-timed single-point task writes one sample a "
+                    f"channel at a time ({x.shape[1]} given)",
                 )
-            assert task.out is not None
-            if task.written + n > task.samps_per_chan:
-                raise DaqmxStatus(
-                    E_NO_MORE_SPACE,
-                    f"{task.name}: {task.written} samples written and {n} more exceed the "
-                    f"buffer of {task.samps_per_chan}",
-                )
-            task.out[:, task.written : task.written + n] = x
-            task.written += n
-        else:
             self.rig.write_ao({c.physical: float(x[i, -1]) for i, c in enumerate(task.chans)})
-        return pb.WriteAnalogF64Response(samps_per_chan_written=n)
+            if task.hwtsp and auto_start and not task.running:
+                self._start(task)
+            return
+        if task.sample_mode == FINITE:
+            self._write_finite(task, x)
+        else:
+            self._write_stream(task, x, timeout)
+        if auto_start and not (task.running and not task.done):
+            self._start(task)
 
-    def WriteAnalogScalarF64(self, request, context):
-        task = self._task(request.task)
-        if task.kind != "ao" or len(task.chans) != 1:
-            raise DaqmxStatus(E_WRITE_NUM_CHANS_MISMATCH, "one analogue output expected")
-        c = task.chans[0]
-        v = float(request.value)
-        if not (math.isfinite(v) and c.min - 1e-9 <= v <= c.max + 1e-9):
-            raise DaqmxStatus(E_INVALID_ATTRIBUTE_VALUE, f"{v!r} outside {c.min:g} … {c.max:g}")
-        self.rig.write_ao({c.physical: v})
-        return pb.WriteAnalogScalarF64Response()
+    def _write_finite(self, task: Task, x: np.ndarray) -> None:
+        n = x.shape[1]
+        if task.running:
+            raise DaqmxStatus(
+                E_TASK_RUNNING, f"{task.name} is running (stop it first): its buffer is fixed"
+            )
+        assert task.out is not None
+        if task.written + n > task.samps_per_chan:
+            raise DaqmxStatus(
+                E_NO_MORE_SPACE,
+                f"{task.name}: {task.written} samples written and {n} more exceed the "
+                f"buffer of {task.samps_per_chan}",
+            )
+        task.out[:, task.written : task.written + n] = x
+        task.written += n
+
+    def _write_stream(self, task: Task, x: np.ndarray, timeout: float) -> None:
+        """A continuous generation's buffer. Before the start the samples fill it (its
+        size: ``output_buf_size``, else every sample written before the start); while
+        it runs a write waits (up to ``timeout``) until the samples it would overwrite
+        have been generated (−200292 when they have not)."""
+        nch, n = x.shape
+        with task.cond:
+            if not (task.running and not task.done):
+                size = task.output_buf or task.written + n
+                if size * nch > MAX_BUFFER_VALUES:
+                    raise DaqmxStatus(
+                        E_SAMPS_PER_CHAN_TOO_BIG,
+                        f"an output buffer of {size} samples × {nch} channel(s) exceeds the "
+                        f"twin's {MAX_BUFFER_VALUES:,} values",
+                    )
+                if task.written + n > size:
+                    raise DaqmxStatus(
+                        E_NO_MORE_SPACE,
+                        f"{task.name}: {task.written} samples written and {n} more exceed "
+                        f"the output buffer of {size}",
+                    )
+                if task.out is None or task.out_size != size:
+                    out = np.zeros((nch, size))
+                    if task.out is not None and task.written:
+                        out[:, : task.written] = task.out[:, : task.written]
+                    task.out = out
+                task.out[:, task.written : task.written + n] = x
+                task.written += n
+                return
+            assert task.out is not None
+            size = task.out_size
+            if n > size:
+                raise DaqmxStatus(
+                    E_WRITE_FAILS_BUFFER_SIZE_AUTO,
+                    f"{task.name}: a write of {n} samples is larger than the output buffer "
+                    f"of {size} (set out_stream.output_buf_size, or write less at a time)",
+                )
+            if task.regen:  # the generation regenerated what was there: write after it
+                task.written = max(task.written, task.generated)
+            ok = task.cond.wait_for(
+                lambda: (
+                    task.written + n - task.generated <= size
+                    or task.error is not None
+                    or not task.running
+                ),
+                _wait_s(timeout),
+            )
+            self._raise_async(task)
+            if not ok:
+                raise DaqmxStatus(
+                    E_SAMPLES_CAN_NOT_YET_BE_WRITTEN,
+                    f"{task.name}: some or all of the {n} samples could not be written to "
+                    "the buffer yet: more space will free up as the samples in it are "
+                    "generated",
+                )
+            slots = (task.written + np.arange(n)) % size
+            task.out[:, slots] = x
+            task.written += n
+
+    @staticmethod
+    def _raise_async(task: Task) -> None:
+        """The error a running generation or acquisition met (DAQmx reports it at the
+        next call on the task until the task is stopped)."""
+        if task.error is not None:
+            raise DaqmxStatus(task.error.code, task.error.message)
 
     def WriteDigitalLines(self, request, context):
         task = self._task(request.task)
@@ -503,15 +701,67 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
         n = int(request.num_samps_per_chan)
         if n < 1 or data.size != n * len(lines):
             raise DaqmxStatus(
-                E_WRITE_NUM_CHANS_MISMATCH, f"{data.size} values for {n} × {len(lines)} lines"
+                E_NUM_LINES_MISMATCH, f"{data.size} values for {n} samples × {len(lines)} lines"
             )
         last = (
             data.reshape(n, len(lines))[-1]
             if request.data_layout_raw == GROUP_BY_SCAN
             else (data.reshape(len(lines), n)[:, -1])
         )
-        self.rig.write_lines({line: bool(v) for line, v in zip(lines, last, strict=True)})
+        self._write_lines(task, [bool(v) for v in last], bool(request.auto_start))
         return pb.WriteDigitalLinesResponse(samps_per_chan_written=n)
+
+    def WriteDigitalU32(self, request, context):
+        task = self._task(request.task)
+        if task.kind != "do":
+            raise DaqmxStatus(E_PHYS_CHAN_MEAS_TYPE, f"{task.name} has no digital outputs")
+        groups = self._line_groups(task)
+        n = int(request.num_samps_per_chan)
+        data = np.asarray(request.write_array, np.uint64)
+        if n < 1 or data.size != n * len(groups):
+            raise DaqmxStatus(
+                E_WRITE_NUM_CHANS_MISMATCH,
+                f"{data.size} values for {n} samples × {len(groups)} channel(s)",
+            )
+        x = (
+            data.reshape(n, len(groups)).T
+            if request.data_layout_raw == GROUP_BY_SCAN
+            else data.reshape(len(groups), n)
+        )
+        levels = [
+            bool((int(x[g, -1]) >> bit) & 1)
+            for g, lines in enumerate(groups)
+            for bit in range(len(lines))
+        ]
+        self._write_lines(task, levels, bool(request.auto_start))
+        return pb.WriteDigitalU32Response(samps_per_chan_written=n)
+
+    def WriteDigitalScalarU32(self, request, context):
+        task = self._task(request.task)
+        groups = self._line_groups(task)
+        if task.kind != "do" or len(groups) != 1:
+            raise DaqmxStatus(E_WRITE_NUM_CHANS_MISMATCH, "one digital output channel expected")
+        v = int(request.value)
+        self._write_lines(task, [bool((v >> b) & 1) for b in range(len(groups[0]))], True)
+        return pb.WriteDigitalScalarU32Response()
+
+    def _write_lines(self, task: Task, levels: list[bool], auto_start: bool) -> None:
+        """Drive the task's lines (in channel order) to ``levels``, on demand. DAQmx's
+        on-demand write with auto_start false needs a started task (−200846 …): nidaqmx
+        passes auto_start true for one sample, and the twin takes either."""
+        lines = [c.line for c in task.chans]
+        self.rig.write_lines(dict(zip(lines, levels, strict=True)))
+        if auto_start and not task.running:
+            task.running, task.done = True, False
+
+    @staticmethod
+    def _line_groups(task: Task) -> list[list[str]]:
+        """The task's channels as lists of their lines (a port or multi-line channel
+        carries several lines; bit i of its u32 value is its i-th line)."""
+        groups: dict[str, list[str]] = {}
+        for c in task.chans:
+            groups.setdefault(c.name, []).append(c.line)
+        return list(groups.values())
 
     # ---- reads --------------------------------------------------------------------------
     def ReadAnalogF64(self, request, context):
@@ -567,6 +817,96 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
         v = int(self.rig.sample_now(task.chans)[0]) % 2**32
         return pb.ReadCounterScalarU32Response(value=v)
 
+    def ReadDigitalLines(self, request, context):
+        task = self._digital_task(request.task)
+        x, status = self._read(task, _SizedRequest(request, request.array_size_in_bytes))
+        groups = self._row_groups(task)
+        n = x.shape[1]
+        levels = (x > 0.5).astype(np.uint8)
+        if request.fill_mode_raw == GROUP_BY_SCAN:
+            flat = levels.T.ravel()
+        else:  # channel by channel, each sample's lines together
+            flat = np.concatenate([levels[rows].T.ravel() for rows in groups])
+        return pb.ReadDigitalLinesResponse(
+            status=status,
+            read_array=flat.tobytes(),
+            samps_per_chan_read=n,
+            num_bytes_per_samp=max(len(g) for g in groups),
+        )
+
+    def ReadDigitalU32(self, request, context):
+        task = self._digital_task(request.task)
+        lines_per_word = len(task.chans) / len(self._row_groups(task))
+        size = int(request.array_size_in_samps * lines_per_word)
+        x, status = self._read(task, _SizedRequest(request, size))
+        words = self._words(task, x)
+        if request.fill_mode_raw == GROUP_BY_SCAN:
+            words = words.T
+        return pb.ReadDigitalU32Response(
+            status=status, read_array=words.ravel().tolist(), samps_per_chan_read=x.shape[1]
+        )
+
+    def ReadDigitalScalarU32(self, request, context):
+        task = self._digital_task(request.task)
+        if len(self._row_groups(task)) != 1:
+            raise DaqmxStatus(E_PHYS_CHAN_MEAS_TYPE, "one digital channel expected")
+        x = self.rig.sample_now(task.chans)[:, None]
+        return pb.ReadDigitalScalarU32Response(value=int(self._words(task, x)[0, 0]))
+
+    def _digital_task(self, session: Session) -> Task:
+        task = self._task(session)
+        if task.kind not in ("di", "do"):
+            raise DaqmxStatus(E_PHYS_CHAN_MEAS_TYPE, f"{task.name} has no digital lines")
+        return task
+
+    @staticmethod
+    def _row_groups(task: Task) -> list[list[int]]:
+        groups: dict[str, list[int]] = {}
+        for i, c in enumerate(task.chans):
+            groups.setdefault(c.name, []).append(i)
+        return list(groups.values())
+
+    def _words(self, task: Task, x: np.ndarray) -> np.ndarray:
+        """Levels (lines × n) as one u32 a channel and sample: bit i its i-th line."""
+        groups = self._row_groups(task)
+        words = np.zeros((len(groups), x.shape[1]), np.uint64)
+        for g, rows in enumerate(groups):
+            for bit, r in enumerate(rows):
+                words[g] |= (x[r] > 0.5).astype(np.uint64) << np.uint64(bit)
+        return words.astype(np.uint32)
+
+    def WaitForNextSampleClock(self, request, context):
+        """HWTSP: wait for the task's next sample clock. A clock that passed before the
+        call is late: DAQmx's −209802 (−209803 for three or more), as with its default
+        (late errors not converted to warnings)."""
+        task = self._task(request.task)
+        if not task.hwtsp:
+            raise DaqmxStatus(
+                E_WAIT_NEXT_CLK_NOT_SUPPORTED,
+                f"{task.name}: Wait For Next Sample Clock needs hardware-timed single-point "
+                "sample mode",
+            )
+        if not (task.running and not task.done) or task.armed:
+            raise DaqmxStatus(E_TASK_NOT_RUNNING, f"{task.name} is not running")
+        expected = task.ticks_seen + 1
+        now = clock_ticks(task)
+        if now > expected:
+            missed = now - expected
+            task.ticks_seen = now
+            raise DaqmxStatus(
+                E_WAIT_NEXT_CLK_MISSED_3 if missed >= 3 else E_WAIT_NEXT_CLK_MISSED,
+                f"{task.name}: Wait For Next Sample Clock detected {missed} missed sample "
+                f"clock(s) since its last call: the loop is slower than {task.rate:g} Hz",
+            )
+        due = task.t0_wall + expected / task.rate
+        delay = due - time.monotonic()
+        if delay > _wait_s(request.timeout):
+            raise DaqmxStatus(E_WAIT_UNTIL_DONE, f"{task.name}: no sample clock within the timeout")
+        if delay > 0:
+            time.sleep(delay)
+        task.ticks_seen = expected
+        return pb.WaitForNextSampleClockResponse(is_late=False)
+
     @staticmethod
     def _check_overrun(task: Task) -> None:
         if task.overrun:
@@ -615,6 +955,15 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
         wait = _wait_s(request.timeout)
         if not task.running and not task.ended and not task.available:
             self._start(task)  # DAQmx starts a task a read finds stopped (auto-start)
+        self._raise_async(task)
+        if task.hwtsp:
+            if n not in (-1, 1):
+                raise DaqmxStatus(
+                    E_INVALID_ATTRIBUTE_VALUE,
+                    f"{task.name}: a hardware-timed single-point read takes one sample a "
+                    f"channel ({n} asked for)",
+                )
+            n = 1
         with task.cond:
             if n < 0:  # READ_ALL_AVAILABLE
                 n = self._default_read(task)
@@ -701,6 +1050,11 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
                 0x1310: task.samps_per_chan,  # timing: SampQuantSampPerChan
                 0x1344: task.rate,  # timing: SampClkRate
                 0x1347: SAMPLE_CLOCK if task.timed else ON_DEMAND,  # timing: SampTimingType
+                0x217C: per_chan,  # read: DI.NumBooleansPerChan (lines a channel)
+                0x1453: ALLOW_REGEN if task.regen else DONT_ALLOW_REGEN,  # write: RegenMode
+                0x1460: self._space(task),  # write: SpaceAvail
+                0x192B: task.generated if task.kind == "ao" else 0,  # TotalSampPerChanGenerated
+                0x1458: (task.written % task.out_size) if task.out_size else 0,  # CurrWritePos
             }
         if attr not in table:
             raise DaqmxStatus(
@@ -799,10 +1153,11 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
 
     def SetBufferAttributeUInt32(self, request, context):
         task = self._task(request.task)
-        if request.attribute_raw != 0x186C:  # Buf_Input_BufSize
+        attr = request.attribute_raw
+        if attr not in (0x186C, 0x186D):  # Buf_Input_BufSize, Buf_Output_BufSize
             raise DaqmxStatus(
                 E_ATTRIBUTE_NOT_SUPPORTED,
-                f"buffer attribute 0x{request.attribute_raw:X} is not supported by the twin",
+                f"buffer attribute 0x{attr:X} is not supported by the twin",
             )
         if task.running and not task.done:
             raise DaqmxStatus(E_TASK_RUNNING, f"task {task.name} is running")
@@ -810,17 +1165,81 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
             raise DaqmxStatus(
                 E_SAMPS_PER_CHAN_TOO_BIG, f"a buffer of {request.value} samples a channel"
             )
-        task.input_buf = int(request.value)
+        if attr == 0x186C:
+            task.input_buf = int(request.value)
+        else:
+            task.output_buf = int(request.value)
+            if task.kind == "ao" and task.sample_mode != FINITE:
+                task.out, task.written = None, 0
         return pb.SetBufferAttributeUInt32Response()
 
     def GetBufferAttributeUInt32(self, request, context):
         task = self._task(request.task)
-        if request.attribute_raw != 0x186C:
+        attr = request.attribute_raw
+        if attr == 0x186C:
+            return pb.GetBufferAttributeUInt32Response(
+                value=task.buffer if task.timed and task.kind != "ao" and not task.hwtsp else 0
+            )
+        if attr == 0x186D:
+            size = task.output_buf or task.out_size
+            return pb.GetBufferAttributeUInt32Response(value=size if task.kind == "ao" else 0)
+        raise DaqmxStatus(
+            E_ATTRIBUTE_NOT_SUPPORTED,
+            f"buffer attribute 0x{attr:X} is not supported by the twin",
+        )
+
+    def SetWriteAttributeInt32(self, request, context):
+        task = self._task(request.task)
+        if request.attribute_raw != 0x1453 or task.kind != "ao":  # RegenMode
             raise DaqmxStatus(
                 E_ATTRIBUTE_NOT_SUPPORTED,
-                f"buffer attribute 0x{request.attribute_raw:X} is not supported by the twin",
+                f"write attribute 0x{request.attribute_raw:X} is not supported by the twin",
             )
-        return pb.GetBufferAttributeUInt32Response(value=task.buffer if task.timed else 0)
+        if request.value_raw not in (ALLOW_REGEN, DONT_ALLOW_REGEN):
+            raise DaqmxStatus(E_INVALID_ATTRIBUTE_VALUE, f"regeneration mode {request.value_raw}")
+        if task.running and not task.done:
+            raise DaqmxStatus(E_TASK_RUNNING, f"task {task.name} is running")
+        task.regen = request.value_raw == ALLOW_REGEN
+        return pb.SetWriteAttributeInt32Response()
+
+    def GetWriteAttributeInt32(self, request, context):
+        v = self._attribute("task", request.attribute_raw, request.task.name)
+        return pb.GetWriteAttributeInt32Response(value_raw=int(v))
+
+    def GetWriteAttributeUInt64(self, request, context):
+        v = self._attribute("task", request.attribute_raw, request.task.name)
+        return pb.GetWriteAttributeUInt64Response(value=int(v))
+
+    @staticmethod
+    def _space(task: Task) -> int:
+        """An output buffer's free space [samples a channel]."""
+        if task.kind != "ao" or not task.out_size:
+            return 0
+        if not (task.running and not task.done):
+            return task.out_size - task.written
+        return max(0, task.out_size - (task.written - task.generated))
+
+    def GetChanAttributeDouble(self, request, context):
+        task = self._task(request.task)
+        c = self._chan(task, request.channel)
+        attr = request.attribute_raw
+        if attr in (0x1186, 0x17DD) and c.kind == ("ao" if attr == 0x1186 else "ai"):
+            return pb.GetChanAttributeDoubleResponse(value=c.max)  # AO_Max, AI_Max
+        if attr in (0x1187, 0x17DE) and c.kind == ("ao" if attr == 0x1187 else "ai"):
+            return pb.GetChanAttributeDoubleResponse(value=c.min)  # AO_Min, AI_Min
+        raise DaqmxStatus(
+            E_ATTRIBUTE_NOT_SUPPORTED,
+            f"channel attribute 0x{attr:X} is not supported by the twin ({c.kind})",
+        )
+
+    def _chan(self, task: Task, channel: str) -> Chan:
+        names = {n.lower() for n in expand(channel)}
+        chans = [
+            c for c in task.chans if c.name.lower() in names or c.physical.lower() in names
+        ] or task.chans
+        if not chans:
+            raise DaqmxStatus(E_INVALID_TASK, f"{task.name} has no channel {channel!r}")
+        return chans[0]
 
     def GetTimingAttributeInt32(self, request, context):
         v = self._attribute("task", request.attribute_raw, request.task.name)
@@ -873,6 +1292,16 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
 ERROR_STRINGS = {
     E_SAMPLES_NOT_YET_AVAILABLE: "Some or all of the samples requested have not yet been acquired.",
 }
+
+
+class _SizedRequest:
+    """A digital read's request seen as an analogue one's: its array size in samples
+    (lines for the line reads, channels for the word reads)."""
+
+    def __init__(self, request: Any, size: int) -> None:
+        self.num_samps_per_chan = request.num_samps_per_chan
+        self.timeout = request.timeout
+        self.array_size_in_samps = int(size)
 
 
 def _peer(context: Any) -> str:

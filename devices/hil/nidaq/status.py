@@ -55,11 +55,24 @@ E_CHAN_ALREADY_IN_TASK = -200489
 E_SAMPLES_NO_LONGER_AVAILABLE = -200279  # a continuous task's buffer overran
 E_TOO_MANY_CHANS = -200168
 E_DEV_CANNOT_BE_ACCESSED = -201003
+E_GEN_STOPPED_TO_PREVENT_REGEN = -200290  # a non-regenerating AO not fed in time
+E_SAMPLES_CAN_NOT_YET_BE_WRITTEN = -200292  # no space in the output buffer by the timeout
+E_WRITE_FAILS_BUFFER_SIZE_AUTO = -200547  # a write larger than the auto-sized buffer
+E_NUM_LINES_MISMATCH = -200463
+E_WAIT_NEXT_CLK_MISSED = -209802  # HWTSP: a sample clock passed before the wait
+E_WAIT_NEXT_CLK_MISSED_3 = -209803  # … three or more of them
+E_FUNCTION_NOT_SUPPORTED = -209876  # FunctionNotSupportedForDevice
+E_EVERY_N_NOT_SUPPORTED = -200981  # EveryNSamplesAcqIntoBufferEventNotSupportedByDevice
+E_DIG_LINES_RESERVED = -200587
+E_WAIT_UNTIL_DONE = -200560
+E_WAIT_NEXT_CLK_NOT_SUPPORTED = -200863
+E_TASK_NOT_RUNNING = -200983  # the wait needs a started task
 
 # DAQmx constants (nidaqmx.constants)
 TERMINAL_CODES = {10106: "differential", 10083: "rse", 10078: "nrse", 12529: "pseudo_differential"}
 TERM_BITS = {"rse": 1, "nrse": 2, "differential": 4, "pseudo_differential": 8}
-FINITE, CONTINUOUS = 10178, 10123
+FINITE, CONTINUOUS, HWTSP = 10178, 10123, 12522
+ALLOW_REGEN, DONT_ALLOW_REGEN = 10097, 10158  # RegenerationMode
 SAMPLE_CLOCK, ON_DEMAND = 10388, 10390  # SampleTimingType
 GROUP_BY_SCAN = 1
 PRODUCT_CATEGORY_X_SERIES, BUS_PCIE = 15858, 13612  # ProductCategory, BusType
@@ -68,7 +81,7 @@ COUNT_UP, COUNT_DOWN = 10128, 10124
 COUNT_EDGES = 10125  # UsageTypeCI
 USAGE_VOLTAGE, USAGE_CURRENT = 10322, 10134
 #: ChannelType of each kind of channel
-CHAN_TYPES = {"ai": 10100, "ao": 10102, "do": 10153, "ci": 10131}
+CHAN_TYPES = {"ai": 10100, "ao": 10102, "di": 10151, "do": 10153, "ci": 10131}
 
 
 class DaqmxStatus(Exception):

@@ -11,7 +11,7 @@ import numpy as np
 
 from ...rigfile import AnalogWiring, CounterWiring
 from ...waveforms import Arbitrary
-from .status import FINITE, MAX_BUFFER_VALUES
+from .status import FINITE, HWTSP, MAX_BUFFER_VALUES, DaqmxStatus
 
 log = logging.getLogger(__name__)
 
@@ -62,6 +62,24 @@ class Task:
     owner: str = ""
     #: the owner's connection was missing at the last check (cleared at the next)
     orphaned: bool = False
+    #: AO: regeneration allowed (``out_stream.regen_mode``, DAQmx's default) and the
+    #: output buffer the client set (``out_stream.output_buf_size``; 0: auto, the
+    #: samples written before the start)
+    regen: bool = True
+    output_buf: int = 0
+    #: on the timing engine: the engine's sample index of this task's first sample,
+    #: its next own sample (inputs), samples generated (outputs), the wall time of its
+    #: first sample clock and the sample clocks a HWTSP wait has seen
+    start_index: int = 0
+    next_k: int = 0
+    generated: int = 0
+    t0_wall: float = 0.0
+    ticks_seen: int = 0
+    #: armed: started, waiting for the task whose clock or start trigger it follows
+    armed: bool = False
+    #: an error the generation or acquisition met while running (DAQmx reports it at
+    #: the next write, IsTaskDone or WaitUntilTaskDone), e.g. −200290
+    error: DaqmxStatus | None = None
 
     @property
     def buffer(self) -> int:
@@ -76,6 +94,16 @@ class Task:
         return min(max(self.samps_per_chan, default), MAX_BUFFER_VALUES // max(1, len(self.chans)))
 
     @property
+    def hwtsp(self) -> bool:
+        """Hardware-timed single point: no buffer, one sample a clock."""
+        return self.timed and self.sample_mode == HWTSP
+
+    @property
+    def out_size(self) -> int:
+        """An AO task's buffer [samples a channel] (``out`` holds it)."""
+        return 0 if self.out is None else int(self.out.shape[1])
+
+    @property
     def kind(self) -> str:
         return self.chans[0].kind if self.chans else ""
 
@@ -85,7 +113,13 @@ class Task:
 
     @property
     def slave(self) -> bool:
-        """Clocked or triggered by another task's signal (``/Dev1/ao/SampleClock``)."""
+        """Clocked or triggered by another task's signal (``/Dev1/ao/SampleClock``,
+        ``/Dev1/ai/StartTrigger``)."""
+        return self.clocked_by_other or bool(self.trigger_source)
+
+    @property
+    def clocked_by_other(self) -> bool:
+        """Its sample clock is another task's (not the onboard clock)."""
         return bool(self.clock_source and "onboardclock" not in self.clock_source.lower())
 
     def push(self, block: np.ndarray) -> None:
@@ -93,6 +127,11 @@ class Task:
             room = self.samps_per_chan - self.produced if self.sample_mode == FINITE else None
             if room is not None:
                 block = block[:, : max(0, room)]
+            if self.hwtsp and block.shape[1]:  # no buffer: the newest sample only
+                self.produced += block.shape[1]
+                self.blocks, self.available = [block[:, -1:]], 1
+                self.cond.notify_all()
+                return
             if block.shape[1]:
                 self.blocks.append(block)
                 self.available += block.shape[1]
