@@ -14,13 +14,15 @@ transducers emit (volts, or amperes for current channels, as DAQmx reports them)
   after a manifold change, acquisitions), every RPC only reads or queues.
 - :class:`NidaqServicer`: the RPCs nidaqmx's public API makes for tasks, channels,
   timing, triggers, reads, writes, start/stop/clear, the attributes it asks for and the
-  device's physical channels and ranges; every other RPC answers UNIMPLEMENTED with its
-  name. A bad request is a gRPC error carrying a DAQmx error code (``ni-error``
-  trailing metadata), which nidaqmx raises as ``DaqError``.
+  device's physical channels and ranges; every other RPC answers the DAQmx error of a
+  device without the feature, naming the RPC. A bad request is a gRPC error carrying
+  a DAQmx error code (``ni-error`` trailing metadata), which nidaqmx raises as
+  ``DaqError``.
 - :class:`NidaqHilServer`: the grpc server (loopback unless ``allow_remote``; bounded
   tasks, channels, buffers and message sizes); ``start()`` returns the port.
 
 Modules: :mod:`.status` (codes, bounds), :mod:`.device` (the device's channels),
-:mod:`.tasks`, :mod:`.rig` (:class:`~.rig.TwinRig`), :mod:`.servicer`
-(:class:`~.servicer.NidaqServicer`), :mod:`.server` (:class:`~.server.NidaqHilServer`).
+:mod:`.tasks`, :mod:`.engine` (the timing engine of streaming tasks), :mod:`.rig`
+(:class:`~.rig.TwinRig`), :mod:`.servicer` (:class:`~.servicer.NidaqServicer`),
+:mod:`.server` (:class:`~.server.NidaqHilServer`).
 """

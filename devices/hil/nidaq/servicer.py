@@ -1,5 +1,6 @@
 """NI's gRPC device API (``NiDAQmxServicer``): the RPCs nidaqmx's public API makes, on the
-served device; every other RPC answers UNIMPLEMENTED with its name."""
+served device; every other RPC answers the DAQmx error of
+a device without the feature, naming the RPC."""
 
 from __future__ import annotations
 
@@ -32,6 +33,8 @@ from .status import (
     E_CHAN_ALREADY_IN_TASK,
     E_DEV_CANNOT_BE_ACCESSED,
     E_DUPLICATE_TASK,
+    E_EVERY_N_NOT_SUPPORTED,
+    E_FUNCTION_NOT_SUPPORTED,
     E_INVALID_ATTRIBUTE_VALUE,
     E_INVALID_DEVICE_ID,
     E_INVALID_TASK,
@@ -49,6 +52,7 @@ from .status import (
     E_SAMPLES_NOT_YET_AVAILABLE,
     E_SAMPLES_WILL_NEVER_BE_AVAILABLE,
     E_SAMPS_PER_CHAN_TOO_BIG,
+    E_SIGNAL_EVENTS_NOT_SUPPORTED,
     E_TASK_NOT_RUNNING,
     E_TASK_RUNNING,
     E_TOO_MANY,
@@ -85,7 +89,8 @@ log = logging.getLogger(__name__)
 # ---- the servicer -------------------------------------------------------------------------------
 class NidaqServicer(pb_grpc.NiDAQmxServicer):
     """The RPCs of ``nidaqmx_grpc.NiDAQmx`` that nidaqmx's public API makes for this
-    rig, on the twin's device; every other RPC answers UNIMPLEMENTED with its name."""
+    rig, on the twin's device; every other RPC answers the DAQmx error of a device
+    without the feature (:func:`unsupported_code`)."""
 
     def __init__(self, rig: TwinRig, device: ServedDevice) -> None:
         self.rig = rig
@@ -1346,21 +1351,43 @@ def _wrap(name: str, method: Callable[..., Any], servicer: NidaqServicer) -> Cal
     return handler
 
 
+def unsupported_code(name: str) -> int:
+    """The DAQmx error a device without the feature answers an RPC with: an attribute
+    it lacks −200452, a channel type −200431 (the physical channel does not support the
+    measurement), an every-N-samples event −200981, a signal event −200982, any other
+    function −209876 (FunctionNotSupportedForDevice)."""
+    if "Attribute" in name:
+        return E_ATTRIBUTE_NOT_SUPPORTED
+    if name.startswith("Create") and name.endswith("Chan"):
+        return E_PHYS_CHAN_MEAS_TYPE
+    if name == "RegisterEveryNSamplesEvent":
+        return E_EVERY_N_NOT_SUPPORTED
+    if name == "RegisterSignalEvent":
+        return E_SIGNAL_EVENTS_NOT_SUPPORTED
+    return E_FUNCTION_NOT_SUPPORTED
+
+
 def _unimplemented(name: str, servicer: NidaqServicer) -> Callable[..., Any]:
+    code = unsupported_code(name)
+
     def handler(request: Any, context: grpc.ServicerContext) -> Any:
         servicer.counters["frames_in"] += 1
+        servicer.counters["errors"] += 1
         servicer.calls[name] = servicer.calls.get(name, 0) + 1
-        log.info("unimplemented RPC %s", name)
+        servicer.error_codes[str(code)] = servicer.error_codes.get(str(code), 0) + 1
+        log.info("unsupported RPC %s: DAQmx error %d", name, code)
+        context.set_trailing_metadata((("ni-error", str(code)),))
         context.abort(
-            grpc.StatusCode.UNIMPLEMENTED,
-            f"{name} is not implemented by the ValveBench twin's NI-DAQmx device",
+            grpc.StatusCode.UNKNOWN,
+            f"{name} is not supported by the ValveBench twin's NI-DAQmx device",
         )
 
     return handler
 
 
 def implemented_rpcs() -> list[str]:
-    """The RPCs the twin's device answers (the rest are UNIMPLEMENTED)."""
+    """The RPCs the twin's device answers (the rest answer the DAQmx error of a device
+    without the feature: :func:`unsupported_code`)."""
     base = pb_grpc.NiDAQmxServicer
     return sorted(
         n
@@ -1370,7 +1397,8 @@ def implemented_rpcs() -> list[str]:
 
 
 def _bind(servicer: NidaqServicer, server: grpc.Server) -> None:
-    """Register every RPC of the service: ours wrapped, the rest UNIMPLEMENTED by name."""
+    """Register every RPC of the service: ours wrapped, the rest answering the DAQmx
+    error of an unsupported feature, with their name."""
     ours = set(implemented_rpcs())
     proxy = type("Handlers", (), {})()
     for name in dir(pb_grpc.NiDAQmxServicer):

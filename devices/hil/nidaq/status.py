@@ -63,6 +63,7 @@ E_WAIT_NEXT_CLK_MISSED = -209802  # HWTSP: a sample clock passed before the wait
 E_WAIT_NEXT_CLK_MISSED_3 = -209803  # … three or more of them
 E_FUNCTION_NOT_SUPPORTED = -209876  # FunctionNotSupportedForDevice
 E_EVERY_N_NOT_SUPPORTED = -200981  # EveryNSamplesAcqIntoBufferEventNotSupportedByDevice
+E_SIGNAL_EVENTS_NOT_SUPPORTED = -200982
 E_DIG_LINES_RESERVED = -200587
 E_WAIT_UNTIL_DONE = -200560
 E_WAIT_NEXT_CLK_NOT_SUPPORTED = -200863
