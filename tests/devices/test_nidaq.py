@@ -93,11 +93,12 @@ def test_the_served_device_answers_nidaqmx_and_refuses_what_it_lacks(served):
         with pytest.raises(nidaqmx.DaqError) as e:  # bounded buffers
             task.timing.cfg_samp_clk_timing(1000, samps_per_chan=10**9)
         assert e.value.error_code == -200306
-    # an RPC nobody implements: UNIMPLEMENTED, with its name on the server's side
+    # an RPC the twin's device lacks: the DAQmx error of a device without the function
+    # (FunctionNotSupportedForDevice), naming it
     stub = nidaqmx._stubs.nidaqmx_pb2_grpc.NiDAQmxStub(grpc.insecure_channel(address))
     with pytest.raises(grpc.RpcError) as e:
         stub.ConnectTerms(nidaqmx._stubs.nidaqmx_pb2.ConnectTermsRequest())
-    assert e.value.code() == grpc.StatusCode.UNIMPLEMENTED
+    assert dict(e.value.trailing_metadata())["ni-error"] == "-209876"
     assert "ConnectTerms" in e.value.details()
     assert "ReadAnalogF64" in implemented_rpcs() and "ConnectTerms" not in implemented_rpcs()
     assert not srv.servicer.tasks

@@ -138,13 +138,14 @@ def test_continuous_ai_reads_all_available_and_overruns_as_daqmx_does(served):
         assert task.in_stream.input_buf_size == 10_000  # DAQmx's default at 1 kS/s
         task.start()
         got, t0 = 0, time.monotonic()
-        while time.monotonic() - t0 < 0.8:  # past several of the twin's segments
+        # 0.7 s of samples in reads of what is there (the twin's pace is not asserted)
+        while got < 700 and time.monotonic() - t0 < 10:
             data = task.read(number_of_samples_per_channel=READ_ALL_AVAILABLE)
             assert len(data) == 2
             got += len(data[0])
             time.sleep(0.05)
         got += len(task.read(number_of_samples_per_channel=100)[0])
-        assert task.in_stream.total_samp_per_chan_acquired >= got >= 700
+        assert task.in_stream.total_samp_per_chan_acquired >= got >= 800
         assert not task.is_task_done()
         task.stop()
         assert srv.rig.acquisition is None

@@ -22,6 +22,7 @@ from .engine import clock_ticks
 from .peers import peer_port
 from .rig import TwinRig
 from .status import (
+    AO_FIFO_SAMPLES,
     ALLOW_REGEN,
     BUS_PCIE,
     CHAN_TYPES,
@@ -436,6 +437,11 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
                 self.rig.stop_streaming(t)
         task.running = task.armed = False
         with task.cond:
+            task.error = None  # a stop ends what the run met
+            if task.kind == "ao" and task.sample_mode == CONTINUOUS:
+                # regeneration restarts from the buffer's start; samples generated
+                # without it are gone (the next start needs new ones)
+                task.written = min(task.written, task.out_size) if task.regen else 0
             task.cond.notify_all()
 
     # ---- channels -----------------------------------------------------------------------
@@ -635,7 +641,8 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
         """A continuous generation's buffer. Before the start the samples fill it (its
         size: ``output_buf_size``, else every sample written before the start); while
         it runs a write waits (up to ``timeout``) until the samples it would overwrite
-        have been generated (−200292 when they have not)."""
+        have gone to the device's FIFO (``AO_FIFO_SAMPLES`` ahead of the clock), −200292
+        when they have not."""
         nch, n = x.shape
         with task.cond:
             if not (task.running and not task.done):
@@ -670,9 +677,10 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
                 )
             if task.regen:  # the generation regenerated what was there: write after it
                 task.written = max(task.written, task.generated)
+            fifo = AO_FIFO_SAMPLES // max(1, nch)
             ok = task.cond.wait_for(
                 lambda: (
-                    task.written + n - task.generated <= size
+                    task.written + n - task.generated - fifo <= size
                     or task.error is not None
                     or not task.running
                 ),
@@ -1222,7 +1230,8 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
             return 0
         if not (task.running and not task.done):
             return task.out_size - task.written
-        return max(0, task.out_size - (task.written - task.generated))
+        fifo = AO_FIFO_SAMPLES // max(1, len(task.chans))
+        return max(0, min(task.out_size, task.out_size - (task.written - task.generated - fifo)))
 
     def GetChanAttributeDouble(self, request, context):
         task = self._task(request.task)

@@ -17,6 +17,9 @@ MAX_READ_VALUES = 2**21
 MAX_MESSAGE_BYTES = 32 * 1024 * 1024
 MAX_WAIT_S = 60.0
 MAX_ON_DEMAND_SAMPLES = 1000
+#: the PCIe-6363's AO FIFO [samples, shared by the channels]: a generation takes samples
+#: from the task's buffer into it ahead of the clock, so the buffer frees up that early
+AO_FIFO_SAMPLES = 8191
 #: how often the server looks for tasks whose client's connection has gone [s]
 REAP_S = 0.5
 #: grpc worker threads (reads wait in one each)
