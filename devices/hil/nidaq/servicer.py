@@ -22,8 +22,8 @@ from .engine import clock_ticks
 from .peers import peer_port
 from .rig import TwinRig
 from .status import (
-    AO_FIFO_SAMPLES,
     ALLOW_REGEN,
+    AO_FIFO_SAMPLES,
     BUS_PCIE,
     CHAN_TYPES,
     CONTINUOUS,
