@@ -233,6 +233,36 @@ def test_ao_on_the_ai_start_trigger_is_aligned_with_the_ai_samples(served):
     assert spool[350] == pytest.approx(0.5, abs=0.01)  # regenerated: the next period
 
 
+def test_ai_ao_sync_with_an_every_n_samples_callback_reading_the_ai(served):
+    """ai_ao_sync as the example writes it: the AI read in its every-N-samples callback,
+    the AO continuous on the AI's start trigger."""
+    _, ch = served
+    reads: list[int] = []
+    with task(ch, "ai") as ai, task(ch, "ao") as ao:
+
+        def callback(task_handle, event_type, number_of_samples, callback_data):
+            reads.append(len(ai.read(number_of_samples_per_channel=number_of_samples)))
+            return 0
+
+        ai.ai_channels.add_ai_voltage_chan("Dev1/ai0")
+        ai.timing.cfg_samp_clk_timing(1000.0, sample_mode=AcquisitionType.CONTINUOUS)
+        ai.register_every_n_samples_acquired_into_buffer_event(100, callback)
+        device = ai.devices[0]
+        assert device.product_category == nidaqmx.constants.ProductCategory.X_SERIES_DAQ
+        ao.ao_channels.add_ao_voltage_chan("Dev1/ao0")
+        ao.timing.cfg_samp_clk_timing(1000.0, sample_mode=AcquisitionType.CONTINUOUS)
+        ao.triggers.start_trigger.cfg_dig_edge_start_trig(f"/{device.name}/ai/StartTrigger")
+        ao.write(np.sin(2 * np.pi * 10 * np.arange(1000) / 1000))
+        ao.start()
+        ai.start()
+        deadline = time.monotonic() + 10
+        while sum(reads) < 500 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        ai.stop()
+        ao.stop()
+    assert sum(reads) >= 500 and set(reads) == {100}  # each event: 100 more samples
+
+
 def test_ao_on_the_ai_sample_clock_and_independent_clocks(served):
     """AO finite on /Dev1/ai/SampleClock (one clock, so one sample each), and an AI task
     on its own clock at another rate beside them."""
@@ -306,9 +336,12 @@ def test_what_the_device_lacks_is_the_daqmx_error_of_a_device_without_it(served)
             t.ai_channels.add_ai_thrmcpl_chan("Dev1/ai0")
         assert e.value.error_code == -200431
         t.ai_channels.add_ai_voltage_chan("Dev1/ai0")
-        t.timing.cfg_samp_clk_timing(1000.0, sample_mode=AcquisitionType.CONTINUOUS)
-        with pytest.raises(nidaqmx.DaqError) as e:
+        with pytest.raises(nidaqmx.DaqError) as e:  # on demand: no buffer to count in
             t.register_every_n_samples_acquired_into_buffer_event(100, lambda *a: 0)
+        assert e.value.error_code == -200848
+        t.timing.cfg_samp_clk_timing(1000.0, sample_mode=AcquisitionType.CONTINUOUS)
+        with pytest.raises(nidaqmx.DaqError) as e:  # an input's samples are not transferred
+            t.register_every_n_samples_transferred_from_buffer_event(100, lambda *a: 0)
         assert e.value.error_code == -200981
         with pytest.raises(nidaqmx.DaqError) as e:
             _ = t.timing.ai_conv_rate

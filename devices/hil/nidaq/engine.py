@@ -70,7 +70,9 @@ def clock_ticks(task: Task) -> int:
 
 class Engine:
     """The timing engine of the served device on ``rig`` at ``rate`` [Hz]; the rig's
-    thread calls :meth:`run`, RPCs call :meth:`add` and :meth:`remove`."""
+    thread calls :meth:`run`, RPCs call :meth:`add` and :meth:`remove`. Lock order: the
+    twin device's lock, then :attr:`lock` (the sample loop renders the outputs under
+    the device's); nothing that holds :attr:`lock` calls into the device."""
 
     def __init__(self, rig: TwinRig, rate: float) -> None:
         self.rig = rig
@@ -112,10 +114,13 @@ class Engine:
     def remove(self, task: Task) -> bool:
         """Take ``task`` off the clock; True when no task is left on it."""
         with self.lock:
-            if task in self.members:
+            left = task in self.members
+            if left:
                 self.members.remove(task)
-                self._hold_last(task)
-            return not self.members
+            empty = not self.members
+        if left:  # outside the lock: the twin's loop holds the device's, then takes ours
+            self._hold_last(task)
+        return empty
 
     # ---- what the twin is commanded (the rig's thread, inside the sample loop) ----------
     def analog(self, wiring: AnalogWiring, t: np.ndarray, held: float) -> np.ndarray:

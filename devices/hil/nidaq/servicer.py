@@ -8,7 +8,7 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import grpc
@@ -22,6 +22,7 @@ from .engine import clock_ticks
 from .peers import peer_port
 from .rig import TwinRig
 from .status import (
+    ACQUIRED_INTO_BUFFER,
     ALLOW_REGEN,
     AO_FIFO_SAMPLES,
     BUS_PCIE,
@@ -34,6 +35,8 @@ from .status import (
     E_CHAN_ALREADY_IN_TASK,
     E_DEV_CANNOT_BE_ACCESSED,
     E_DUPLICATE_TASK,
+    E_EVENT_REGISTERED,
+    E_EVERY_N_NON_BUFFERED,
     E_EVERY_N_NOT_SUPPORTED,
     E_FUNCTION_NOT_SUPPORTED,
     E_INVALID_ATTRIBUTE_VALUE,
@@ -68,6 +71,7 @@ from .status import (
     HWTSP,
     MAX_BUFFER_VALUES,
     MAX_CHANNELS,
+    MAX_EVENT_STREAMS,
     MAX_ON_DEMAND_SAMPLES,
     MAX_READ_VALUES,
     MAX_TASKS,
@@ -78,6 +82,7 @@ from .status import (
     TASK_ABORT_MODES,
     TERM_BITS,
     TERMINAL_CODES,
+    TRANSFERRED_FROM_BUFFER,
     USAGE_CURRENT,
     USAGE_VOLTAGE,
     DaqmxStatus,
@@ -99,6 +104,7 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
         self.tasks: dict[str, Task] = {}
         self._lock = threading.Lock()
         self._unnamed = 0
+        self._streams = 0
         self.counters: dict[str, int] = {"frames_in": 0, "errors": 0}
         self.calls: dict[str, int] = {}
         #: errors answered, by DAQmx code ("internal": an unexpected exception)
@@ -1295,6 +1301,69 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
             E_ATTRIBUTE_NOT_SUPPORTED,
             f"channel attribute 0x{attr:X} is not supported by the twin ({c.kind})",
         )
+
+    # ---- events -------------------------------------------------------------------------
+    def RegisterEveryNSamplesEvent(self, request, context):
+        """A stream of one response each time ``n_samples`` more samples a channel have
+        been acquired into the buffer (inputs) or transferred from it (outputs), while
+        the task exists and the event stays registered. Checked before the stream opens,
+        so nidaqmx's registration sees an error at once."""
+        task = self._task(request.task)
+        kind, n = int(request.every_n_samples_event_type_raw), int(request.n_samples)
+        wanted = TRANSFERRED_FROM_BUFFER if task.kind == "ao" else ACQUIRED_INTO_BUFFER
+        if kind != wanted:
+            raise DaqmxStatus(
+                E_EVERY_N_NOT_SUPPORTED,
+                f"{task.name}: every-N-samples event type {kind}: a {task.kind} task has "
+                f"type {wanted} only",
+            )
+        if not task.timed or task.hwtsp:
+            raise DaqmxStatus(
+                E_EVERY_N_NON_BUFFERED,
+                f"{task.name}: every-N-samples events need a buffered (sample-clocked) task",
+            )
+        if n < 1 or n > MAX_BUFFER_VALUES:
+            raise DaqmxStatus(E_INVALID_ATTRIBUTE_VALUE, f"every {n} samples")
+        if task.every_n is not None:
+            raise DaqmxStatus(E_EVENT_REGISTERED, f"{task.name}: the event is registered already")
+        with self._lock:
+            if self._streams >= MAX_EVENT_STREAMS:
+                raise DaqmxStatus(E_TOO_MANY, f"more than {MAX_EVENT_STREAMS} event streams")
+            self._streams += 1
+        task.every_n = (kind, n)
+        context.send_initial_metadata(())
+        return self._every_n(task, kind, n, context)
+
+    def _every_n(self, task: Task, kind: int, n: int, context: Any) -> Iterator[Any]:
+        registered = task.every_n
+        try:
+            fired = 0
+            while context.is_active() and task.every_n is registered:
+                if self.tasks.get(task.name) is not task:
+                    return  # cleared
+                with task.cond:
+                    count = task.generated if kind == TRANSFERRED_FROM_BUFFER else task.produced
+                    if count < fired * n or not task.running:
+                        fired = count // n  # a restart counts anew
+                    if count < (fired + 1) * n:
+                        task.cond.wait(0.1)
+                        continue
+                fired += 1
+                yield pb.RegisterEveryNSamplesEventResponse(
+                    status=0, every_n_samples_event_type_raw=kind, n_samples=n
+                )
+        finally:
+            with self._lock:
+                self._streams -= 1
+            if task.every_n is registered:
+                task.every_n = None
+
+    def UnregisterEveryNSamplesEvent(self, request, context):
+        task = self._task(request.task)
+        task.every_n = None
+        with task.cond:
+            task.cond.notify_all()
+        return pb.UnregisterEveryNSamplesEventResponse()
 
     def GetErrorString(self, request, context):
         return pb.GetErrorStringResponse(

@@ -9,6 +9,8 @@ log = logging.getLogger(__name__)
 #: bounds: tasks alive at once, channels a task, samples × channels a task's buffer,
 #: values one read returns, a request's size, a read's longest wait [s]
 MAX_TASKS = 32
+#: event streams open at once (each holds a grpc worker thread while it runs)
+MAX_EVENT_STREAMS = 4
 MAX_CHANNELS = 32
 #: a channel list's characters (32 names take a few hundred)
 MAX_LIST_CHARS = 4096
@@ -67,6 +69,10 @@ E_WAIT_NEXT_CLK_MISSED_3 = -209803  # … three or more of them
 E_FUNCTION_NOT_SUPPORTED = -209876  # FunctionNotSupportedForDevice
 E_EVERY_N_NOT_SUPPORTED = -200981  # EveryNSamplesAcqIntoBufferEventNotSupportedByDevice
 E_SIGNAL_EVENTS_NOT_SUPPORTED = -200982
+E_EVERY_N_NON_BUFFERED = -200848  # EveryNSamplesEventNotSupportedForNonBufferedTasks
+E_EVENT_REGISTERED = -200960  # an event of that type is registered on the task already
+#: EveryNSamplesEventType
+ACQUIRED_INTO_BUFFER, TRANSFERRED_FROM_BUFFER = 1, 2
 E_DIG_LINES_RESERVED = -200587
 E_WAIT_UNTIL_DONE = -200560
 E_WAIT_NEXT_CLK_NOT_SUPPORTED = -200863

@@ -77,6 +77,8 @@ class Task:
     ticks_seen: int = 0
     #: armed: started, waiting for the task whose clock or start trigger it follows
     armed: bool = False
+    #: a registered every-N-samples event: (event type, N); None: none
+    every_n: tuple[int, int] | None = None
     #: an error the generation or acquisition met while running (DAQmx reports it at
     #: the next write, IsTaskDone or WaitUntilTaskDone), e.g. −200290
     error: DaqmxStatus | None = None
