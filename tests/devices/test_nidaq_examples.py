@@ -201,6 +201,15 @@ def test_digital_lines_switch_the_rigs_manifold_and_supply_and_read_back(served)
         with pytest.raises(nidaqmx.DaqError) as e:
             lines.di_channels.add_di_chan("Dev1/port3/line0")
         assert e.value.error_code == -200170
+        with task(ch, "drive") as drive:  # port1/line2 driven high, read on a clock
+            drive.do_channels.add_do_chan("Dev1/port1/line2")
+            drive.write(True)
+            # cont_acq_dig_lines_int_clk: the lines sampled continuously
+            lines.timing.cfg_samp_clk_timing(1000.0, sample_mode=AcquisitionType.CONTINUOUS)
+            lines.start()
+            data = lines.read(number_of_samples_per_channel=100, timeout=5)
+            lines.stop()
+        assert [set(row) for row in data] == [{False}, {False}, {True}, {False}]
 
 
 # ---- AI/AO synchronisation -----------------------------------------------------------------
@@ -292,7 +301,7 @@ def test_ao_on_the_ai_sample_clock_and_independent_clocks(served):
 
 # ---- hardware-timed single point -----------------------------------------------------------
 def test_hardware_timed_single_point_waits_for_each_clock_and_reports_lateness(served):
-    _, ch = served
+    srv, ch = served
     stub = pb_grpc.NiDAQmxStub(ch)
     with task(ch, "hwtsp") as ai:
         pressure_chan(ai, "Dev1/ai4")
@@ -318,6 +327,17 @@ def test_hardware_timed_single_point_waits_for_each_clock_and_reports_lateness(s
         with pytest.raises(nidaqmx.DaqError):
             ai.read(number_of_samples_per_channel=5)  # one sample a clock
         ai.stop()
+    with task(ch, "hwtsp-ao") as ao:  # an AO loop: each value written between clocks
+        ao.ao_channels.add_ao_voltage_chan("Dev1/ao0")
+        ao.timing.cfg_samp_clk_timing(20.0, sample_mode=AcquisitionType.HW_TIMED_SINGLE_POINT)
+        ao.write(0.0)  # one value, auto-started
+        wait = pb.WaitForNextSampleClockRequest(task=Session(name="hwtsp-ao"), timeout=1.0)
+        for v in (0.5, 1.0, 1.5):
+            assert stub.WaitForNextSampleClock(wait).is_late is False
+            ao.write(v)
+        assert srv.rig.ao["Dev1/ao0"] == 1.5
+        with pytest.raises(nidaqmx.DaqError):
+            ao.write([0.0, 0.1])  # one sample a clock
     with task(ch, "buffered") as ai:  # a buffered task has no single-point wait
         ai.ai_channels.add_ai_voltage_chan("Dev1/ai0")
         ai.timing.cfg_samp_clk_timing(1000.0, sample_mode=AcquisitionType.CONTINUOUS)

@@ -1112,7 +1112,7 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
             tasks = list(self.tasks.values())
         for task in tasks:
             self._halt(task)
-        self.rig.write_lines(dict.fromkeys(self.rig.lines, False))
+        self.rig.write_lines(dict.fromkeys({*self.rig.lines, *self.rig.levels}, False))
         self.rig.write_ao(dict.fromkeys(self._physical["ao"], 0.0))
         return pb.ResetDeviceResponse()
 
