@@ -250,7 +250,10 @@ class Engine:
         load = _Live(self, rig.rig.load_valve) if rig.rig.load_valve is not None else None
         produced = 0
         self.wall0 = time.monotonic()
-        self.running.set()
+        with self.lock:
+            if self.stop.is_set():  # stopped before it ran
+                return 0
+            self.running.set()
         try:
             with self.lock:
                 for t in self.members:  # they started with the clock

@@ -165,12 +165,21 @@ class TwinRig:
         if engine is None:
             return
         if engine.remove(task):
-            engine.stop.set()
-            if engine.running.is_set() or self.engine is engine:
-                self.device.stop()
-                self._wake.set()
-                if not engine.finished.wait(wait_s):
-                    log.warning("twin rig: the timing engine did not end within %g s", wait_s)
+            with engine.lock:
+                if engine.members:  # a task joined meanwhile: the engine goes on
+                    return
+                engine.stop.set()
+                started = engine.running.is_set()
+            if not started:  # never ran (the twin's thread was busy): it ends here
+                with self._lock:
+                    if self.engine is engine:
+                        self.engine = None
+                engine.finished.set()
+                return
+            self.device.stop()
+            self._wake.set()
+            if not engine.finished.wait(wait_s):
+                log.warning("twin rig: the timing engine did not end within %g s", wait_s)
 
     def sample_now(self, chans: list[Chan]) -> np.ndarray:
         """One on-demand sample of ``chans`` (SI signals; counters in pulses; digital

@@ -765,9 +765,8 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
         return pb.WriteDigitalScalarU32Response()
 
     def _write_lines(self, task: Task, levels: list[bool], auto_start: bool) -> None:
-        """Drive the task's lines (in channel order) to ``levels``, on demand. DAQmx's
-        on-demand write with auto_start false needs a started task (−200846 …): nidaqmx
-        passes auto_start true for one sample, and the twin takes either."""
+        """Drive the task's lines (in channel order) to ``levels``, on demand (a write
+        with ``auto_start`` starts the task, as DAQmx's does)."""
         lines = [c.line for c in task.chans]
         self.rig.write_lines(dict(zip(lines, levels, strict=True)))
         if auto_start and not task.running:
