@@ -400,28 +400,29 @@ def test_a_rig_programs_supply_pressure_controller_closes_its_loop_through_the_t
         ai.timing.cfg_samp_clk_timing(rate, sample_mode=AcquisitionType.CONTINUOUS)
         ai.start()
         cmd.write(2.0)  # 20 % command: the valve draws flow from the supply
-        # PI with the target as feed-forward; the integral (anti-windup: only within
-        # 20 bar of the target, at most ±20 bar) removes what the relief valve and the
-        # transmitter leave. With the supply as the plant (p = setpoint once ramped)
-        # the error decays at ki/(1 + kp) = 8.3 /s; each cycle uses the newest 20 ms of
-        # samples (READ_ALL_AVAILABLE, as rig software that must not fall behind), so
-        # the loop's delay stays near a cycle (≤ 50 ms: 8.3 /s · 50 ms = 0.4 rad of
-        # phase, far from instability at π/2) however slowly the client runs.
+        # A discrete PI at a 20 ms period with the target as feed-forward; the integral
+        # (anti-windup: only within 20 bar of the target, at most ±20 bar) removes what
+        # the relief valve and the transmitter leave. Each cycle waits for 20 ms of new
+        # samples and takes what else is there (READ_ALL_AVAILABLE, as rig software
+        # that must not fall behind), using the newest 20 ms. With the supply as the
+        # plant (p = setpoint once ramped, a cycle or two late) the loop gain a cycle is
+        # kp + ki·T = 0.4: stable with up to two cycles of delay (limit 0.62), and the
+        # error shrinks by 1 − ki·T/(1 + kp) = 0.83 a cycle.
         kp, ki = 0.2, 10.0  # [bar/bar], [1/s]
+        n_period = round(rate * period)
         integral, logs = 0.0, {}
         for target in (150.0, 100.0):
             p_log, q_log = [], []
-            while sum(len(x) for x in p_log) < rate:  # 1.0 s of the twin's samples
-                block = ai.read(number_of_samples_per_channel=READ_ALL_AVAILABLE)
-                if not block[0]:
-                    time.sleep(period / 4)
-                    continue
+            for _ in range(60):  # at least 1.2 s of the twin's samples
+                block = np.array(ai.read(number_of_samples_per_channel=n_period, timeout=3))
+                more = ai.read(number_of_samples_per_channel=READ_ALL_AVAILABLE)
+                if more[0]:
+                    block = np.hstack([block, np.array(more)])
                 p_log.append(bar(block[0]))
-                q_log.append(np.asarray(block[1]) * 10.0)
-                error = target - float(np.mean(p_log[-1][-round(rate * period) :]))
+                q_log.append(block[1] * 10.0)
+                error = target - float(np.mean(p_log[-1][-n_period:]))
                 if abs(error) < 20.0:
-                    dt = len(block[0]) / rate
-                    integral = float(np.clip(integral + ki * error * dt, -20.0, 20.0))
+                    integral = float(np.clip(integral + ki * error * period, -20.0, 20.0))
                 # the P term bounded as the integral is: far from the target the
                 # setpoint is the target, and the supply's own ramp does the approach
                 step = kp * float(np.clip(error, -20.0, 20.0))
@@ -433,8 +434,8 @@ def test_a_rig_programs_supply_pressure_controller_closes_its_loop_through_the_t
         lines.write([False] * 5)
     for target, (p_log, q_log) in logs.items():
         p_end = np.mean(p_log[-200:])  # the last 0.2 s
-        # the supply ramps at 700 bar/s (150 bar in 0.21 s), leaving ≥ 0.75 s to settle:
-        # a ≤ 15 bar overshoot decays to 15·exp(−8.3·0.75) = 0.03 bar. Beside it the
+        # the supply ramps at 700 bar/s (150 bar in 0.21 s, ≤ 11 cycles), leaving ≥ 45
+        # cycles: a ≤ 20 bar error shrinks to 20·0.83^45 = 0.005 bar. Beside it the
         # mean of 200 samples of a transmitter with 0.05 bar noise (σ 0.004 bar) and
         # 16-bit steps (0.006 bar over 4–20 mA): 0.1 bar (0.025 % FS) bounds them.
         assert abs(p_end - target) < 0.1, (target, repr(np.round(p_log[::20], 2).tolist()))
