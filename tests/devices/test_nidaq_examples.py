@@ -27,6 +27,7 @@ from nidaqmx.constants import (
     CurrentShuntResistorLocation,
     LineGrouping,
     RegenerationMode,
+    TriggerType,
 )
 from session_pb2 import Session
 
@@ -223,6 +224,8 @@ def test_ao_on_the_ai_start_trigger_is_aligned_with_the_ai_samples(served):
         ao.ao_channels.add_ao_voltage_chan("Dev1/ao0")
         ao.timing.cfg_samp_clk_timing(1000.0, sample_mode=AcquisitionType.CONTINUOUS)
         ao.triggers.start_trigger.cfg_dig_edge_start_trig("/Dev1/ai/StartTrigger")
+        assert ao.triggers.start_trigger.trig_type == TriggerType.DIGITAL_EDGE
+        assert ao.triggers.start_trigger.dig_edge_src == "/Dev1/ai/StartTrigger"
         ao.write(np.r_[np.zeros(100), np.full(100, 5.0)])  # a 0.2 s square, 0 / 50 %
         ao.start()  # armed: waits for the AI's start
         time.sleep(0.1)
@@ -280,7 +283,10 @@ def test_ao_on_the_ai_sample_clock_and_independent_clocks(served):
         ai.ai_channels.add_ai_voltage_chan("Dev1/ai0")
         ai.timing.cfg_samp_clk_timing(1000.0, sample_mode=AcquisitionType.CONTINUOUS)
         ao.ao_channels.add_ao_voltage_chan("Dev1/ao0")
-        ao.timing.cfg_samp_clk_timing(1000.0, source="/Dev1/ai/SampleClock", samps_per_chan=50)
+        ao.timing.cfg_samp_clk_timing(1000.0, samps_per_chan=50)
+        assert ao.timing.samp_clk_src == "OnboardClock"
+        ao.timing.samp_clk_src = "/Dev1/ai/SampleClock"  # the property, as rig code sets it
+        assert ao.timing.samp_clk_src == "/Dev1/ai/SampleClock"
         ao.write(np.full(50, 2.0))
         ao.start()
         ai.start()

@@ -83,6 +83,8 @@ from .status import (
     TERM_BITS,
     TERMINAL_CODES,
     TRANSFERRED_FROM_BUFFER,
+    TRIG_DIGITAL_EDGE,
+    TRIG_NONE,
     USAGE_CURRENT,
     USAGE_VOLTAGE,
     DaqmxStatus,
@@ -518,11 +520,22 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
     # ---- timing and triggers ------------------------------------------------------------
     def CfgSampClkTiming(self, request, context):
         task = self._task(request.task)
-        rate, n = float(request.rate), int(request.samps_per_chan)
+        self._cfg_timing(
+            task,
+            float(request.rate),
+            int(request.samps_per_chan),
+            request.sample_mode_raw,
+            request.source,
+        )
+        return pb.CfgSampClkTimingResponse()
+
+    def _cfg_timing(self, task: Task, rate: float, n: int, mode: int, source: str) -> None:
+        """Sample-clock timing: ``rate`` [Hz], ``n`` samples a channel, sample ``mode``,
+        clock ``source`` (""/OnboardClock, or another task's SampleClock)."""
         if not (math.isfinite(rate) and rate > 0):
             raise DaqmxStatus(E_INVALID_ATTRIBUTE_VALUE, f"sample rate {rate!r}")
-        if request.sample_mode_raw not in (FINITE, CONTINUOUS, HWTSP):
-            raise DaqmxStatus(E_INVALID_ATTRIBUTE_VALUE, f"sample mode {request.sample_mode_raw}")
+        if mode not in (FINITE, CONTINUOUS, HWTSP):
+            raise DaqmxStatus(E_INVALID_ATTRIBUTE_VALUE, f"sample mode {mode}")
         if task.running and not task.done:
             raise DaqmxStatus(E_TASK_RUNNING, f"task {task.name} is running")
         if task.kind == "do":
@@ -531,7 +544,7 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
                 f"{task.name}: the twin's device writes digital lines on demand only "
                 "(no sample clock for digital outputs)",
             )
-        if request.sample_mode_raw == HWTSP and task.kind not in ("ai", "ao"):
+        if mode == HWTSP and task.kind not in ("ai", "ao"):
             raise DaqmxStatus(
                 E_INVALID_ATTRIBUTE_VALUE,
                 f"{task.name}: hardware-timed single point is served for AI and AO tasks",
@@ -548,12 +561,11 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
                 f"{MAX_BUFFER_VALUES:,} values",
             )
         task.rate, task.samps_per_chan = rate, n
-        task.sample_mode = request.sample_mode_raw
-        task.clock_source = request.source
+        task.sample_mode = mode
+        task.clock_source = source
         if task.kind == "ao":  # finite: the buffer is the samples; continuous: auto-sized
             task.out = np.zeros((channels, n)) if task.sample_mode == FINITE else None
             task.written = 0
-        return pb.CfgSampClkTimingResponse()
 
     def CfgDigEdgeStartTrig(self, request, context):
         task = self._task(request.task)
@@ -1164,6 +1176,123 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
     def GetWriteAttributeUInt32(self, request, context):
         v = self._attribute("task", request.attribute_raw, request.task.name)
         return pb.GetWriteAttributeUInt32Response(value=int(v))
+
+    # ---- timing and trigger properties set one by one ----------------------------------
+    def _settable(self, session: Session) -> Task:
+        task = self._task(session)
+        if task.running and not task.done:
+            raise DaqmxStatus(E_TASK_RUNNING, f"task {task.name} is running")
+        return task
+
+    def _timing(self, task: Task, **changes: Any) -> None:
+        """Change the task's timing as ``cfg_samp_clk_timing`` would, checked alike."""
+        rate = float(changes.get("rate", task.rate or 1000.0))
+        n = int(changes.get("n", task.samps_per_chan or 1000))
+        mode = int(changes.get("mode", task.sample_mode or FINITE))
+        source = str(changes.get("source", task.clock_source))
+        self._cfg_timing(task, rate, n, mode, source)
+
+    def SetTimingAttributeString(self, request, context):
+        task = self._settable(request.task)
+        if request.attribute_raw != 0x1852:  # SampClk_Src
+            raise DaqmxStatus(
+                E_ATTRIBUTE_NOT_SUPPORTED,
+                f"timing attribute 0x{request.attribute_raw:X} is not supported by the twin",
+            )
+        source = request.value
+        if task.timed:
+            self._timing(task, source=source)
+        else:
+            task.clock_source = source  # taken up when the timing is set
+        return pb.SetTimingAttributeStringResponse()
+
+    def GetTimingAttributeString(self, request, context):
+        task = self._task(request.task)
+        if request.attribute_raw != 0x1852:
+            raise DaqmxStatus(
+                E_ATTRIBUTE_NOT_SUPPORTED,
+                f"timing attribute 0x{request.attribute_raw:X} is not supported by the twin",
+            )
+        src = task.clock_source if task.clocked_by_other else "OnboardClock"
+        return pb.GetTimingAttributeStringResponse(value=src)
+
+    def SetTimingAttributeDouble(self, request, context):
+        task = self._settable(request.task)
+        if request.attribute_raw != 0x1344:  # SampClk_Rate
+            raise DaqmxStatus(
+                E_ATTRIBUTE_NOT_SUPPORTED,
+                f"timing attribute 0x{request.attribute_raw:X} is not supported by the twin",
+            )
+        self._timing(task, rate=request.value)
+        return pb.SetTimingAttributeDoubleResponse()
+
+    def SetTimingAttributeUInt64(self, request, context):
+        task = self._settable(request.task)
+        if request.attribute_raw != 0x1310:  # SampQuant_SampPerChan
+            raise DaqmxStatus(
+                E_ATTRIBUTE_NOT_SUPPORTED,
+                f"timing attribute 0x{request.attribute_raw:X} is not supported by the twin",
+            )
+        self._timing(task, n=min(int(request.value), 2**62))
+        return pb.SetTimingAttributeUInt64Response()
+
+    def SetTimingAttributeInt32(self, request, context):
+        task = self._settable(request.task)
+        attr, value = request.attribute_raw, int(request.value_raw)
+        if attr == 0x1300:  # SampQuant_SampMode
+            self._timing(task, mode=value)
+        elif attr == 0x1347 and value == SAMPLE_CLOCK:  # SampTimingType
+            self._timing(task)
+        elif attr == 0x1347 and value == ON_DEMAND:
+            task.rate, task.samps_per_chan, task.sample_mode = 0.0, 0, 0
+            task.out, task.written = None, 0
+        else:
+            raise DaqmxStatus(
+                E_ATTRIBUTE_NOT_SUPPORTED,
+                f"timing attribute 0x{attr:X} = {value} is not supported by the twin",
+            )
+        return pb.SetTimingAttributeInt32Response()
+
+    def SetTrigAttributeString(self, request, context):
+        task = self._settable(request.task)
+        if request.attribute_raw != 0x1407:  # StartTrig_DigEdge_Src
+            raise DaqmxStatus(
+                E_ATTRIBUTE_NOT_SUPPORTED,
+                f"trigger attribute 0x{request.attribute_raw:X} is not supported by the twin",
+            )
+        task.trigger_source = request.value
+        return pb.SetTrigAttributeStringResponse()
+
+    def GetTrigAttributeString(self, request, context):
+        task = self._task(request.task)
+        if request.attribute_raw != 0x1407:
+            raise DaqmxStatus(
+                E_ATTRIBUTE_NOT_SUPPORTED,
+                f"trigger attribute 0x{request.attribute_raw:X} is not supported by the twin",
+            )
+        return pb.GetTrigAttributeStringResponse(value=task.trigger_source)
+
+    def SetTrigAttributeInt32(self, request, context):
+        task = self._settable(request.task)
+        attr, value = request.attribute_raw, int(request.value_raw)
+        if attr != 0x1393 or value not in (TRIG_DIGITAL_EDGE, TRIG_NONE):  # StartTrig_Type
+            raise DaqmxStatus(
+                E_ATTRIBUTE_NOT_SUPPORTED,
+                f"trigger attribute 0x{attr:X} = {value} is not supported by the twin",
+            )
+        if value == TRIG_NONE:
+            task.trigger_source = ""
+        return pb.SetTrigAttributeInt32Response()
+
+    def GetTrigAttributeInt32(self, request, context):
+        task = self._task(request.task)
+        if request.attribute_raw != 0x1393:
+            raise DaqmxStatus(
+                E_ATTRIBUTE_NOT_SUPPORTED,
+                f"trigger attribute 0x{request.attribute_raw:X} is not supported by the twin",
+            )
+        value = TRIG_DIGITAL_EDGE if task.trigger_source else TRIG_NONE
+        return pb.GetTrigAttributeInt32Response(value_raw=value)
 
     def GetTimingAttributeDouble(self, request, context):
         v = self._attribute("task", request.attribute_raw, request.task.name)
