@@ -29,6 +29,8 @@ from nidaqmx.constants import (
     RegenerationMode,
     TriggerType,
 )
+from nidaqmx.stream_readers import DigitalSingleChannelReader
+from nidaqmx.stream_writers import AnalogSingleChannelWriter, DigitalSingleChannelWriter
 from session_pb2 import Session
 
 from core.signals import SignalRange
@@ -150,7 +152,8 @@ def test_finite_ao_with_auto_start_and_on_demand_updates(served):
         ao.timing.cfg_samp_clk_timing(1000.0, samps_per_chan=100)
         assert ao.write(np.linspace(0.0, 2.0, 100), auto_start=True) == 100
         ao.wait_until_done(timeout=3)
-        assert ao.out_stream.total_samp_per_chan_generated == 100 or ao.is_task_done()
+        assert ao.out_stream.total_samp_per_chan_generated == 100
+        assert srv.rig.ao["Dev1/ao0"] == 2.0  # the last sample, held
         ao.stop()
     with task(ch, "upd") as ao:
         ao.ao_channels.add_ao_voltage_chan("Dev1/ao0", min_val=-10, max_val=10)
@@ -211,6 +214,35 @@ def test_digital_lines_switch_the_rigs_manifold_and_supply_and_read_back(served)
             data = lines.read(number_of_samples_per_channel=100, timeout=5)
             lines.stop()
         assert [set(row) for row in data] == [{False}, {False}, {True}, {False}]
+
+
+def test_digital_and_analogue_stream_readers_and_writers(served):
+    """The stream writers and readers rig code uses for ports and lines (u8, u16, u32,
+    one line) and an analogue writer that starts its task."""
+    srv, ch = served
+    with task(ch, "out") as out, task(ch, "in") as inp, task(ch, "line") as line:
+        out.do_channels.add_do_chan("Dev1/port1", line_grouping=LineGrouping.CHAN_FOR_ALL_LINES)
+        inp.di_channels.add_di_chan("Dev1/port1", line_grouping=LineGrouping.CHAN_FOR_ALL_LINES)
+        line.di_channels.add_di_chan("Dev1/port1/line7")
+        writer = DigitalSingleChannelWriter(out.out_stream)
+        reader = DigitalSingleChannelReader(inp.in_stream)
+        writer.write_one_sample_port_byte(0xA5)
+        assert reader.read_one_sample_port_byte() == 0xA5
+        assert reader.read_one_sample_port_uint32() == 0xA5
+        assert DigitalSingleChannelReader(line.in_stream).read_one_sample_one_line() is True
+        writer.write_one_sample_port_uint16(0x0F)  # port1 has 8 lines: the low byte
+        assert reader.read_one_sample_port_uint16() == 0x0F
+        writer.write_one_sample_port_uint32(0)
+        assert reader.read_one_sample_port_byte() == 0
+    with task(ch, "ao") as ao:
+        ao.ao_channels.add_ao_voltage_chan("Dev1/ao2", min_val=0, max_val=10)
+        ao.timing.cfg_samp_clk_timing(1000.0, samps_per_chan=50)
+        AnalogSingleChannelWriter(ao.out_stream, auto_start=True).write_many_sample(
+            np.linspace(0.0, 5.0, 50)
+        )
+        ao.wait_until_done(timeout=3)
+        assert ao.out_stream.total_samp_per_chan_generated == 50
+    assert srv.rig.ao["Dev1/ao2"] == pytest.approx(5.0)  # the load valve held at 50 %
 
 
 # ---- AI/AO synchronisation -----------------------------------------------------------------

@@ -377,6 +377,11 @@ class TwinRig:
         except DaqmxStatus as e:
             log.warning("twin rig: acquisition refused: %s", e.message)
         finally:
+            for task in acq.outputs:  # what was generated; a DAC keeps the last sample
+                task.generated = min(produced, n)
+                if produced >= n and task.out is not None:
+                    last = {c.physical: float(task.out[i, n - 1]) for i, c in enumerate(task.chans)}
+                    self.hold_ao(last, wake=False)
             # a silent twin's clock just stops: reads wait out their timeouts (−200284)
             if self.answering:
                 for task in (*acq.inputs, *acq.outputs):

@@ -743,12 +743,27 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
         return pb.WriteDigitalLinesResponse(samps_per_chan_written=n)
 
     def WriteDigitalU32(self, request, context):
+        data = np.asarray(request.write_array, np.uint64)
+        n = self._write_words(request, data)
+        return pb.WriteDigitalU32Response(samps_per_chan_written=n)
+
+    def WriteDigitalU16(self, request, context):
+        data = np.asarray(request.write_array, np.uint64) & 0xFFFF
+        n = self._write_words(request, data)
+        return pb.WriteDigitalU16Response(samps_per_chan_written=n)
+
+    def WriteDigitalU8(self, request, context):
+        data = np.frombuffer(request.write_array, np.uint8).astype(np.uint64)
+        n = self._write_words(request, data)
+        return pb.WriteDigitalU8Response(samps_per_chan_written=n)
+
+    def _write_words(self, request: Any, data: np.ndarray) -> int:
+        """A port-style write: one word a channel and sample (bit i its i-th line)."""
         task = self._task(request.task)
         if task.kind != "do":
             raise DaqmxStatus(E_PHYS_CHAN_MEAS_TYPE, f"{task.name} has no digital outputs")
         groups = self._line_groups(task)
         n = int(request.num_samps_per_chan)
-        data = np.asarray(request.write_array, np.uint64)
         if n < 1 or data.size != n * len(groups):
             raise DaqmxStatus(
                 E_WRITE_NUM_CHANS_MISMATCH,
@@ -765,7 +780,7 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
             for bit in range(len(lines))
         ]
         self._write_lines(task, levels, bool(request.auto_start))
-        return pb.WriteDigitalU32Response(samps_per_chan_written=n)
+        return n
 
     def WriteDigitalScalarU32(self, request, context):
         task = self._task(request.task)
@@ -865,6 +880,28 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
         )
 
     def ReadDigitalU32(self, request, context):
+        words, status, n = self._read_words(request)
+        return pb.ReadDigitalU32Response(
+            status=status, read_array=words.ravel().tolist(), samps_per_chan_read=n
+        )
+
+    def ReadDigitalU16(self, request, context):
+        words, status, n = self._read_words(request)
+        return pb.ReadDigitalU16Response(
+            status=status, read_array=(words.ravel() & 0xFFFF).tolist(), samps_per_chan_read=n
+        )
+
+    def ReadDigitalU8(self, request, context):
+        words, status, n = self._read_words(request)
+        return pb.ReadDigitalU8Response(
+            status=status,
+            read_array=(words.ravel() & 0xFF).astype(np.uint8).tobytes(),
+            samps_per_chan_read=n,
+        )
+
+    def _read_words(self, request: Any) -> tuple[np.ndarray, int, int]:
+        """A port-style read: words (channels × n, or n × channels by scan), its status
+        and the samples a channel read."""
         task = self._digital_task(request.task)
         lines_per_word = len(task.chans) / len(self._row_groups(task))
         size = int(request.array_size_in_samps * lines_per_word)
@@ -872,9 +909,7 @@ class NidaqServicer(pb_grpc.NiDAQmxServicer):
         words = self._words(task, x)
         if request.fill_mode_raw == GROUP_BY_SCAN:
             words = words.T
-        return pb.ReadDigitalU32Response(
-            status=status, read_array=words.ravel().tolist(), samps_per_chan_read=x.shape[1]
-        )
+        return words, status, int(x.shape[1])
 
     def ReadDigitalScalarU32(self, request, context):
         task = self._digital_task(request.task)
