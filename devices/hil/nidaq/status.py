@@ -28,8 +28,6 @@ REAP_S = 0.5
 WORKERS = 8
 #: the twin's real-time chunks while served: 2 ms, so samples become readable at pace
 SERVE_CHUNK_S = 0.002
-#: a continuous acquisition runs on the twin in segments of this length [s]
-CONTINUOUS_SEGMENT_S = 0.25
 #: the rig thread's idle period: how soon a manifold change or a start is taken up [s]
 IDLE_S = 0.005
 #: what nidaqmx is told of the driver (≥ 24.5: it asks for the default read count)
