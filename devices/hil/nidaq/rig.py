@@ -283,6 +283,9 @@ class TwinRig:
         try:
             if not engine.stop.is_set():
                 produced = engine.run()
+                if produced:
+                    self.pacing.append(self.device.pacing_stats)
+                    self.pacing[:] = self.pacing[-100:]
         except DeviceFault as e:
             if e.code is not FaultCode.NO_ANSWER:
                 log.warning("twin rig: streaming: %s", e.reason)
