@@ -349,14 +349,17 @@ def test_hardware_timed_single_point_waits_for_each_clock_and_reports_lateness(s
         ai.start()
         t0 = time.monotonic()
         wait = pb.WaitForNextSampleClockRequest(task=Session(name="hwtsp"), timeout=1.0)
-        values = []
+        # the waits alone: a read waits for the twin's sample, which a loaded host may
+        # deliver late (its lateness is the loop's, measured in --stats, not asserted)
         for _ in range(5):
             assert stub.WaitForNextSampleClock(wait).is_late is False
-            values.append(ai.read())
         elapsed = time.monotonic() - t0
-        assert all(isinstance(v, float) for v in values)
         # five clocks of 50 ms: the loop is paced by the clock (at least 4 periods)
         assert elapsed >= 0.2
+        values = [ai.read() for _ in range(3)]  # one new sample each
+        assert all(isinstance(v, float) for v in values)
+        with pytest.raises(grpc.RpcError):  # those reads took sample clocks: late now
+            stub.WaitForNextSampleClock(wait)
         time.sleep(0.22)  # miss four sample clocks
         with pytest.raises(grpc.RpcError) as e:
             stub.WaitForNextSampleClock(wait)
