@@ -188,7 +188,9 @@ class TwinDevice(BaseDevice):
         self.pacing_stats = PacingStats()
         #: the real-time loop's lateness over every acquisition since the device was made
         self.lateness = LatenessHistogram()
-        self._twin = Twin(valve, Circuit.BLOCKED, self.rig.hydraulics, step_s=step_s)
+        # real time steps on the compiled C kernel where it builds (twin.ckernel)
+        kernel = "auto" if pacing == "realtime" else "numba"
+        self._twin = Twin(valve, Circuit.BLOCKED, self.rig.hydraulics, step_s=step_s, kernel=kernel)
         self._lock = threading.RLock()
         self._stop = threading.Event()
         self._rng = np.random.default_rng(self.rig.seed) if self.rig.noise else None

@@ -42,6 +42,10 @@ class Twin:
     ``advance`` takes commands (relative, −1..1) and supply/tank pressures [Pa] for the
     next steps and returns the recorded outputs. Parameters and circuit can be changed
     between calls without losing the state (a HiL console changes them live).
+
+    ``kernel``: ``numba`` (:func:`twin.model.run`), or ``auto`` — the FMU's C model
+    (:mod:`twin.ckernel`, the same equations in the same order) where it builds, numba
+    otherwise (``$VALVEBENCH_KERNEL`` may force either); :attr:`backend` says which runs.
     """
 
     def __init__(
@@ -50,9 +54,19 @@ class Twin:
         circuit: Circuit = Circuit.FLOW,
         rig: RigHydraulics | None = None,
         step_s: float = DEFAULT_STEP_S,
+        kernel: str = "numba",
     ) -> None:
         if not 1e-6 <= step_s <= 1e-2:
             raise ValueError(f"step_s: {step_s:g} s is outside 1 µs .. 10 ms")
+        if kernel not in ("numba", "auto"):
+            raise ValueError(f"kernel {kernel!r}: numba or auto")
+        self._c = None
+        if kernel == "auto":
+            from .ckernel import c_kernel
+
+            self._c = c_kernel()
+        #: the kernel that steps this twin: "c" (the FMU's C model) or "numba"
+        self.backend = "numba" if self._c is None else "c"
         self.valve = valve
         self.rig = rig or RigHydraulics()
         self.circuit = Circuit(circuit)
@@ -109,7 +123,8 @@ class Twin:
         u = np.ascontiguousarray(u, dtype=float)
         n = u.shape[0]
         out = np.empty((n // decim, m.NOUT))
-        m.run(
+        run = m.run if self._c is None else self._c.run
+        run(
             self.P,
             self.S,
             u,

@@ -77,10 +77,12 @@ def run_scenario(
     step_s: float = DEFAULT_STEP_S,
     rig: RigHydraulics | None = None,
     supply_bar: float | None = None,
+    kernel: str = "numba",
 ) -> tuple[ScenarioResult, float]:
-    """Run one scenario with both solvers; returns the result and the fixed-step wall time."""
+    """Run one scenario with both solvers; returns the result and the fixed-step wall time.
+    ``kernel``: the fixed-step twin's (:class:`~twin.solver.Twin`)."""
     ps = (supply_bar if supply_bar is not None else valve.rated_dp_bar) * BAR
-    twin = Twin(valve, sc.circuit, rig, step_s=step_s)
+    twin = Twin(valve, sc.circuit, rig, step_s=step_s, kernel=kernel)
     twin.reset(sc.start, ps, 0.0)
     n = max(1, round(sc.duration_s / step_s))
     t = (np.arange(n) + 1) * step_s
@@ -110,7 +112,10 @@ def run_scenario(
 
 
 def verify(
-    valve: ValveParams, step_s: float = DEFAULT_STEP_S, rig: RigHydraulics | None = None
+    valve: ValveParams,
+    step_s: float = DEFAULT_STEP_S,
+    rig: RigHydraulics | None = None,
+    kernel: str = "numba",
 ) -> dict:
     """Run every scenario; JSON-ready ``{"step_us", "scenarios", "realtime_factor"}``.
 
@@ -118,7 +123,7 @@ def verify(
     """
     results, sim, wall = [], 0.0, 0.0
     for sc in scenarios(valve):
-        r, w = run_scenario(valve, sc, step_s, rig)
+        r, w = run_scenario(valve, sc, step_s, rig, kernel=kernel)
         results.append(asdict(r))
         sim += sc.duration_s
         wall += w

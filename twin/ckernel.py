@@ -1,0 +1,187 @@
+"""The twin's compiled C kernel: the FMU's C model (``twin/fmu/src``) built once into a
+shared library and called through ctypes, a block of steps a call.
+
+:func:`c_kernel` compiles ``twin/fmu/src/twin_block.c`` (which includes the FMU's
+``valve_model.c``) with the FMU's compiler flags on first use and keeps the library in a
+cache (``$VALVEBENCH_KERNEL_CACHE``, else ``$XDG_CACHE_HOME/valvebench``, else
+``~/.cache/valvebench``), named by a hash of the sources, the flags and the compiler,
+so a change to any of them builds a new one, and later processes load it at once — as
+numba keeps its kernels. No compiler, a failing build or a cache that cannot be written:
+None (logged once), and the twin runs its numba kernel. ``$VALVEBENCH_KERNEL`` chooses:
+``auto`` (default: C if it builds), ``c`` (C or an error), ``numba``.
+
+ctypes releases the GIL for the call, so other threads (a server's RPC threads) run while
+a block steps, and the block's Python overhead is one call, not one per step.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import logging
+import os
+import subprocess
+import tempfile
+import threading
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+SRC = Path(__file__).parent / "fmu" / "src"
+SOURCES = ("twin_block.c", "valve_model.c", "valve_model.h")
+#: the FMU binary's flags (twin/fmu/export.py CFLAGS: C99, no contraction of a*b+c into
+#: one rounding, as numba does not contract either) and the layout version the library
+#: must report
+VERSION = 1
+BACKENDS = ("auto", "c", "numba")
+
+_lock = threading.Lock()
+_loaded: CKernel | None = None
+_tried = False
+
+
+class KernelError(RuntimeError):
+    """The C kernel was asked for ($VALVEBENCH_KERNEL=c) and cannot be built or loaded."""
+
+
+class CKernel:
+    """The loaded library: :meth:`run` is :func:`twin.model.run` on the same arrays."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        lib = ctypes.CDLL(str(path))
+        if lib.vb_version() != VERSION:
+            raise OSError(f"{path}: layout version {lib.vb_version()}, expected {VERSION}")
+        f = lib.vb_run
+        vp = ctypes.c_void_p
+        f.argtypes = [vp, vp, vp, vp, vp, ctypes.c_double, ctypes.c_long, ctypes.c_long, vp]
+        f.argtypes += [vp, ctypes.c_long]
+        f.restype = ctypes.c_long
+        self._run = f
+
+    def run(
+        self,
+        P: np.ndarray,
+        S: np.ndarray,
+        u: np.ndarray,
+        ps: np.ndarray,
+        pt: np.ndarray,
+        dt: float,
+        decim: int,
+        out: np.ndarray,
+        load: np.ndarray,
+    ) -> int:
+        """As :func:`twin.model.run`: contiguous float64 arrays, ``out`` of
+        ``len(u)//decim`` rows of 9, ``load`` empty or one opening a step."""
+        n = u.shape[0]
+        for a in (P, S, u, ps, pt, out, load):
+            if a.dtype != np.float64 or not a.flags.c_contiguous:
+                raise ValueError("the C kernel takes C-contiguous float64 arrays")
+        if ps.shape[0] < n or pt.shape[0] < n or out.shape[0] * decim < n - n % decim:
+            raise ValueError("the C kernel's arrays are shorter than the steps")
+        if load.shape[0] not in (0, n):
+            raise ValueError("load: one opening a step, or none")
+        return int(
+            self._run(
+                P.ctypes.data,
+                S.ctypes.data,
+                u.ctypes.data,
+                ps.ctypes.data,
+                pt.ctypes.data,
+                float(dt),
+                n,
+                int(decim),
+                out.ctypes.data,
+                load.ctypes.data,
+                load.shape[0],
+            )
+        )
+
+
+def backend_wanted() -> str:
+    """``$VALVEBENCH_KERNEL``: auto, c or numba (ValueError naming it otherwise)."""
+    want = os.environ.get("VALVEBENCH_KERNEL", "auto").strip().lower() or "auto"
+    if want not in BACKENDS:
+        raise ValueError(f"$VALVEBENCH_KERNEL is {want!r}: one of {', '.join(BACKENDS)}")
+    return want
+
+
+def cache_dir() -> Path:
+    env = os.environ.get("VALVEBENCH_KERNEL_CACHE")
+    if env:
+        return Path(env)
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg) if xdg else Path.home() / ".cache") / "valvebench"
+
+
+def _compiler_id(cc: list[str]) -> str:
+    try:
+        done = subprocess.run([*cc, "--version"], capture_output=True, text=True, timeout=30)
+        return done.stdout.splitlines()[0] if done.stdout else cc[0]
+    except (OSError, subprocess.SubprocessError):
+        return cc[0]
+
+
+def library_path(cc: list[str]) -> Path:
+    """Where the library for these sources, flags and compiler is cached."""
+    from .fmu.export import CFLAGS
+
+    h = hashlib.sha256()
+    for name in SOURCES:
+        h.update((SRC / name).read_bytes())
+    h.update(" ".join((*cc, *CFLAGS, _compiler_id(cc))).encode())
+    return cache_dir() / f"twin-kernel-{h.hexdigest()[:16]}.so"
+
+
+def build(target: Path, cc: list[str]) -> None:
+    """Compile the kernel into ``target`` (written whole or not at all)."""
+    from .fmu.export import CFLAGS
+
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=".twin-kernel-", suffix=".so")
+    os.close(fd)
+    cmd = [*cc, *CFLAGS, f"-I{SRC}", str(SRC / "twin_block.c"), "-o", tmp, "-lm"]
+    try:
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+        if done.returncode != 0:
+            raise OSError(f"the C compiler {cc[0]} failed: {done.stderr.strip()}")
+        os.replace(tmp, target)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def c_kernel() -> CKernel | None:
+    """The C kernel, built on first use and cached; None when numba is to run (asked
+    for, or no compiler, or the build failed: logged once). KernelError if
+    ``$VALVEBENCH_KERNEL=c`` and it cannot be had."""
+    global _loaded, _tried
+    want = backend_wanted()
+    if want == "numba":
+        return None
+    with _lock:
+        if _loaded is not None or (_tried and want == "auto"):
+            return _loaded
+        _tried = True
+        from .fmu.export import ExportError, find_compiler
+
+        try:
+            cc = find_compiler()
+            path = library_path(cc)
+            if not path.exists():
+                log.info("building the twin's C kernel into %s", path)
+                build(path, cc)
+            _loaded = CKernel(path)
+        except (ExportError, OSError, subprocess.SubprocessError) as e:
+            if want == "c":
+                raise KernelError(f"the twin's C kernel is not available: {e}") from None
+            log.warning("the twin's C kernel is not available (%s); running numba's", e)
+            return None
+        return _loaded
+
+
+def backend() -> str:
+    """The kernel the twin steps with: "c" or "numba"."""
+    return "c" if c_kernel() is not None else "numba"
