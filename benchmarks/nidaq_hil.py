@@ -2,15 +2,30 @@
 ``bench twin serve --protocol nidaqmx`` in its own process on loopback.
 
     python benchmarks/nidaq_hil.py [--json] [--seconds 5] [--no-acceptance]
+                                   [--realtime-priority] [--cpu N] [--lock-memory]
+
+A fresh server for each phase (its ``--stats`` are the phase's own; the real-time
+options go to it):
 
 - ``read_p50_ms`` / ``read_p99_ms``: an on-demand ``read()`` of every wired channel (a
   task made, 8 AI channels added, one sample read, the task cleared: ~12 RPCs), 200 times;
 - per rate (1 kHz and 20 kHz), a ``--seconds`` acquisition of every channel in 50 ms
-  chunks: ``pacing_p50_ms`` / ``_p99_ms`` / ``_max_ms`` — how late each chunk's last
-  sample became readable against the wall clock of the sample clock (the first chunk
-  sets the start; 0 = the served samples keep the clock's pace exactly, a negative
-  value would be samples served early), ``server_cpu_pct`` and ``client_cpu_pct`` of
-  one core over the acquisition;
+  chunks:
+
+  - ``served``: the server's own figure, its ``--stats`` ``lateness``
+    (devices/lateness.py): sample j is due at the task's start + j/rate, readable once
+    pushed into the task's buffer; p50/p99/p99.9/max [ms], ``within_period`` the share
+    readable within one period of the loop (max(1/rate, 1 ms): at 1 kHz, every sample
+    is its own block, so that is the single-point figure: answered within one sample
+    period), the kernel (c or numba), and the loop's wake lateness;
+  - ``pacing_p50_ms`` / ``_p99_ms`` / ``_max_ms``: as the client sees it, how late each
+    50 ms chunk's last sample became readable against the wall clock of the sample
+    clock (the first chunk sets the start; 0 = the chunks keep the clock's pace);
+  - ``server_cpu_pct`` and ``client_cpu_pct`` of one core over the acquisition;
+  - the machine while it ran: ``load_avg`` (1 min) before and after, ``steal_ms`` (CPU
+    time the hypervisor took from this VM's CPUs, /proc/stat) and the cgroup's CPU
+    throttling (``cpu.stat`` nr_throttled, throttled_ms; quota from ``cpu.max`` or
+    ``cpu.cfs_quota_us``);
 - ``acceptance_wall_s``: ``bench run tests/data/nidaq_acceptance.yaml --device nidaq``
   (every procedure, 35 s of acquisitions) against the served twin, and
   ``acceptance_acquisition_s``, the acquisitions' own duration.
@@ -26,6 +41,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -45,7 +61,7 @@ def cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def serve() -> tuple[subprocess.Popen, int]:
+def serve(stats: Path, extra: list[str]) -> tuple[subprocess.Popen, int]:
     server = subprocess.Popen(
         [
             sys.executable,
@@ -61,6 +77,9 @@ def serve() -> tuple[subprocess.Popen, int]:
             "--port",
             "0",
             "--json",
+            "--stats",
+            str(stats),
+            *extra,
         ],
         cwd=ROOT,
         stdout=subprocess.PIPE,
@@ -70,7 +89,56 @@ def serve() -> tuple[subprocess.Popen, int]:
     return server, json.loads(server.stdout.readline())["port"]
 
 
-def paced(dev: NidaqDevice, server_pid: int, rate: float, seconds: float) -> dict[str, float]:
+def stop(server: subprocess.Popen, stats: Path) -> dict:
+    server.send_signal(signal.SIGTERM)
+    server.wait(20)
+    return json.loads(stats.read_text()) if stats.exists() else {}
+
+
+def steal_ms() -> float:
+    """CPU time stolen by the hypervisor from this machine's CPUs so far [ms]."""
+    fields = Path("/proc/stat").read_text().splitlines()[0].split()
+    return int(fields[8]) * 1e3 / os.sysconf("SC_CLK_TCK") if len(fields) > 8 else 0.0
+
+
+def cgroup_cpu() -> dict[str, object]:
+    """The cgroup's CPU quota and throttling counters (v2 cpu.max/cpu.stat, else v1)."""
+    out: dict[str, object] = {}
+    for base in (Path("/sys/fs/cgroup"), Path("/sys/fs/cgroup/cpu")):
+        stat = base / "cpu.stat"
+        if not stat.exists() or "nr_throttled" not in stat.read_text():
+            continue
+        kv = dict(line.split() for line in stat.read_text().splitlines() if line.strip())
+        out["nr_throttled"] = int(kv.get("nr_throttled", 0))
+        usec = kv.get("throttled_usec")
+        out["throttled_ms"] = int(usec) / 1e3 if usec else int(kv.get("throttled_time", 0)) / 1e6
+        if (base / "cpu.max").exists():
+            out["quota"] = (base / "cpu.max").read_text().strip()
+        elif (base / "cpu.cfs_quota_us").exists():
+            q = (base / "cpu.cfs_quota_us").read_text().strip()
+            out["quota"] = f"{q} {(base / 'cpu.cfs_period_us').read_text().strip()}"
+        break
+    return out
+
+
+def machine(before: dict, after: dict) -> dict[str, object]:
+    d: dict[str, object] = {
+        "load_avg": [before["load"], after["load"]],
+        "steal_ms": after["steal"] - before["steal"],
+    }
+    b, a = before["cgroup"], after["cgroup"]
+    if a:
+        d["cgroup_quota"] = a.get("quota")
+        d["cgroup_nr_throttled"] = int(a["nr_throttled"]) - int(b.get("nr_throttled", 0))  # type: ignore[call-overload]
+        d["cgroup_throttled_ms"] = float(a["throttled_ms"]) - float(b.get("throttled_ms", 0))  # type: ignore[arg-type]
+    return d
+
+
+def snapshot() -> dict:
+    return {"load": os.getloadavg()[0], "steal": steal_ms(), "cgroup": cgroup_cpu()}
+
+
+def paced(dev: NidaqDevice, server_pid: int, rate: float, seconds: float) -> dict[str, Any]:
     wave = Sine(0.2, 5.0, periods=round(5.0 * seconds))
     late, n = [], 0
     c0, s0, w0 = os.times(), cpu_s(server_pid), time.monotonic()
@@ -97,25 +165,54 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--no-acceptance", action="store_true")
+    ap.add_argument("--realtime-priority", action="store_true")
+    ap.add_argument("--lock-memory", action="store_true")
+    ap.add_argument("--cpu", type=int)
     a = ap.parse_args()
-    result: dict[str, object] = {}
-    server, port = serve()
-    try:
-        dev = NidaqDevice(load_rig(RIG), grpc_address=f"127.0.0.1:{port}")
-        with dev:
-            dev.configure(Circuit.FLOW, 70)
-            reads = []
-            for _ in range(200):
-                t0 = time.perf_counter()
-                dev.read()
-                reads.append(time.perf_counter() - t0)
-            result["read_p50_ms"] = float(np.percentile(reads, 50) * 1e3)
-            result["read_p99_ms"] = float(np.percentile(reads, 99) * 1e3)
-            for rate in (1000.0, 20_000.0):
-                result[f"rate_{rate:g}_hz"] = paced(dev, server.pid, rate, a.seconds)
-        if not a.no_acceptance:
-            from bench.recipe import load_recipe
+    extra = [
+        *(["--realtime-priority"] if a.realtime_priority else []),
+        *(["--lock-memory"] if a.lock_memory else []),
+        *(["--cpu", str(a.cpu)] if a.cpu is not None else []),
+    ]
+    tmp = Path(os.environ.get("TMPDIR", "/tmp"))
+    stats = tmp / f"nidaq_hil_stats_{os.getpid()}.json"
+    result: dict[str, object] = {"server_options": extra}
+    for phase in ("reads", 1000.0, 20_000.0):
+        stats.unlink(missing_ok=True)
+        server, port = serve(stats, extra)
+        try:
+            dev = NidaqDevice(load_rig(RIG), grpc_address=f"127.0.0.1:{port}")
+            with dev:
+                dev.configure(Circuit.FLOW, 70)
+                if phase == "reads":
+                    reads = []
+                    for _ in range(200):
+                        t0 = time.perf_counter()
+                        dev.read()
+                        reads.append(time.perf_counter() - t0)
+                    result["read_p50_ms"] = float(np.percentile(reads, 50) * 1e3)
+                    result["read_p99_ms"] = float(np.percentile(reads, 99) * 1e3)
+                    continue
+                before = snapshot()
+                r = paced(dev, server.pid, float(phase), a.seconds)
+                after = snapshot()
+        finally:
+            doc = stop(server, stats)
+        if phase != "reads":
+            r["served"] = {
+                **doc.get("lateness", {}),
+                "kernel": doc.get("kernel"),
+                "wake_p99_ms": doc.get("loop", {}).get("p99_ms"),
+                "wake_overruns": doc.get("loop", {}).get("overruns"),
+            }
+            r["machine"] = machine(before, after)
+            result[f"rate_{phase:g}_hz"] = r
+    stats.unlink(missing_ok=True)
+    if not a.no_acceptance:
+        from bench.recipe import load_recipe
 
+        server, port = serve(stats, extra)
+        try:
             recipe = ROOT / "tests" / "data" / "nidaq_acceptance.yaml"
             t0 = time.monotonic()
             r = subprocess.run(
@@ -133,7 +230,7 @@ def main() -> None:
                     f"127.0.0.1:{port}",
                     "--json",
                     "--out",
-                    str(Path(os.environ.get("TMPDIR", "/tmp")) / "nidaq_hil_runs"),
+                    str(tmp / "nidaq_hil_runs"),
                 ],
                 cwd=ROOT,
                 capture_output=True,
@@ -142,19 +239,24 @@ def main() -> None:
             result["acceptance_wall_s"] = time.monotonic() - t0
             result["acceptance_acquisition_s"] = load_recipe(recipe).duration_s
             result["acceptance_status"] = json.loads(r.stdout).get("status")
-    finally:
-        server.send_signal(signal.SIGINT)
-        server.wait(20)
+        finally:
+            result["acceptance_served"] = stop(server, stats).get("lateness")
+            stats.unlink(missing_ok=True)
     if a.json:
         print(json.dumps(result, indent=1))
         return
-    for k, v in result.items():
+    _print(result, "")
+
+
+def _print(d: dict, indent: str) -> None:
+    for k, v in d.items():
         if isinstance(v, dict):
-            print(k)
-            for kk, vv in v.items():
-                print(f"  {kk:18s} {vv:10.3f}")
+            print(f"{indent}{k}")
+            _print(v, indent + "  ")
+        elif isinstance(v, float):
+            print(f"{indent}{k:26s} {v:10.3f}")
         else:
-            print(f"{k:26s} {v}")
+            print(f"{indent}{k:26s} {v}")
 
 
 if __name__ == "__main__":

@@ -39,6 +39,7 @@ from .base import (
 )
 from .capabilities import TWIN
 from .faults import Fault, FaultSchedule
+from .lateness import LatenessHistogram, SampleLateness
 from .rig import RigProfile
 from .waveforms import Waveform, sample_count
 
@@ -52,6 +53,9 @@ PACINGS = ("fast", "realtime")
 MAX_SAMPLE_RATE_HZ = TWIN.max_rate_hz
 #: wall-clock period of the real-time loop [s]
 WAKE_S = 1e-3
+#: a real-time loop behind its clock (the process was not run for a while) produces the
+#: samples then due in blocks of up to this much [s], not a wake's worth at a time
+CATCH_UP_S = 0.05
 #: pressure settling: checked every 20 ms; settled when both chamber pressures change
 #: slower than this fraction of the supply per second over three successive checks
 SETTLE_CHECK_S = 0.02
@@ -90,72 +94,6 @@ class PacingStats:
         )
 
 
-#: the lateness histogram's bins: 1 µs up to 10 ms, 100 µs from there to 10 s (later wakes
-#: are counted in the last bin; their maximum is kept exactly)
-LATE_FINE_S, LATE_FINE_BINS = 1e-6, 10_000
-LATE_COARSE_S, LATE_BINS = 1e-4, 10_000 + 99_900
-
-
-def _late_bin(late_s: np.ndarray) -> np.ndarray:
-    fine = np.round(late_s / LATE_FINE_S).astype(np.int64)
-    coarse = LATE_FINE_BINS + np.round((late_s - LATE_FINE_BINS * LATE_FINE_S) / LATE_COARSE_S)
-    idx: np.ndarray = np.where(fine < LATE_FINE_BINS, fine, coarse.astype(np.int64))
-    out: np.ndarray = np.minimum(idx, LATE_BINS - 1)
-    return out
-
-
-def _bin_late_s(idx: int) -> float:
-    if idx < LATE_FINE_BINS:
-        return idx * LATE_FINE_S
-    return LATE_FINE_BINS * LATE_FINE_S + (idx - LATE_FINE_BINS) * LATE_COARSE_S
-
-
-class LatenessHistogram:
-    """Wake lateness over every acquisition of a device, in bounded memory: percentiles
-    to the microsecond below 10 ms (to 0.1 ms above), the maximum and the overruns (wakes
-    later than the period they were paced at) exact."""
-
-    def __init__(self) -> None:
-        self.counts = np.zeros(LATE_BINS, dtype=np.int64)
-        self.max_s = 0.0
-        self.overruns = 0
-        self.sim_s = 0.0
-
-    @property
-    def wakes(self) -> int:
-        return int(self.counts.sum())
-
-    def add(self, late: list[float] | np.ndarray, period_s: float, sim_s: float = 0.0) -> None:
-        a = np.asarray(late, dtype=float)
-        self.sim_s += sim_s
-        if not a.size:
-            return
-        self.counts += np.bincount(_late_bin(a), minlength=LATE_BINS)
-        self.max_s = max(self.max_s, float(a.max()))
-        self.overruns += int(np.sum(a > period_s))
-
-    def percentile_s(self, q: float) -> float:
-        """The lateness that ``q`` % of the wakes do not exceed (0 with no wakes)."""
-        n = self.wakes
-        if not n:
-            return 0.0
-        rank = max(1, math.ceil(q / 100.0 * n))
-        binned = _bin_late_s(int(np.searchsorted(np.cumsum(self.counts), rank)))
-        return min(binned, self.max_s)  # a bin's centre may lie above the latest wake
-
-    def summary(self) -> dict[str, Any]:
-        """wakes, lateness p50/p99/p99.9/max [ms], overruns and the simulated seconds."""
-        return {
-            "wakes": self.wakes,
-            "p50_ms": self.percentile_s(50) * 1e3,
-            "p99_ms": self.percentile_s(99) * 1e3,
-            "p999_ms": self.percentile_s(99.9) * 1e3,
-            "max_ms": self.max_s * 1e3,
-            "overruns": self.overruns,
-            "sim_s": self.sim_s,
-        }
-
-
 class TwinDevice(BaseDevice):
     """The embedded twin as a rig. ``valve``: twin parameters; ``signal``: the valve's
     command signal range; ``faults``: injected faults (see :mod:`devices.faults`)."""
@@ -188,6 +126,11 @@ class TwinDevice(BaseDevice):
         self.pacing_stats = PacingStats()
         #: the real-time loop's lateness over every acquisition since the device was made
         self.lateness = LatenessHistogram()
+        #: how late the samples became readable to the consumer (real time only)
+        self.served = SampleLateness()
+        #: the monotonic time the next acquisition's sample 0 is due (a served task's
+        #: start: its samples are paced on the task's clock); None: when it starts
+        self.clock_origin: float | None = None
         # real time steps on the compiled C kernel where it builds (twin.ckernel)
         kernel = "auto" if pacing == "realtime" else "numba"
         self._twin = Twin(valve, Circuit.BLOCKED, self.rig.hydraulics, step_s=step_s, kernel=kernel)
@@ -296,16 +239,24 @@ class TwinDevice(BaseDevice):
         n_total = sample_count(waveform.duration_s, sample_rate_hz)
         per_chunk = max(1, round(self.chunk_s * sample_rate_hz))
         late: list[float] = []
-        wall0 = time.monotonic()
+        origin, self.clock_origin = self.clock_origin, None
+        wall0 = time.monotonic() if origin is None else origin
+        paced = self.pacing == "realtime"
         j = 0
         while j < n_total and not self._stop.is_set():
-            jb = min(n_total, j + per_chunk)
+            size = per_chunk
+            if paced:  # behind the clock (the process was not run): catch up in one block
+                behind = math.floor((time.monotonic() - wall0) * sample_rate_hz) + 1 - j
+                size = min(max(size, behind), max(per_chunk, round(CATCH_UP_S * sample_rate_hz)))
+            jb = min(n_total, j + size)
             t = np.arange(j, jb) * dt_s
             rows = self._samples(
                 jb - j, dt_s, waveform.render, j, late, wall0, load=load.render if load else None
             )
             data = self._channels(rows, waveform.render(t))
             yield Chunk(j, t[: len(rows)], data)
+            if paced:  # the consumer has taken the block (SampleLateness)
+                self.served.add(j, len(rows), sample_rate_hz, wall0, time.monotonic())
             j += len(rows)
         # a wake is an overrun when it is later than the loop's period: the samples of
         # one wake (1 ms of them, or one sample at rates below 1 kHz)
@@ -374,6 +325,11 @@ class TwinDevice(BaseDevice):
         state = "safe" if self._is_safe else ("configured" if self._configured else "open")
         return Health(0.0, (), state)
 
+    @property
+    def kernel(self) -> str:
+        """The kernel the twin steps with: "c" (the FMU's C model) or "numba"."""
+        return self._twin.backend
+
     def describe(self) -> dict[str, Any]:
         return {
             "kind": self.kind,
@@ -401,10 +357,11 @@ class TwinDevice(BaseDevice):
         with self._lock:
             self._command = float(np.clip(u, -1.0, 1.0))
 
-    def idle(self, duration_s: float) -> None:
-        """Let ``duration_s`` pass with the held command and supply (paced if real time)."""
+    def idle(self, duration_s: float, wake: threading.Event | None = None) -> None:
+        """Let ``duration_s`` pass with the held command and supply (paced if real time);
+        ``wake`` set ends a paced idle at once (the twin stays at the last step it ran)."""
         self._check_usable()
-        self._hold(duration_s)
+        self._hold(duration_s, wake)
 
     # ---- live changes (HiL console, tests) ---------------------------------------------
     def set_valve(self, valve: ValveParams) -> None:
@@ -468,7 +425,7 @@ class TwinDevice(BaseDevice):
             ]
         )
 
-    def _hold(self, duration_s: float) -> None:
+    def _hold(self, duration_s: float, wake: threading.Event | None = None) -> None:
         n = max(1, round(duration_s / SETTLE_CHECK_S * 10))
         dt = duration_s / n
         self._samples(
@@ -479,6 +436,7 @@ class TwinDevice(BaseDevice):
             [],
             time.monotonic(),
             stoppable=False,
+            wake=wake,
         )
 
     def _supply_profile(self, n: int, dt: float) -> np.ndarray:
@@ -507,6 +465,7 @@ class TwinDevice(BaseDevice):
         wall0: float,
         stoppable: bool = True,
         load: Callable[[np.ndarray], np.ndarray] | None = None,
+        wake: threading.Event | None = None,
     ) -> np.ndarray:
         """Rows (twin outputs and the supply) for samples j0 … j0+n−1 of dt_s each; sample
         0 is the present state. Paced in real time if so set: sample j is due at
@@ -526,6 +485,9 @@ class TwinDevice(BaseDevice):
             if stoppable and self._stop.is_set():
                 break
             count = min(per_wake, n - done)
+            if paced:  # the samples due by now in one step of the kernel, not wake by wake
+                behind = math.floor((time.monotonic() - wall0) / dt_s) + 1 - (j0 + done)
+                count = min(max(count, behind), n - done)
             fault_at = self.faults.next_time(self._twin_clock)
             if fault_at is not None:
                 count = max(1, min(count, math.ceil((fault_at - self._twin_clock) / dt_s)))
@@ -533,7 +495,10 @@ class TwinDevice(BaseDevice):
                 due = wall0 + (j0 + done + count - 1) * dt_s
                 now = time.monotonic()
                 if due > now:
-                    time.sleep(due - now)
+                    if wake is None:
+                        time.sleep(due - now)
+                    elif wake.wait(due - now):
+                        break  # woken: the rest is not run
                     now = time.monotonic()
                 late.append(max(0.0, now - due))
             g0 = (j0 - 1 + done) * sub

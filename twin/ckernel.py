@@ -61,43 +61,73 @@ class CKernel:
         f.restype = ctypes.c_long
         self._run = f
 
+    def block(self) -> CBlock:
+        """A block runner with buffers of its own (one per twin: not shared by threads)."""
+        return CBlock(self)
+
+
+class CBlock:
+    """One twin's calls into the C kernel: the inputs copied into buffers kept from call
+    to call, whose addresses are taken once (numpy's ``.ctypes`` costs microseconds an
+    array; a block at 20 kHz is 20 steps, which the C kernel runs in about one)."""
+
+    def __init__(self, kernel: CKernel) -> None:
+        self._run = kernel._run
+        self._cap = 0
+        self._inp = np.empty((4, 0))
+        self._out = np.empty((0, 9))
+        self._ptr: list[int] = []
+        self._p_arr: np.ndarray | None = None
+        self._p_ptr = 0
+        self._s_arr: np.ndarray | None = None
+        self._s_ptr = 0
+
+    def _grow(self, n: int) -> None:
+        cap = max(n, 2 * self._cap, 1024)
+        self._inp = np.empty((4, cap))
+        self._out = np.empty((cap, 9))
+        base = self._inp.ctypes.data
+        self._ptr = [base + i * cap * 8 for i in range(4)] + [self._out.ctypes.data]
+        self._cap = cap
+
     def run(
         self,
         P: np.ndarray,
         S: np.ndarray,
         u: np.ndarray,
-        ps: np.ndarray,
-        pt: np.ndarray,
+        ps: float | np.ndarray,
+        pt: float | np.ndarray,
         dt: float,
         decim: int,
-        out: np.ndarray,
-        load: np.ndarray,
-    ) -> int:
-        """As :func:`twin.model.run`: contiguous float64 arrays, ``out`` of
-        ``len(u)//decim`` rows of 9, ``load`` empty or one opening a step."""
+        load: np.ndarray | None,
+    ) -> np.ndarray:
+        """As :func:`twin.model.run` on ``P`` and ``S`` (float64, contiguous, edited in
+        place): ``len(u)`` steps of ``dt``; ``ps``, ``pt`` [Pa] a value or one a step,
+        ``load`` None or one opening a step (0 … 1); returns the ``len(u)//decim`` rows."""
         n = u.shape[0]
-        for a in (P, S, u, ps, pt, out, load):
-            if a.dtype != np.float64 or not a.flags.c_contiguous:
-                raise ValueError("the C kernel takes C-contiguous float64 arrays")
-        if ps.shape[0] < n or pt.shape[0] < n or out.shape[0] * decim < n - n % decim:
-            raise ValueError("the C kernel's arrays are shorter than the steps")
-        if load.shape[0] not in (0, n):
-            raise ValueError("load: one opening a step, or none")
-        return int(
-            self._run(
-                P.ctypes.data,
-                S.ctypes.data,
-                u.ctypes.data,
-                ps.ctypes.data,
-                pt.ctypes.data,
-                float(dt),
-                n,
-                int(decim),
-                out.ctypes.data,
-                load.ctypes.data,
-                load.shape[0],
-            )
+        if n > self._cap:
+            self._grow(n)
+        inp = self._inp
+        inp[0, :n] = u
+        inp[1, :n] = ps
+        inp[2, :n] = pt
+        nload = 0
+        if load is not None:
+            inp[3, :n] = load
+            nload = n
+        if P is not self._p_arr:
+            if P.dtype != np.float64 or not P.flags.c_contiguous or P.shape[0] < 64:
+                raise ValueError("P: the packed parameters, 64 contiguous float64")
+            self._p_arr, self._p_ptr = P, P.ctypes.data
+        if S is not self._s_arr:
+            if S.dtype != np.float64 or not S.flags.c_contiguous or S.shape[0] < 15:
+                raise ValueError("S: the state, 15 contiguous float64")
+            self._s_arr, self._s_ptr = S, S.ctypes.data
+        q = self._ptr
+        rows = self._run(
+            self._p_ptr, self._s_ptr, q[0], q[1], q[2], dt, n, decim, q[4], q[3], nload
         )
+        return self._out[:rows].copy()
 
 
 def backend_wanted() -> str:

@@ -64,7 +64,8 @@ class Twin:
         if kernel == "auto":
             from .ckernel import c_kernel
 
-            self._c = c_kernel()
+            k = c_kernel()
+            self._c = None if k is None else k.block()
         #: the kernel that steps this twin: "c" (the FMU's C model) or "numba"
         self.backend = "numba" if self._c is None else "c"
         self.valve = valve
@@ -122,9 +123,11 @@ class Twin:
         ``load``: the load restriction's opening at each step (load circuit)."""
         u = np.ascontiguousarray(u, dtype=float)
         n = u.shape[0]
+        if self._c is not None:
+            lo = None if load is None else np.clip(load, 0.0, 1.0)
+            return self._c.run(self.P, self.S, u, supply_pa, tank_pa, self.step_s, int(decim), lo)
         out = np.empty((n // decim, m.NOUT))
-        run = m.run if self._c is None else self._c.run
-        run(
+        m.run(
             self.P,
             self.S,
             u,

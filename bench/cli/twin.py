@@ -186,22 +186,31 @@ def _latency_test(
     if args.json:
         emit_json(doc)
         return EXIT_OK
-    t = Table(title=f"Sample-loop latency, no client — {vf.id}, {seconds:g} s per rate")
-    for c in ("rate", "wakes", "p50 ms", "p99 ms", "p99.9 ms", "max ms", "overruns", "within"):
+    t = Table(
+        title=f"Sample-loop latency, no client — {vf.id}, {seconds:g} s per rate, "
+        f"{doc['kernel']} kernel"
+    )
+    for c in ("rate", "samples", "p50 ms", "p99 ms", "p99.9 ms", "max ms", "within"):
+        t.add_column(c, justify="right")
+    for c in ("wakes", "wake p99 ms", "overruns"):
         t.add_column(c, justify="right")
     for r in doc["rates"]:
-        late = r["lateness_ms"]
+        late, wake = r["sample_lateness_ms"], r["lateness_ms"]
         t.add_row(
             f"{r['rate_hz'] / 1000:g} kHz",
-            str(r["wakes"]),
+            str(r["samples"]),
             *(f"{late[k]:.3f}" for k in ("p50", "p99", "p999", "max")),
-            str(r["overruns"]),
             f"{100 * r['within_period']:.3f} %",
+            str(r["wakes"]),
+            f"{wake['p99']:.3f}",
+            str(r["overruns"]),
         )
     out.print(t)
     out.print(
-        "lateness: how late the loop woke for the samples due (every 1 ms); overruns: wakes "
-        "later than one period (1 ms); within: share of samples answered within one period"
+        "lateness: how late each sample became readable after it was due by the "
+        "acquisition's clock; within: share of samples readable within one period of the "
+        "loop (1 ms, one sample at 1 kHz); wakes: the loop's (every 1 ms), overruns: wakes "
+        "later than one period"
     )
     return EXIT_OK
 

@@ -1,11 +1,18 @@
 """The HiL servers' latency self-test and their opt-in real-time process settings.
 
-:func:`latency_test` runs the twin's real-time sample loop (the one both servers pace
-their acquisitions with) at each rate without a client, and reports what a HiL buyer
-compares: wake lateness p50/p99/p99.9/max, overruns (wakes later than one period) and
-the share of the samples answered within one period. The loop wakes every 1 ms and
-computes the samples then due (one at 1 kHz, twenty at 20 kHz), so one period is 1 ms
-at both rates (the sample period at rates below 1 kHz).
+:func:`latency_test` runs the twin's real-time sample loop — the one the served NI device
+produces its samples with: 1 ms blocks on the compiled kernel — at each rate without a
+client, and reports what a HiL buyer compares:
+
+- the served samples' lateness (:class:`devices.lateness.SampleLateness`): sample j is
+  due at ``t0 + j/rate`` by the acquisition's clock and readable once its block has been
+  handed on (here to a consumer that only counts it; the served figure in ``--stats``
+  includes the server turning it into signals and into the task's buffer);
+  p50/p99/p99.9/max and the share of samples readable within one period of the loop
+  (``max(1/rate, 1 ms)``; at 1 kHz that is one sample period);
+- the loop's wake lateness (how late it woke for the samples then due: one at 1 kHz,
+  twenty at 20 kHz) and its overruns (wakes later than one period, 1 ms);
+- the kernel the twin stepped with (``c``: the FMU's C model; ``numba``).
 
 :func:`apply_realtime` sets SCHED_FIFO, mlockall and the CPU affinity on request; each
 that is not permitted comes back as a one-line message and the caller carries on.
@@ -22,9 +29,11 @@ from typing import Any
 from core.signals import SignalRange
 from twin.params import ValveParams
 
+from ..lateness import LatenessHistogram, SampleLateness
 from ..rig import RigProfile
-from ..twin import WAKE_S, LatenessHistogram, TwinDevice
+from ..twin import WAKE_S, TwinDevice
 from ..waveforms import Hold
+from .nidaq.status import SERVE_CHUNK_S
 
 #: the rates of the self-test [Hz]
 RATES_HZ = (1000.0, 20000.0)
@@ -32,6 +41,7 @@ RATES_HZ = (1000.0, 20000.0)
 #: threads' defaults of 50 would starve them)
 FIFO_PRIORITY = 40
 MCL_CURRENT, MCL_FUTURE = 1, 2
+PERCENTILES = ("p50", "p99", "p999", "max")
 
 
 def latency_test(
@@ -40,41 +50,45 @@ def latency_test(
     *,
     seconds: float = 3.0,
     rates_hz: tuple[float, ...] = RATES_HZ,
-    chunk_s: float = 0.002,
+    chunk_s: float = SERVE_CHUNK_S,
 ) -> dict[str, Any]:
     """The sample loop at each of ``rates_hz`` for ``seconds``, no client: per rate the
-    wakes, lateness [ms], overruns, share of samples within one period, wall and
-    simulated seconds."""
+    samples' lateness, the wakes' lateness [ms] and overruns, the share of samples within
+    one period, wall and simulated seconds; and the kernel."""
     device = TwinDevice(valve, RigProfile(), signal=signal, pacing="realtime", chunk_s=chunk_s)
     device.open()
     results = []
     try:
         for rate in rates_hz:
             device.lateness = LatenessHistogram()
+            device.served = SampleLateness()
             samples = 0
             t0 = time.monotonic()
+            device.clock_origin = t0
             for chunk in device._acquire(Hold(0.0, seconds), rate, None, None):
                 samples += len(chunk.t)
             wall = time.monotonic() - t0
             period_s = max(1, round(WAKE_S * rate)) / rate
-            h = device.lateness
-            s = h.summary()
+            s = device.lateness.summary()
+            served = device.served.summary()
             results.append(
                 {
                     "rate_hz": rate,
                     "period_ms": period_s * 1e3,
                     "samples": samples,
+                    "sample_lateness_ms": {k: served[f"{k}_ms"] for k in PERCENTILES},
+                    "within_period": served["within_period"],
                     "wakes": s["wakes"],
-                    "lateness_ms": {k: s[f"{k}_ms"] for k in ("p50", "p99", "p999", "max")},
+                    "lateness_ms": {k: s[f"{k}_ms"] for k in PERCENTILES},
                     "overruns": s["overruns"],
-                    "within_period": 1.0 - s["overruns"] / s["wakes"] if s["wakes"] else 0.0,
+                    "wakes_within_period": 1.0 - s["overruns"] / s["wakes"] if s["wakes"] else 0.0,
                     "sim_s": s["sim_s"],
                     "wall_s": wall,
                 }
             )
     finally:
         device.close()
-    return {"seconds_per_rate": seconds, "rates": results}
+    return {"seconds_per_rate": seconds, "kernel": device.kernel, "rates": results}
 
 
 def apply_realtime(

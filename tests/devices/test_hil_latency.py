@@ -20,14 +20,22 @@ def test_the_latency_self_test_reports_each_rate_as_json():
     assert doc["valve"] == "example-servo-40" and doc["seconds_per_rate"] == 0.3
     assert doc["realtime"] == {} and doc["not_permitted"] == []
     assert [x["rate_hz"] for x in doc["rates"]] == [1000.0, 20000.0]
+    assert doc["kernel"] in ("c", "numba")
     for x in doc["rates"]:
-        late = x["lateness_ms"]
-        assert set(late) == {"p50", "p99", "p999", "max"}
-        assert late["max"] >= late["p999"] >= late["p99"] >= late["p50"] >= 0
+        for late in (x["lateness_ms"], x["sample_lateness_ms"]):
+            assert set(late) == {"p50", "p99", "p999", "max"}
+            assert late["max"] >= late["p999"] >= late["p99"] >= late["p50"] >= 0
         assert x["period_ms"] == pytest.approx(1.0)  # the loop wakes every 1 ms at both
-        assert x["wakes"] >= 250 and x["samples"] >= 0.3 * x["rate_hz"]
+        # the loop wakes once a millisecond, or fewer times when it catches up in blocks
+        assert 0 < x["wakes"] <= 301 and x["samples"] == round(0.3 * x["rate_hz"]) + 1
         assert 0 <= x["overruns"] <= x["wakes"]
-        assert x["within_period"] == pytest.approx(1 - x["overruns"] / x["wakes"])
+        assert x["wakes_within_period"] == pytest.approx(1 - x["overruns"] / x["wakes"])
+        assert 0 <= x["within_period"] <= 1
+        # a block is readable only after its last sample is due: a sample at 20 kHz
+        # waits for the others of its 1 ms block (the first by 0.95 ms), so its
+        # lateness is at least its distance to the block's end — half a block at p50
+        if x["rate_hz"] == 20000.0:
+            assert x["sample_lateness_ms"]["p50"] >= 0.4
         assert x["sim_s"] == pytest.approx(0.3, abs=2e-3) and x["wall_s"] >= 0.29
 
 

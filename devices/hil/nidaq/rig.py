@@ -159,6 +159,7 @@ class TwinRig:
     def _run(self) -> None:
         while not self._halt.is_set():
             try:
+                self._wake.clear()  # set again by a change or a start: the idle ends
                 with self._lock:
                     acq, self._pending = self._pending, None
                     self.acquisition = acq
@@ -174,8 +175,9 @@ class TwinRig:
                 if want != self._applied:
                     self._configure(*want)
                     continue
-                self.device.idle(IDLE_S)
-                self._count_idle(IDLE_S)
+                t0 = time.monotonic()
+                self.device.idle(IDLE_S, self._wake)
+                self._count_idle(min(IDLE_S, time.monotonic() - t0))
             except DeviceFault as e:
                 self._on_fault(e)
             except Exception:  # the twin thread must never die
@@ -241,6 +243,12 @@ class TwinRig:
                 return
             if n < 2:
                 raise DaqmxStatus(E_INVALID_ATTRIBUTE_VALUE, "a finite task needs 2 samples")
+            # the samples are due on the master task's clock, from its start
+            self.device.clock_origin = acq.master.started_at
+            log.info(
+                "acquisition taken up %.2f ms after its task started",
+                (time.monotonic() - acq.master.started_at) * 1e3,
+            )
             chunks = self.device.acquire(ao_waveform(command, rate), rate, load)
             for chunk in chunks:
                 if acq.stop.is_set():
@@ -274,6 +282,7 @@ class TwinRig:
         seg = max(2, round(rate * CONTINUOUS_SEGMENT_S))
         while not acq.stop.is_set() and not self._halt.is_set():
             command = np.full(seg, float(rig.command.to_value(self._held(rig.command))))
+            self.device.clock_origin = acq.master.started_at + produced / rate
             for chunk in self.device.acquire(ao_waveform(command, rate), rate, None):
                 if acq.stop.is_set():
                     self.device.stop()

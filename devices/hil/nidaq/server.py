@@ -169,8 +169,10 @@ class NidaqHilServer:
 
     def stats(self) -> dict[str, Any]:
         """RPCs answered (by method), errors (by DAQmx code), samples served, the real-time
-        loop's lateness over all acquisitions (``loop``) and of the last 100 of them, and
-        the wall time served."""
+        loop's wake lateness over all acquisitions (``loop``) and of the last 100 of them,
+        the served samples' lateness (``lateness``: readable − due by the task's clock,
+        :class:`devices.lateness.SampleLateness`), the twin's kernel (c or numba), and the
+        wall time served."""
         end = self.stopped_at or time.monotonic()
         return {
             "protocol": "nidaqmx",
@@ -181,6 +183,8 @@ class NidaqHilServer:
             "errors_by_code": dict(sorted(self.servicer.error_codes.items())),
             "samples_served": self.rig.frames_sent,
             "loop": self.device.lateness.summary(),
+            "lateness": self.device.served.summary(),
+            "kernel": self.device.kernel,
             "acquisitions": [asdict(p) for p in self.rig.pacing],
         }
 

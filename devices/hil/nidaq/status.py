@@ -21,8 +21,9 @@ MAX_ON_DEMAND_SAMPLES = 1000
 REAP_S = 0.5
 #: grpc worker threads (reads wait in one each)
 WORKERS = 8
-#: the twin's real-time chunks while served: 2 ms, so samples become readable at pace
-SERVE_CHUNK_S = 0.002
+#: the twin's real-time chunks while served: one wake of the sample loop (1 ms), so a
+#: sample becomes readable at most a wake after it is due (devices/lateness.py)
+SERVE_CHUNK_S = 0.001
 #: a continuous acquisition runs on the twin in segments of this length [s]
 CONTINUOUS_SEGMENT_S = 0.25
 #: the rig thread's idle period: how soon a manifold change or a start is taken up [s]

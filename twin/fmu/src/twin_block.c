@@ -9,6 +9,8 @@
  * this file only maps the layouts and writes the numba kernel's output rows. Not part of
  * an exported FMU (twin/fmu/export.py C_SOURCES).
  */
+#include <string.h>
+
 #include "valve_model.c"
 
 /* twin/model.py parameter layout */
@@ -29,8 +31,12 @@ enum { S_Y, S_V, S_PA, S_PB, S_QM, S_QT, S_Z, S_E, S_UE, S_PS, S_PT, S_QMI, S_QT
 /* the layout version: twin/ckernel.py refuses a library whose version differs */
 __attribute__((visibility("default"))) int vb_version(void) { return 1; }
 
+/* every field of vm_packed that this file does not map stays 0, its vm_pack default:
+ * a field added to the C model must be mapped here too (tests/twin/test_ckernel.py holds
+ * the two kernels together) */
 static void unpack(const double *p, vm_packed *P) {
     int i;
+    memset(P, 0, sizeof *P);
     P->omega = p[P_OMEGA];
     P->zeta = p[P_ZETA];
     P->vmax = p[P_VMAX];

@@ -1,0 +1,147 @@
+"""Lateness of the real-time twin: how late its loop woke (:class:`LatenessHistogram`)
+and how late its samples became readable (:class:`SampleLateness`), in bounded memory."""
+
+from __future__ import annotations
+
+import math
+import threading
+from typing import Any
+
+import numpy as np
+
+#: the lateness histogram's bins: 1 µs up to 10 ms, 100 µs from there to 10 s (later wakes
+#: are counted in the last bin; their maximum is kept exactly)
+LATE_FINE_S, LATE_FINE_BINS = 1e-6, 10_000
+LATE_COARSE_S, LATE_BINS = 1e-4, 10_000 + 99_900
+
+
+def _late_bin(late_s: np.ndarray) -> np.ndarray:
+    fine = np.round(late_s / LATE_FINE_S).astype(np.int64)
+    coarse = LATE_FINE_BINS + np.round((late_s - LATE_FINE_BINS * LATE_FINE_S) / LATE_COARSE_S)
+    idx: np.ndarray = np.where(fine < LATE_FINE_BINS, fine, coarse.astype(np.int64))
+    out: np.ndarray = np.minimum(idx, LATE_BINS - 1)
+    return out
+
+
+def _bin_late_s(idx: int) -> float:
+    if idx < LATE_FINE_BINS:
+        return idx * LATE_FINE_S
+    return LATE_FINE_BINS * LATE_FINE_S + (idx - LATE_FINE_BINS) * LATE_COARSE_S
+
+
+class LatenessHistogram:
+    """Wake lateness over every acquisition of a device, in bounded memory: percentiles
+    to the microsecond below 10 ms (to 0.1 ms above), the maximum and the overruns (wakes
+    later than the period they were paced at) exact."""
+
+    def __init__(self) -> None:
+        self.counts = np.zeros(LATE_BINS, dtype=np.int64)
+        self.max_s = 0.0
+        self.overruns = 0
+        self.sim_s = 0.0
+
+    @property
+    def wakes(self) -> int:
+        return int(self.counts.sum())
+
+    def add(self, late: list[float] | np.ndarray, period_s: float, sim_s: float = 0.0) -> None:
+        a = np.asarray(late, dtype=float)
+        self.sim_s += sim_s
+        if not a.size:
+            return
+        self.counts += np.bincount(_late_bin(a), minlength=LATE_BINS)
+        self.max_s = max(self.max_s, float(a.max()))
+        self.overruns += int(np.sum(a > period_s))
+
+    def percentile_s(self, q: float) -> float:
+        """The lateness that ``q`` % of the wakes do not exceed (0 with no wakes)."""
+        n = self.wakes
+        if not n:
+            return 0.0
+        rank = max(1, math.ceil(q / 100.0 * n))
+        binned = _bin_late_s(int(np.searchsorted(np.cumsum(self.counts), rank)))
+        return min(binned, self.max_s)  # a bin's centre may lie above the latest wake
+
+    def summary(self) -> dict[str, Any]:
+        """wakes, lateness p50/p99/p99.9/max [ms], overruns and the simulated seconds."""
+        return {
+            "wakes": self.wakes,
+            "p50_ms": self.percentile_s(50) * 1e3,
+            "p99_ms": self.percentile_s(99) * 1e3,
+            "p999_ms": self.percentile_s(99.9) * 1e3,
+            "max_ms": self.max_s * 1e3,
+            "overruns": self.overruns,
+            "sim_s": self.sim_s,
+        }
+
+
+class SampleLateness:
+    """How late the real-time twin's samples became readable, per sample.
+
+    Definition: sample ``j`` of an acquisition at ``rate`` whose clock started at
+    ``t0`` (monotonic seconds: the served task's start, its sample 0; else the start of
+    the acquisition) is *due* at ``t0 + j/rate`` — when a DAQ would have converted it.
+    It becomes *readable* when the consumer of its block has taken the block: the served
+    device has pushed it into its tasks' buffers, where a waiting read returns it (the
+    sample loop takes that time when the consumer asks for the next block). Lateness =
+    readable − due [s]. A block is an overrun when its last sample is later than the
+    loop's period (``max(1/rate, 1 ms)``: the loop fell a whole period behind).
+
+    ``add`` is called by the sample loop's thread; the figures may be read from any
+    other (they are folded into the histogram under a lock)."""
+
+    #: lateness values buffered before they are binned (bins cost a pass over 110 000)
+    FOLD = 1 << 16
+
+    def __init__(self) -> None:
+        self.histogram = LatenessHistogram()
+        self.samples = 0
+        self.blocks = 0
+        self.block_overruns = 0
+        self.within_period = 0
+        #: samples readable before they were due (a defect of the loop; never expected)
+        self.early = 0
+        self._pending: list[np.ndarray] = []
+        self._buffered = 0
+        self._lock = threading.Lock()
+
+    def add(self, j0: int, n: int, rate_hz: float, t0: float, ready: float) -> None:
+        """Samples ``j0 … j0+n−1`` of a clock at ``rate_hz`` from ``t0`` became readable
+        at ``ready`` (monotonic seconds)."""
+        if n <= 0:
+            return
+        period = max(1.0 / rate_hz, 1e-3)
+        late = ready - (t0 + (j0 + np.arange(n)) / rate_hz)
+        with self._lock:
+            self.samples += n
+            self.blocks += 1
+            self.block_overruns += int(late[-1] > period)
+            self.within_period += int(np.count_nonzero(late <= period))
+            self.early += int(np.count_nonzero(late < -1e-6))
+            self._pending.append(np.maximum(late, 0.0))
+            self._buffered += n
+            if self._buffered >= self.FOLD:
+                self._fold()
+
+    def _fold(self) -> None:
+        if self._pending:
+            self.histogram.add(np.concatenate(self._pending), math.inf)
+            self._pending, self._buffered = [], 0
+
+    def summary(self) -> dict[str, Any]:
+        """samples, lateness p50/p99/p99.9/max [ms], the share of samples within one
+        period of the loop, blocks and block overruns."""
+        with self._lock:
+            self._fold()
+            h = self.histogram
+            return {
+                "samples": self.samples,
+                "p50_ms": h.percentile_s(50) * 1e3,
+                "p99_ms": h.percentile_s(99) * 1e3,
+                "p999_ms": h.percentile_s(99.9) * 1e3,
+                "max_ms": h.max_s * 1e3,
+                "within_period": self.within_period / self.samples if self.samples else 0.0,
+                "blocks": self.blocks,
+                "block_overruns": self.block_overruns,
+                "early": self.early,
+            }
