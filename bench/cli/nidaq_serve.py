@@ -49,7 +49,7 @@ def serve_nidaqmx(args: argparse.Namespace, vf: Any, params: Any) -> int:
     from .serving import StopSignals, write_stats
 
     ended_by = "seconds"
-    with realtime_process(), StopSignals(active=not args.ui) as signals:
+    with realtime_process(), StopSignals() as signals:
         try:
             port = hil.start()
         except OSError as e:
@@ -76,12 +76,15 @@ def serve_nidaqmx(args: argparse.Namespace, vf: Any, params: Any) -> int:
             if args.ui:
                 from ..ui.twin_console import TwinConsole
 
-                TwinConsole(
+                console = TwinConsole(
                     hil.rig,
                     hil,
                     title=f"twin console — {vf.id} as {rig.device} on {args.host}:{port}",
                     seconds=args.seconds,
-                ).run()
+                    stop=signals.stop,
+                )
+                console.run()
+                ended_by = signals.release(console.ended_by)
             else:
                 ended_by = signals.wait(args.seconds)
         except KeyboardInterrupt:

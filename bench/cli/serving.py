@@ -15,13 +15,12 @@ STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
 
 
 class StopSignals:
-    """Inside ``with``: SIGTERM and SIGINT end :meth:`wait` instead of the process; once
-    it has returned they are ignored (the server closes and writes its stats whatever
-    arrives then); the previous handlers are back on exit. Not ``active`` (the twin
-    console, whose own keys and signals end it): the handlers are left alone."""
+    """Inside ``with``: SIGTERM and SIGINT set :attr:`stop` (ending :meth:`wait`, or the
+    twin console, which watches it) instead of ending the process; once :meth:`wait` or
+    :meth:`release` has returned they are ignored (the server closes and writes its
+    stats whatever arrives then); the previous handlers are back on exit."""
 
-    def __init__(self, active: bool = True) -> None:
-        self.active = active
+    def __init__(self) -> None:
         self.stop = threading.Event()
         self.ended_by = "seconds"
         self._previous: dict[int, Any] = {}
@@ -32,8 +31,7 @@ class StopSignals:
         self.stop.set()
 
     def __enter__(self) -> StopSignals:
-        if self.active:
-            self._previous = {s: signal.signal(s, self._handler) for s in STOP_SIGNALS}
+        self._previous = {s: signal.signal(s, self._handler) for s in STOP_SIGNALS}
         return self
 
     def wait(self, seconds: float | None) -> str:
@@ -45,9 +43,17 @@ class StopSignals:
             if left is not None and left <= 0:
                 break
             self.stop.wait(0.1 if left is None else min(0.1, left))
+        return self.release(self.ended_by)
+
+    def release(self, ended_by: str) -> str:
+        """From now on the stop signals are ignored; what ended the server: the signal
+        that came (its name), else ``ended_by``."""
         for s in STOP_SIGNALS:
             signal.signal(s, signal.SIG_IGN)
-        return self.ended_by
+        if self.stop.is_set():
+            return self.ended_by
+        self.ended_by = ended_by
+        return ended_by
 
     def __exit__(self, *exc: object) -> None:
         for s, h in self._previous.items():

@@ -234,7 +234,7 @@ def serve_socketcand(args: argparse.Namespace, vf: Any, params: Any) -> int:
     from .serving import StopSignals, write_stats
 
     ended_by = "seconds"
-    with realtime_process(), StopSignals(active=not args.ui) as signals:
+    with realtime_process(), StopSignals() as signals:
         try:
             port = hil.start()
         except OSError as e:
@@ -254,12 +254,15 @@ def serve_socketcand(args: argparse.Namespace, vf: Any, params: Any) -> int:
             if args.ui:
                 from ..ui.twin_console import TwinConsole
 
-                TwinConsole(
+                console = TwinConsole(
                     hil.daq,
                     hil.server,
                     title=f"twin console — {vf.id} on {args.host}:{port}",
                     seconds=args.seconds,
-                ).run()
+                    stop=signals.stop,
+                )
+                console.run()
+                ended_by = signals.release(console.ended_by)
             else:
                 ended_by = signals.wait(args.seconds)
         except KeyboardInterrupt:

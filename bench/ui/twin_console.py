@@ -6,6 +6,7 @@ its time."""
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from typing import Any, ClassVar
 
@@ -34,7 +35,10 @@ CHANNELS = BENCH_CHANNELS
 
 
 class TwinConsole(App):
-    """``daq``: the TwinDaq being served; ``server``: the socketcand server (for clients)."""
+    """``daq``: the TwinDaq being served; ``server``: the socketcand server (for clients);
+    ``seconds``: how long it runs (None: until ctrl+q); ``stop``: an event that ends it
+    once set (the server's SIGTERM/SIGINT, :class:`bench.cli.serving.StopSignals`).
+    :attr:`ended_by` says what ended it: "ui" (ctrl+q), "seconds" or "signal"."""
 
     CSS = """
     #top { height: 14; }
@@ -45,11 +49,18 @@ class TwinConsole(App):
     BINDINGS: ClassVar = [Binding("ctrl+q", "quit", "quit", priority=True)]
 
     def __init__(
-        self, daq: Any, server: Any = None, title: str = "", seconds: float | None = None
+        self,
+        daq: Any,
+        server: Any = None,
+        title: str = "",
+        seconds: float | None = None,
+        stop: threading.Event | None = None,
     ) -> None:
         super().__init__()
         self.daq, self.server, self.console_title = daq, server, title
         self.seconds = seconds
+        self.stop = stop
+        self.ended_by = "ui"
         self._frames = (time.monotonic(), daq.frames_sent)
         self.changes: list[str] = []
 
@@ -82,9 +93,20 @@ class TwinConsole(App):
         ):
             h.add_row(k, "", key=k)
         self.set_interval(0.1, self.refresh_view)
+        if self.stop is not None:
+            self.set_interval(0.05, self._watch_stop)
         if self.seconds is not None:
-            self.set_timer(self.seconds, self.exit)
+            self.set_timer(self.seconds, self._time_up)
         self.query_one("#command", Input).focus()
+
+    def _watch_stop(self) -> None:
+        if self.stop is not None and self.stop.is_set():
+            self.ended_by = "signal"
+            self.exit()
+
+    def _time_up(self) -> None:
+        self.ended_by = "seconds"
+        self.exit()
 
     def refresh_view(self) -> None:
         try:
