@@ -485,9 +485,6 @@ class TwinDevice(BaseDevice):
             if stoppable and self._stop.is_set():
                 break
             count = min(per_wake, n - done)
-            if paced:  # the samples due by now in one step of the kernel, not wake by wake
-                behind = math.floor((time.monotonic() - wall0) / dt_s) + 1 - (j0 + done)
-                count = min(max(count, behind), n - done)
             fault_at = self.faults.next_time(self._twin_clock)
             if fault_at is not None:
                 count = max(1, min(count, math.ceil((fault_at - self._twin_clock) / dt_s)))
@@ -501,6 +498,11 @@ class TwinDevice(BaseDevice):
                         break  # woken: the rest is not run
                     now = time.monotonic()
                 late.append(max(0.0, now - due))
+                # behind the clock: every sample due by now in one call of the kernel,
+                # not a wake's worth at a time (up to the next fault)
+                behind = math.floor((now - wall0) / dt_s) + 1 - (j0 + done)
+                if behind > count and fault_at is None:
+                    count = min(behind, n - done)
             g0 = (j0 - 1 + done) * sub
             t_fine = (g0 + np.arange(1, count * sub + 1)) * step
             with self._lock:

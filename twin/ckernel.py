@@ -212,6 +212,19 @@ def c_kernel() -> CKernel | None:
         return _loaded
 
 
+def built() -> bool:
+    """Whether the C kernel for the compiler found is in the cache already (False
+    without a compiler, or with $VALVEBENCH_KERNEL=numba)."""
+    from .fmu.export import ExportError, find_compiler
+
+    if backend_wanted() == "numba":
+        return False
+    try:
+        return library_path(find_compiler()).exists()
+    except (ExportError, OSError):
+        return False
+
+
 def backend() -> str:
     """The kernel the twin steps with: "c" or "numba"."""
     return "c" if c_kernel() is not None else "numba"

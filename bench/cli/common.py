@@ -315,3 +315,19 @@ def prepare_twin(console: Console) -> None:
         "later runs load them from numba's cache",
         highlight=False,
     )
+
+
+def prepare_kernel(console: Console) -> str:
+    """Make the real-time twin's C kernel ready (:mod:`twin.ckernel`), saying so when it is
+    built (once, a few seconds) or when there is none (numba's kernel runs); which runs."""
+    from twin import ckernel
+
+    if ckernel.backend_wanted() == "numba" or ckernel.built():
+        return ckernel.backend()
+    with console.status("building the twin's C kernel (the FMU's C model) — once…"):
+        kernel = ckernel.backend()
+    if kernel == "c":
+        console.print("built the twin's C kernel; later runs load it from the cache")
+    else:
+        console.print("no C kernel (no compiler, or it failed): the twin runs numba's kernel")
+    return kernel

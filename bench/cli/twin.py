@@ -25,6 +25,7 @@ from .common import (
     err,
     load_twin_params,
     out,
+    prepare_kernel,
     prepare_twin,
     styled,
 )
@@ -157,6 +158,12 @@ def cmd_twin_serve(args: argparse.Namespace) -> int:
     vf = load_valve(args.valve)
     params = load_twin_params(args.valve, args.twin_set)
     prepare_twin(err)
+    from twin.ckernel import KernelError
+
+    try:
+        prepare_kernel(err)
+    except (ValueError, KernelError) as e:  # $VALVEBENCH_KERNEL: no such kernel, or none
+        raise UsageError(str(e)) from None
     from devices.hil.latency import apply_realtime
 
     settings, refused = apply_realtime(
