@@ -258,18 +258,22 @@ class SensorBank:
             [s.signal.span / (2**s.adc_bits - 1) if s.adc_bits else 0.0 for s in sensors]
         )
         self.quantised = bool(np.any(self.lsb > 0))
+        # the same for every call (the real-time twin measures a 1 ms block at a time)
+        self.noisy = bool(np.any(self.noise))
+        self._q_on = self.lsb > 0
+        self._q = np.where(self._q_on, self.lsb, 1.0)
 
     def measure(self, values: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
         """What the rig records for true ``values`` (one row per sensor, engineering units)."""
         x = np.asarray(values, dtype=float)
         if self.erring:
             x = x * self.gain + self.offset
-        if rng is not None and np.any(self.noise):
+        if rng is not None and self.noisy:
             x = x + rng.standard_normal(x.shape) * self.noise
         s = self.sig_min + (x - self.low) / self.span * self.sig_span
         np.clip(s, self.sig_min, self.sig_max, out=s)
         if self.quantised:
-            q = np.where(self.lsb > 0, self.lsb, 1.0)
-            s = np.where(self.lsb > 0, self.sig_min + np.round((s - self.sig_min) / q) * q, s)
+            q = self._q
+            s = np.where(self._q_on, self.sig_min + np.round((s - self.sig_min) / q) * q, s)
         out: np.ndarray = self.low + (s - self.sig_min) / self.sig_span * self.span
         return out

@@ -90,8 +90,9 @@ class SampleLateness:
     ``add`` is called by the sample loop's thread; the figures may be read from any
     other (they are folded into the histogram under a lock)."""
 
-    #: lateness values buffered before they are binned (bins cost a pass over 110 000)
-    FOLD = 1 << 16
+    #: blocks kept before their samples are binned (binning costs a pass over 110 000
+    #: bins: about 2 s of blocks at once, not a pass a block)
+    FOLD_BLOCKS = 2048
 
     def __init__(self) -> None:
         self.histogram = LatenessHistogram()
@@ -101,32 +102,42 @@ class SampleLateness:
         self.within_period = 0
         #: samples readable before they were due (a defect of the loop; never expected)
         self.early = 0
-        self._pending: list[np.ndarray] = []
-        self._buffered = 0
+        #: per block not yet binned: (its first sample's lateness [s], samples, 1/rate)
+        self._pending: list[tuple[float, int, float]] = []
         self._lock = threading.Lock()
 
     def add(self, j0: int, n: int, rate_hz: float, t0: float, ready: float) -> None:
         """Samples ``j0 … j0+n−1`` of a clock at ``rate_hz`` from ``t0`` became readable
-        at ``ready`` (monotonic seconds)."""
+        at ``ready`` (monotonic seconds). Plain arithmetic: the sample loop calls it for
+        every block."""
         if n <= 0:
             return
-        period = max(1.0 / rate_hz, 1e-3)
-        late = ready - (t0 + (j0 + np.arange(n)) / rate_hz)
+        dt = 1.0 / rate_hz
+        period = max(dt, 1e-3)
+        first = ready - (t0 + j0 * dt)  # the block's most late sample
+        last = first - (n - 1) * dt  # its least late one
+        # lateness falls by dt a sample: those within the period are the last ones
+        within = n if first <= period else max(0, n - math.ceil((first - period) / dt))
+        early = 0 if last >= -1e-6 else min(n, n - 1 - math.floor((first + 1e-6) / dt))
         with self._lock:
             self.samples += n
             self.blocks += 1
-            self.block_overruns += int(late[-1] > period)
-            self.within_period += int(np.count_nonzero(late <= period))
-            self.early += int(np.count_nonzero(late < -1e-6))
-            self._pending.append(np.maximum(late, 0.0))
-            self._buffered += n
-            if self._buffered >= self.FOLD:
+            self.block_overruns += int(last > period)
+            self.within_period += within
+            self.early += early
+            self._pending.append((first, n, dt))
+            if len(self._pending) >= self.FOLD_BLOCKS:
                 self._fold()
 
     def _fold(self) -> None:
-        if self._pending:
-            self.histogram.add(np.concatenate(self._pending), math.inf)
-            self._pending, self._buffered = [], 0
+        if not self._pending:
+            return
+        first, n, dt = (np.asarray(c) for c in zip(*self._pending, strict=True))
+        starts = np.cumsum(n) - n
+        k = np.arange(int(n.sum())) - np.repeat(starts, n)  # the sample's place in its block
+        late = np.repeat(first, n) - k * np.repeat(dt, n)
+        self.histogram.add(np.maximum(late, 0.0), math.inf)
+        self._pending = []
 
     def summary(self) -> dict[str, Any]:
         """samples, lateness p50/p99/p99.9/max [ms], the share of samples within one

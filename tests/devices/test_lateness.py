@@ -55,3 +55,23 @@ def test_more_samples_than_one_fold_give_the_figures_of_all_of_them():
         want = np.percentile(late, q, method="inverted_cdf") * 1e3
         assert d[key] == pytest.approx(want, abs=1e-3)  # the bins are 1 µs wide
     assert d["max_ms"] == pytest.approx(late.max() * 1e3, abs=1e-9)
+
+
+def test_the_blocks_arithmetic_counts_as_the_per_sample_definition_does():
+    """``add`` counts within-period and early samples without an array a block; against
+    the definition sample by sample, over random blocks (early, on time and late)."""
+    rng = np.random.default_rng(0)
+    for _ in range(500):
+        n = int(rng.integers(1, 60))
+        rate = float(rng.choice([500.0, 1000.0, 20000.0, 1e5]))
+        j0, t0 = int(rng.integers(0, 1000)), float(rng.uniform(0, 10))
+        ready = t0 + (j0 + n - 1) / rate + float(rng.uniform(-3e-3, 5e-3))
+        s = SampleLateness()
+        s.add(j0, n, rate, t0, ready)
+        late = ready - (t0 + (j0 + np.arange(n)) / rate)
+        period = max(1 / rate, 1e-3)
+        if np.min(np.abs(late - period)) < 1e-12 or np.min(np.abs(late + 1e-6)) < 1e-12:
+            continue  # a sample exactly on a boundary: either rounding is right
+        assert s.within_period == np.count_nonzero(late <= period)
+        assert s.early == np.count_nonzero(late < -1e-6)
+        assert s.summary()["max_ms"] == pytest.approx(max(late.max(), 0) * 1e3, abs=1e-9)

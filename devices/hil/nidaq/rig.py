@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import threading
 import time
 from typing import Any
@@ -157,6 +158,7 @@ class TwinRig:
         return circuit, round(supply, 3), tank
 
     def _run(self) -> None:
+        _above_the_rpc_threads()
         while not self._halt.is_set():
             try:
                 self._wake.clear()  # set again by a change or a start: the idle ends
@@ -312,6 +314,20 @@ class TwinRig:
             elif w is not None and w.direction == "ai":
                 rows[i] = w.to_signal(data[w.channel]) * w.si_factor
         return rows
+
+
+def _above_the_rpc_threads() -> None:
+    """In a process at SCHED_FIFO (``--realtime-priority``), put the calling thread (the
+    sample loop's) one priority above the others, so an RPC thread of the same priority
+    never holds the CPU it is due on; elsewhere nothing changes."""
+    try:
+        if os.sched_getscheduler(0) == os.SCHED_FIFO:
+            prio = os.sched_getparam(0).sched_priority
+            top = os.sched_get_priority_max(os.SCHED_FIFO)
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(min(prio + 1, top)))
+            log.info("sample loop at SCHED_FIFO %d", min(prio + 1, top))
+    except (OSError, AttributeError) as e:  # not Linux, or not permitted: as it was
+        log.info("sample loop priority unchanged: %s", e)
 
 
 def _pulses(w: CounterWiring, flow_lpm: Any, dt_s: float) -> Any:
