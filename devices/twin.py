@@ -56,6 +56,10 @@ WAKE_S = 1e-3
 #: a real-time loop behind its clock (the process was not run for a while) produces the
 #: samples then due in blocks of up to this much [s], not a wake's worth at a time
 CATCH_UP_S = 0.05
+#: an acquisition's block is computed this long before its last sample is due [s] and
+#: handed on at that instant, never before: the inputs are known (the AO's samples, the
+#: held outputs), so a sample is readable when due, not a block's processing later
+LEAD_S = 0.5e-3
 #: pressure settling: checked every 20 ms; settled when both chamber pressures change
 #: slower than this fraction of the supply per second over three successive checks
 SETTLE_CHECK_S = 0.02
@@ -251,9 +255,20 @@ class TwinDevice(BaseDevice):
             jb = min(n_total, j + size)
             t = np.arange(j, jb) * dt_s
             rows = self._samples(
-                jb - j, dt_s, waveform.render, j, late, wall0, load=load.render if load else None
+                jb - j,
+                dt_s,
+                waveform.render,
+                j,
+                late,
+                wall0,
+                load=load.render if load else None,
+                lead_s=LEAD_S if paced else 0.0,
             )
             data = self._channels(rows, waveform.render(t))
+            if paced:  # computed ahead: handed on once its last sample is due
+                wait = wall0 + (j + len(rows) - 1) * dt_s - time.monotonic()
+                if wait > 0:
+                    time.sleep(wait)
             yield Chunk(j, t[: len(rows)], data)
             if paced:  # the consumer has taken the block (SampleLateness)
                 self.served.add(j, len(rows), sample_rate_hz, wall0, time.monotonic())
@@ -466,10 +481,12 @@ class TwinDevice(BaseDevice):
         stoppable: bool = True,
         load: Callable[[np.ndarray], np.ndarray] | None = None,
         wake: threading.Event | None = None,
+        lead_s: float = 0.0,
     ) -> np.ndarray:
         """Rows (twin outputs and the supply) for samples j0 … j0+n−1 of dt_s each; sample
         0 is the present state. Paced in real time if so set: sample j is due at
-        ``wall0 + j·dt_s`` (absolute, so no drift). Faults trigger at their times;
+        ``wall0 + j·dt_s`` (absolute, so no drift), and a wake's samples are computed
+        ``lead_s`` before the last of them is due. Faults trigger at their times;
         stop() ends the block early."""
         sub = max(1, math.ceil(dt_s / self.base_step_s - 1e-9))
         step = dt_s / sub
@@ -489,7 +506,7 @@ class TwinDevice(BaseDevice):
             if fault_at is not None:
                 count = max(1, min(count, math.ceil((fault_at - self._twin_clock) / dt_s)))
             if paced:
-                due = wall0 + (j0 + done + count - 1) * dt_s
+                due = wall0 + (j0 + done + count - 1) * dt_s - lead_s
                 now = time.monotonic()
                 if due > now:
                     if wake is None:
