@@ -1,8 +1,8 @@
 """The HiL servers' latency self-test and their opt-in real-time process settings.
 
 :func:`latency_test` runs the twin's real-time sample loop — the one the served NI device
-produces its samples with: 1 ms blocks on the compiled kernel — at each rate without a
-client, and reports what a HiL buyer compares:
+produces its samples with: 1 ms blocks on the compiled kernel, computed 0.5 ms ahead and
+handed on when due — at each rate without a client, and reports what a HiL buyer compares:
 
 - the served samples' lateness (:class:`devices.lateness.SampleLateness`): sample j is
   due at ``t0 + j/rate`` by the acquisition's clock and readable once its block has been
