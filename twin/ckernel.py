@@ -36,6 +36,10 @@ SOURCES = ("twin_block.c", "valve_model.c", "valve_model.h")
 #: must report
 VERSION = 1
 BACKENDS = ("auto", "c", "numba")
+#: slots of the packed parameters (twin/model.py layout) that twin_block.c does not map:
+#: unused today; a parameter added there must be mapped in twin_block.c (and taken off
+#: this list), and until then a non-zero value in one is refused, not silently ignored
+UNMAPPED_P = (29, 30, 31)
 
 _lock = threading.Lock()
 _loaded: CKernel | None = None
@@ -123,6 +127,12 @@ class CBlock:
             if S.dtype != np.float64 or not S.flags.c_contiguous or S.shape[0] < 15:
                 raise ValueError("S: the state, 15 contiguous float64")
             self._s_arr, self._s_ptr = S, S.ctypes.data
+        for i in UNMAPPED_P:
+            if P[i] != 0.0:
+                raise ValueError(
+                    f"P[{i}] = {P[i]:g}: a parameter the C kernel does not map "
+                    "(twin/fmu/src/twin_block.c); run numba's kernel or map it there"
+                )
         q = self._ptr
         rows = self._run(
             self._p_ptr, self._s_ptr, q[0], q[1], q[2], dt, n, decim, q[4], q[3], nload

@@ -130,3 +130,17 @@ def test_the_library_is_built_once_and_then_loaded_from_the_cache(monkeypatch, t
     libs = list(tmp_path.glob("twin-kernel-*.so"))
     assert len(libs) == 1 and libs[0].stat().st_size > 0
     assert not list(tmp_path.glob(".twin-kernel-*"))  # no partial build left behind
+
+
+@need_c
+def test_a_parameter_the_c_kernel_does_not_map_is_refused_not_ignored(servo):
+    """A slot of P the C kernel does not read (a parameter added to the numba kernel,
+    not yet to twin_block.c) set non-zero: the C kernel refuses, naming it."""
+    tw = Twin(servo, kernel="auto")
+    tw.reset(0.0, 100e5)
+    for i in ckernel.UNMAPPED_P:
+        tw.P[i] = 1.0
+        with pytest.raises(ValueError, match=rf"P\[{i}\].*twin_block.c"):
+            tw.advance(np.zeros(4), 100e5)
+        tw.P[i] = 0.0
+    assert tw.advance(np.zeros(4), 100e5).shape == (4, m.NOUT)
