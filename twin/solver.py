@@ -42,6 +42,10 @@ class Twin:
     ``advance`` takes commands (relative, −1..1) and supply/tank pressures [Pa] for the
     next steps and returns the recorded outputs. Parameters and circuit can be changed
     between calls without losing the state (a HiL console changes them live).
+
+    ``kernel``: ``numba`` (:func:`twin.model.run`), or ``auto`` — the FMU's C model
+    (:mod:`twin.ckernel`, the same equations in the same order) where it builds, numba
+    otherwise (``$VALVEBENCH_KERNEL`` may force either); :attr:`backend` says which runs.
     """
 
     def __init__(
@@ -50,9 +54,20 @@ class Twin:
         circuit: Circuit = Circuit.FLOW,
         rig: RigHydraulics | None = None,
         step_s: float = DEFAULT_STEP_S,
+        kernel: str = "numba",
     ) -> None:
         if not 1e-6 <= step_s <= 1e-2:
             raise ValueError(f"step_s: {step_s:g} s is outside 1 µs .. 10 ms")
+        if kernel not in ("numba", "auto"):
+            raise ValueError(f"kernel {kernel!r}: numba or auto")
+        self._c = None
+        if kernel == "auto":
+            from .ckernel import c_kernel
+
+            k = c_kernel()
+            self._c = None if k is None else k.block()
+        #: the kernel that steps this twin: "c" (the FMU's C model) or "numba"
+        self.backend = "numba" if self._c is None else "c"
         self.valve = valve
         self.rig = rig or RigHydraulics()
         self.circuit = Circuit(circuit)
@@ -108,6 +123,9 @@ class Twin:
         ``load``: the load restriction's opening at each step (load circuit)."""
         u = np.ascontiguousarray(u, dtype=float)
         n = u.shape[0]
+        if self._c is not None:
+            lo = None if load is None else np.clip(load, 0.0, 1.0)
+            return self._c.run(self.P, self.S, u, supply_pa, tank_pa, self.step_s, int(decim), lo)
         out = np.empty((n // decim, m.NOUT))
         m.run(
             self.P,

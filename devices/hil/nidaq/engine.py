@@ -258,6 +258,8 @@ class Engine:
             with self.lock:
                 for t in self.members:  # they started with the clock
                     t.t0_wall = self.wall0 + t.start_index / self.rate
+            # the samples are due on this clock, from its start (devices/lateness.py)
+            rig.device.clock_origin = self.wall0
             chunks = rig.device.acquire(_Live(self, rig.rig.command), self.rate, load)
             for chunk in chunks:
                 if self.stop.is_set():

@@ -26,8 +26,9 @@ AO_FIFO_SAMPLES = 8191
 REAP_S = 0.5
 #: grpc worker threads (reads wait in one each)
 WORKERS = 8
-#: the twin's real-time chunks while served: 2 ms, so samples become readable at pace
-SERVE_CHUNK_S = 0.002
+#: the twin's real-time chunks while served: one wake of the sample loop (1 ms), so a
+#: sample becomes readable at most a wake after it is due (devices/lateness.py)
+SERVE_CHUNK_S = 0.001
 #: the rig thread's idle period: how soon a manifold change or a start is taken up [s]
 IDLE_S = 0.005
 #: what nidaqmx is told of the driver (≥ 24.5: it asks for the default read count)
