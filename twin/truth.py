@@ -32,6 +32,7 @@ __all__ = [
     "bode_figures",
     "covered_share",
     "full_signal_share",
+    "null_crossing_pct",
     "spool_steps",
     "steady_flow",
     "zero_command_leakage",
@@ -53,6 +54,26 @@ def steady_flow(params: ValveParams, commands_pct: np.ndarray, supply_bar: float
         dp_v = supply_bar - abs(S[m.PA] - S[m.PB]) / BAR
         q[i] = S[m.QM] / LPM * np.sqrt(params.rated_dp_bar / dp_v)
     return q
+
+
+def null_crossing_pct(params: ValveParams, supply_bar: float, level_share: float = 0.005) -> float:
+    """The twin's null [% of rated signal]: the command at which its settled flow crosses
+    zero — the midpoint of the commands where the plain twin (no play, no bias) passes
+    ±``level_share`` of its rated flow (so that a lapped valve's flat zone has a centre),
+    each found by bisection on :func:`steady_flow`, plus the twin's own null bias (its
+    input side shifts the whole curve by it)."""
+    plain = params.replace(hysteresis_pct=0.0, threshold_pct=0.0, null_bias_pct=0.0)
+    level = level_share * params.rated_flow_lpm
+
+    def crossing(target: float) -> float:
+        lo, hi = -20.0, 20.0
+        for _ in range(30):  # 40 %/2^30: far below any figure's resolution
+            mid = 0.5 * (lo + hi)
+            q = float(steady_flow(plain, np.array([mid]), supply_bar)[0])
+            lo, hi = (mid, hi) if q < target else (lo, mid)
+        return 0.5 * (lo + hi)
+
+    return 0.5 * (crossing(level) + crossing(-level)) + params.null_bias_pct
 
 
 def full_signal_share(params: ValveParams, sign: float) -> float:
