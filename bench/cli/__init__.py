@@ -15,10 +15,10 @@ import sys
 import warnings
 from collections.abc import Sequence
 
-from . import campaign, can, db, orders, records, runs, spc, twin, ui, uncertainty, web
+from . import adjust, campaign, can, db, orders, records, runs, spc, twin, ui, uncertainty, web
 from .common import EXIT_ABORTED, EXIT_UNREACHABLE, EXIT_USAGE, Parser, UsageError, fail
 
-GROUPS = (runs, records, orders, spc, campaign, twin, ui, can, db, web, uncertainty)
+GROUPS = (runs, adjust, records, orders, spc, campaign, twin, ui, can, db, web, uncertainty)
 
 
 def build_parser() -> Parser:
