@@ -7,7 +7,17 @@ from typing import Any
 
 from rich.table import Table
 
-from .common import EXIT_OK, add_can_args, add_json, can_options, emit_json, err, out
+from .common import (
+    EXIT_OK,
+    UsageError,
+    add_can_args,
+    add_json,
+    can_options,
+    emit_json,
+    err,
+    out,
+    parse_sets,
+)
 
 
 def cmd_can_monitor(args: argparse.Namespace) -> int:
@@ -64,6 +74,35 @@ def cmd_can_monitor(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_can_adjust(args: argparse.Namespace) -> int:
+    """The served twin's adjust channel: one TWIN_ADJUST frame per ``KEY=VALUE``, every
+    one checked before any is sent (exit 2)."""
+    import can
+
+    from devices.can.bus import bus_kwargs
+    from devices.can.protocol import adjust_frame
+
+    frames = []
+    for key, value in parse_sets(args.settings, "bench can adjust").items():
+        try:
+            frames.append((key, value, adjust_frame(key, value)))
+        except ValueError as e:
+            raise UsageError(f"bench can adjust {key}={value!r}: {e}") from None
+    opts = can_options(args)
+    bus = can.Bus(**bus_kwargs(opts["interface"], opts["channel"], opts["options"]))
+    try:
+        for _, _, frame in frames:
+            bus.send(frame)
+    finally:
+        bus.shutdown()
+    sent = {k: v for k, v, _ in frames}
+    if args.json:
+        emit_json({"sent": sent})
+    else:
+        out.print("sent " + ", ".join(f"{k} = {v:g}" for k, v in sent.items()))
+    return EXIT_OK
+
+
 def register(sub: Any) -> None:
     cn = sub.add_parser("can", help="CAN tools")
     csub = cn.add_subparsers(dest="can_command", required=True)
@@ -72,3 +111,12 @@ def register(sub: Any) -> None:
     mon.add_argument("--seconds", type=float, help="stop after this long (default: Ctrl-C)")
     add_json(mon)
     mon.set_defaults(func=cmd_can_monitor)
+    adj = csub.add_parser(
+        "adjust",
+        help="set parameters of the served twin live over its adjust channel (TWIN_ADJUST, "
+        "HiL only), e.g. null_bias_pct=0.2",
+    )
+    adj.add_argument("settings", nargs="+", metavar="KEY=VALUE")
+    add_can_args(adj)
+    add_json(adj)
+    adj.set_defaults(func=cmd_can_adjust)

@@ -27,6 +27,7 @@ log = logging.getLogger(__name__)
 
 HELP = (
     "KEY=VALUE changes a twin parameter (e.g. hysteresis_pct=3, null_bias_pct=1.5);  "
+    "null +D / null -D turns the null adjuster by D % (bench adjust shows it);  "
     "fault KIND [CHANNEL|VALUE_BAR] injects a fault now (kinds: " + ", ".join(KINDS) + ");  "
     "clear [KIND] clears faults"
 )
@@ -52,6 +53,7 @@ class TwinConsole(App):
         self.seconds = seconds
         self._frames = (time.monotonic(), daq.frames_sent)
         self.changes: list[str] = []
+        self._adjusted = 0  # the adjust channel's entries already logged
 
     def compose(self) -> ComposeResult:
         yield Static(Text(self.console_title or "twin console", style="bold"), id="title")
@@ -102,6 +104,10 @@ class TwinConsole(App):
                 v = s[ch] * (100 if ch in ("command", "spool") else 1)
                 st.update_cell(ch, "value", f"{v:+.3f}")
         dev = self.daq.device
+        for t_s, param, value, why in getattr(self.daq, "adjustments", [])[self._adjusted :]:
+            self._adjusted += 1
+            what = f"refused: {why}" if why else "applied"
+            self._logged(f"adjust channel: {param} = {value:g} {what} (t = {t_s:.3f} s)")
         st.update_cell("circuit", "value", str(dev.circuit or "isolated"))
         st.update_cell("DAQ state", "value", self.daq.state if self.daq.state in STATES else "?")
         active = [f.kind + (f" {f.channel}" if f.channel else "") for f in dev.faults.active]
@@ -136,17 +142,36 @@ class TwinConsole(App):
         try:
             if text.startswith("fault"):
                 line = self._fault(text)
+            elif text.split()[0] == "null":
+                line = self._null(text)
             elif text.split()[0] == "clear":
                 line = self._clear(text)
             else:
                 line = self._set(text)
         except (ValueError, ParameterError) as e:  # SpecError is a ValueError
             line = f"rejected {text!r}: {e}"
+        return self._logged(line)
+
+    def _logged(self, line: str) -> str:
         stamped = f"{time.strftime('%H:%M:%S')}  {line}"
         self.changes.append(stamped)
         self.query_one("#log", RichLog).write(stamped)
         log.warning("twin console: %s", line)
         return stamped
+
+    def _null(self, text: str) -> str:
+        """``null +D`` / ``null -D``: the null adjuster turned — the twin's null bias moved
+        by D [% of rated signal]."""
+        parts = text.split()
+        if len(parts) != 2:
+            raise ValueError("expected 'null +D' or 'null -D' (D in % of rated signal)")
+        step = parse_value(parts[1], "twin console null")
+        if not isinstance(step, int | float) or isinstance(step, bool) or step != step:
+            raise ValueError(f"null {parts[1]!r}: not a number")
+        dev = self.daq.device
+        value = dev.valve.null_bias_pct + float(step)
+        dev.set_valve(dev.valve.replace(null_bias_pct=value))
+        return f"null adjuster: null_bias_pct {value:+.3f} (t = {dev.time_s:.3f} s on the twin)"
 
     def _set(self, text: str) -> str:
         key, sep, raw = text.partition("=")

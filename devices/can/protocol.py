@@ -5,6 +5,7 @@ monitor signals and their ranges (``devices/can/rig_dbc.md``)."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +38,10 @@ _FAULTS = _choices("STATUS", "ST_FAULTS")
 FAULT_BITS = tuple(_FAULTS[1 << i] for i in range(len(_FAULTS)))
 _GEN_KINDS = {name: code for code, name in _choices("GEN_CONFIG", "GEN_KIND").items()}
 GEN_TABLE, GEN_SINE, GEN_CHIRP = (_GEN_KINDS[k] for k in ("table", "sine", "chirp"))
+#: the served twin's adjust channel (TWIN_ADJUST, HiL only): parameter code -> name of
+#: :class:`twin.params.ValveParams`, and back
+ADJUSTABLE = _choices("TWIN_ADJUST", "TA_PARAM")
+ADJUST_CODE = {name: code for code, name in ADJUSTABLE.items()}
 
 #: highest sample rate the DAQ streams sample by sample (3 measurement frames a sample,
 #: see bus_load); above it the DAQ samples into its buffer and transfers blocks
@@ -95,6 +100,21 @@ SIGNAL_RANGES = {
     for s in m.signals
     if s.minimum is not None and s.maximum is not None
 }
+
+
+def adjust_frame(param: str, value: float) -> can.Message:
+    """The TWIN_ADJUST frame that sets the served twin's parameter ``param`` (one of
+    :data:`ADJUSTABLE`, in its unit) to ``value``; ValueError for another parameter or a
+    value the frame cannot carry (not finite, outside the signal's range)."""
+    if param not in ADJUST_CODE:
+        raise ValueError(
+            f"{param!r} is not adjustable over the adjust channel "
+            f"(adjustable: {', '.join(ADJUST_CODE)})"
+        )
+    lo, hi = SIGNAL_RANGES["TA_VALUE"]
+    if not (isinstance(value, int | float) and math.isfinite(value) and lo <= value <= hi):
+        raise ValueError(f"{param}={value!r}: not a finite number within {lo:g} … {hi:g}")
+    return message("TWIN_ADJUST", TA_PARAM=ADJUST_CODE[param], TA_VALUE=float(value))
 
 
 def saturated(name: str, **signals: float) -> can.Message:

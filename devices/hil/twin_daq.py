@@ -25,6 +25,7 @@ from ..base import DeviceFault, FaultCode
 from ..can.blocks import BlockSender, buffer_problem, channels_of, to_counts
 from ..can.generator import GeneratorSetup
 from ..can.protocol import (
+    ADJUSTABLE,
     CIRCUIT_CODE,
     CODE_CIRCUIT,
     MEASURED_CHANNELS,
@@ -69,6 +70,9 @@ class TwinDaq:
         self.pacing: list[PacingStats] = []
         #: the block transfer of the latest buffered acquisition (kept for resends)
         self.blocks: BlockSender | None = None
+        #: what the adjust channel (TWIN_ADJUST) did: (device time [s], parameter, value,
+        #: None if applied, else why it was refused), oldest first
+        self.adjustments: list[tuple[float, str, float, str | None]] = []
 
     # ---- lifecycle ---------------------------------------------------------------------
     def start(self) -> None:
@@ -143,6 +147,28 @@ class TwinDaq:
                     self.blocks.cancel()
         elif name == "PING":
             self._send(message("PONG", PONG_COUNTER=sig["PING_COUNTER"]))
+        elif name == "TWIN_ADJUST":
+            self.adjust(ADJUSTABLE.get(int(sig["TA_PARAM"]), ""), float(sig["TA_VALUE"]))
+
+    def adjust(self, param: str, value: float) -> str | None:
+        """The adjust channel: set the twin's parameter ``param`` to ``value`` live (a
+        technician's null adjuster, gain or balance on the twin); None when applied, else
+        why it was refused (an unknown parameter, a value the parameters refuse) — logged
+        and kept in :attr:`adjustments` either way."""
+        why: str | None = None
+        if param not in ADJUSTABLE.values():
+            why = f"no adjustable parameter {param!r}"
+        else:
+            try:
+                self.device.set_valve(self.device.valve.replace(**{param: value}))
+            except ValueError as e:  # ParameterError: out of its range
+                why = str(e)
+        self.adjustments.append((self.device.time_s, param, value, why))
+        if why is None:
+            log.warning("adjust channel: %s = %g (t = %.3f s)", param, value, self.device.time_s)
+        else:
+            log.warning("adjust channel: %s = %g refused: %s", param, value, why)
+        return why
 
     # ---- work ----------------------------------------------------------------------------
     def _send(self, msg: can.Message) -> None:
