@@ -16,9 +16,11 @@ from __future__ import annotations
 
 import logging
 import math
+import multiprocessing
 import threading
 import time
 from collections.abc import Callable, Mapping
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -228,7 +230,8 @@ class AdjustSession:
         self.last: Reading | None = None
         #: the transducers' standard uncertainties (u_B) by figure, once evaluated
         self.u_b: dict[str, float] | None = None
-        self._type_b: threading.Thread | None = None
+        self._type_b: Future[dict[str, float]] | None = None
+        self._pool: ProcessPoolExecutor | None = None
         self._stop = threading.Event()
         self._reason = ""
         self._t0 = 0.0
@@ -265,6 +268,8 @@ class AdjustSession:
                 self._segment(cycles, deadline)
         finally:
             self.device.safe()
+            if self._pool is not None:
+                self._pool.shutdown(wait=False, cancel_futures=True)
         return Summary(
             self._reason or f"duration {duration_s:g} s reached",
             self.readings,
@@ -317,16 +322,33 @@ class AdjustSession:
         )
         figs = evaluate(rec, exc, self.valve)
         if self._type_b is None and figs.values["null_bias_pct"] is not None:
-            # the GUM's transducer pass takes about a second: beside the readings, once
-            self._type_b = threading.Thread(
-                target=self._eval_type_b, args=(rec, figs), daemon=True, name="adjust-u-b"
-            )
-            self._type_b.start()
+            self._type_b = self._start_type_b(rec, figs)
         self._emit(figs, end)
 
-    def _eval_type_b(self, rec: Recording, figs: Figures) -> None:
+    def _start_type_b(self, rec: Recording, figs: Figures) -> Future[dict[str, float]]:
+        """The GUM's transducer pass (about a second of evaluations), once, in a worker
+        process of its own: in this one it would hold the interpreter from the device's
+        threads (a CAN bus's receive thread misses its heartbeat). In this process's
+        thread where no worker can start."""
+        args = (rec, self.exc, self.valve, figs, self.sensors, self.command)
+        fut: Future[dict[str, float]]
         try:
-            self.u_b = type_b(rec, self.exc, self.valve, figs, self.sensors, self.command)
+            ctx = multiprocessing.get_context("forkserver")
+            ctx.set_forkserver_preload(["procedures.null_adjust"])
+            self._pool = ProcessPoolExecutor(1, mp_context=ctx)
+            fut = self._pool.submit(type_b, *args)
+        except Exception as e:  # no worker: here, beside the readings
+            log.warning("adjust: no worker process for U's Type B part (%s)", e)
+            fut = Future()
+            threading.Thread(
+                target=lambda: fut.set_result(type_b(*args)), daemon=True, name="adjust-u-b"
+            ).start()
+        fut.add_done_callback(self._type_b_done)
+        return fut
+
+    def _type_b_done(self, fut: Future[dict[str, float]]) -> None:
+        try:
+            self.u_b = fut.result()
         except Exception:  # a reading without u_B is still a reading
             log.exception("adjust: the transducers' part of U failed; U is the fits' alone")
             self.u_b = {}

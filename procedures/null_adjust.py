@@ -27,7 +27,9 @@ first whole period.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Mapping, Sequence
+from concurrent.futures import Executor
 from dataclasses import dataclass
 from typing import Any
 
@@ -207,7 +209,15 @@ def type_b(
     values = {n: figures.flow.get(n) for n in (*names, "symmetry_pct", "hysteresis_pct")}
     values = {n: v for n, v in values.items() if v is not None}
     gum = step_uncertainty(
-        FLOW, [window(rec, exc)], exc.plan(), valve, values, sensors, command, repeats=3
+        FLOW,
+        [window(rec, exc)],
+        exc.plan(),
+        valve,
+        values,
+        sensors,
+        command,
+        repeats=3,
+        executor=_Yielding(),
     )
     out: dict[str, float] = {}
     for n in values:
@@ -218,6 +228,21 @@ def type_b(
             out["flow_gain_pos_lpm_per_pct"] + out["flow_gain_neg_lpm_per_pct"]
         )
     return out
+
+
+class _Yielding(Executor):
+    """The GUM's re-evaluations in the caller's thread, one chunk at a time with a pause
+    between: beside a live acquisition (a bus's receive thread, a paced twin), the
+    evaluation must not hold the interpreter for long stretches."""
+
+    PAUSE_S = 0.005
+
+    def map(self, fn: Any, *iterables: Any, timeout: Any = None, chunksize: int = 1) -> Any:
+        out = []
+        for args in zip(*iterables, strict=True):
+            out.append(fn(*args))
+            time.sleep(self.PAUSE_S)
+        return iter(out)
 
 
 def expanded(u_fit: Mapping[str, float], u_b: Mapping[str, float]) -> dict[str, float | None]:
