@@ -20,7 +20,6 @@ import multiprocessing
 import threading
 import time
 from collections.abc import Callable, Mapping
-from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -37,7 +36,7 @@ from procedures.null_adjust import (
     beyond,
     evaluate,
     expanded,
-    type_b,
+    serve_type_b,
 )
 
 from .limits import Limit
@@ -230,8 +229,12 @@ class AdjustSession:
         self.last: Reading | None = None
         #: the transducers' standard uncertainties (u_B) by figure, once evaluated
         self.u_b: dict[str, float] | None = None
-        self._type_b: Future[dict[str, float]] | None = None
-        self._pool: ProcessPoolExecutor | None = None
+        self._type_b_sent = False
+        self._worker: Any = None
+        self._worker_thread: threading.Thread | None = None
+        self._args: tuple[Any, ...] = ()
+        self._args_ready = threading.Event()
+        self._ending = threading.Event()
         self._stop = threading.Event()
         self._reason = ""
         self._t0 = 0.0
@@ -254,8 +257,9 @@ class AdjustSession:
         ``safe()``. A device fault propagates after the device is safe."""
         self._t0 = time.monotonic()
         deadline = None if duration_s is None else self._t0 + duration_s
-        self.device.open()
+        self._start_worker()
         try:
+            self.device.open()
             self.device.configure(Circuit.FLOW, self.exc.supply_bar)
             self._t0 = time.monotonic()  # the session's clock: from the first period on
             deadline = None if duration_s is None else self._t0 + duration_s
@@ -268,8 +272,7 @@ class AdjustSession:
                 self._segment(cycles, deadline)
         finally:
             self.device.safe()
-            if self._pool is not None:
-                self._pool.shutdown(wait=False, cancel_futures=True)
+            self._stop_worker()
         return Summary(
             self._reason or f"duration {duration_s:g} s reached",
             self.readings,
@@ -321,37 +324,66 @@ class AdjustSession:
             supply_pressure_bar=exc.supply_bar,
         )
         figs = evaluate(rec, exc, self.valve)
-        if self._type_b is None and figs.values["null_bias_pct"] is not None:
-            self._type_b = self._start_type_b(rec, figs)
+        if not self._type_b_sent and figs.values["null_bias_pct"] is not None:
+            self._type_b_sent = True
+            self._send_type_b((rec, exc, self.valve, figs, self.sensors, self.command))
         self._emit(figs, end)
 
-    def _start_type_b(self, rec: Recording, figs: Figures) -> Future[dict[str, float]]:
-        """The GUM's transducer pass (about a second of evaluations), once, in a worker
-        process of its own: in this one it would hold the interpreter from the device's
-        threads (a CAN bus's receive thread misses its heartbeat). In this process's
-        thread where no worker can start."""
-        args = (rec, self.exc, self.valve, figs, self.sensors, self.command)
-        fut: Future[dict[str, float]]
+    def _start_worker(self) -> None:
+        """The worker process of U's Type B pass (the GUM's re-evaluations, about a second
+        of them): in this process they would take the CPU from the device's threads (a
+        CAN bus's receive thread misses its heartbeat). Forked before the device is open
+        — no thread of the device's exists yet — with everything imported; it imports
+        what the GUM adds (scipy.signal) while the first period runs. A thread of ours
+        hands it the first period and waits for its answer."""
         try:
-            ctx = multiprocessing.get_context("forkserver")
-            ctx.set_forkserver_preload(["procedures.null_adjust"])
-            self._pool = ProcessPoolExecutor(1, mp_context=ctx)
-            fut = self._pool.submit(type_b, *args)
-        except Exception as e:  # no worker: here, beside the readings
+            ctx = multiprocessing.get_context("fork")
+            mine, theirs = ctx.Pipe()
+            proc = ctx.Process(target=serve_type_b, args=(theirs,), daemon=True)
+            proc.start()
+            theirs.close()
+        except Exception as e:  # no worker: U is the fits' alone
             log.warning("adjust: no worker process for U's Type B part (%s)", e)
-            fut = Future()
-            threading.Thread(
-                target=lambda: fut.set_result(type_b(*args)), daemon=True, name="adjust-u-b"
-            ).start()
-        fut.add_done_callback(self._type_b_done)
-        return fut
-
-    def _type_b_done(self, fut: Future[dict[str, float]]) -> None:
-        try:
-            self.u_b = fut.result()
-        except Exception:  # a reading without u_B is still a reading
-            log.exception("adjust: the transducers' part of U failed; U is the fits' alone")
             self.u_b = {}
+            return
+        self._worker = proc
+        self._worker_thread = threading.Thread(
+            target=self._worker_main, args=(mine,), daemon=True, name="adjust-u-b"
+        )
+        self._worker_thread.start()
+
+    def _worker_main(self, conn: Any) -> None:
+        try:
+            self._args_ready.wait()
+            if self._ending.is_set():
+                conn.send(None)
+                return
+            conn.send(self._args)
+            status, value = conn.recv()  # waits without holding the interpreter
+        except Exception as e:  # the worker died: U is the fits' alone
+            status, value = "error", repr(e)
+        finally:
+            conn.close()
+        if status == "ok":
+            self.u_b = dict(value)
+        else:
+            if not self._ending.is_set():
+                log.warning("adjust: the transducers' part of U failed (%s)", value)
+            self.u_b = {}
+
+    def _send_type_b(self, args: tuple[Any, ...]) -> None:
+        self._args = args
+        self._args_ready.set()
+
+    def _stop_worker(self) -> None:
+        """End the worker (ours, by its handle), answered or not."""
+        self._ending.set()
+        self._args_ready.set()
+        if self._worker_thread is not None:
+            self._worker_thread.join(timeout=0.2)
+        if self._worker is not None and self._worker.is_alive():
+            self._worker.terminate()
+            self._worker.join(timeout=2)
 
     def _emit(self, figs: Figures, device_t: float) -> None:
         u = expanded(figs.u_fit, self.u_b or {})

@@ -230,6 +230,25 @@ def type_b(
     return out
 
 
+def serve_type_b(conn: Any) -> None:
+    """A worker process's body: one :func:`type_b` of the arguments received on the pipe
+    ``conn`` (None: nothing to do), its result sent back as ``("ok", u_b)`` or
+    ``("error", text)``. What the GUM imports on its first call (scipy's signal and
+    statistics, a second and more) is imported first, while the parent's first period
+    runs."""
+    try:
+        import scipy.signal
+        import scipy.stats  # noqa: F401
+
+        args = conn.recv()
+        if args is not None:
+            conn.send(("ok", type_b(*args)))
+    except Exception as e:  # the parent reads U without u_B then
+        conn.send(("error", repr(e)))
+    finally:
+        conn.close()
+
+
 class _Yielding(Executor):
     """The GUM's re-evaluations in the caller's thread, one chunk at a time with a pause
     between: beside a live acquisition (a bus's receive thread, a paced twin), the

@@ -154,7 +154,7 @@ def _rate(times: list[float]) -> float:
 def test_bench_adjust_json_reads_the_mis_adjusted_null_outside_its_window():
     r = bench(
         "adjust", "--valve", VALVE, "--twin-set", "null_bias_pct=1.2", "--json",
-        "--duration-s", "5",
+        "--duration-s", "10",
     )  # fmt: skip
     assert r.returncode == 0, r.stderr
     docs = [json.loads(line) for line in r.stdout.splitlines()]
@@ -162,11 +162,13 @@ def test_bench_adjust_json_reads_the_mis_adjusted_null_outside_its_window():
     assert end["event"] == "end" and end["safe"] and end["readings"] == len(readings)
     assert all("t" in d and "null_bias_pct" in d for d in docs)  # the contract's keys
     truth = _truth(1.2)
-    # once U holds the transducers' part: every reading's U covers the twin's null
     full = [d for d in readings if d["u_type_b"]]
     assert full, "the transducers' part of U never arrived"
-    for d in full:
-        assert abs(d["null_bias_pct"] - truth) <= d["u"]["null_bias_pct"], d
+    for d in readings:
+        # once U holds the transducers' part, it covers the twin's null; before, the
+        # fits' U alone does not (it leaves out the transducers and the loop's bias)
+        tol = d["u"]["null_bias_pct"] if d["u_type_b"] else NULL_TOL
+        assert abs(d["null_bias_pct"] - truth) <= tol, d
         assert d["inside"]["null_bias_pct"] is False and d["decision"]["null_bias_pct"] == "fail"
         assert d["suggest"]["null"] == "decrease"
         assert d["inside"]["hysteresis_pct"] is True  # 0.2 % against ≤ 1 %
