@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import logging
 import math
-import multiprocessing
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -36,7 +35,7 @@ from procedures.null_adjust import (
     beyond,
     evaluate,
     expanded,
-    serve_type_b,
+    type_b,
 )
 
 from .limits import Limit
@@ -229,12 +228,6 @@ class AdjustSession:
         self.last: Reading | None = None
         #: the transducers' standard uncertainties (u_B) by figure, once evaluated
         self.u_b: dict[str, float] | None = None
-        self._type_b_sent = False
-        self._worker: Any = None
-        self._worker_thread: threading.Thread | None = None
-        self._args: tuple[Any, ...] = ()
-        self._args_ready = threading.Event()
-        self._ending = threading.Event()
         self._stop = threading.Event()
         self._reason = ""
         self._t0 = 0.0
@@ -257,7 +250,6 @@ class AdjustSession:
         ``safe()``. A device fault propagates after the device is safe."""
         self._t0 = time.monotonic()
         deadline = None if duration_s is None else self._t0 + duration_s
-        self._start_worker()
         try:
             self.device.open()
             self.device.configure(Circuit.FLOW, self.exc.supply_bar)
@@ -272,7 +264,6 @@ class AdjustSession:
                 self._segment(cycles, deadline)
         finally:
             self.device.safe()
-            self._stop_worker()
         return Summary(
             self._reason or f"duration {duration_s:g} s reached",
             self.readings,
@@ -324,66 +315,13 @@ class AdjustSession:
             supply_pressure_bar=exc.supply_bar,
         )
         figs = evaluate(rec, exc, self.valve)
-        if not self._type_b_sent and figs.values["null_bias_pct"] is not None:
-            self._type_b_sent = True
-            self._send_type_b((rec, exc, self.valve, figs, self.sensors, self.command))
+        if self.u_b is None and figs.values["null_bias_pct"] is not None:
+            try:  # once: about 20 evaluations, a tenth of a second
+                self.u_b = type_b(rec, exc, self.valve, figs, self.sensors, self.command)
+            except Exception:  # a reading without u_B is still a reading
+                log.exception("adjust: the transducers' part of U failed; U is the fits' alone")
+                self.u_b = {}
         self._emit(figs, end)
-
-    def _start_worker(self) -> None:
-        """The worker process of U's Type B pass (the GUM's re-evaluations, about a second
-        of them): in this process they would take the CPU from the device's threads (a
-        CAN bus's receive thread misses its heartbeat). Forked before the device is open
-        — no thread of the device's exists yet — with everything imported; it imports
-        what the GUM adds (scipy.signal) while the first period runs. A thread of ours
-        hands it the first period and waits for its answer."""
-        try:
-            ctx = multiprocessing.get_context("fork")
-            mine, theirs = ctx.Pipe()
-            proc = ctx.Process(target=serve_type_b, args=(theirs,), daemon=True)
-            proc.start()
-            theirs.close()
-        except Exception as e:  # no worker: U is the fits' alone
-            log.warning("adjust: no worker process for U's Type B part (%s)", e)
-            self.u_b = {}
-            return
-        self._worker = proc
-        self._worker_thread = threading.Thread(
-            target=self._worker_main, args=(mine,), daemon=True, name="adjust-u-b"
-        )
-        self._worker_thread.start()
-
-    def _worker_main(self, conn: Any) -> None:
-        try:
-            self._args_ready.wait()
-            if self._ending.is_set():
-                conn.send(None)
-                return
-            conn.send(self._args)
-            status, value = conn.recv()  # waits without holding the interpreter
-        except Exception as e:  # the worker died: U is the fits' alone
-            status, value = "error", repr(e)
-        finally:
-            conn.close()
-        if status == "ok":
-            self.u_b = dict(value)
-        else:
-            if not self._ending.is_set():
-                log.warning("adjust: the transducers' part of U failed (%s)", value)
-            self.u_b = {}
-
-    def _send_type_b(self, args: tuple[Any, ...]) -> None:
-        self._args = args
-        self._args_ready.set()
-
-    def _stop_worker(self) -> None:
-        """End the worker (ours, by its handle), answered or not."""
-        self._ending.set()
-        self._args_ready.set()
-        if self._worker_thread is not None:
-            self._worker_thread.join(timeout=0.2)
-        if self._worker is not None and self._worker.is_alive():
-            self._worker.terminate()
-            self._worker.join(timeout=2)
 
     def _emit(self, figs: Figures, device_t: float) -> None:
         u = expanded(figs.u_fit, self.u_b or {})

@@ -27,9 +27,7 @@ first whole period.
 from __future__ import annotations
 
 import math
-import time
-from collections.abc import Mapping, Sequence
-from concurrent.futures import Executor
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -62,8 +60,6 @@ UNITS = {
 }
 #: coverage factor of the live U (normal distribution, 95.45 %)
 K = 2.0
-#: the GUM's budget names that are not the transducers' (left out of u_B)
-_NOT_TYPE_B = ("repeatability", "noise bias correction", "interpolation")
 
 
 @dataclass(frozen=True)
@@ -158,15 +154,8 @@ def evaluate(rec: Recording, exc: Excitation, valve: ValveInfo) -> Figures:
     win = window(rec, exc)
     res = FLOW.evaluate([win], exc.plan(), valve)
     ch = res.characteristics
-    g_pos, g_neg = ch.get("flow_gain_pos_lpm_per_pct"), ch.get("flow_gain_neg_lpm_per_pct")
-    values: dict[str, float | None] = {
-        "null_bias_pct": ch.get("null_bias_pct"),
-        "flow_gain_pos_lpm_per_pct": g_pos,
-        "flow_gain_neg_lpm_per_pct": g_neg,
-        "flow_gain_lpm_per_pct": None if g_pos is None or g_neg is None else 0.5 * (g_pos + g_neg),
-        "symmetry_pct": ch.get("symmetry_pct"),
-        "hysteresis_pct": ch.get("hysteresis_pct"),
-    }
+    values = _figures_of(ch)
+    g_pos, g_neg = values["flow_gain_pos_lpm_per_pct"], values["flow_gain_neg_lpm_per_pct"]
     notes = {k: res.notes[k] for k in FIGURES if k in res.notes and values.get(k) is None}
     if values["flow_gain_lpm_per_pct"] is None and "flow_gain_pos_lpm_per_pct" in res.notes:
         notes["flow_gain_lpm_per_pct"] = res.notes["flow_gain_pos_lpm_per_pct"]
@@ -198,70 +187,62 @@ def type_b(
     sensors: Mapping[str, Any],
     command: Any = None,
 ) -> dict[str, float]:
-    """u_B of each figure: the transducers' contributions to the GUM's combined standard
-    uncertainty of the flow evaluation of ``rec`` (:func:`step_uncertainty`, three
-    repeatability trials: their entry is left out), √Σ(c_i·u_i)² over the Type B inputs.
-    The mean gain's is the mean of the two sides' (fully correlated: the same
-    transducers)."""
-    from .uncertainty import step_uncertainty
+    """u_B of each figure: the transducers' part of the GUM evaluation of the flow
+    evaluation of ``rec`` (:mod:`procedures.uncertainty`, its Type B inputs: each channel
+    read with a stated accuracy, a gain and an offset error, rectangular), √Σ(c_i·u_i)²
+    with ``c_i·u_i = (f(x_i + u_i) − f(x_i − u_i))/2`` through the flow evaluation — the
+    GUM's own contributions, at a fold the larger one-sided change (its rule). The
+    repeatability is left out: the fits' standard errors state it per period. Two
+    evaluations an input (about 20, a tenth of a second)."""
+    from .uncertainty import Evaluations, channel_errors, run_jobs, type_b_inputs
 
-    names = ("null_bias_pct", "flow_gain_pos_lpm_per_pct", "flow_gain_neg_lpm_per_pct")
-    values = {n: figures.flow.get(n) for n in (*names, "symmetry_pct", "hysteresis_pct")}
-    values = {n: v for n, v in values.items() if v is not None}
-    gum = step_uncertainty(
-        FLOW,
-        [window(rec, exc)],
-        exc.plan(),
-        valve,
-        values,
-        sensors,
-        command,
-        repeats=3,
-        executor=_Yielding(),
-    )
+    plan = exc.plan()
+    recs = FLOW.evaluated([window(rec, exc)], plan.params)
+    read = set(FLOW.channels_read(plan.params))
+    channels = sorted({c for r in recs for c in r.data} & read)
+    inputs = type_b_inputs(channel_errors(sensors, command, channels))
+    jobs: list[Any] = []
+    for i in inputs:
+        for sign in (+1.0, -1.0):
+            d = sign * i.u
+            jobs.append(("shift", i.channel, *((d, 0.0) if i.kind == "gain" else (0.0, d))))
+    state = Evaluations(FLOW.name, list(recs), plan, valve, [{}])
+    got = [_figures_of(ch) for ch in run_jobs(state, jobs)]
     out: dict[str, float] = {}
-    for n in values:
-        budget = gum.budget.get(n) or {}
-        out[n] = math.sqrt(sum(c * c for k, c in budget.items() if k not in _NOT_TYPE_B))
-    if "flow_gain_pos_lpm_per_pct" in out and "flow_gain_neg_lpm_per_pct" in out:
-        out["flow_gain_lpm_per_pct"] = 0.5 * (
-            out["flow_gain_pos_lpm_per_pct"] + out["flow_gain_neg_lpm_per_pct"]
-        )
+    for n in FIGURES:
+        y = figures.values.get(n)
+        if y is None:
+            continue
+        total = 0.0
+        for j in range(len(inputs)):
+            hi, lo = got[2 * j].get(n), got[2 * j + 1].get(n)
+            if hi is None or lo is None:
+                total = math.nan
+                break
+            c = (hi - lo) / 2
+            one_sided = max(abs(hi - y), abs(lo - y))
+            if n in FOLDED and (hi - y) * (lo - y) > 0 and abs(c) < 0.5 * one_sided:
+                c = one_sided  # at the fold: both one way
+            total += c * c
+        out[n] = math.sqrt(total)
     return out
 
 
-def serve_type_b(conn: Any) -> None:
-    """A worker process's body: one :func:`type_b` of the arguments received on the pipe
-    ``conn`` (None: nothing to do), its result sent back as ``("ok", u_b)`` or
-    ``("error", text)``. What the GUM imports on its first call (scipy's signal and
-    statistics, a second and more) is imported first, while the parent's first period
-    runs."""
-    try:
-        import scipy.signal
-        import scipy.stats  # noqa: F401
-
-        args = conn.recv()
-        if args is not None:
-            conn.send(("ok", type_b(*args)))
-    except Exception as e:  # the parent reads U without u_B then
-        conn.send(("error", repr(e)))
-    finally:
-        conn.close()
+#: the figures that are an absolute value or a maximum (folded at 0: the GUM's rule)
+FOLDED = ("symmetry_pct", "hysteresis_pct")
 
 
-class _Yielding(Executor):
-    """The GUM's re-evaluations in the caller's thread, one chunk at a time with a pause
-    between: beside a live acquisition (a bus's receive thread, a paced twin), the
-    evaluation must not hold the interpreter for long stretches."""
-
-    PAUSE_S = 0.005
-
-    def map(self, fn: Any, *iterables: Any, timeout: Any = None, chunksize: int = 1) -> Any:
-        out = []
-        for args in zip(*iterables, strict=True):
-            out.append(fn(*args))
-            time.sleep(self.PAUSE_S)
-        return iter(out)
+def _figures_of(ch: Mapping[str, Any]) -> dict[str, float | None]:
+    """The figures of one flow evaluation's characteristics."""
+    g_pos, g_neg = ch.get("flow_gain_pos_lpm_per_pct"), ch.get("flow_gain_neg_lpm_per_pct")
+    return {
+        "null_bias_pct": ch.get("null_bias_pct"),
+        "flow_gain_pos_lpm_per_pct": g_pos,
+        "flow_gain_neg_lpm_per_pct": g_neg,
+        "flow_gain_lpm_per_pct": None if g_pos is None or g_neg is None else 0.5 * (g_pos + g_neg),
+        "symmetry_pct": ch.get("symmetry_pct"),
+        "hysteresis_pct": ch.get("hysteresis_pct"),
+    }
 
 
 def expanded(u_fit: Mapping[str, float], u_b: Mapping[str, float]) -> dict[str, float | None]:
@@ -284,8 +265,3 @@ def beyond(figures: Figures) -> str | None:
     if figures.values["null_bias_pct"] is not None:
         return None
     return "+" if figures.mean_flow_lpm < 0 else "-"
-
-
-def in_order(names: Sequence[str]) -> list[str]:
-    """``names`` in FIGURES order."""
-    return [n for n in FIGURES if n in names]

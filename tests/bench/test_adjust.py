@@ -188,6 +188,8 @@ def test_the_reading_follows_the_embedded_twins_null_moved_from_another_thread()
     recipe = load_recipe(ROOT / "recipes" / "flow.yaml", VALVE, {"null_bias_pct": 1.2})
     dev = make_device(recipe, "twin", realtime=True)
     assert isinstance(dev, Tunable)
+    # each reading with the device's clock when it came: the twin's own time, on which
+    # the change is made (a host too busy to keep the twin on the wall clock delays both)
     got: list[tuple[float, object]] = []
     session = AdjustSession(
         dev,
@@ -195,21 +197,21 @@ def test_the_reading_follows_the_embedded_twins_null_moved_from_another_thread()
         Excitation(),
         windows_of(flow_step(recipe).limits),
         sensors=recipe.rig.sensors,
-        on_reading=lambda r: got.append((time.monotonic(), r)),
+        on_reading=lambda r: got.append((dev.time_s, r)),
     )
     moved: list[float] = []
 
     def technician() -> None:  # turns the twin's null adjuster after a few readings
         while len(got) < 4:
             time.sleep(0.01)
-        moved.append(time.monotonic())
+        moved.append(dev.time_s)
         dev.set_valve(dev.valve.replace(null_bias_pct=0.2))
-        while time.monotonic() - moved[0] < FOLLOW_S + 1.0:
+        while dev.time_s - moved[0] < FOLLOW_S + 1.0:
             time.sleep(0.05)
         session.stop("test done")
 
     threading.Thread(target=technician, daemon=True).start()
-    summary = session.run(duration_s=20)
+    summary = session.run(duration_s=60)
     assert summary.safe and summary.reason == "test done"
     assert dev.health().state == "safe"
     before = [r for t, r in got if t < moved[0]]
