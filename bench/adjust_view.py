@@ -76,6 +76,8 @@ class LiveView:
         self.last: Reading | None = None
         self._printed = 0.0
         self._times: list[float] = []
+        #: the embedded twin's null adjuster is on + and - (said under the table)
+        self.nudge = False
 
     def render(self) -> Group:
         r = self.last
@@ -92,7 +94,11 @@ class LiveView:
             + (" and the transducers (GUM, Type B)" if r and r.u_type_b else ""),
             "dim",
         )
-        keys = Text("q or Ctrl-C ends (safe state), then the normal run follows", "dim")
+        keys = Text(
+            ("+ / − turn the twin's null adjuster · " if self.nudge else "")
+            + "q or Ctrl-C ends (safe state), then the normal run follows",
+            "dim",
+        )
         return Group(head, table(r, self.windows, self.title), hint, u_note, keys)
 
     def update(self, reading: Reading) -> None:

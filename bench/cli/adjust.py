@@ -133,10 +133,15 @@ def _signals(session: Any) -> Iterator[None]:
             signal.signal(s, h)
 
 
+#: the embedded twin's null adjuster on the live view's keys: a turn moves it this much [%]
+NULL_STEP_PCT = 0.05
+
+
 @contextlib.contextmanager
-def _keys(session: Any) -> Iterator[None]:
-    """On a terminal: ``q`` (or Esc) ends the session — stdin in cbreak mode, read by a
-    daemon thread; restored after."""
+def _keys(session: Any, nudge: Any = None) -> Iterator[None]:
+    """On a terminal: ``q`` (or Esc) ends the session; with ``nudge`` (the embedded
+    twin's null adjuster), ``+``/``-`` turn it by NULL_STEP_PCT — stdin in cbreak mode,
+    read by a daemon thread; restored after."""
     if not sys.stdin.isatty():
         yield
         return
@@ -151,9 +156,14 @@ def _keys(session: Any) -> Iterator[None]:
     def reader() -> None:
         while not done.is_set():
             ready, _, _ = select.select([fd], [], [], 0.1)
-            if ready and sys.stdin.read(1) in ("q", "Q", "\x1b"):
+            if not ready:
+                continue
+            key = sys.stdin.read(1)
+            if key in ("q", "Q", "\x1b"):
                 session.stop("ended by the operator (q)")
                 return
+            if nudge is not None and key in ("+", "=", "-"):
+                nudge(NULL_STEP_PCT if key in ("+", "=") else -NULL_STEP_PCT)
 
     tty.setcbreak(fd)
     t = threading.Thread(target=reader, daemon=True, name="adjust-keys")
@@ -164,6 +174,19 @@ def _keys(session: Any) -> Iterator[None]:
         done.set()
         t.join(timeout=0.5)
         termios.tcsetattr(fd, termios.TCSADRAIN, saved)
+
+
+def _null_adjuster(dev: Any) -> Any:
+    """The embedded twin's null adjuster (its Tunable API): a function of the turn [%]."""
+    from devices.protocols import Tunable
+
+    if not (isinstance(dev, Tunable) and getattr(dev, "kind", "") == "twin"):
+        return None
+
+    def turn(step_pct: float) -> None:
+        dev.set_valve(dev.valve.replace(null_bias_pct=dev.valve.null_bias_pct + step_pct))  # type: ignore[attr-defined]
+
+    return turn
 
 
 def cmd_adjust(args: argparse.Namespace) -> int:
@@ -206,7 +229,10 @@ def cmd_adjust(args: argparse.Namespace) -> int:
     )
     from devices.protocols import Tunable
 
-    with _signals(session), _keys(session), view or contextlib.nullcontext():
+    nudge = None if args.json else _null_adjuster(dev)
+    if view is not None:
+        view.nudge = nudge is not None
+    with _signals(session), _keys(session, nudge), view or contextlib.nullcontext():
         summary = session.run(args.duration_s)
     params = dev.valve if isinstance(dev, Tunable) and hasattr(dev, "valve") else None
     cmd = run_command(args, recipe, params)
