@@ -300,3 +300,24 @@ def test_hil_the_reading_follows_the_served_twins_null_moved_over_its_adjust_cha
     assert settled and settled[0] <= FOLLOW_S, settled[:3]
     assert _rate([d["t"] for _, d in readings]) >= 2.0
     assert np.isfinite([d["flow_gain_lpm_per_pct"] for _, d in readings]).all()
+
+
+@pytest.mark.realtime
+def test_then_run_follows_on_the_twin_as_adjusted_and_reads_the_same_null(tmp_path):
+    """``--then-run``: after the adjustment (ended by its duration, through safe()) the
+    recipe runs on the twin as the adjustment left it; the run's null bias (the flow
+    procedure over ±100 %) and the adjustment's last reading (±5 %) measure one null."""
+    r = bench(
+        "adjust", "--valve", VALVE, "--twin-set", "null_bias_pct=0.3", "--json",
+        "--duration-s", "3", "--then-run", "--out", tmp_path,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    end = json.loads(r.stdout.splitlines()[-1])
+    assert end["event"] == "end" and end["safe"] and end["run"]["status"] == "passed"
+    results = json.loads((tmp_path / end["run"]["run_id"] / "results.json").read_text())
+    (flow,) = [p for p in results["procedures"] if p["name"] == "flow"]
+    run_null, u_run = flow["characteristics"]["null_bias_pct"], flow["uncertainty"]["null_bias_pct"]
+    last = end["last"]
+    # two measurements of one null, each with its U (k = 2): they agree within the two
+    # combined
+    assert abs(run_null - last["null_bias_pct"]) <= math.hypot(u_run, last["u"]["null_bias_pct"])
