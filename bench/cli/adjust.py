@@ -12,6 +12,7 @@ import shlex
 import signal
 import sys
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -52,6 +53,17 @@ def _number(lo: float, hi: float, unit: str, low_open: bool = True) -> Any:
         return v
 
     return parse
+
+
+def _port(text: str) -> int:
+    """A TCP port 0 … 65535 (0: any free one)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port number") from None
+    if not 0 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"{text!r} is outside 0 … 65535")
+    return v
 
 
 def line(doc: dict[str, Any]) -> None:
@@ -218,6 +230,15 @@ def cmd_adjust(args: argparse.Namespace) -> int:
     dev = make_device(recipe, args.device, realtime=True, options=device_options(args))
     windows = windows_of(step.limits)
     view = None if args.json else _view(args, recipe, windows, exc)
+    web = _web(args, recipe, windows) if args.web else None
+    shows: list[Any] = [lambda r: line(r.as_dict())] if args.json else [view.update]  # type: ignore[union-attr]
+    if web is not None:
+        shows.append(lambda r: web[0].publish(r.as_dict()))
+
+    def show(reading: Any) -> None:
+        for f in shows:
+            f(reading)
+
     session = AdjustSession(
         dev,
         recipe.info,
@@ -225,15 +246,20 @@ def cmd_adjust(args: argparse.Namespace) -> int:
         windows,
         sensors=recipe.rig.sensors,
         command=recipe.rig.command,
-        on_reading=(lambda r: line(r.as_dict())) if args.json else view.update,  # type: ignore[union-attr]
+        on_reading=show,
     )
     from devices.protocols import Tunable
 
     nudge = None if args.json else _null_adjuster(dev)
     if view is not None:
         view.nudge = nudge is not None
-    with _signals(session), _keys(session, nudge), view or contextlib.nullcontext():
-        summary = session.run(args.duration_s)
+    try:
+        with _signals(session), _keys(session, nudge), view or contextlib.nullcontext():
+            summary = session.run(args.duration_s)
+    except BaseException:
+        if web is not None:
+            web[1].close()
+        raise
     params = dev.valve if isinstance(dev, Tunable) and hasattr(dev, "valve") else None
     cmd = run_command(args, recipe, params)
     doc: dict[str, Any] = {
@@ -247,7 +273,12 @@ def cmd_adjust(args: argparse.Namespace) -> int:
         "u_type_b": summary.u_type_b,
         "last": summary.last.as_dict() if summary.last else None,
         "then": shlex.join(cmd),
+        **({"web": web[1].url} if web is not None else {}),
     }
+    if web is not None:  # the page shows the end, then stops being served
+        web[0].end(doc)
+        time.sleep(0.3)  # a poll or two of its event streams
+        web[1].close()
     code = EXIT_OK
     if args.then_run:
         result = _then_run(args, recipe, params)
@@ -271,6 +302,25 @@ def cmd_adjust(args: argparse.Namespace) -> int:
         else:
             out.print("the normal run: " + doc["then"], soft_wrap=True)
     return code
+
+
+def _web(args: argparse.Namespace, recipe: Any, windows: Any) -> tuple[Any, Any]:
+    """The session's live page (bench/web/adjust.py) on loopback: (feed, server), its
+    address said on stderr before the first reading; UsageError when the port cannot be
+    had."""
+    from ..web.adjust import AdjustFeed, PageServer, create_adjust_app
+
+    feed = AdjustFeed()
+    title = f"adjust — {recipe.valve.manufacturer} {recipe.valve.model} on {args.device}"
+    app = create_adjust_app(feed, title, {k: str(v) for k, v in windows.items()})
+    try:
+        server = PageServer(app, args.web_port).start()
+    except OSError as e:
+        raise UsageError(
+            f"--web-port {args.web_port}: cannot listen on 127.0.0.1: {e.strerror or e}"
+        ) from None
+    err.print(f"adjust page on {server.url}", soft_wrap=True)
+    return feed, server
 
 
 def _then_run(args: argparse.Namespace, recipe: Any, params: Any) -> Any:
@@ -352,6 +402,19 @@ def register(sub: Any) -> None:
         help="after the adjustment, run the recipe (on the twin: as adjusted)",
     )
     p.add_argument("--yes", action="store_true", help="a real rig: the pressure may start")
+    p.add_argument(
+        "--web",
+        action="store_true",
+        help="also show the live figures on a page in the browser (loopback; its address "
+        "on stderr)",
+    )
+    p.add_argument(
+        "--web-port",
+        type=_port,
+        default=0,
+        metavar="PORT",
+        help="the page's port with --web (default: any free one)",
+    )
     add_out(p)
     add_json(p)
     add_can_args(p)

@@ -321,3 +321,68 @@ def test_then_run_follows_on_the_twin_as_adjusted_and_reads_the_same_null(tmp_pa
     # two measurements of one null, each with its U (k = 2): they agree within the two
     # combined
     assert abs(run_null - last["null_bias_pct"]) <= math.hypot(u_run, last["u"]["null_bias_pct"])
+
+
+@pytest.mark.realtime
+@pytest.mark.browser
+def test_the_adjust_page_shows_the_live_figures_in_a_real_browser(tmp_path):
+    """``bench adjust --web``: the page on loopback, its JSON and, in headless Chromium,
+    the null bias ± U filled from the event stream, red (outside ±1 %), and the
+    suggestion; the page says when the session has ended."""
+    import urllib.request
+
+    from conftest import BROWSER, DRIVER
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    from bench.report import QUIET_BROWSER_FLAGS
+
+    errlog, outlog = tmp_path / "stderr", tmp_path / "stdout"  # files: a pipe could fill
+    proc = subprocess.Popen(
+        [
+            sys.executable, "-m", "bench.cli", "adjust", "--valve", VALVE,
+            "--twin-set", "null_bias_pct=1.2", "--json", "--duration-s", "20", "--web",
+        ],
+        cwd=ROOT, stdout=outlog.open("w"), stderr=errlog.open("w"), text=True,
+    )  # fmt: skip
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = BROWSER
+    for flag in ("--headless=new", *QUIET_BROWSER_FLAGS, f"--user-data-dir={tmp_path / 'p'}"):
+        opts.add_argument(flag)
+    driver = None
+    try:
+        t0 = time.monotonic()
+        while "adjust page on" not in errlog.read_text():
+            assert proc.poll() is None and time.monotonic() - t0 < 60, errlog.read_text()
+            time.sleep(0.05)
+        url = errlog.read_text().split("adjust page on ")[1].split()[0]
+        assert url.startswith("http://127.0.0.1:")  # loopback only
+        driver = webdriver.Chrome(service=Service(DRIVER), options=opts)
+        driver.set_window_size(1000, 700)
+        driver.get(url)
+        row = driver.find_element(By.ID, "f-null_bias_pct")
+        WebDriverWait(driver, 30).until(lambda d: "±" in row.text)
+        value, u = (float(w) for w in row.find_elements(By.TAG_NAME, "td")[1].text.split("±"))
+        # the page's own U (fits only until the transducers' part is in: the tolerance
+        # then is the loop's bias, NULL_TOL) covers the twin's null
+        assert abs(value - _truth(1.2)) <= max(u, NULL_TOL)
+        assert row.get_attribute("class") == "outside" and "OUTSIDE" in row.text
+        assert "move the null by -" in driver.find_element(By.ID, "suggest").text
+        with urllib.request.urlopen(url.replace("/adjust", "/api/adjust"), timeout=5) as r:
+            doc = json.loads(r.read())
+        assert doc["reading"]["event"] == "reading" and doc["end"] is None
+        driver.save_screenshot(str(tmp_path / "adjust-page.png"))
+        proc.send_signal(2)  # the operator ends it at the bench
+        WebDriverWait(driver, 20).until(lambda d: "ended" in d.find_element(By.ID, "status").text)
+        assert "the device is safe" in driver.find_element(By.ID, "status").text
+        proc.wait(timeout=20)
+    finally:
+        if driver is not None:
+            driver.quit()
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0
+    end = json.loads(outlog.read_text().splitlines()[-1])
+    assert end["event"] == "end" and end["safe"] and end["web"] == url
