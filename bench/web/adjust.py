@@ -76,6 +76,7 @@ _PAGE = """<!doctype html>
 <html lang="en"><head><meta charset="utf-8"><title>{title}</title>
 <style>
 body {{ font-family: system-ui, sans-serif; margin: 2em; }}
+h1 {{ font-size: 1.3em; }}
 table {{ border-collapse: collapse; }}
 td, th {{ padding: .35em .9em; border-bottom: 1px solid #ddd; text-align: right; }}
 td:first-child, th:first-child {{ text-align: left; }}
