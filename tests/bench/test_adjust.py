@@ -386,3 +386,56 @@ def test_the_adjust_page_shows_the_live_figures_in_a_real_browser(tmp_path):
     assert proc.returncode == 0
     end = json.loads(outlog.read_text().splitlines()[-1])
     assert end["event"] == "end" and end["safe"] and end["web"] == url
+
+
+@pytest.mark.realtime
+def test_the_twin_console_turns_the_null_adjuster_and_logs_the_adjust_channel(
+    realtime_process,
+):
+    """The twin console's ``null +D`` / ``null -D`` move the served twin's null bias, and
+    every TWIN_ADJUST frame the DAQ receives is logged in the console with its outcome."""
+    import asyncio
+
+    import can
+
+    from bench.ui.twin_console import TwinConsole
+    from devices.can.protocol import adjust_frame
+    from devices.hil.twin_daq import TwinDaq, serve_on_bus
+    from devices.twin import TwinDevice
+    from twin.catalogue import from_catalogue
+
+    bus = can.Bus(interface="virtual", channel="vt-adjust-console")
+    bench_side = can.Bus(interface="virtual", channel="vt-adjust-console")
+    start = from_catalogue(VALVE).replace(null_bias_pct=1.2)
+    daq, stop_daq = serve_on_bus(
+        lambda send: TwinDaq(TwinDevice(start, pacing="realtime", chunk_s=0.002), send), bus
+    )
+
+    async def go():
+        app = TwinConsole(daq, None, "test")
+        async with app.run_test(size=(140, 40)) as pilot:
+            await pilot.pause(0.3)
+            for text in ("null -0.5", "null +0.1", "null x"):
+                app.query_one("#command").value = text
+                await pilot.press("enter")
+                await pilot.pause(0.05)
+            bench_side.send(adjust_frame("null_bias_pct", 0.25))
+            bench_side.send(adjust_frame("hysteresis_pct", -1.0))  # refused by its range
+            for _ in range(100):  # the console logs what the DAQ received
+                await pilot.pause(0.05)
+                if sum("adjust channel" in c for c in app.changes) == 2:
+                    break
+        return app
+
+    try:
+        app = asyncio.run(go())
+    finally:
+        stop_daq.set()
+        daq.close()
+        bus.shutdown()
+        bench_side.shutdown()
+    assert "null_bias_pct +0.700" in app.changes[0] and "+0.800" in app.changes[1]
+    assert "rejected 'null x'" in app.changes[2]
+    logged = [c for c in app.changes if "adjust channel" in c]
+    assert "null_bias_pct = 0.25 applied" in logged[0] and "refused" in logged[1]
+    assert daq.device.valve.null_bias_pct == pytest.approx(0.25, abs=1e-6)
