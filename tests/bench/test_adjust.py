@@ -125,6 +125,17 @@ def test_bad_input_exits_2_naming_what_is_wrong(args, says):
     assert says in text, doc
 
 
+def test_bench_can_adjust_refuses_before_opening_a_bus():
+    """Every setting checked before any frame is sent (the frame's own checks, NaN and
+    range, are the adjust frame's test below)."""
+    r = bench(
+        "can", "adjust", "null_bias_pct=0.1", "damping=0.5", "--can-interface", "virtual",
+        "--json",
+    )  # fmt: skip
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "not adjustable" in json.loads(r.stdout)["reason"]
+
+
 def test_the_adjust_frame_refuses_what_it_cannot_carry_and_the_daq_what_the_twin_refuses():
     from devices.can.protocol import adjust_frame, decode
     from devices.hil.twin_daq import TwinDaq
@@ -278,6 +289,12 @@ def test_hil_the_reading_follows_the_served_twins_null_moved_over_its_adjust_cha
             bus.shutdown()
         while time.monotonic() - moved < FOLLOW_S + 1.0:
             time.sleep(0.05)
+        # the technician's second turn, with the bench's own command this time
+        sent = bench("can", "adjust", "null_bias_pct=-0.3", *can_args, "--json")
+        assert sent.returncode == 0 and json.loads(sent.stdout)["sent"] == {"null_bias_pct": -0.3}
+        moved_again = time.monotonic()  # the frame left before the command ended
+        while time.monotonic() - moved_again < FOLLOW_S + 1.0:
+            time.sleep(0.05)
         adjust.send_signal(2)  # Ctrl-C: the session ends through safe()
         adjust.wait(timeout=20)
         reader.join(timeout=5)
@@ -291,13 +308,14 @@ def test_hil_the_reading_follows_the_served_twins_null_moved_over_its_adjust_cha
     assert end["event"] == "end" and end["safe"] and "SIGINT" in end["reason"]
     before = [d for t, d in readings if t < moved]
     assert before[-1]["null_bias_pct"] == pytest.approx(_truth(1.2), abs=NULL_TOL)
-    truth = _truth(0.2)
-    settled = [
-        t - moved
-        for t, d in readings
-        if t > moved and abs(d["null_bias_pct"] - truth) <= d["u"]["null_bias_pct"]
-    ]
-    assert settled and settled[0] <= FOLLOW_S, settled[:3]
+    for at, until, value in ((moved, moved_again, 0.2), (moved_again, math.inf, -0.3)):
+        truth = _truth(value)
+        settled = [
+            t - at
+            for t, d in readings
+            if at < t < until and abs(d["null_bias_pct"] - truth) <= d["u"]["null_bias_pct"]
+        ]
+        assert settled and settled[0] <= FOLLOW_S, (value, settled[:3])
     assert _rate([d["t"] for _, d in readings]) >= 2.0
     assert np.isfinite([d["flow_gain_lpm_per_pct"] for _, d in readings]).all()
 
