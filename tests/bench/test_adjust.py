@@ -22,9 +22,10 @@ from core.channels import Circuit
 
 VALVE = "example-servo-40"
 #: a reading's null on the twin before its transducers' U is in: the twin's loop
-#: (hysteresis 0.2 %, threshold 0.1 %) and the lag correction's residual leave it 0.02 …
-#: 0.03 % off the twin's null crossing (seen over many periods); 0.05 % bounds that
-NULL_TOL = 0.05
+#: (hysteresis 0.2 %, threshold 0.1 %) and the lag correction's residual leave a period's
+#: null up to 0.052 % off the twin's null crossing (periods of every phase at null bias
+#: 1.2 % and −0.4 %, 500 Hz); 0.08 % bounds that
+NULL_TOL = 0.08
 #: the settled part of a reading that follows a change: a period (1 s) plus an update
 #: (0.25 s) after it, within the 2 s the adjustment promises (the issue's contract)
 FOLLOW_S = 2.0
@@ -302,7 +303,7 @@ def test_hil_the_reading_follows_the_served_twins_null_moved_over_its_adjust_cha
         if adjust.poll() is None:
             adjust.kill()
         stop(server)
-    assert adjust.returncode == 0
+    assert adjust.returncode == 0, "".join(other) + (tmp_path / "stderr").read_text()[-2000:]
     readings = [(t, d) for t, d in got if d["event"] == "reading"]
     end = got[-1][1]
     assert end["event"] == "end" and end["safe"] and "SIGINT" in end["reason"]
