@@ -264,6 +264,10 @@ class AdjustSession:
                 self._segment(cycles, deadline)
         finally:
             self.device.safe()
+            try:  # safe first, then the link let go (a bus's connection)
+                self.device.close()
+            except Exception:
+                log.exception("adjust: closing the device failed (it is safe)")
         return Summary(
             self._reason or f"duration {duration_s:g} s reached",
             self.readings,
