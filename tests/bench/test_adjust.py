@@ -137,6 +137,35 @@ def test_bench_can_adjust_refuses_before_opening_a_bus():
     assert "not adjustable" in json.loads(r.stdout)["reason"]
 
 
+def test_bench_can_adjust_sets_the_twin_on_the_bus(capsys):
+    """``bench can adjust`` on a python-can bus (the virtual interface) where the twin DAQ
+    listens: the frame arrives and the twin's parameter is set."""
+    import can
+
+    from bench.cli import main
+    from devices.hil.twin_daq import TwinDaq
+    from devices.twin import TwinDevice
+    from twin.catalogue import from_catalogue
+
+    daq = TwinDaq(TwinDevice(from_catalogue(VALVE)), lambda m: None)
+    bus = can.Bus(interface="virtual", channel="vt-can-adjust")
+    try:
+        args = ["--can-interface", "virtual", "--can-channel", "vt-can-adjust", "--json"]
+        assert main(["can", "adjust", "null_bias_pct=-0.3", "flow_ratio_b=0.95", *args]) == 0
+        for _ in range(2):
+            msg = bus.recv(timeout=5)
+            assert msg is not None
+            daq.handle(msg)
+    finally:
+        bus.shutdown()
+    assert json.loads(capsys.readouterr().out)["sent"] == {
+        "null_bias_pct": -0.3,
+        "flow_ratio_b": 0.95,
+    }
+    assert daq.device.valve.null_bias_pct == pytest.approx(-0.3, abs=1e-6)
+    assert daq.device.valve.flow_ratio_b == pytest.approx(0.95, abs=1e-6)
+
+
 def test_the_adjust_frame_refuses_what_it_cannot_carry_and_the_daq_what_the_twin_refuses():
     from devices.can.protocol import adjust_frame, decode
     from devices.hil.twin_daq import TwinDaq
@@ -290,12 +319,6 @@ def test_hil_the_reading_follows_the_served_twins_null_moved_over_its_adjust_cha
             bus.shutdown()
         while time.monotonic() - moved < FOLLOW_S + 1.0:
             time.sleep(0.05)
-        # the technician's second turn, with the bench's own command this time
-        sent = bench("can", "adjust", "null_bias_pct=-0.3", *can_args, "--json")
-        assert sent.returncode == 0 and json.loads(sent.stdout)["sent"] == {"null_bias_pct": -0.3}
-        moved_again = time.monotonic()  # the frame left before the command ended
-        while time.monotonic() - moved_again < FOLLOW_S + 1.0:
-            time.sleep(0.05)
         adjust.send_signal(2)  # Ctrl-C: the session ends through safe()
         adjust.wait(timeout=20)
         reader.join(timeout=5)
@@ -303,20 +326,22 @@ def test_hil_the_reading_follows_the_served_twins_null_moved_over_its_adjust_cha
         if adjust.poll() is None:
             adjust.kill()
         stop(server)
-    assert adjust.returncode == 0, "".join(other) + (tmp_path / "stderr").read_text()[-2000:]
+    assert adjust.returncode == 0, (
+        f"{len(got)} readings, the last {got[-1][0] - moved if got else 0:.2f} s after the "
+        f"first turn: " + "".join(other) + (tmp_path / "stderr").read_text()[-2000:]
+    )
     readings = [(t, d) for t, d in got if d["event"] == "reading"]
     end = got[-1][1]
     assert end["event"] == "end" and end["safe"] and "SIGINT" in end["reason"]
     before = [d for t, d in readings if t < moved]
     assert before[-1]["null_bias_pct"] == pytest.approx(_truth(1.2), abs=NULL_TOL)
-    for at, until, value in ((moved, moved_again, 0.2), (moved_again, math.inf, -0.3)):
-        truth = _truth(value)
-        settled = [
-            t - at
-            for t, d in readings
-            if at < t < until and abs(d["null_bias_pct"] - truth) <= d["u"]["null_bias_pct"]
-        ]
-        assert settled and settled[0] <= FOLLOW_S, (value, settled[:3])
+    truth = _truth(0.2)
+    settled = [
+        t - moved
+        for t, d in readings
+        if t > moved and abs(d["null_bias_pct"] - truth) <= d["u"]["null_bias_pct"]
+    ]
+    assert settled and settled[0] <= FOLLOW_S, settled[:3]
     assert _rate([d["t"] for _, d in readings]) >= 2.0
     assert np.isfinite([d["flow_gain_lpm_per_pct"] for _, d in readings]).all()
 
