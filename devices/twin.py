@@ -188,7 +188,7 @@ class TwinDevice(BaseDevice):
         self.pacing_stats = PacingStats()
         #: the real-time loop's lateness over every acquisition since the device was made
         self.lateness = LatenessHistogram()
-        self._twin = Twin(valve, Circuit.BLOCKED, self.rig.hydraulics, step_s=step_s)
+        self._twin = Twin(valve, Circuit.BLOCKED, self.rig.hydraulics, step_s=step_s, hold=True)
         self._lock = threading.RLock()
         self._stop = threading.Event()
         self._rng = np.random.default_rng(self.rig.seed) if self.rig.noise else None
@@ -507,7 +507,11 @@ class TwinDevice(BaseDevice):
         load: Callable[[np.ndarray], np.ndarray] | None = None,
     ) -> np.ndarray:
         """Rows (twin outputs and the supply) for samples j0 … j0+n−1 of dt_s each; sample
-        0 is the present state. Paced in real time if so set: sample j is due at
+        0 is the present state. The outputs are DACs: sample j's command (and load
+        opening), ``command(j·dt_s)``, is put out at j·dt_s and held until the next — a
+        zero-order hold, exact: the twin steps in equal steps of at most its base step
+        that divide the sample period, holding each step's command from its start (the
+        kernel's hold mode). Paced in real time if so set: sample j is due at
         ``wall0 + j·dt_s`` (absolute, so no drift). Faults trigger at their times;
         stop() ends the block early."""
         sub = max(1, math.ceil(dt_s / self.base_step_s - 1e-9))
@@ -534,11 +538,11 @@ class TwinDevice(BaseDevice):
                     time.sleep(due - now)
                     now = time.monotonic()
                 late.append(max(0.0, now - due))
-            g0 = (j0 - 1 + done) * sub
-            t_fine = (g0 + np.arange(1, count * sub + 1)) * step
+            # the samples held over this block: j0 − 1 + done … (their rows come one later)
+            t_held = (j0 - 1 + done + np.arange(count)) * dt_s
             with self._lock:
                 self._twin.step_s = step
-                u = np.clip(command(t_fine), -1.0, 1.0)
+                u = np.repeat(np.clip(command(t_held), -1.0, 1.0), sub)
                 ps = self._supply_profile(count * sub, step)
                 gain, offset = self.rig.command.error  # the AO's own systematic error
                 out = self._twin.advance(
@@ -546,9 +550,10 @@ class TwinDevice(BaseDevice):
                     ps,
                     self._tank_bar * BAR,
                     decim=sub,
-                    load=None if load is None else load(t_fine),
+                    load=None if load is None else np.repeat(load(t_held), sub),
                 )
-                self._command = float(u[-1])
+                # the DAC's output from the block's last instant on (held until changed)
+                self._command = float(np.clip(command(t_held[-1:] + dt_s), -1.0, 1.0)[0])
                 self._supply_pa = float(ps[-1])
                 self._twin_clock += count * dt_s
                 rows.append(np.column_stack([out, ps[sub - 1 :: sub]]))

@@ -17,8 +17,11 @@ CAN rig, with at least 20 samples a period).
 Evaluation per frequency, over the measured periods only: the phasors of the output
 (spool position by default, or flow) and of the command by least squares at the
 excitation frequency (:func:`analysis.harmonics`; over whole periods this is the single-bin
-DFT — not FFT peak picking). Amplitude ratio normalised to the lowest frequency's, phase
-unwrapped from the lowest frequency up.
+DFT — not FFT peak picking). The command is put out by a DAC, each sample held for one
+sample period T: the valve gets the sine through that hold, ``sin(πfT)/(πfT)`` in
+amplitude and half a sample late, which the ratio divides out (:func:`zero_order_hold`),
+so the figures are the valve's and do not depend on the rate. Amplitude ratio normalised
+to the lowest frequency's, phase unwrapped from the lowest frequency up.
 
 - ``f_minus3db_hz_a<A>``: first frequency where the ratio falls below −3 dB,
   interpolated linearly on log f;
@@ -73,7 +76,9 @@ QUANTITY_LIST = [
         "Hz",
         "First frequency where the output/command amplitude ratio (normalised to the lowest "
         "frequency's) falls below −3 dB, interpolated linearly on log f; phasors by least "
-        "squares at the excitation frequency over whole measured periods.",
+        "squares at the excitation frequency over whole measured periods; the command "
+        "DAC's hold of a sample period T (sinc amplitude sin(πfT)/(πfT), delay T/2) "
+        "divided out.",
         0.1,
         MOOG_TERMS,
         "on the spool position by default (output: flow for the flow)",
@@ -83,7 +88,8 @@ QUANTITY_LIST = [
         "Frequency at −90°",
         "Hz",
         "First frequency where the phase (unwrapped from the lowest frequency up) passes "
-        "−90°, interpolated linearly on log f.",
+        "−90°, interpolated linearly on log f; the command DAC's half-sample delay "
+        "divided out.",
         0.1,
         MOOG_TERMS,
         "on the spool position by default (output: flow for the flow)",
@@ -370,11 +376,22 @@ def periods_for(f: float) -> tuple[int, int]:
     return max(2, math.ceil(0.05 * f)), max(4, math.ceil(0.1 * f))
 
 
+def zero_order_hold(f_hz: float, sample_rate_hz: float) -> complex:
+    """The fundamental of a sine's samples held for a sample period T = 1/rate (a DAC's
+    output) relative to the sine: ``sin(πfT)/(πfT) · e^(−jπfT)`` — the hold's sinc
+    amplitude and its half-sample delay."""
+    x = math.pi * f_hz / sample_rate_hz
+    return complex(math.sin(x) / x * complex(math.cos(x), -math.sin(x))) if x else 1.0 + 0j
+
+
 def response(rec: Recording, channel: str) -> complex:
-    """Output/command phasor ratio over the measured periods of one sine recording."""
+    """Output/command phasor ratio over the measured periods of one sine recording, for
+    the command the valve got: the sine's samples (the command channel) held for a sample
+    period by the DAC, whose hold (:func:`zero_order_hold` at the recording's rate) is
+    divided out — the valve's own response, whatever the rate."""
     f = rec.waveform["frequency_hz"]
     settle, _ = periods_for(f)
     sel = rec.t >= settle / f - 1e-12
     t = rec.t[sel]
     out, command = harmonics(t, np.column_stack([rec[channel][sel], rec["command"][sel]]), f)
-    return complex(out / command)
+    return complex(out / (command * zero_order_hold(f, rec.sample_rate_hz)))

@@ -187,12 +187,10 @@ class Step(PerAmplitude):
 
     def true_value(self, name: str, params: Any, supply_bar: float) -> float | None:
         """The twin's own noise-free step figures: the twin itself — its full model at the
-        device's solver step, fed as the device feeds it (each fine step integrates the
-        command at its end, so the sample at the edge already holds one step of the new
-        command) — through the plan's levels from rest at the step's supply, input side
-        and play included, read with this procedure's definitions: the valve the twin is,
-        not the continuous model it approximates (they differ by about one solver
-        step)."""
+        device's solver step, fed as the device feeds it (each level put out at its edge
+        and held, as a DAC does) — through the plan's levels from rest at the step's
+        supply, input side and play included, read with this procedure's definitions
+        (each figure from the edge, where the held command changes)."""
         base, _, amp = name.rpartition("_a")
         pct = response_pct_of(base)
         if base not in QUANTITIES and pct is None:

@@ -39,7 +39,7 @@ O_PA, O_AT, O_PB, O_BT = 7, 8, 9, 10
 B_A, B_B, PTR2, LEAK_D0 = 11, 12, 13, 14
 LN_PA, LN_AT, LN_PB, LN_BT = 15, 16, 17, 18
 PILOT, CIRCUIT, C_A, C_B, G_M, TAU_M, TAU_T, NCURVE = 19, 20, 21, 22, 23, 24, 25, 26
-B_L, LOAD_OPEN = 27, 28
+B_L, LOAD_OPEN, HOLD = 27, 28, 29
 LOAD_CODE = 3.0
 #: load restriction gain over the valve's edge gain B
 LOAD_GAIN_RATIO = 10.0
@@ -283,11 +283,15 @@ def spool_substeps(P, dt):
 
 @njit(cache=True, inline="always")
 def spool_step(u, S, P, dt):
-    """One step of the spool for the command u at the step's end (first-order hold from
-    the previous effective command): RK4 in :func:`spool_substeps` sub-steps, state
-    clamped after each; returns the new (y, v, u_e)."""
+    """One step of the spool: RK4 in :func:`spool_substeps` sub-steps, state clamped after
+    each; returns the new (y, v, u_e). ``P[HOLD]`` 0: u is the command at the step's end,
+    joined linearly from the previous effective command (first-order hold: a continuous
+    command sampled at the steps); 1: u is the command from the step's start, held over
+    it (zero-order hold: a DAC's output, changing at the step's start)."""
     ue0 = S[UE]
     ue1 = input_chain(u, S, P)
+    if P[HOLD] != 0.0:
+        ue0 = ue1
     S[UC] = u
     n = spool_substeps(P, dt)
     h = dt / n
@@ -367,7 +371,8 @@ def run(P, S, u, ps, pt, dt, decim, out, load):
     ``u[k]``, ``ps[k]``, ``pt[k]`` are the command (relative) and supply/tank pressures
     [Pa] at the end of step k; ``load[k]`` the load restriction's opening (an empty
     array: it stays as it is); every ``decim``-th step one row of OUT_COLUMNS is written
-    to ``out``. Scheme: input chain at step ends, first-order hold between them; spool
+    to ``out``. Scheme: input chain at step ends, first-order hold between them (or,
+    with ``P[HOLD]``, each command held from its step's start); spool
     RK4 (explicit); chamber pressures by linearised backward Euler at the new spool
     position (stable for any E/V); meter lags by the trapezoidal rule.
     """

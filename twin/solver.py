@@ -42,6 +42,12 @@ class Twin:
     ``advance`` takes commands (relative, −1..1) and supply/tank pressures [Pa] for the
     next steps and returns the recorded outputs. Parameters and circuit can be changed
     between calls without losing the state (a HiL console changes them live).
+
+    ``hold``: how a step takes its command. False (first-order hold): ``u[k]`` is the
+    command at the end of step k, joined linearly from the previous one — a continuous
+    command sampled at the steps (the verify scenarios, the truths' fine runs). True
+    (zero-order hold): ``u[k]`` is the command from the start of step k, held over it — a
+    DAC's output, which changes at its sample instant and holds (the twin device, the FMU).
     """
 
     def __init__(
@@ -50,6 +56,7 @@ class Twin:
         circuit: Circuit = Circuit.FLOW,
         rig: RigHydraulics | None = None,
         step_s: float = DEFAULT_STEP_S,
+        hold: bool = False,
     ) -> None:
         if not 1e-6 <= step_s <= 1e-2:
             raise ValueError(f"step_s: {step_s:g} s is outside 1 µs .. 10 ms")
@@ -58,8 +65,14 @@ class Twin:
         self.circuit = Circuit(circuit)
         self.step_s = float(step_s)
         self.P = m.pack(valve, self.circuit, self.rig)
+        self.P[m.HOLD] = 1.0 if hold else 0.0
         self.S = np.zeros(m.NS)
         self.reset()
+
+    @property
+    def zero_order_hold(self) -> bool:
+        """Whether a step holds its command from its start (``hold``)."""
+        return bool(self.P[m.HOLD])
 
     @property
     def time_s(self) -> float:
@@ -91,9 +104,10 @@ class Twin:
         self._repack()
 
     def _repack(self) -> None:
-        opening = self.P[m.LOAD_OPEN]
+        opening, hold = self.P[m.LOAD_OPEN], self.P[m.HOLD]
         self.P = m.pack(self.valve, self.circuit, self.rig)
         self.P[m.LOAD_OPEN] = opening  # the load valve stays where it is
+        self.P[m.HOLD] = hold
         m.refresh(self.S, self.P)
 
     def advance(
@@ -187,8 +201,18 @@ def reference(
     :func:`model.rhs_on_grid` (compiled, the grid read by index), integrated by
     ``solve_ivp`` (Radau, rtol 1e-9, at most 1/8 of a natural period a step) with
     absolute tolerances scaled per state; outputs at ``t``.
+
+    A twin that holds its command (``Twin(hold=True)``) is given the command it takes:
+    ``u[k]`` held from the start of step k (from the present for k = 0) to its end, a
+    staircase, integrated piece by piece between its edges (each piece's effective
+    command through the input chain once, constant over it; ``command`` is not used):
+    the fixed-step error is then the solver's alone, the hold being the input's.
     """
     t = np.asarray(t, dtype=float)
+    if twin.zero_order_hold:
+        return _reference_held(
+            twin, t, np.asarray(u, dtype=float), supply_pa, tank_pa, rtol, method
+        )
     t_end = float(t[-1])
     n_fine = min(max(2, round(t_end / REFERENCE_GRID_S)), MAX_GRID_POINTS) + 1
     fine = np.linspace(0.0, t_end, n_fine)
@@ -212,10 +236,17 @@ def reference(
         return m.uniform_interp(time, dt_fine, ue_fine)
 
     x0 = twin.S[: m.NX].copy()
+    ts, x = _integrate_hybrid(fun, ue, x0, t, P, rtol, _atol(P), method)
+    return Trace(ts, _columns(x))
+
+
+def _atol(P: np.ndarray) -> np.ndarray:
     q_scale = max(P[m.B_A] * 1e3, 1e-6)
-    atol = np.array([1e-10, 1e-7, 1e-3, 1e-3, q_scale * 1e-9, q_scale * 1e-9])
-    ts, x = _integrate_hybrid(fun, ue, x0, t, P, rtol, atol, method)
-    cols = {
+    return np.array([1e-10, 1e-7, 1e-3, 1e-3, q_scale * 1e-9, q_scale * 1e-9])
+
+
+def _columns(x: np.ndarray) -> dict[str, np.ndarray]:
+    return {
         "y": x[m.Y],
         "v": x[m.V],
         "p_a": x[m.PA],
@@ -223,7 +254,43 @@ def reference(
         "q_meter": x[m.QM],
         "q_tank": x[m.QT],
     }
-    return Trace(ts, cols)
+
+
+def _reference_held(
+    twin: Twin,
+    t: np.ndarray,
+    u: np.ndarray,
+    supply_pa: float,
+    tank_pa: float,
+    rtol: float,
+    method: str,
+) -> Trace:
+    """:func:`reference` for a held command: ``u[k]`` constant over (t[k−1], t[k]],
+    t[−1] = 0; pieces of equal samples joined, each integrated from the state the
+    previous one ended in."""
+    starts = np.flatnonzero(np.concatenate([[True], np.diff(u) != 0.0]))
+    ends = np.concatenate([starts[1:], [u.size]]) - 1  # the last sample of each piece
+    ue_pieces = effective_command(twin, u[starts])
+    P = twin.P
+    atol = _atol(P)
+    dx = np.empty(m.NX)
+    x = twin.S[: m.NX].copy()
+    t_prev, out_t, out_x = 0.0, [], []
+    for a, b, ue_k in zip(starts, ends, ue_pieces, strict=True):
+        local = t[a : b + 1] - t_prev
+
+        def fun(time: float, xs: np.ndarray, ue_k: float = float(ue_k)) -> np.ndarray:
+            m.rhs(xs, ue_k, supply_pa, tank_pa, P, dx)
+            return dx.copy()
+
+        ts, xs = _integrate_hybrid(
+            fun, lambda _t, ue_k=float(ue_k): ue_k, x, local, P, rtol, atol, method
+        )
+        out_t.append(ts + t_prev)
+        out_x.append(xs)
+        x = xs[:, -1].copy()
+        t_prev = float(t[b])
+    return Trace(np.concatenate(out_t), _columns(np.concatenate(out_x, axis=1)))
 
 
 def _integrate_hybrid(fun, ue, x0, t_eval, P, rtol, atol, method):
@@ -259,8 +326,10 @@ def _integrate_hybrid(fun, ue, x0, t_eval, P, rtol, atol, method):
 
     t_end = float(t_eval[-1])
     t0, x = 0.0, x0.copy()
-    v_mode = 1 if x[m.V] >= vmax else (-1 if x[m.V] <= -vmax else 0)
-    y_mode = 1 if x[m.Y] >= 1.0 else (-1 if x[m.Y] <= -1.0 else 0)
+    # on a surface only while pressed into it (a held command's new piece may pull away)
+    a0 = accel(0.0, x)
+    v_mode = 1 if x[m.V] >= vmax and a0 >= 0 else (-1 if x[m.V] <= -vmax and a0 <= 0 else 0)
+    y_mode = 1 if x[m.Y] >= 1.0 and x[m.V] >= 0 else (-1 if x[m.Y] <= -1.0 and x[m.V] <= 0 else 0)
     out_t, out_x = [], []
     stalled = 0
     while t0 < t_end:

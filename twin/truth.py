@@ -106,14 +106,15 @@ def spool_steps(
     """(t [s], spool position, relative) of the twin in the flow circuit at
     ``supply_bar`` [bar], from rest at zero command through the command ``levels``
     (relative), each held ``hold_s`` (at least two solver steps), at DEFAULT_STEP_S — as
-    the twin device applies a command: each solver step integrates the command at its
-    end, so the sample ending at an edge already sees the new level."""
-    tw = Twin(params, Circuit.FLOW)
+    a DAC puts a step out and the twin device applies it: the level changes at its edge
+    (k·hold_s) and is held (the kernel's hold mode), so the spool at an edge has not yet
+    moved. Times are those of the states: the end of each step."""
+    tw = Twin(params, Circuit.FLOW, hold=True)
     tw.reset(0.0, supply_bar * BAR, 0.0)
     n = max(2, round(hold_s / DEFAULT_STEP_S))
     u = np.repeat(np.asarray(levels, dtype=float), n)
     out = tw.advance(u, supply_bar * BAR)
-    return np.arange(u.size) * DEFAULT_STEP_S, out[:, 0]
+    return (np.arange(u.size) + 1) * DEFAULT_STEP_S, out[:, 0]
 
 
 def bode_figures(

@@ -11,8 +11,12 @@ flows: rated flow, as :mod:`twin.verify`).
 scenarios and :data:`EXTRA_CASES` (load, leakage and isolated circuits, a load change
 mid-run), FMU against numba twin only.
 
-The FMU is driven as a HiL target drives it: one doStep per internal step, the command
-sample of the step's end set before it (the twin's first-order hold), outputs read after.
+The FMU is driven as a HiL target drives it: the command sampled at each communication
+point and set before the doStep, which holds it to the next (a DAC's zero-order hold, the
+twin's ``hold`` mode), outputs read after. :func:`equivalence` takes one doStep per
+internal step; :func:`verify_fmu` one per :data:`VERIFY_COMMUNICATION_S` (a 1 kHz HiL
+master), the reference integrating the same held command — the error is the solvers',
+the hold being the input's.
 """
 
 from __future__ import annotations
@@ -46,6 +50,9 @@ log = logging.getLogger(__name__)
 REFERENCE_LIMIT_PCT_FS = 0.5
 #: the FMU against the numba twin on the same command samples
 PYTHON_LIMIT_PCT_FS = 0.1
+#: verify --fmu's communication step: the command sampled and held at 1 kHz, as a HiL
+#: master's DAC (the held reference integrates piece by piece, one piece a sample)
+VERIFY_COMMUNICATION_S = 1e-3
 #: the outputs compared, SI name → FMU name and the factor from the FMU's unit to SI
 OUTPUTS = {
     "y": ("x_s", 0.01),
@@ -306,9 +313,10 @@ def fmu_session(
 # ---- one case, three ways ------------------------------------------------------------------
 @dataclass
 class Inputs:
-    """A case's samples: times ``t`` (step ends), the command as the FMU gets it
-    (``u_signal``) and as the numba twin gets the same value (``u``, relative: the signal
-    scaled back as the FMU scales it), load openings."""
+    """A case's samples, one per communication step of ``h`` [s]: times ``t`` (the steps'
+    ends), the command as the FMU gets it at each step's start (``u_signal``) and as the
+    numba twin gets the same value (``u``, relative: the signal scaled back as the FMU
+    scales it), load openings; both hold each sample over its step."""
 
     t: np.ndarray
     u: np.ndarray
@@ -316,16 +324,17 @@ class Inputs:
     start: float
     start_signal: float
     load: np.ndarray | None
+    h: float
 
 
-def case_inputs(case: Case, step_s: float, signal: SignalRange) -> Inputs:
-    n = max(1, round(case.duration_s / step_s))
-    t = (np.arange(n) + 1) * step_s
-    u_sig = np.asarray(signal.from_relative(case.command(t)), dtype=float)
+def case_inputs(case: Case, h: float, signal: SignalRange) -> Inputs:
+    n = max(1, round(case.duration_s / h))
+    t = (np.arange(n) + 1) * h
+    u_sig = np.asarray(signal.from_relative(case.command(t - h)), dtype=float)
     start_sig = float(signal.from_relative(case.start))
     back = lambda s: np.clip(signal.to_relative(s), -1.0, 1.0)  # noqa: E731
-    load = None if case.load is None else np.clip(case.load(t), 0.0, 1.0)
-    return Inputs(t, back(u_sig), u_sig, float(back(start_sig)), start_sig, load)
+    load = None if case.load is None else np.clip(case.load(t - h), 0.0, 1.0)
+    return Inputs(t, back(u_sig), u_sig, float(back(start_sig)), start_sig, load, h)
 
 
 def twin_for(
@@ -333,7 +342,7 @@ def twin_for(
 ) -> tuple[Twin, float]:
     """The numba twin of a case, settled as the FMU settles (load opening included);
     returns it and its supply pressure [Pa] (the tank's when isolated)."""
-    twin = Twin(valve, KERNEL_CIRCUIT[case.circuit], rig, step_s=step_s)
+    twin = Twin(valve, KERNEL_CIRCUIT[case.circuit], rig, step_s=step_s, hold=True)
     ps = 0.0 if case.circuit == 0 else supply_pa
     if inp.load is not None:
         twin.P[m.LOAD_OPEN] = inp.load[0]
@@ -341,10 +350,30 @@ def twin_for(
     return twin, ps
 
 
+def substeps(inp: Inputs, step_s: float) -> int:
+    """Internal steps a communication step takes: as many equal ones as keep each within
+    ``step_s`` (the FMU's doStep)."""
+    return max(1, math.ceil(inp.h / step_s - 1e-6))
+
+
 def python_trace(twin: Twin, ps: float, inp: Inputs) -> dict[str, np.ndarray]:
-    """The numba twin's run of the case (SI outputs)."""
-    rows = twin.advance(inp.u, ps, 0.0, load=inp.load)
+    """The numba twin's run of the case (SI outputs at the communication points), each
+    sample held over its communication step in equal internal steps, as the FMU does."""
+    sub = substeps(inp, twin.step_s)
+    base = twin.step_s
+    twin.step_s = inp.h / sub
+    try:
+        load = None if inp.load is None else np.repeat(inp.load, sub)
+        rows = twin.advance(np.repeat(inp.u, sub), ps, 0.0, decim=sub, load=load)
+    finally:
+        twin.step_s = base
     return {c: rows[:, i] for i, c in enumerate(m.OUT_COLUMNS)}
+
+
+def held_reference(twin: Twin, ps: float, inp: Inputs) -> dict[str, np.ndarray]:
+    """The variable-step reference on the held command the FMU gets (SI outputs at the
+    communication points)."""
+    return reference(twin, inp.t, inp.u, ps).columns
 
 
 def fmu_trace(
@@ -360,7 +389,7 @@ def fmu_trace(
         "load": 1.0 if inp.load is None else float(inp.load[0]),
     }
     session.initialize(**init)
-    got = session.run(inp.u_signal, step_s, inp.load)
+    got = session.run(inp.u_signal, inp.h, inp.load)
     return {ch: got[name] * factor for ch, (name, factor) in OUTPUTS.items()}
 
 
@@ -414,13 +443,13 @@ def verify_fmu(
         supply_bar = valve.rated_dp_bar
         fs = full_scale(valve, supply_bar * BAR)
         for sc, case in zip(scenarios(valve), verify_cases(valve), strict=True):
-            inp = case_inputs(case, step_s, signal)
+            inp = case_inputs(case, max(step_s, VERIFY_COMMUNICATION_S), signal)
             twin, ps = twin_for(valve, case, step_s, rig, supply_bar * BAR, inp)
-            ref = reference(twin, inp.t, inp.u, ps, command=sc.command)
+            ref = held_reference(twin, ps, inp)
             py = python_trace(twin, ps, inp)
             fm = fmu_trace(session, case, step_s, supply_bar, inp)
-            py_ref = error_pct_fs(py, ref.columns, fs)
-            fm_ref = error_pct_fs(fm, ref.columns, fs)
+            py_ref = error_pct_fs(py, ref, fs)
+            fm_ref = error_pct_fs(fm, ref, fs)
             fm_py = error_pct_fs(fm, py, fs)
             log.info(
                 "verify --fmu %s: FMU vs reference %.3g %% FS, vs numba %.3g %% FS",

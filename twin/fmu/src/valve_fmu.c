@@ -4,9 +4,10 @@
  * Semantics (docs/fmu.md):
  * - leaving initialisation mode puts the twin at rest at the initial inputs and lets it
  *   settle for settle_s (twin/solver.py Twin.reset);
- * - doStep(t, h) takes the internal steps of step_us up to t + h; an input set before
- *   doStep is reached at the end of the first internal step, ramped from the previous
- *   one (the Python kernel's first-order hold), and held after;
+ * - doStep(t, h) integrates from t to exactly t + h in ceil(h / step_us) equal internal
+ *   steps (none longer than step_us); an input set before doStep applies from t and is
+ *   held to t + h (a zero-order hold, as a DAC holds its sample and as FMI
+ *   co-simulation without input interpolation defines it: the kernel's hold mode);
  * - a tunable parameter or the circuit changed between steps takes effect at once, the
  *   state carrying over (Twin.set_valve, Twin.set_circuit).
  */
@@ -104,6 +105,7 @@ static void repack(fmu_instance *f) {
     vm_pack(&f->params, kernel_circuit(f->circuit), &f->P);
     vm_set_step(&f->P, dt_of(f));
     f->P.load_open = opening;
+    f->P.hold = 1;
     if (f->stuck)
         f->P.vmax = 0.0; /* devices/twin.py: a stuck spool has no velocity */
 }
@@ -115,6 +117,7 @@ static void settle(fmu_instance *f) {
     vm_pack(&f->params, kernel_circuit(f->circuit), &f->P);
     vm_set_step(&f->P, dt);
     f->P.load_open = clampd(f->load, 0.0, 1.0);
+    f->P.hold = 1;
     if (f->stuck)
         f->P.vmax = 0.0;
     vm_reset(&f->S, &f->P, u, ps, pt);
@@ -126,6 +129,7 @@ static void settle(fmu_instance *f) {
     for (k = 0; k < n; k++)
         vm_step(&f->S, &f->P, u, ps, pt);
     f->steps = 0;
+    f->now = f->start_time;
     f->settled = 1;
 }
 
@@ -153,6 +157,7 @@ static void set_defaults(fmu_instance *f) {
     f->step_us = CFG_START_STEP_US;
     f->settle_s = CFG_START_SETTLE_S;
     f->start_time = 0.0;
+    f->now = 0.0;
     f->steps = 0;
     f->settled = 0;
     f->mode = MODE_INSTANTIATED;
@@ -185,6 +190,7 @@ int fmu_enter_init(fmu_instance *f, double start_time) {
     if (!isfinite(start_time))
         return log_error(f, "start time is %s%s", "not finite", "");
     f->start_time = start_time;
+    f->now = start_time;
     f->mode = MODE_INIT;
     return FMU_OK;
 }
@@ -212,7 +218,7 @@ static int state_finite(const vm_state *S) {
 }
 
 int fmu_do_step(fmu_instance *f, double t, double h) {
-    double dt = dt_of(f), u, ps, pt, target, now;
+    double dt = dt_of(f), u, ps, pt, span, steps, step;
     long long n, k;
     int off;
     if (f->mode != MODE_STEP)
@@ -221,24 +227,28 @@ int fmu_do_step(fmu_instance *f, double t, double h) {
         return log_error(f, "doStep: %s%s",
                          "the communication point and step size must be finite, the step >= 0",
                          "");
-    /* whole internal steps up to t + h (a hair of tolerance for the importer's rounding) */
-    target = floor((t + h - f->start_time) / dt + 1e-6);
-    if (target - (double)f->steps > FMU_MAX_STEPS_PER_DOSTEP)
+    /* the importer's time and ours agree but for its rounding; more is a confused caller,
+     * who is told and integrated from where the FMU is to t + h */
+    off = fabs(t - f->now) > 1e-6 * dt + 1e-12 * fabs(t);
+    if (off)
+        fmu_log(f, FMU_WARNING, "logStatusWarning",
+                "doStep at t = %.9g s, but the FMU is at %.9g s (reset it to start over)", t,
+                f->now);
+    span = off ? t + h - f->now : h;
+    /* equal internal steps, none longer than step_us, landing on t + h: an input changes
+     * only at a communication point, so every held input is held exactly */
+    steps = span > 0.0 ? ceil(span / dt - 1e-6) : 0.0;
+    if (steps > FMU_MAX_STEPS_PER_DOSTEP)
         return log_error(f, "doStep: %s%s",
                          "the communication step is more than 1000000 internal steps (100 s "
                          "at step_us = 100); split it into several doSteps",
                          "");
-    now = f->start_time + (double)f->steps * dt;
-    /* the importer's time and ours differ by less than a step (a step that is no whole
-     * number of internal steps leaves the rest for the next); more is a confused caller */
-    off = fabs(t - now) > dt * (1.0 + 1e-6);
-    if (off)
-        fmu_log(f, FMU_WARNING, "logStatusWarning",
-                "doStep at t = %.9g s, but the FMU is at %.9g s (reset it to start over)", t,
-                now);
-    n = (long long)target - f->steps;
+    n = (long long)steps;
     if (n <= 0)
         return off ? FMU_WARNING : FMU_OK;
+    step = n == 1 ? span : span / (double)n;
+    if (step != f->P.dt)
+        vm_set_step(&f->P, step);
     u = u_relative(f);
     ps = supply_pa(f);
     pt = tank_pa(f);
@@ -253,6 +263,7 @@ int fmu_do_step(fmu_instance *f, double t, double h) {
         return FMU_ERROR;
     }
     f->steps += n;
+    f->now = t + h;
     return off ? FMU_WARNING : FMU_OK;
 }
 
@@ -402,7 +413,7 @@ static double real_value(fmu_instance *f, const fmu_var *v) {
     const vm_state *S = &f->S;
     switch (v->role) {
     case R_TIME:
-        return f->start_time + (double)f->steps * dt_of(f);
+        return f->now;
     case R_U:
         return f->u_signal;
     case R_SUPPLY:

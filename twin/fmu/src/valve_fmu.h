@@ -84,6 +84,7 @@ typedef struct {
     vm_packed P;
     vm_state S, saved;
     double start_time;
+    double now; /* the FMU's time: where the last doStep ended [s] */
     long long steps;
     int settled; /* 0: the state does not yet reflect the initial inputs and parameters */
     char message[512], escaped[1024];

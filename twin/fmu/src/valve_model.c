@@ -104,6 +104,7 @@ void vm_pack(const vm_params *vp, int circuit, vm_packed *P) {
     P->circuit = circuit;
     P->b_l = VM_LOAD_GAIN_RATIO * b;
     P->load_open = 1.0;
+    P->hold = 0;
     volume = (circuit == VM_FLOW || circuit == VM_LOAD) ? p[VM_LINE_VOLUME_CM3]
                                                          : p[VM_MANIFOLD_VOLUME_CM3];
     P->c_a = P->c_b = p[VM_BULK_MODULUS_MPA] * 1e6 / (volume * 1e-6);
@@ -291,6 +292,8 @@ static void spool_step(double u, vm_state *S, const vm_packed *P, double *y_out,
     double k1y, k1v, k2y, k2v, k3y, k3v, k4y, k4v;
     int n = P->n_sub, i;
     ue1 = input_chain(u, S, P);
+    if (P->hold)
+        ue0 = ue1;
     S->uc = u;
     du = ue1 - ue0;
     for (i = 0; i < n; i++) {

@@ -64,6 +64,10 @@ typedef struct {
     int n_curve;
     double cx[VM_MAX_CURVE], cy[VM_MAX_CURVE];
     double b_l, load_open;
+    /* 0: the command of a step is reached at its end, ramped from the previous one
+     * (first-order hold); 1: it applies from the step's start, held (zero-order hold, a
+     * DAC's output: model.HOLD) */
+    int hold;
     /* per step of dt (vm_set_step): the same expressions the Python kernel evaluates in
      * every step, evaluated once */
     double dt, h, half_h, h6, ca, cb, am, at, one_m_am, one_p_am, one_m_at, one_p_at;
