@@ -10,6 +10,7 @@ from conftest import synthetic_recording as rec_from
 from scipy import signal
 
 from procedures import PROCEDURES
+from procedures import frequency as frequency_module
 from procedures.analysis import harmonic
 from procedures.base import ValveInfo
 from procedures.step import LEVELS
@@ -112,10 +113,14 @@ def test_dead_valve_gives_missing_characteristics_not_exceptions():
 
 
 def _bode_recs(plan, tf, noise=1e-4):
+    """The steady response of ``tf`` to each sine as a DAC puts it out: its samples held
+    for a sample period (sinc amplitude, half a sample's delay), the evaluation's model of
+    the command the valve gets."""
     recs = []
     for a in plan.actions:
         f = a.waveform.frequency_hz
         _, hj = signal.freqresp(tf, [2 * np.pi * f])
+        hj = hj * frequency_module.zero_order_hold(f, a.sample_rate_hz)
         amp = a.waveform.amplitude
 
         def out(t, u, hj=hj[0], f=f, amp=amp):

@@ -295,7 +295,8 @@ def test_live_changes_match_the_twins_set_valve_and_set_circuit(fmus):
 
 def test_one_long_step_equals_many_short_ones(fmus):
     """doStep of 10 ms is 100 internal steps, as 100 doSteps of 100 µs at the same input;
-    a communication step that is no whole number of internal steps takes the whole ones."""
+    a communication step that is no whole number of internal steps takes as many equal
+    ones as keep each within step_us, and ends exactly at t + h."""
     with fmu_session(fmus["example-servo-40", 3]) as s:
         s.initialize(u=2.5)
         s.set(u=6.0)
@@ -305,8 +306,8 @@ def test_one_long_step_equals_many_short_ones(fmus):
         s.set(u=6.0)
         short = s.run(np.full(100, 6.0), 100e-6, outputs=("x_s", "p_A", "Q_a"))
         assert long_ == [short[k][-1] for k in ("x_s", "p_A", "Q_a")]
-        s.fmu.doStep(0.01, 150e-6)  # one whole internal step, the rest waits
-        assert s.get("time") == pytest.approx([0.0101], abs=1e-12)
+        s.fmu.doStep(0.01, 150e-6)  # two internal steps of 75 µs
+        assert s.get("time") == pytest.approx([0.01015], abs=1e-12)
 
 
 # ---- against the variable-step reference --------------------------------------------------
