@@ -211,7 +211,9 @@ class Chirp(Waveform):
 
 @dataclass
 class Arbitrary(Waveform):
-    """Given samples at ``sample_rate_hz`` (first at t=0), joined linearly."""
+    """Given samples at ``sample_rate_hz`` (first at t=0), joined linearly between them.
+    A device plays sample k at k/rate and holds it (a DAC), so only the samples reach the
+    valve when it plays this at its own rate."""
 
     values: np.ndarray
     sample_rate_hz: float
@@ -229,7 +231,9 @@ class Arbitrary(Waveform):
         return (self.values.size - 1) / self.sample_rate_hz
 
     def _value(self, t: np.ndarray) -> np.ndarray:
-        rate = self.sample_rate_hz
-        return np.asarray(
-            np.interp(t, np.arange(self.values.size) / rate, self.values), dtype=float
-        )
+        # in sample periods; an instant within 1e-6 of a sample's is that sample's, exactly
+        # (k·(1/rate) and k/rate differ in their last bits: a DAC puts the sample out)
+        pos = np.asarray(t, dtype=float) * self.sample_rate_hz
+        near = np.rint(pos)
+        pos = np.where(np.abs(pos - near) < 1e-6, near, pos)
+        return np.asarray(np.interp(pos, np.arange(self.values.size), self.values), dtype=float)

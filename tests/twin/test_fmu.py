@@ -258,7 +258,7 @@ def test_sub_stepped_spool_and_a_coarser_step_match_the_numba_twin(fmus):
 
 def test_live_changes_match_the_twins_set_valve_and_set_circuit(fmus):
     """A tunable parameter and the circuit changed between steps: the state carries over
-    in both (Twin.set_valve / Twin.set_circuit)."""
+    in both (Twin.set_valve / Twin.set_circuit); both hold each sample over its step."""
     valve = from_catalogue("example-servo-40")
     sig = signal_of("example-servo-40")
     n, dt, ps = 400, 100e-6, valve.rated_dp_bar * BAR
@@ -266,7 +266,7 @@ def test_live_changes_match_the_twins_set_valve_and_set_circuit(fmus):
     u_sig = np.asarray(sig.from_relative(0.3 * np.sin(2 * np.pi * 30 * t)))
     u = np.asarray(sig.to_relative(u_sig))
     worn = valve.replace(hysteresis_pct=1.5, threshold_pct=0.4, null_bias_pct=-0.8)
-    tw = Twin(valve, Circuit.FLOW)
+    tw = Twin(valve, Circuit.FLOW, hold=True)
     tw.reset(0.0, ps)
     rows = [tw.advance(u[:n], ps)]
     tw.set_valve(worn)
