@@ -398,8 +398,9 @@ def test_fmpy_alone_shows_the_valve(fmus, ref):
     # rising command leaves behind and the pressure build-up's lag (≤ 0.6 % here): 1 %
     u_rel = np.asarray(sig.to_relative(res["u"]))
     assert abs(np.interp(0.0, p_l, u_rel) * 100 - valve.null_bias_pct) < 1.0
-    # the same command samples in the numba twin give the same curve
-    tw = Twin(valve, Circuit.BLOCKED)
+    # the same command samples in the numba twin, each held over its step as the FMU
+    # holds its input, give the same curve
+    tw = Twin(valve, Circuit.BLOCKED, hold=True)
     tw.reset(float(sig.to_relative(lo)), 100 * BAR)
     rows = tw.advance(u_rel[1:], 100 * BAR)
     assert (
@@ -556,3 +557,63 @@ def test_driver_runs_without_valgrind_too(fmus, tmp_path):
 def test_extra_cases_cover_every_circuit():
     assert {c.circuit for c in EXTRA_CASES} | {1, 2} == {0, 1, 2, 3, 4}
     assert all(isinstance(c, Case) for c in EXTRA_CASES)
+
+
+# ---- the FMU and the twin device apply a command at the same instant ----------------------
+@pytest.mark.slow
+@pytest.mark.parametrize("fmi", [2, 3])
+@pytest.mark.parametrize("rate_hz", [1000.0, 5000.0, 20000.0])
+def test_the_fmu_and_the_twin_device_agree_on_a_steps_t90_within_a_sample(fmus, rate_hz, fmi):
+    """A 0 → 40 % step on a sample instant, the FMU stepped once a sample (the command set
+    at the edge's communication point and held) and the twin device playing the same step
+    at the same rate: the spool's t90 agrees within one sample — measured within 1e-3 of a
+    sample (0.4 µs): both hold the command from the edge in the same equal internal steps
+    (at 20 kHz one of 50 µs, though step_us is 100), so what is left is the device's
+    16-bit spool transducer. Before, the FMU ramped the command over its first internal
+    step and the device over the step before the edge: +0.096 ms at 1 kHz, +0.098 ms at
+    5 kHz, +0.089 ms (1.8 samples) at 20 kHz."""
+    from devices.rig import RigProfile
+    from devices.twin import TwinDevice
+    from devices.waveforms import Steps
+    from twin.phasors import first_crossing
+
+    ref, amp, t_edge, duration = "example-servo-40", 0.4, 0.02, 0.06
+    valve, sig = from_catalogue(ref), signal_of(ref)
+    period = 1.0 / rate_hz
+    n = round(duration * rate_hz)
+    u = np.where(np.arange(n) >= round(t_edge * rate_hz), amp, 0.0)
+    with fmu_session(fmus[ref, fmi]) as s:
+        s.initialize(u=float(sig.from_relative(0.0)), circuit=1, supply_pressure_bar=70.0)
+        got = s.run(np.asarray(sig.from_relative(u), float), period, outputs=("x_s",))
+    t_fmu, y_fmu = (np.arange(n) + 1) * period, got["x_s"] / 100
+    with TwinDevice(valve, RigProfile(noise=False)) as dev:
+        dev.configure(Circuit.FLOW, 70.0)
+        chunks = list(dev.acquire(Steps([0.0, amp], t_edge), rate_hz))
+    t_dev = np.concatenate([c.t for c in chunks])
+    y_dev = np.concatenate([c.data["spool"] for c in chunks])
+
+    def t90(t, y):
+        sel = t >= t_edge - 1e-12
+        return first_crossing(t[sel] - t_edge, y[sel], 0.9 * amp)
+
+    assert abs(t90(t_fmu, y_fmu) - t90(t_dev, y_dev)) < 0.01 * period
+
+
+@pytest.mark.slow
+def test_the_fmu_holds_a_staircase_at_a_rate_that_is_no_multiple_of_its_step(fmus):
+    """A new random command every 50 µs (20 kHz) at step_us 100: the FMU's spool against
+    the numba twin holding the same samples in steps of 50 µs — the same numbers — and
+    the sample instants are the FMU's time exactly."""
+    ref = "example-servo-40"
+    valve, sig = from_catalogue(ref), signal_of(ref)
+    rng = np.random.default_rng(31)
+    u = rng.uniform(-0.2, 0.2, 400)
+    period = 50e-6
+    with fmu_session(fmus[ref, 3]) as s:  # FMI 3: time is a variable
+        s.initialize(u=float(sig.from_relative(0.0)), circuit=1, supply_pressure_bar=70.0)
+        got = s.run(np.asarray(sig.from_relative(u), float), period, outputs=("x_s", "time"))
+    assert got["time"] == pytest.approx((np.arange(u.size) + 1) * period, abs=1e-12)
+    tw = Twin(valve, Circuit.FLOW, step_s=period, hold=True)
+    tw.reset(0.0, 70 * BAR)
+    rows = tw.advance(np.asarray(sig.to_relative(sig.from_relative(u))), 70 * BAR)
+    assert np.max(np.abs(got["x_s"] / 100 - rows[:, 0])) <= SAME_EQUATIONS_PCT_FS / 100
