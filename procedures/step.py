@@ -8,12 +8,21 @@ out of null then starts from the rest the valve reached coming back from the oth
 (a valve with play rests off its centre by half its hysteresis, on the side it came
 from), whatever ran before — so a step's figures do not depend on the previous test.
 
+The command is a DAC's: each sample is put out at its instant and held for a sample
+period (zero-order hold). The edge is where the DAC puts the new level out: the first sample
+instant at or after the planned k·``hold_s`` (:func:`dac_edge`; the planned instant itself
+when ``hold_s`` is a whole number of sample periods, as at the default 0.1 s), so the
+valve gets an exact step at the edge and the times below count from it — whatever the
+rate.
+
 Evaluation per step edge, on the output channel (spool position by default, or flow):
 initial value = mean of the last 20 % of the previous hold, final value = mean of the
 last 30 % of this hold, change = final − initial:
 
 - ``t90_ms`` (``t<p>_ms`` with ``response_pct: p``): time from the command edge to the
-  first crossing of p % of the change (90 % unless the step states another);
+  first crossing of p % of the change (90 % unless the step states another), read on the
+  cubic through the two samples either side of the crossing (within a few µs of the
+  continuous crossing at 1 kHz; a straight line between samples erred by tens of µs);
 - ``t100_ms``: the same at 99 % (a response that does not overshoot reaches 100 % only
   asymptotically; the catalogue fit uses the same reading);
 - ``overshoot_pct``: the largest excursion beyond the final value, % of the change;
@@ -80,7 +89,9 @@ def response_quantity(pct: float) -> Quantity:
         "change (the percentage stated by the step's response_pct; initial value: mean of "
         "the last 20 % of the previous hold; final value: mean of the last 30 % of this "
         "hold); mean of the steps 0 → +A and 0 → −A, each from the rest reached coming back "
-        "from the other side.",
+        "from the other side. The edge is a sample instant, where the command DAC puts the "
+        "new level out and holds it; the crossing is read on the cubic through the two "
+        "samples either side of it.",
         0.01,
         IEV_351,
         f"the percentage, {pct:g} %, is a stated choice (IEC 60050-351 leaves it open); mean "
@@ -254,7 +265,10 @@ class Step(PerAmplitude):
         names = [q.key for q in self.quantities_at(pct)]
         for amp, rec in zip(plan.params["amplitudes_pct"], recordings, strict=True):
             y = rec[channel]
-            edges = [edge_figures(rec.t, y, k * hold, hold, pct) for k in range(1, len(LEVELS))]
+            edges = [
+                edge_figures(rec.t, y, dac_edge(rec.t, k * hold), hold, pct)
+                for k in range(1, len(LEVELS))
+            ]
             out_of_null = [edges[k - 1] for k in OUT_OF_NULL]
             if not math.isclose(pct, RESPONSE_PCT):
                 res.notes[response_key(pct) + amp_suffix(amp)] = (
@@ -313,6 +327,15 @@ class Step(PerAmplitude):
         if rows:
             ev.figures["step_response"] = rows
         return ev
+
+
+def dac_edge(t: np.ndarray, planned_s: float) -> float:
+    """The instant the DAC puts a level planned at ``planned_s`` out: the first sample
+    instant at or after it (as :class:`devices.waveforms.Steps` renders, to 1e-9 of the
+    time); ``planned_s`` itself — a sample instant at the planned rates — where it is one,
+    or past the recording's end."""
+    k = int(np.searchsorted(t, planned_s * (1 - 1e-9) - 1e-12))
+    return float(t[k]) if k < t.size else float(planned_s)
 
 
 def edge_figures(

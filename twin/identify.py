@@ -159,11 +159,16 @@ def identify(
 
 
 def _simulate_step(P: np.ndarray, d: StepData) -> np.ndarray:
-    """The spool's response to the recorded command (first-order hold at STEP_DT)."""
+    """The spool's response to the recorded command as the DAC put it out: each sample
+    held from its instant to the next (the kernel's hold mode, steps of STEP_DT; a step
+    that starts within a hair after a sample instant takes that sample)."""
     t_end = float(d.t[-1])
     n = max(2, round(t_end / STEP_DT))
     fine = np.arange(1, n + 1) * STEP_DT
-    u = np.interp(fine, d.t, d.command)
+    held = np.searchsorted(d.t, fine - STEP_DT + 1e-3 * STEP_DT, side="right") - 1
+    u = np.ascontiguousarray(d.command[np.clip(held, 0, d.t.size - 1)], dtype=float)
+    P = P.copy()
+    P[m.HOLD] = 1.0
     S = np.zeros(m.NS)
     S[m.UC] = d.command[0]
     S[m.Z] = d.command[0] - P[m.BIAS]

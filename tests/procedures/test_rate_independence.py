@@ -62,7 +62,7 @@ INFO = ValveInfo(rated_flow_lpm=40.0, rated_dp_bar=70.0, max_pressure_bar=350.0)
 def test_step_evaluation_reads_t90_from_the_held_edge_at_every_rate(rate_hz):
     """The held step's response sampled at 1, 5 and 20 kHz: t90 within 0.5 % of the
     analytic (here 0.1 %: the crossing is read on the cubic through the samples around
-    it, whose error at 1 kHz on a 4 ms response is a few µs; a straight line between
+    it, whose error at 1 kHz on a 5 ms response is a few µs; a straight line between
     samples erred by up to 40 µs)."""
     fn, xi, amp = 80.0, 0.7, 0.25
     plan = step.plan({"amplitudes_pct": [25], "sample_rate_hz": rate_hz}, INFO, 70)
@@ -73,6 +73,27 @@ def test_step_evaluation_reads_t90_from_the_held_edge_at_every_rate(rate_hz):
         y = np.zeros_like(t)
         for k in range(1, len(levels)):
             y += (levels[k] - levels[k - 1]) * second_order_step(t - k * hold, fn, xi)
+        return y
+
+    res = step.evaluate([rec_from(plan.actions[0], spool=out)], plan, INFO)
+    assert res.characteristics["t90_ms_a25"] == pytest.approx(analytic_t90_ms(fn, xi), rel=0.001)
+
+
+def test_a_planned_edge_between_samples_counts_from_where_the_dac_puts_it_out():
+    """hold_s 0.1003 s at 1 kHz: the planned edges k·0.1003 s fall between samples, and
+    the DAC puts each level out at the next sample instant (0.301 s for the edge planned
+    at 0.3009 s); t90 counts from there. Counted from the planned instants, it would be
+    up to 0.9 ms longer (here 0.1 and 0.5 ms: 6 % on the mean of 5.23 ms)."""
+    fn, xi, rate = 80.0, 0.7, 1000.0
+    hold = 0.1003
+    plan = step.plan({"amplitudes_pct": [25], "sample_rate_hz": rate, "hold_s": hold}, INFO, 70)
+    t_all, u_all = plan.actions[0].waveform.samples(rate)
+    changes = np.flatnonzero(np.diff(u_all) != 0) + 1  # the samples where a new level starts
+
+    def out(t, u):
+        y = np.zeros_like(t)
+        for j in changes:
+            y += (u_all[j] - u_all[j - 1]) * second_order_step(t - t_all[j], fn, xi)
         return y
 
     res = step.evaluate([rec_from(plan.actions[0], spool=out)], plan, INFO)

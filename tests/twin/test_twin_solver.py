@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
-from conftest import BAR
+from conftest import BAR, LPM
 
 from core.channels import Circuit
 from twin import model as m
@@ -139,3 +141,28 @@ def test_valves_at_the_ends_of_the_parameter_ranges_verify(servo, name):
     for sc in scenarios(valve):
         r, _ = run_scenario(valve, sc)
         assert r.max_error_pct_fs < 0.5, (sc.name, r)
+
+
+@pytest.mark.parametrize(
+    ("rate_hz", "step_us"), [(1000.0, 100.0), (5000.0, 100.0), (20000.0, 50.0), (3000.0, 83.3)]
+)
+def test_a_held_command_verifies_against_the_held_reference(servo, rate_hz, step_us):
+    """The twin holding its command (``hold=True``, as the twin device and the FMU run it):
+    a ±90 % sine at f_n sampled at the DAC's rate and held, in equal steps that divide the
+    sample period (20 kHz: 50 µs; 3 kHz: 83.3 µs), against the reference integrating the
+    same staircase piece by piece. Within 0.5 % FS on every channel, the fixed-step
+    solver's own limit; measured at most 0.07 % (the spool at 5 kHz: the velocity limit,
+    which the ±90 % sine meets, switches inside a step, where the reference restarts on it)."""
+    period = 1.0 / rate_hz
+    sub = max(1, math.ceil(period / (step_us * 1e-6) - 1e-6))
+    tw = Twin(servo, Circuit.FLOW, step_s=period / sub, hold=True)
+    tw.reset(0.0, 70 * BAR)
+    n = round(0.02 / period)
+    samples = 0.9 * np.sin(2 * np.pi * servo.natural_frequency_hz * np.arange(n) * period)
+    u = np.repeat(samples, sub)
+    t = (np.arange(u.size) + 1) * tw.step_s
+    ref = reference(tw, t, u, 70 * BAR)
+    fixed = tw.simulate(t, u, 70 * BAR)
+    scale = {"y": 1.0, "p_a": 70 * BAR, "p_b": 70 * BAR, "q_meter": servo.rated_flow_lpm * LPM}
+    for ch, fs in scale.items():
+        assert np.max(np.abs(fixed[ch] - ref[ch])) / fs * 100 < 0.5, ch

@@ -127,11 +127,10 @@ class Task:
 
 
 def ao_waveform(values: np.ndarray, rate_hz: float) -> Arbitrary:
-    """The command the twin takes from an analogue output's samples (relative): the
-    samples joined linearly, exactly as the embedded twin renders a waveform between
-    its samples — so a served run and an embedded one see one command. (A DAC holds
-    each sample for a period, half a sample's delay; the embedded twin does not model
-    it, and the served one must not differ from it.)"""
+    """The command the twin takes from an analogue output's samples (relative), played
+    at their own rate: the twin device puts sample k out at k/rate and holds it to the
+    next (a DAC's zero-order hold), as it holds the samples of an embedded run's
+    waveform — so a served run and an embedded one see one command."""
     return Arbitrary(np.clip(values, -1.0, 1.0), rate_hz)
 
 
