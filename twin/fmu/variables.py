@@ -283,7 +283,8 @@ def variables(
             "fixed",
             "R_STEP_US",
             "us",
-            "the twin's fixed internal step (the spool's RK4 sub-steps within it for fast spools)",
+            "the twin's longest internal step: a doStep takes equal steps of at most this, "
+            "ending on t + h (the spool's RK4 sub-steps within each for fast spools)",
             float(step_us),
             1.0,
             10000.0,
