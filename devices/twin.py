@@ -1,7 +1,8 @@
 """TwinDevice: the embedded digital twin behind the :class:`~devices.base.Device` protocol.
 
 The twin (:class:`twin.solver.Twin`) wrapped in a rig profile: supply and tank pressure,
-oil temperature, sensors with their ranges, signals, noise and ADC resolution. Two
+oil temperature, sensors with their ranges, signals, noise and ADC resolution; the
+command (and load-valve) outputs are DACs, each sample held for a sample period. Two
 pacings: ``fast`` (as fast as the CPU allows) and ``realtime`` (wall-clock paced: wake
 about every 1 ms, run the samples that are due, schedule on absolute times so simulated
 time never drifts from wall time; lateness statistics after every acquisition).
