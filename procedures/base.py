@@ -598,12 +598,20 @@ def acquire(plan: Plan, device: Device) -> list[Recording]:
     return recs
 
 
+def dac_delay_s(rec: Recording) -> float:
+    """The command DAC's delay [s]: each sample is held for a sample period T, so a
+    slowly varying command reaches the valve T/2 late (the hold's half-sample delay)."""
+    return 0.5 / rec.sample_rate_hz if rec.sample_rate_hz > 0 else 0.0
+
+
 def chain_lag_s(rec: Recording, valve: ValveInfo) -> float:
-    """The measuring chain's lag of the flow behind the command [s]: the spool's
-    small-signal lag (:meth:`ValveInfo.spool_lag_s`) plus the flow meter's time constant
-    from the rig's description (0 where the rig does not state it)."""
+    """The measuring chain's lag of the flow behind the command [s]: the command DAC's
+    half-sample delay (:func:`dac_delay_s`), the spool's small-signal lag
+    (:meth:`ValveInfo.spool_lag_s`) and the flow meter's time constant from the rig's
+    description (0 where the rig does not state it)."""
     rig = rec.device.get("rig", {}) if isinstance(rec.device, dict) else {}
-    return valve.spool_lag_s() + float(rig.get("meter_lag_ms", 0.0) or 0.0) * 1e-3
+    meter_s = float(rig.get("meter_lag_ms", 0.0) or 0.0) * 1e-3
+    return dac_delay_s(rec) + valve.spool_lag_s() + meter_s
 
 
 class PerAmplitude(Procedure):

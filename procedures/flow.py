@@ -7,8 +7,9 @@ then back to 0, with A and B joined through the flow meter; only the whole cycle
 evaluated.
 
 Lag correction: the measuring chain delays the flow behind the command by
-``τ = 2ξ/ω_n + τ_meter`` (the spool's small-signal lag from the catalogue's smallest-
-amplitude Bode figures, the flow meter's time constant from the rig's description). On a
+``τ = T/2 + 2ξ/ω_n + τ_meter`` (the command DAC's hold of a sample period T, the spool's
+small-signal lag from the catalogue's smallest-amplitude Bode figures, the flow meter's
+time constant from the rig's description). On a
 ramp of rate r that would widen the loop by 2·r·τ and read as hysteresis; the branches are
 therefore formed against the command delayed by τ, ``u(t − τ)``.
 

@@ -8,7 +8,8 @@ spool transducer.
 
 Evaluation on the spool position in % of stroke, against the command delayed by the
 spool's small-signal lag (:meth:`~procedures.base.ValveInfo.spool_lag_s`, as the flow
-evaluation does): the loop's two branches inverted at
+evaluation does) and the command DAC's half-sample hold
+(:func:`~procedures.base.dac_delay_s`): the loop's two branches inverted at
 stroke levels over the whole cycle (to 97 % of the stroke reached); their horizontal
 distance is the input-based spool hysteresis, their midpoint the normal spool curve.
 """
@@ -34,6 +35,7 @@ from .base import (
     RampProcedure,
     Result,
     ValveInfo,
+    dac_delay_s,
     ramp_params,
 )
 
@@ -106,9 +108,10 @@ class Spool(RampProcedure):
         res = Result(self.name)
         rec = self.slow_cycles(recordings[0], plan.params)
         y = np.asarray(rec["spool"], float) * 100
-        # the spool lags its command by its small-signal lag: on a ramp of rate r that
-        # would widen the loop by 2·r·τ, so the branches are formed against u(t − τ)
-        tau = valve.spool_lag_s()
+        # the spool lags its command by its small-signal lag and the command DAC's
+        # half-sample hold: on a ramp of rate r that would widen the loop by 2·r·τ, so
+        # the branches are formed against u(t − τ)
+        tau = valve.spool_lag_s() + dac_delay_s(rec)
         u = np.interp(rec.t - tau, rec.t, np.asarray(rec["command"], float)) * 100
         ok = np.isfinite(y)
         if ok.sum() < 20 or np.ptp(y[ok]) < 1.0:

@@ -356,16 +356,17 @@ def test_every_characteristic_states_its_definition_source_and_clause():
 
 # ---- the step response time's percentage, a stated choice -----------------------------------
 def first_order(tau_s):
-    """A spool that follows the command as a first-order lag of ``tau_s``: exact
-    recurrence per sample (its p % time is −τ·ln(1 − p/100))."""
+    """A spool that follows the command as a first-order lag of ``tau_s``, the command
+    held by the DAC from each sample's instant: exact recurrence per sample, the sample
+    at i seeing the samples before it (its p % time is −τ·ln(1 − p/100))."""
 
     def f(t, u):
         a = 1 - math.exp(-(t[1] - t[0]) / tau_s)
         y = np.empty_like(u)
         state = float(u[0])
         for i in range(u.size):
-            state += a * (float(u[i]) - state)
             y[i] = state
+            state += a * (float(u[i]) - state)
         return y * 100
 
     return f

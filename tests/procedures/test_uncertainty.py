@@ -182,10 +182,12 @@ def test_welch_satterthwaite_on_a_hand_example():
 def test_the_noise_bias_of_a_maximum_is_corrected_and_its_u_enters():
     """A uniform loop of 0.5 % with noise on the flow: the hysteresis (the largest width)
     reads high by the noise; the correction brings it nearer the truth, u(b) enters u_c,
-    and the corrected value ± U holds the true width."""
+    and the corrected value ± U holds the true width. The loop is the valve's, on the
+    command as it got it: the DAC's held samples, half a sample late."""
     plan = flow.plan({"ramp_time_s": 10}, INFO, 70)
 
     def q(t, u):
+        u = np.interp(t - 0.5 * (t[1] - t[0]), t, u)
         up = np.gradient(u) >= 0
         return 0.4 * (u * 100 - np.where(up, 0.25, -0.25)) + RNG.normal(0, 0.05, u.size)
 
