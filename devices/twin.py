@@ -1,7 +1,8 @@
 """TwinDevice: the embedded digital twin behind the :class:`~devices.base.Device` protocol.
 
 The twin (:class:`twin.solver.Twin`) wrapped in a rig profile: supply and tank pressure,
-oil temperature, sensors with their ranges, signals, noise and ADC resolution. Two
+oil temperature, sensors with their ranges, signals, noise and ADC resolution; the
+command (and load-valve) outputs are DACs, each sample held for a sample period. Two
 pacings: ``fast`` (as fast as the CPU allows) and ``realtime`` (wall-clock paced: wake
 about every 1 ms, run the samples that are due, schedule on absolute times so simulated
 time never drifts from wall time; lateness statistics after every acquisition).
@@ -137,7 +138,9 @@ class TwinDevice(BaseDevice):
         self.clock_origin: float | None = None
         # real time steps on the compiled C kernel where it builds (twin.ckernel)
         kernel = "auto" if pacing == "realtime" else "numba"
-        self._twin = Twin(valve, Circuit.BLOCKED, self.rig.hydraulics, step_s=step_s, kernel=kernel)
+        self._twin = Twin(
+            valve, Circuit.BLOCKED, self.rig.hydraulics, step_s=step_s, kernel=kernel, hold=True
+        )
         self._lock = threading.RLock()
         self._stop = threading.Event()
         self._rng = np.random.default_rng(self.rig.seed) if self.rig.noise else None
@@ -497,7 +500,11 @@ class TwinDevice(BaseDevice):
         lead_s: float = 0.0,
     ) -> np.ndarray:
         """Rows (twin outputs and the supply) for samples j0 … j0+n−1 of dt_s each; sample
-        0 is the present state. Paced in real time if so set: sample j is due at
+        0 is the present state. The outputs are DACs: sample j's command (and load
+        opening), ``command(j·dt_s)``, is put out at j·dt_s and held until the next — a
+        zero-order hold, exact: the twin steps in equal steps of at most its base step
+        that divide the sample period, holding each step's command from its start (the
+        kernel's hold mode). Paced in real time if so set: sample j is due at
         ``wall0 + j·dt_s`` (absolute, so no drift), and a wake's samples are computed
         ``lead_s`` before the last of them is due. Faults trigger at their times;
         stop() ends the block early."""
@@ -533,11 +540,11 @@ class TwinDevice(BaseDevice):
                 behind = math.floor((now - wall0) / dt_s) + 1 - (j0 + done)
                 if behind > count and fault_at is None:
                     count = min(behind, n - done)
-            g0 = (j0 - 1 + done) * sub
-            t_fine = (g0 + np.arange(1, count * sub + 1)) * step
+            # the samples held over this block: j0 − 1 + done … (their rows come one later)
+            t_held = (j0 - 1 + done + np.arange(count)) * dt_s
             with self._lock:
                 self._twin.step_s = step
-                u = np.clip(command(t_fine), -1.0, 1.0)
+                u = np.repeat(np.clip(command(t_held), -1.0, 1.0), sub)
                 ps = self._supply_profile(count * sub, step)
                 gain, offset = self.rig.command.error  # the AO's own systematic error
                 out = self._twin.advance(
@@ -545,9 +552,10 @@ class TwinDevice(BaseDevice):
                     ps,
                     self._tank_bar * BAR,
                     decim=sub,
-                    load=None if load is None else load(t_fine),
+                    load=None if load is None else np.repeat(load(t_held), sub),
                 )
-                self._command = float(u[-1])
+                # the DAC's output from the block's last instant on (held until changed)
+                self._command = float(np.clip(command(t_held[-1:] + dt_s), -1.0, 1.0)[0])
                 self._supply_pa = float(ps[-1])
                 self._twin_clock += count * dt_s
                 rows.append(np.column_stack([out, ps[sub - 1 :: sub]]))

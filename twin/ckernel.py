@@ -34,12 +34,12 @@ SOURCES = ("twin_block.c", "valve_model.c", "valve_model.h")
 #: the FMU binary's flags (twin/fmu/export.py CFLAGS: C99, no contraction of a*b+c into
 #: one rounding, as numba does not contract either) and the layout version the library
 #: must report
-VERSION = 1
+VERSION = 2
 BACKENDS = ("auto", "c", "numba")
 #: slots of the packed parameters (twin/model.py layout) that twin_block.c does not map:
 #: unused today; a parameter added there must be mapped in twin_block.c (and taken off
 #: this list), and until then a non-zero value in one is refused, not silently ignored
-UNMAPPED_P = (29, 30, 31)
+UNMAPPED_P = (30, 31)
 
 _lock = threading.Lock()
 _loaded: CKernel | None = None

@@ -31,9 +31,9 @@ need_c = pytest.mark.skipif(
 )
 
 
-def _pair(valve, circuit: Circuit, step_s: float = 100e-6) -> tuple[Twin, Twin]:
-    a = Twin(valve, circuit, step_s=step_s)
-    b = Twin(valve, circuit, step_s=step_s, kernel="auto")
+def _pair(valve, circuit: Circuit, step_s: float = 100e-6, hold: bool = False) -> tuple[Twin, Twin]:
+    a = Twin(valve, circuit, step_s=step_s, hold=hold)
+    b = Twin(valve, circuit, step_s=step_s, kernel="auto", hold=hold)
     assert (a.backend, b.backend) == ("numba", "c")
     for t in (a, b):
         t.reset(0.0, 210e5, 2e5)
@@ -47,8 +47,9 @@ def _assert_same(oa: np.ndarray, ob: np.ndarray) -> None:
 
 
 @need_c
+@pytest.mark.parametrize("hold", [False, True], ids=["first-order-hold", "dac-hold"])
 @pytest.mark.parametrize("valve_id", [p.stem for p in list_valves()])
-def test_c_kernel_gives_the_numba_kernels_samples_in_every_circuit(valve_id):
+def test_c_kernel_gives_the_numba_kernels_samples_in_every_circuit(valve_id, hold):
     valve = from_catalogue(valve_id)
     rng = np.random.default_rng(7)
     n = 6000
@@ -58,7 +59,7 @@ def test_c_kernel_gives_the_numba_kernels_samples_in_every_circuit(valve_id):
     u = np.clip(np.cumsum(rng.normal(0.0, 0.03, n)), -1.2, 1.2)
     ps = 210e5 + 20e5 * np.sin(k / 150.0)
     for circuit in Circuit:
-        a, b = _pair(valve, circuit)
+        a, b = _pair(valve, circuit, hold=hold)
         load = 0.5 + 0.5 * np.sin(k / 300.0) if circuit is Circuit.LOAD else None
         oa = a.advance(u, ps, 2e5, decim=2, load=load)
         ob = b.advance(u, ps, 2e5, decim=2, load=load)

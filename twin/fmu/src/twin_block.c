@@ -20,7 +20,7 @@ enum {
     P_B_A, P_B_B, P_PTR2, P_LEAK_D0,
     P_LN_PA, P_LN_AT, P_LN_PB, P_LN_BT,
     P_PILOT, P_CIRCUIT, P_C_A, P_C_B, P_G_M, P_TAU_M, P_TAU_T, P_NCURVE,
-    P_B_L, P_LOAD_OPEN
+    P_B_L, P_LOAD_OPEN, P_HOLD
 };
 #define P_CX 32
 #define P_CY 48
@@ -29,7 +29,7 @@ enum { S_Y, S_V, S_PA, S_PB, S_QM, S_QT, S_Z, S_E, S_UE, S_PS, S_PT, S_QMI, S_QT
 #define VB_NOUT 9
 
 /* the layout version: twin/ckernel.py refuses a library whose version differs */
-__attribute__((visibility("default"))) int vb_version(void) { return 1; }
+__attribute__((visibility("default"))) int vb_version(void) { return 2; }
 
 /* every field of vm_packed that this file does not map stays 0, its vm_pack default:
  * a field added to the C model must be mapped here too (tests/twin/test_ckernel.py holds
@@ -70,6 +70,7 @@ static void unpack(const double *p, vm_packed *P) {
     }
     P->b_l = p[P_B_L];
     P->load_open = p[P_LOAD_OPEN];
+    P->hold = p[P_HOLD] != 0.0;
 }
 
 /* model.run(P, S, u, ps, pt, dt, decim, out, load): n steps of dt; every decim-th step a
