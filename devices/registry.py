@@ -116,7 +116,8 @@ class DeviceKind:
     ``real_rig``: a rig that moves oil (the operator confirms the pressure first).
     ``transfer_column``: the title of ``bench validate``'s column of each step's block
     transfer time, for a kind that buffers and transfers after. ``server``: its HiL
-    server, if the twin can play it."""
+    server, if the twin can play it. ``valve_bus``: the valve is on its own fieldbus (the
+    rig file's ``valve_bus:``) and the sensors on the rig file's DAQ, of any kind."""
 
     name: str
     summary: str
@@ -129,6 +130,7 @@ class DeviceKind:
     real_rig: bool = True
     transfer_column: str | None = None
     server: HilServer | None = None
+    valve_bus: bool = False
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -156,6 +158,19 @@ class DeviceKind:
                     )
                 ]
             )
+        if self.valve_bus:
+            if not rig.valve_bus:
+                raise SpecError(
+                    [
+                        Problem(
+                            rig.path,
+                            None,
+                            "valve_bus",
+                            f"missing: --device {self.name} needs the valve's bus in the rig file",
+                        )
+                    ]
+                )
+            return rig
         if rig.daq_kind != self.rig_kind:
             raise SpecError(
                 [
@@ -217,6 +232,17 @@ KINDS: dict[str, DeviceKind] = {
             wired=True,
             needs_rig=True,
             server=HilServer("nidaqmx", "bench.cli.nidaq_serve:serve_nidaqmx"),
+        ),
+        DeviceKind(
+            "canopen",
+            "a CiA 408 digital valve over CANopen (the rig file's valve_bus), the hydraulic "
+            "sensors on the rig file's DAQ (nidaqmx or can)",
+            aliases=("cia408",),
+            capabilities="devices.canopen.driver:capabilities",
+            builder="devices.canopen.driver:build",
+            needs_rig=True,
+            valve_bus=True,
+            server=HilServer("canopen", "bench.cli.canopen_serve:serve_canopen"),
         ),
     )
 }

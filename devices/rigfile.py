@@ -139,6 +139,16 @@ TOP = {
     "hydraulics": Key(dict),
     "settle_timeout_s": Key(NUMBER, False, (Range(SETTLE_MIN_S, SETTLE_LIMIT_S, unit="s"),)),
     "supply_ramp_bar_per_s": Key(NUMBER, False, (Range(0, 1e5, low_open=True),)),
+    "valve_bus": Key(dict, doc="a digital valve's own fieldbus (docs/canopen.md)"),
+}
+#: a digital valve's bus (``valve_bus:``): CANopen, python-can's bus settings, the node
+VALVE_BUS_KEYS = {
+    "protocol": Key(str, True, (one_of("canopen"),)),
+    **CAN_KEYS,
+    "node_id": Key(int, True, (Range(1, 127, integer=True),)),
+    "eds": Key(str, doc="the valve's EDS (relative to the rig file); default: the recipe's"),
+    "sync_period_ms": Key(NUMBER, False, (Range(0.5, 100, unit="ms"),)),
+    "heartbeat_ms": Key(int, False, (Range(10, 10_000, integer=True, unit="ms"),)),
 }
 
 
@@ -277,6 +287,8 @@ class RigFile:
     hydraulics: dict[str, Any] = field(default_factory=dict)
     settle_timeout_s: float | None = None
     supply_ramp_bar_per_s: float | None = None
+    #: a digital valve's bus (``valve_bus:``, its ``eds`` resolved against the file)
+    valve_bus: dict[str, Any] = field(default_factory=dict)
 
     @property
     def command(self) -> AnalogWiring:
@@ -458,6 +470,13 @@ def load_rig(path: str | Path) -> RigFile:
                         f"{key} is for a nidaqmx rig",
                     )
                 )
+    bus = d.get("valve_bus")
+    if isinstance(bus, dict):
+        problems += check_mapping(doc, ("valve_bus",), bus, VALVE_BUS_KEYS)
+        if isinstance(bus.get("eds"), str):
+            eds = Path(path).parent / bus["eds"]
+            if not eds.is_file():
+                problems.append(doc.problem(("valve_bus", "eds"), f"no such file: {eds}"))
     if isinstance(d.get("sensors"), dict):
         # the recipe's rig-block checks, for the sensor and hydraulics keys they share
         problems += rig_problems(doc, (), {"sensors": d["sensors"]})
@@ -469,6 +488,21 @@ def load_rig(path: str | Path) -> RigFile:
     daq_kind = entry.rig_kind if entry else None
     if problems or daq_kind is None:
         raise SpecError(problems)
+    rig = _load_rig(doc, problems, entry, daq_kind)
+    if isinstance(bus, dict):
+        bus = dict(bus)
+        if "eds" in bus:
+            bus["eds"] = str(Path(path).parent / bus["eds"])
+        rig = dataclasses.replace(rig, valve_bus=bus)
+    return rig
+
+
+def _load_rig(
+    doc: Document, problems: list[Problem], entry: DeviceKind | None, daq_kind: str
+) -> RigFile:
+    d = doc.data
+    daq = d["daq"]
+    path = doc.file
     if not entry or not entry.wired:
         return RigFile(
             str(path),

@@ -150,6 +150,19 @@ def cmd_twin_serve(args: argparse.Namespace) -> int:
         raise UsageError(f"--port {args.port}: must be within 0 .. 65535")
     served = server(args.protocol).server
     assert served is not None  # --protocol takes the kinds with a server only
+    if served.protocol != "canopen":
+        given = [
+            flag
+            for flag, value in (
+                ("--node-id", args.node_id),
+                ("--fault", args.fault),
+                ("--eds", args.eds),
+                ("--serial-number", args.serial_number != 1 or None),
+            )
+            if value
+        ]
+        if given:
+            raise UsageError(f"{', '.join(given)}: for --protocol canopen only")
     if args.cpu is not None and args.cpu < 0:
         raise UsageError(f"--cpu {args.cpu}: a CPU number is 0 or more")
     if args.latency_test and args.seconds is not None and not 0 < args.seconds <= 600:
@@ -444,10 +457,32 @@ def register(sub: Any) -> None:
         type=_protocol_name,
         choices=tuple(k.server.protocol for k in KINDS.values() if k.server),
         default="socketcand",
-        help="the rig's CAN DAQ over socketcand (default), or an NI-DAQmx device on NI's "
-        "gRPC device API behind the rig file's channels (--rig)",
+        help="the rig's CAN DAQ over socketcand (default), an NI-DAQmx device on NI's "
+        "gRPC device API behind the rig file's channels (--rig), or a CiA 408 valve over "
+        "CANopen (socketcand; with --rig the rig's DAQ too)",
     )
     sv.add_argument("--rig", metavar="FILE", help="the rig file (default $BENCH_RIG)")
+    sv.add_argument(
+        "--node-id", type=int, metavar="N", help="canopen: the node id, 1 … 127 (default 1)"
+    )
+    sv.add_argument(
+        "--eds", metavar="FILE", help="canopen: write the node's EDS here (default: a temp file)"
+    )
+    sv.add_argument(
+        "--serial-number",
+        type=int,
+        default=1,
+        metavar="N",
+        help="canopen: the node's serial number, 0x1018:04 (default 1)",
+    )
+    sv.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        metavar="KIND[:CHANNEL]@S",
+        help="canopen: a twin fault at S seconds of the twin's clock (e.g. spool_stuck@5); "
+        "the node sends its emergency message; repeatable",
+    )
     sv.add_argument(
         "--allow-remote", action="store_true", help="allow binding a non-loopback address"
     )

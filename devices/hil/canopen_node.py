@@ -1,0 +1,449 @@
+"""The twin as a CiA 408 valve: a ``canopen`` :class:`~canopen.LocalNode` built from the
+EDS generated for the valve (:mod:`devices.canopen.profile`), with what LocalNode lacks
+built on it (docs/canopen.md, "The twin's node"):
+
+- the device control state machine on the control word (0x6040), the status word
+  (0x6041), device and control mode checks, the customer's gain and zero offset, "save"
+  and "load" (0x1010, 0x1011), the error register and history (0x1001, 0x1003);
+- receive PDOs written into the object dictionary (LocalNode's RPDO only keeps the
+  frame): asynchronous ones at once, synchronous ones at the next SYNC;
+- transmit PDOs filled from the object dictionary and sent on SYNC (every n-th SYNC for
+  transmission type n) or by their event timer — LocalNode's TPDO sends nothing of its
+  own; the mapping is re-read whenever a master writes 0x14xx–0x1Axx;
+- NMT resets (boot-up again, the saved parameters back) and emergency messages on the
+  twin's faults; a twin that stops answering makes the node silent (no heartbeat, no
+  PDO, no SDO answer).
+
+The spool is the twin's: the node holds the twin's command at the setpoint while ACTIVE
+(null otherwise) and reports the twin's spool as the actual value. :class:`NodeBus` is
+the in-process python-can bus the node's ``canopen`` network sends on.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from typing import Any, cast
+
+import can
+
+from ..base import DeviceFault
+from ..canopen import profile as p
+from ..twin import TwinDevice
+
+log = logging.getLogger(__name__)
+
+#: the twin is advanced in steps of at least this much wall time [s]
+TICK_S = 5e-4
+#: the longest step the node's clock takes at once (a stalled process catches up) [s]
+MAX_STEP_S = 0.02
+
+
+class NodeBus(can.BusABC):
+    """The node's side of an in-process bus: ``send`` hands each frame to ``out`` (the
+    socketcand server's send) unless ``muted``; frames for the node come through
+    :meth:`deliver` (the network is fed directly, nothing is queued here)."""
+
+    def __init__(self, out: Callable[[can.Message], None]) -> None:
+        super().__init__(channel="canopen-node")
+        self.out = out
+        self.muted = False
+        self.sent = 0
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self.muted:
+            return
+        msg.timestamp = time.time()
+        self.out(msg)
+        self.sent += 1
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        time.sleep(min(timeout or 0.0, 0.05))
+        return None, False
+
+
+class Cia408Node:
+    """The CiA 408 node ``node_id`` of the twin ``device`` with the object dictionary
+    ``od`` (from the valve's EDS), sending through ``bus``. ``own_clock``: the node
+    advances the twin in real time itself (no DAQ server does)."""
+
+    def __init__(
+        self, device: TwinDevice, od: Any, node_id: int, bus: NodeBus, *, own_clock: bool = True
+    ) -> None:
+        import canopen
+
+        self.device = device
+        self.bus = bus
+        self.own_clock = own_clock
+        self.network: Any = cast(Any, canopen.Network(bus))
+        self.node: Any = cast(Any, canopen.LocalNode(node_id, od))
+        self.network.add_node(self.node)
+        self.id = node_id
+        self.state = p.State.INIT
+        self.control_word = 0
+        self.fault_reason = ""
+        self.history: list[int] = []
+        self.error_register = 0
+        self.sync_count = 0
+        self.counters = {"sync": 0, "rpdo": 0, "tpdo": 0, "emcy": 0, "sdo_aborts": 0}
+        self._lock = threading.RLock()
+        self._halt = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._pdo_dirty = True
+        self._pending: list[tuple[int, int, bytes]] = []  # synchronous RPDO data
+        self._rpdo_cobs: dict[int, Any] = {}
+        self._tpdo_timers: dict[int, float] = {}
+        self._known_faults: set[int] = set()
+        self._actual = 0
+        self._saved: dict[tuple[int, int], bytes] = {}
+        self.node.add_write_callback(self._on_write)
+        self.node.add_read_callback(self._on_read)
+        self.network.subscribe(0, self._on_nmt)
+        self.network.subscribe(0x80, self._on_sync)
+
+    # ---- lifecycle ---------------------------------------------------------------------
+    def start(self) -> None:
+        """Boot: the twin opened (its own), boot-up sent, pre-operational (heartbeat from
+        0x1017)."""
+        if self.own_clock:
+            self.device.open()
+        self._boot()
+        for target in (self._loop,):
+            t = threading.Thread(target=target, daemon=True, name=f"cia408-{target.__name__}")
+            t.start()
+            self._threads.append(t)
+
+    def close(self) -> None:
+        self._halt.set()
+        for t in self._threads:
+            t.join(timeout=2)
+        try:
+            self.node.nmt.stop_heartbeat()
+            self.node.tpdo.stop()
+        except Exception:  # the bus may be gone already
+            log.debug("stopping the node's tasks", exc_info=True)
+        if self.own_clock:
+            self.device.close()
+
+    def deliver(self, msg: can.Message) -> None:
+        """A frame from the bus (any thread); a silent node hears nothing either."""
+        if self.bus.muted or msg.is_error_frame or msg.is_remote_frame:
+            return
+        try:
+            self.network.notify(msg.arbitration_id, bytearray(msg.data), msg.timestamp)
+        except Exception:  # one bad frame must not take the node down
+            log.exception("frame 0x%X", msg.arbitration_id)
+
+    # ---- NMT -----------------------------------------------------------------------------
+    def _boot(self) -> None:
+        with self._lock:
+            for (index, sub), data in self._saved.items():
+                self.node.data_store.setdefault(index, {})[sub] = data
+            self._set_state(p.State.INIT)
+            self._pdo_dirty = True
+        self.node.nmt.send_command(0x81)  # reset: boot-up message
+        self.node.nmt.send_command(0x80)  # pre-operational: heartbeat starts (0x1017)
+
+    def _on_nmt(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if len(data) < 2 or data[1] not in (0, self.id):
+            return
+        if data[0] in (0x81, 0x82):  # reset node / communication: boot again
+            threading.Thread(target=self._boot, daemon=True).start()
+        elif data[0] == 0x02:  # stopped: outputs to their safe value
+            with self._lock:
+                if self.state in (p.State.HOLD, p.State.ACTIVE):
+                    self._set_state(p.State.DISABLED)
+
+    @property
+    def operational(self) -> bool:
+        return bool(self.node.nmt.state == "OPERATIONAL")
+
+    # ---- the object dictionary -----------------------------------------------------------
+    def _raw(self, index: int, sub: int = 0) -> int:
+        obj: Any = self.node.object_dictionary[index]
+        if not hasattr(obj, "data_type"):
+            obj = obj[sub]
+        return int(obj.decode_raw(self.node.get_data(index, sub)))
+
+    def _on_read(self, index: int, subindex: int, od: Any) -> int | None:
+        if index == p.STATUS_WORD:
+            return self.status_word
+        if index == p.ACTUAL and subindex == 1:
+            return self._actual
+        if index == p.ERROR_REGISTER:
+            return self.error_register
+        if index == p.ERROR_HISTORY:
+            if subindex == 0:
+                return len(self.history)
+            return self.history[subindex - 1] if subindex <= len(self.history) else 0
+        return None
+
+    def _on_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
+        """Checks and effects of a write (SDO or PDO), before LocalNode stores it; an
+        SdoAbortedError refuses it (the master gets the abort code)."""
+        from canopen.sdo import SdoAbortedError
+
+        value = od.decode_raw(data)
+        if index == p.CONTROL_WORD:
+            self._control(int(value))
+        elif index in (p.DEVICE_MODE, p.CONTROL_MODE):
+            modes = p.DEVICE_MODES if index == p.DEVICE_MODE else p.CONTROL_MODES
+            if value not in modes:
+                raise SdoAbortedError(p.ABORT_VALUE_RANGE)
+        elif index == p.GAIN and subindex == 2 and value == 0:
+            raise SdoAbortedError(p.ABORT_VALUE_RANGE)  # a zero denominator
+        elif index == p.ERROR_HISTORY:
+            if subindex != 0 or value != 0:
+                raise SdoAbortedError(p.ABORT_VALUE_RANGE)
+            with self._lock:
+                self.history.clear()
+        elif index == p.STORE and subindex == 1:
+            if value != p.SAVE_SIGNATURE:
+                raise SdoAbortedError(p.ABORT_STATE)
+            with self._lock:
+                self._saved = {
+                    (i, s): self.node.data_store[i][s]
+                    for i, s0 in p.STORED
+                    for s in [s0 or 0]
+                    if s in self.node.data_store.get(i, {})
+                }
+            log.info("parameters saved: %d values", len(self._saved))
+        elif index == p.RESTORE and subindex == 1:
+            if value != p.LOAD_SIGNATURE:
+                raise SdoAbortedError(p.ABORT_STATE)
+            with self._lock:
+                for i, s0 in p.STORED:
+                    self.node.data_store.get(i, {}).pop(s0 or 0, None)
+                self._saved.clear()
+        elif 0x1400 <= index <= 0x1BFF:
+            self._pdo_dirty = True
+        if index in (p.SETPOINT, p.GAIN, p.ZERO_OFFSET):
+            with self._lock:  # LocalNode stores after the callbacks: store it first
+                self.node.data_store.setdefault(index, {})[subindex] = bytes(data)
+                self._apply()
+
+    # ---- the device state machine ---------------------------------------------------------
+    @property
+    def status_word(self) -> int:
+        if self.state is p.State.FAULT:
+            return p.STATUS_FAULT
+        if self.state is p.State.INIT:
+            return 0
+        return p.STATE_BITS[self.state] | p.STATUS_READY
+
+    def _control(self, word: int) -> None:
+        """A new control word: R resets a fault (to DISABLED, if the fault is gone); D,
+        D|H, D|H|M select DISABLED, HOLD, ACTIVE one step up at a time (any step down)."""
+        with self._lock:
+            rising = word & ~self.control_word
+            self.control_word = word
+            if self.state is p.State.FAULT:
+                if rising & p.BIT_R:
+                    if self._fault_present():
+                        log.warning("fault reset refused: %s", self.fault_reason)
+                        return
+                    self.fault_reason = ""
+                    self.error_register = 0
+                    self._emcy(0x0000)  # error reset
+                    self._set_state(p.State.DISABLED if word & p.BIT_D else p.State.INIT)
+                return
+            target = self._target(word)
+            order = [p.State.INIT, p.State.DISABLED, p.State.HOLD, p.State.ACTIVE]
+            if order.index(target) <= order.index(self.state) + 1:
+                self._set_state(target)
+            else:
+                log.info("control word 0x%04X: no step from %s to %s", word, self.state, target)
+
+    @staticmethod
+    def _target(word: int) -> p.State:
+        bits = word & 0x7
+        for state, want in p.STATE_BITS.items():
+            if bits == want:
+                return state
+        return p.State.DISABLED if bits & p.BIT_D else p.State.INIT
+
+    def _set_state(self, state: p.State) -> None:
+        if state is not self.state:
+            log.info("device state %s -> %s", self.state, state)
+        self.state = state
+        self._apply()
+
+    def _command(self) -> float:
+        """The spool command the state and setpoint ask for (relative, −1 … 1)."""
+        if self.state is not p.State.ACTIVE:
+            return 0.0  # HOLD: the hold setpoint (null); DISABLED, FAULT: unpowered, null
+        try:
+            sp = self._raw(p.SETPOINT, 1)
+            num, den = self._raw(p.GAIN, 1), self._raw(p.GAIN, 2)
+            offset = self._raw(p.ZERO_OFFSET, 1)
+        except Exception:
+            return 0.0
+        return max(-1.0, min(1.0, (sp * num / (den or 1) + offset) / p.FULL_SCALE))
+
+    def _apply(self) -> None:
+        try:
+            self.device.hold_command(self._command())
+        except Exception:
+            log.exception("holding the twin's command")
+
+    def fault(self, reason: str, code: int) -> None:
+        """Enter FAULT (spool to null) and send an emergency message with ``code``."""
+        with self._lock:
+            self.fault_reason = reason
+            self.error_register |= 0x01 | (0x80 if code & 0xF000 == 0x8000 else 0)
+            self.history.insert(0, code)
+            del self.history[8:]
+            self._set_state(p.State.FAULT)
+        log.warning("node fault: %s (EMCY 0x%04X)", reason, code)
+        self._emcy(code)
+
+    def _emcy(self, code: int) -> None:
+        try:
+            self.node.emcy.send(code, self.error_register, b"")
+            self.counters["emcy"] += 1
+        except Exception:
+            log.debug("EMCY not sent", exc_info=True)
+
+    def _fault_present(self) -> bool:
+        return any(f.kind in p.EMCY_CODES for f in self.device.faults.active)
+
+    # ---- PDOs ------------------------------------------------------------------------------
+    def _configure_pdos(self) -> None:
+        """Re-read the PDO configuration from the object dictionary (LocalNode's PdoMap
+        reads it through the node's own SDO server) and subscribe the enabled RPDOs."""
+        for cob, cb in list(self._rpdo_cobs.items()):
+            try:
+                self.network.unsubscribe(cob, cb)
+            except (KeyError, ValueError):
+                pass
+        self._rpdo_cobs.clear()
+        for pdo in (*self.node.rpdo.map.values(), *self.node.tpdo.map.values()):
+            try:
+                pdo.read()
+            except Exception as e:
+                log.warning("PDO %s: configuration not readable: %s", pdo.com_record.od.name, e)
+                pdo.enabled = False
+        for pdo in self.node.rpdo.map.values():
+            if pdo.enabled and pdo.cob_id:
+                self.network.unsubscribe(pdo.cob_id, pdo.on_message)  # PdoMap.read's own
+                cb = self._rpdo_handler(pdo)
+                self.network.subscribe(pdo.cob_id, cb)
+                self._rpdo_cobs[pdo.cob_id] = cb
+        self._pdo_dirty = False
+
+    def _rpdo_handler(self, pdo: Any) -> Callable[[int, bytearray, float], None]:
+        def handle(can_id: int, data: bytearray, timestamp: float) -> None:
+            if not self.operational:
+                return
+            self.counters["rpdo"] += 1
+            pdo.data = bytearray(data)
+            values = [(v.index, v.subindex, v.get_data()) for v in pdo.map]
+            if pdo.trans_type is not None and pdo.trans_type <= 240:
+                with self._lock:
+                    self._pending += values  # applied at the next SYNC
+                return
+            self._write_all(values)
+
+        return handle
+
+    def _write_all(self, values: list[tuple[int, int, bytes]]) -> None:
+        from canopen.sdo import SdoAbortedError
+
+        with self._lock:
+            for index, sub, data in values:
+                try:
+                    self.node.set_data(index, sub, data, check_writable=True)
+                except SdoAbortedError as e:
+                    log.info("RPDO write 0x%04X:%d refused (0x%08X)", index, sub, e.code)
+            self._apply()
+
+    def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if not self.operational:
+            return
+        self.counters["sync"] += 1
+        self.sync_count = data[0] if data else (self.sync_count + 1) & 0xFF
+        with self._lock:
+            pending, self._pending = self._pending, []
+        if pending:
+            self._write_all(pending)
+        if self._pdo_dirty:
+            self._configure_pdos()
+        n = self.counters["sync"]
+        for pdo in self.node.tpdo.map.values():
+            tt = pdo.trans_type
+            if pdo.enabled and tt is not None and 1 <= tt <= 240 and n % tt == 0:
+                self._transmit(pdo)
+
+    def _transmit(self, pdo: Any) -> None:
+        """Fill a TPDO from the object dictionary (read callbacks included) and send it."""
+        with self._lock:
+            for var in pdo.map:
+                var.set_data(self.node.get_data(var.index, var.subindex))
+        pdo.transmit()
+        self.counters["tpdo"] += 1
+
+    # ---- the twin ------------------------------------------------------------------------
+    def _loop(self) -> None:
+        """Real time: advance the twin (with ``own_clock``), follow its spool, react to its
+        faults, send event-timer TPDOs; a silent twin mutes the node."""
+        last = time.monotonic()
+        while not self._halt.is_set():
+            now = time.monotonic()
+            dt = now - last
+            if dt < TICK_S:
+                time.sleep(TICK_S - dt)
+                continue
+            last = now
+            try:
+                if self.own_clock:
+                    self.device.idle(min(dt, MAX_STEP_S))
+                spool = self.device.read().values["spool"]
+                self._actual = p.to_counts(spool)
+                if self.bus.muted:
+                    self.bus.muted = False
+                    log.warning("the twin answers again: the node speaks")
+            except DeviceFault as e:
+                if not self.bus.muted:
+                    log.warning("the twin does not answer (%s): the node goes silent", e.reason)
+                self.bus.muted = True
+                time.sleep(0.01)
+            except Exception:
+                log.exception("twin step")
+                time.sleep(0.01)
+            self._check_faults()
+            if self._pdo_dirty and self.operational:
+                self._configure_pdos()
+            self._event_timers(now)
+
+    def _check_faults(self) -> None:
+        for f in list(self.device.faults.active):
+            if id(f) in self._known_faults:
+                continue
+            self._known_faults.add(id(f))
+            code = p.EMCY_CODES.get(f.kind)
+            if code is not None:
+                self.fault(f"twin fault {f.kind}", code)
+        alive = {id(f) for f in self.device.faults.active}
+        self._known_faults &= alive
+
+    def _event_timers(self, now: float) -> None:
+        if not self.operational:
+            return
+        for k, pdo in self.node.tpdo.map.items():
+            if not pdo.enabled or pdo.trans_type not in (254, 255) or not pdo.event_timer:
+                continue
+            due = self._tpdo_timers.get(k, 0.0)
+            if now >= due:
+                self._tpdo_timers[k] = now + pdo.event_timer / 1e3
+                self._transmit(pdo)
+
+    def stats(self) -> dict[str, Any]:
+        return {
+            "node_id": self.id,
+            "state": str(self.state),
+            "nmt": self.node.nmt.state,
+            "frames_sent": self.bus.sent,
+            **self.counters,
+        }
