@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import logging
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from types import TracebackType
 from typing import TYPE_CHECKING, Any, ClassVar, Self
@@ -68,6 +69,7 @@ class FaultCode(enum.StrEnum):
     TRANSFER = "transfer"  #: a buffered transfer that cannot be completed
     RANGE = "range"  #: a reading at the end of its signal's range
     DAQMX = "daqmx"  #: an NI-DAQmx error; its number is :attr:`DeviceFault.daqmx_code`
+    VALVE = "valve"  #: a digital valve reports a fault (emergency, FAULT state) or refuses
 
 
 class DeviceFault(Exception):
@@ -196,6 +198,18 @@ class BaseDevice(ABC):
     kind: ClassVar[str] = "device"
     capabilities: Capabilities = Capabilities("device")
     _configured: bool = False
+    #: called the moment an acquisition's sample clock starts (a composed device starts
+    #: what it streams beside the DAQ from there: a digital valve's setpoints)
+    on_started: Callable[[], None] | None = None
+
+    def _started(self) -> None:
+        """Tell :attr:`on_started` that the sample clock runs; never raises."""
+        hook = self.on_started
+        if hook is not None:
+            try:
+                hook()
+            except Exception:
+                logging.getLogger(__name__).exception("on_started")
 
     @abstractmethod
     def open(self) -> None:

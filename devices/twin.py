@@ -198,6 +198,9 @@ class TwinDevice(BaseDevice):
         self._is_safe = True
         self._answering = True
         self._command = 0.0
+        #: a digital valve's own setpoint (its fieldbus), relative; None: the spool follows
+        #: the DAQ's command output (an analogue valve)
+        self.valve_setpoint: float | None = None
         self._supply_pa = 0.0
         self._supply_target_pa = 0.0
         self._twin_clock = 0.0
@@ -399,6 +402,12 @@ class TwinDevice(BaseDevice):
         with self._lock:
             self._command = float(np.clip(u, -1.0, 1.0))
 
+    def set_valve_setpoint(self, u: float | None) -> None:
+        """A digital valve's setpoint from its own bus (relative; None: back to the DAQ's
+        command output)."""
+        with self._lock:
+            self.valve_setpoint = None if u is None else float(np.clip(u, -1.0, 1.0))
+
     def idle(self, duration_s: float) -> None:
         """Let ``duration_s`` pass with the held command and supply (paced if real time)."""
         self._check_usable()
@@ -538,7 +547,11 @@ class TwinDevice(BaseDevice):
             t_fine = (g0 + np.arange(1, count * sub + 1)) * step
             with self._lock:
                 self._twin.step_s = step
-                u = np.clip(command(t_fine), -1.0, 1.0)
+                vs = self.valve_setpoint
+                if vs is None:
+                    u = np.clip(command(t_fine), -1.0, 1.0)
+                else:  # a digital valve: the spool follows its bus, not the AO
+                    u = np.full(t_fine.shape, min(1.0, max(-1.0, vs)))
                 ps = self._supply_profile(count * sub, step)
                 gain, offset = self.rig.command.error  # the AO's own systematic error
                 out = self._twin.advance(

@@ -25,6 +25,10 @@ def serve_canopen(args: argparse.Namespace, vf: Any, params: Any) -> int:
     from devices.rigfile import load_rig, rig_path
 
     node_id = 1 if args.node_id is None else args.node_id
+    if args.daq_port is not None and not 0 <= args.daq_port <= 65535:
+        raise UsageError(f"--daq-port {args.daq_port}: must be within 0 .. 65535")
+    if args.daq_port is not None and not args.rig:
+        raise UsageError("--daq-port: the DAQ is served with --rig FILE only")
     if not 1 <= node_id <= 127:
         raise UsageError(f"--node-id {node_id}: a CANopen node id is 1 … 127")
     if args.ui:

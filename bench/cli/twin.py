@@ -157,6 +157,7 @@ def cmd_twin_serve(args: argparse.Namespace) -> int:
                 ("--node-id", args.node_id),
                 ("--fault", args.fault),
                 ("--eds", args.eds),
+                ("--daq-port", args.daq_port),
                 ("--serial-number", args.serial_number != 1 or None),
             )
             if value
@@ -464,6 +465,12 @@ def register(sub: Any) -> None:
     sv.add_argument("--rig", metavar="FILE", help="the rig file (default $BENCH_RIG)")
     sv.add_argument(
         "--node-id", type=int, metavar="N", help="canopen: the node id, 1 … 127 (default 1)"
+    )
+    sv.add_argument(
+        "--daq-port",
+        type=int,
+        metavar="N",
+        help="canopen with --rig: the rig's DAQ server's port (default 0: any free one)",
     )
     sv.add_argument(
         "--eds", metavar="FILE", help="canopen: write the node's EDS here (default: a temp file)"

@@ -171,7 +171,7 @@ class Cia408Node:
         if index == p.STATUS_WORD:
             return self.status_word
         if index == p.ACTUAL and subindex == 1:
-            return self._actual
+            return self._read_actual()
         if index == p.ERROR_REGISTER:
             return self.error_register
         if index == p.ERROR_HISTORY:
@@ -179,6 +179,14 @@ class Cia408Node:
                 return len(self.history)
             return self.history[subindex - 1] if subindex <= len(self.history) else 0
         return None
+
+    def _read_actual(self) -> int:
+        """The twin's spool now, as INTEGER16 counts (the last one if it does not answer)."""
+        try:
+            self._actual = p.to_counts(self.device.read().values["spool"])
+        except DeviceFault:
+            pass
+        return self._actual
 
     def _on_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
         """Checks and effects of a write (SDO or PDO), before LocalNode stores it; an
@@ -284,7 +292,7 @@ class Cia408Node:
 
     def _apply(self) -> None:
         try:
-            self.device.hold_command(self._command())
+            self.device.set_valve_setpoint(self._command())
         except Exception:
             log.exception("holding the twin's command")
 
@@ -399,8 +407,7 @@ class Cia408Node:
             try:
                 if self.own_clock:
                     self.device.idle(min(dt, MAX_STEP_S))
-                spool = self.device.read().values["spool"]
-                self._actual = p.to_counts(spool)
+                self.device.read()  # DeviceFault when the twin does not answer
                 if self.bus.muted:
                     self.bus.muted = False
                     log.warning("the twin answers again: the node speaks")

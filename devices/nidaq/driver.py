@@ -523,6 +523,7 @@ class NidaqDevice(BaseDevice):
                 if ci is not None:
                     ci.start()
                 ao.start()  # the clock runs: command and response from here
+                self._started()
             reader = AnalogMultiChannelReader(ai.in_stream)
             creader = CounterReader(ci.in_stream) if ci is not None else None
             flow = _CountedFlow(counter, rate) if isinstance(counter, CounterWiring) else None

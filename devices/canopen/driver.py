@@ -1,0 +1,249 @@
+"""``--device canopen``: a CiA 408 digital valve on its own CANopen bus (the rig file's
+``valve_bus:``), the hydraulic sensors on the rig file's DAQ (NI-DAQmx or the CAN DAQ).
+
+:class:`CanopenRig` composes the two: the DAQ switches the manifold, sets the supply and
+records every sensor, hardware-timed; the valve gets the waveform as a setpoint stream
+(RPDO, then SYNC, every ``sync_period_ms``) and reports its spool by TPDO on each SYNC.
+In each chunk the DAQ's ``command`` (its analogue output, wired to nothing on a digital
+valve's rig) is replaced by the setpoint the valve was sent, and ``spool`` by the
+valve's actual value, both on the DAQ's time base: the stream starts when the DAQ's
+acquisition is started, and each TPDO counts at the SYNC it answers (docs/canopen.md,
+"Timing").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import threading
+import time
+from collections.abc import Iterator
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from core.channels import Circuit
+from core.signals import SignalRange
+
+from ..base import BaseDevice, Chunk, DeviceFault, FaultCode, Health, Sample
+from ..capabilities import Capabilities
+from ..registry import KINDS, DeviceOptions, RunSetup, rig_kind
+from ..waveforms import Waveform
+from . import profile as p
+from .valve import Cia408Valve
+
+if TYPE_CHECKING:
+    from ..rigfile import RigFile
+
+log = logging.getLogger(__name__)
+
+#: the setpoint stream's period when the rig file does not say [ms]
+SYNC_PERIOD_MS = 2.0
+#: how long a chunk waits for the TPDOs that cover its samples [s]: a few SYNC periods
+#: and the bus's round trip (a silent valve is the heartbeat check's to report)
+COVER_WAIT_S = 0.05
+
+
+def capabilities(rig: RigFile | None, limits: Any = None) -> Capabilities:
+    """What the composed rig takes: its DAQ's capabilities (the rig file's ``daq.kind``)."""
+    if rig is None:
+        raise ValueError("the capabilities of a canopen rig are its DAQ's, in its rig file")
+    inner = rig_kind(rig.daq_kind).capabilities_of(rig, limits)
+    return dataclasses.replace(inner, kind="canopen")
+
+
+class CanopenRig(BaseDevice):
+    """The ``valve`` (a :class:`Cia408Valve`) with the rig's ``daq`` device."""
+
+    kind = "canopen"
+
+    def __init__(
+        self, valve: Cia408Valve, daq: BaseDevice, caps: Capabilities, signal: SignalRange
+    ):
+        self.valve = valve
+        self.daq = daq
+        self.capabilities = caps
+        self.signal = signal
+        self._open = False
+        self._stop = threading.Event()
+        self._tank_bar: float | None = None
+
+    # ---- lifecycle -------------------------------------------------------------------------
+    def open(self) -> None:
+        """The valve first (EDS, identity: refused before anything moves), then the DAQ."""
+        self.valve.open()
+        try:
+            self.daq.open()
+        except BaseException:
+            self.valve.close()
+            raise
+        self._open = True
+
+    def close(self) -> None:
+        self.safe()
+        try:
+            self.daq.close()
+        finally:
+            self.valve.close()
+            self._open = False
+
+    def safe(self) -> None:
+        """The valve's setpoint to null and the device disabled, then the DAQ's safe state;
+        never raises."""
+        try:
+            self.valve.safe()
+        finally:
+            self.daq.safe()
+        self._configured = False
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.daq.stop()
+
+    # ---- the run ---------------------------------------------------------------------------
+    def _check_usable(self) -> None:
+        if not self._open:
+            raise DeviceFault("device is not open", code=FaultCode.CLOSED)
+        fault = self.valve.problem()
+        if fault is not None:
+            raise fault
+
+    def _set_tank(self, tank_pressure_bar: float | None) -> None:
+        self._tank_bar = tank_pressure_bar  # the DAQ's back-pressure valve, at configure
+
+    def _configure(self, circuit: Circuit, supply_pressure_bar: float) -> None:
+        """The valve back to ACTIVE if it is not (after a safe state), then the DAQ's
+        manifold, supply and tank pressure."""
+        if self.valve.read_state() is not p.State.ACTIVE:
+            self.valve.enable()
+        tank = self._tank_bar if self.capabilities.tank_pressure else None
+        self.daq.configure(circuit, supply_pressure_bar, tank)
+        self._configured = True
+
+    def _acquire(
+        self,
+        waveform: Waveform,
+        sample_rate_hz: float,
+        load: Waveform | None,
+        channels: tuple[str, ...] | None,
+    ) -> Iterator[Chunk]:
+        self._stop.clear()
+        streams = self.valve.new_stream()
+        started = threading.Event()
+
+        def start() -> None:
+            if not started.is_set():
+                started.set()
+                self.valve.start_stream(waveform.render)
+
+        self.daq.on_started = start  # the stream starts with the DAQ's sample clock
+        chunks = self.daq.acquire(waveform, sample_rate_hz, load, channels)
+        try:
+            for chunk in chunks:
+                if not started.is_set():  # a DAQ that does not say when its clock runs
+                    log.warning("the DAQ did not say when it started: stream from now")
+                    start()
+                fault = self.valve.problem()
+                if fault is not None:
+                    self.daq.stop()
+                    raise fault
+                yield self._merge(chunk, streams)
+        finally:
+            self.daq.on_started = None
+            self.valve.stop_stream()
+            if self.valve.heartbeat_age_s() < 1.0:
+                self.valve.write_setpoint(0.0)
+        self.last_streams = streams.summary()
+
+    def _merge(self, chunk: Chunk, s: Any) -> Chunk:
+        """The chunk with ``command`` the setpoint sent (held from each SYNC) and
+        ``spool`` the actual value, interpolated between the SYNCs the TPDOs answer. A
+        chunk waits (up to :data:`COVER_WAIT_S`) for the TPDOs that cover it."""
+        t = chunk.t
+        if not len(t):
+            return chunk
+        t_end = time.monotonic() + COVER_WAIT_S
+        while (not s.tpdo_sync_s or s.tpdo_sync_s[-1] < t[-1]) and time.monotonic() < t_end:
+            time.sleep(self.valve.sync_period_s / 2)
+        n_sp, n_act = len(s.setpoint), len(s.actual)
+        data = dict(chunk.data)
+        if n_sp:
+            ts = np.asarray(s.sync_s[:n_sp])
+            k = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, n_sp - 1)
+            cmd = np.asarray(s.setpoint[:n_sp], float)[k] / p.FULL_SCALE
+            data["command"] = cmd
+            data["command_signal"] = np.asarray(self.signal.from_relative(cmd), float)
+        if n_act:
+            ta = np.asarray(s.tpdo_sync_s[:n_act])
+            data["spool"] = np.interp(t, ta, np.asarray(s.actual[:n_act], float)) / p.FULL_SCALE
+        return dataclasses.replace(chunk, data=data)
+
+    def read(self) -> Sample:
+        s = self.daq.read()
+        values = dict(s.values)
+        values["spool"] = self.valve.actual()
+        return Sample(s.time, values)
+
+    def health(self) -> Health:
+        """The DAQ's health with the valve's fault (``valve_<code>``) added; a silent valve
+        makes the heartbeat as old as its last heartbeat."""
+        h = self.daq.health()
+        fault = self.valve.problem()
+        if fault is None:
+            return h
+        age = h.heartbeat_age_s
+        if fault.code is FaultCode.NO_ANSWER:
+            age = max(age, min(self.valve.heartbeat_age_s(), 1e6))
+        return Health(age, (*h.faults, f"valve_{fault.code}"), h.state)
+
+    def describe(self) -> dict[str, Any]:
+        d: dict[str, Any] = {
+            "kind": self.kind,
+            "daq": self.daq.describe(),
+            "canopen": self.valve.describe(),
+        }
+        if hasattr(self, "last_streams"):
+            d["canopen"]["last_streams"] = self.last_streams
+        return d
+
+
+def build(setup: RunSetup, options: DeviceOptions) -> CanopenRig:
+    """The composed rig of a run: the valve from the rig file's ``valve_bus`` (its EDS, or
+    one generated from the recipe's valve file), the DAQ its ``daq.kind``'s device."""
+    rig = options.rig
+    if rig is None:  # pragma: no cover - the registry refuses it first
+        raise ValueError("a canopen rig needs its rig file")
+    bus = dict(rig.valve_bus)
+    eds = bus.pop("eds", None)
+    if eds is None:
+        eds = _generated_eds(setup)
+    valve = Cia408Valve(
+        {k: bus[k] for k in ("interface", "channel", "bitrate", "options") if k in bus},
+        int(bus["node_id"]),
+        eds,
+        setup.valve,
+        sync_period_s=float(bus.get("sync_period_ms", SYNC_PERIOD_MS)) / 1e3,
+        heartbeat_ms=int(bus.get("heartbeat_ms", p.HEARTBEAT_MS)),
+    )
+    inner = rig_kind(rig.daq_kind)
+    daq = inner.build(setup, options)
+    if not isinstance(daq, BaseDevice):  # pragma: no cover - every DAQ kind is one
+        raise TypeError(f"the {inner.name} device does not tell when its clock starts")
+    assert KINDS["canopen"].valve_bus
+    return CanopenRig(valve, daq, capabilities(rig), SignalRange.from_dict(setup.valve.signal))
+
+
+def _generated_eds(setup: RunSetup) -> str:
+    """The EDS of the recipe's valve as the twin's node has it (a file in the temp
+    folder, named by the valve and its file's hash)."""
+    import tempfile
+    from pathlib import Path
+
+    ident = p.Identity.of(setup.valve)
+    path = (
+        Path(tempfile.gettempdir())
+        / f"valvebench-{setup.valve.id}-{setup.valve.text_hash[:12]}.eds"
+    )
+    if not path.exists():
+        path.write_text(p.eds_text(ident, setup.valve.manufacturer, setup.valve.model))
+    return str(path)

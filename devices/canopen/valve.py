@@ -1,0 +1,464 @@
+"""The bench's side of a CiA 408 valve: a ``canopen`` master on the valve's bus (NMT, SDO,
+PDO mapping from its EDS, SYNC, heartbeat and emergency consumer) that checks the
+valve's identity, maps the setpoint RPDO and the actual-value TPDO, drives the device
+control state machine and checks every step, streams setpoints, and takes a snapshot of
+every readable object (docs/canopen.md).
+
+Time base: every SYNC the bench sends is timestamped when sent; the node samples its
+actual value on that SYNC, so each TPDO is attributed to the SYNC before it (its
+``sync_s``), not to when it arrived.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from core.yamlspec import Problem, SpecError
+
+from ..base import DeviceFault, FaultCode
+from . import profile as p
+from .eds import load_eds
+
+log = logging.getLogger(__name__)
+
+#: how long a state change of the device may take to show in its status word [s]
+STATE_TIMEOUT_S = 0.5
+#: a heartbeat older than this many producer periods is a silent node
+HEARTBEAT_MISSES = 3
+#: the first heartbeat after connecting must come within [s]
+FIRST_HEARTBEAT_S = 2.0
+#: objects whose value is the device's process data, not a parameter (no diff)
+LIVE = {
+    (p.STATUS_WORD, 0),
+    (p.ACTUAL, 1),
+    (p.SETPOINT, 1),
+    (p.CONTROL_WORD, 0),
+    (p.ERROR_REGISTER, 0),
+}
+
+
+@dataclass
+class Streams:
+    """What one acquisition's setpoint and actual-value streams were: per SYNC its send
+    time (``time.monotonic``) and the setpoint sent with it [counts]; per TPDO the SYNC
+    time it answers, its arrival and the actual value [counts] and status word."""
+
+    sync_s: list[float] = field(default_factory=list)
+    setpoint: list[int] = field(default_factory=list)
+    tpdo_sync_s: list[float] = field(default_factory=list)
+    tpdo_arrival_s: list[float] = field(default_factory=list)
+    actual: list[int] = field(default_factory=list)
+    status: list[int] = field(default_factory=list)
+
+    def summary(self) -> dict[str, Any]:
+        """Counts and the SYNC-to-TPDO round trip (p50, p99, max) [ms]."""
+        rt = np.asarray(self.tpdo_arrival_s) - np.asarray(self.tpdo_sync_s)
+        out: dict[str, Any] = {"syncs": len(self.sync_s), "tpdos": len(self.actual)}
+        if rt.size:
+            out["sync_to_tpdo_ms"] = {
+                "p50": float(np.percentile(rt, 50) * 1e3),
+                "p99": float(np.percentile(rt, 99) * 1e3),
+                "max": float(rt.max() * 1e3),
+            }
+        return out
+
+
+class Cia408Valve:
+    """The valve at ``node_id`` on the bus python-can opens with ``bus`` (``interface``,
+    ``channel``, ``options`` …), its object dictionary from ``eds``; ``expect`` the
+    recipe's valve file its identity must match. ``sync_period_s``: the setpoint stream's
+    and the SYNC's period; ``heartbeat_ms``: the producer heartbeat asked of the node."""
+
+    def __init__(
+        self,
+        bus: Mapping[str, Any],
+        node_id: int,
+        eds: str | Path,
+        expect: Any,
+        *,
+        sync_period_s: float = 0.002,
+        heartbeat_ms: int = p.HEARTBEAT_MS,
+    ) -> None:
+        self.bus_config = dict(bus)
+        self.node_id = node_id
+        self.eds = str(eds)
+        self.expect = expect
+        self.sync_period_s = sync_period_s
+        self.heartbeat_ms = heartbeat_ms
+        self.network: Any = None
+        self.node: Any = None
+        self.identity: p.Identity | None = None
+        self.emergencies: list[dict[str, Any]] = []
+        self.snapshots: dict[str, dict[str, Any]] = {}
+        self.streams = Streams()
+        self._last_hb = 0.0
+        self._status = 0
+        self._lock = threading.Lock()
+        self._streaming = threading.Event()
+        self._stop_stream = threading.Event()
+        self._stream_thread: threading.Thread | None = None
+        self._setpoint = 0.0
+        self._last_sync = 0.0
+        self._opened = False
+
+    # ---- opening ---------------------------------------------------------------------------
+    def open(self) -> None:
+        """Read the EDS (SpecError: file, line, key), connect, wait for the heartbeat
+        (DeviceFault no_answer), read and check the identity (SpecError naming the
+        recipe's valve, before anything moves), map the PDOs, set the modes, go
+        operational and step the device up to ACTIVE with the setpoint at null."""
+        import canopen
+
+        od = load_eds(self.eds, self.node_id)
+        kw = {k: v for k, v in self.bus_config.items() if k not in ("options", "trace")}
+        kw.update(self.bus_config.get("options") or {})
+        try:
+            self.network = canopen.Network()
+            self.network.connect(**kw)
+        except Exception as e:
+            raise DeviceFault(f"cannot open the valve's bus {kw}: {e}", code=FaultCode.BUS) from e
+        self.node = canopen.RemoteNode(self.node_id, od)
+        self.network.add_node(self.node)
+        self.node.nmt.add_heartbeat_callback(self._on_heartbeat)
+        self.node.emcy.add_callback(self._on_emcy)
+        self._opened = True
+        try:
+            self.node.nmt.wait_for_heartbeat(FIRST_HEARTBEAT_S)
+        except Exception:
+            self.close()
+            raise DeviceFault(
+                f"CANopen node {self.node_id} sends no heartbeat within {FIRST_HEARTBEAT_S:g} s",
+                code=FaultCode.NO_ANSWER,
+            ) from None
+        try:
+            self._check_identity()
+            self.snapshots["before"] = self.snapshot()
+            self._map_pdos()
+            self.node.sdo[p.DEVICE_MODE].raw = p.DEVICE_MODE_BUS
+            self.node.sdo[p.CONTROL_MODE].raw = p.CONTROL_MODE_SPOOL_CLOSED
+            self.node.nmt.state = "OPERATIONAL"
+            self.enable()
+        except canopen.SdoAbortedError as e:
+            self.close()
+            raise DeviceFault(f"the valve refused a setting: {e}", code=FaultCode.VALVE) from e
+        except canopen.SdoCommunicationError as e:
+            self.close()
+            raise DeviceFault(
+                f"the valve does not answer SDO: {e}", code=FaultCode.NO_ANSWER
+            ) from e
+        except BaseException:
+            self.close()
+            raise
+
+    def _check_identity(self) -> None:
+        sdo = self.node.sdo
+        ident = p.Identity(
+            vendor_id=int(sdo[p.IDENTITY][1].raw),
+            product_code=int(sdo[p.IDENTITY][2].raw),
+            revision=int(sdo[p.IDENTITY][3].raw) if 3 in sdo[p.IDENTITY] else 0,
+            serial=int(sdo[p.IDENTITY][4].raw) if 4 in sdo[p.IDENTITY] else 0,
+            name=str(sdo[p.DEVICE_NAME].raw)
+            if p.DEVICE_NAME in self.node.object_dictionary
+            else "",
+        )
+        device_type = int(sdo[p.DEVICE_TYPE].raw)
+        self.identity = ident
+        problems = []
+        if device_type & 0xFFFF != p.PROFILE:
+            problems.append(
+                f"device type 0x{device_type:08X} is profile {device_type & 0xFFFF}, not CiA 408"
+            )
+        wrong = ident.mismatch(self.expect)
+        if wrong:
+            problems.append(wrong)
+        if problems:
+            raise SpecError(
+                [
+                    Problem(
+                        str(self.expect.path),
+                        None,
+                        "valve",
+                        f"the CANopen node {self.node_id} is not a {self.expect.id}: "
+                        + "; ".join(problems),
+                    )
+                ]
+            )
+        log.info("valve identity %s", ident)
+
+    def _map_pdos(self) -> None:
+        """RPDO1: the setpoint 0x6300:01, applied on arrival; TPDO1: the actual value
+        0x6301:01 and the status word, on every SYNC; the producer heartbeat."""
+        node = self.node
+        node.sdo[p.HEARTBEAT].raw = self.heartbeat_ms
+        node.nmt.state = "PRE-OPERATIONAL"
+        node.rpdo.read()
+        node.tpdo.read()
+        rx = node.rpdo[1]
+        rx.clear()
+        rx.add_variable(p.SETPOINT, 1)
+        rx.trans_type = 255
+        rx.enabled = True
+        tx = node.tpdo[1]
+        tx.clear()
+        tx.add_variable(p.ACTUAL, 1)
+        tx.add_variable(p.STATUS_WORD)
+        tx.trans_type = 1
+        tx.enabled = True
+        node.rpdo.save()
+        node.tpdo.save()
+        tx.add_callback(self._on_tpdo)
+
+    # ---- the state machine -----------------------------------------------------------------
+    @property
+    def state(self) -> p.State:
+        return p.state_of(self._status)
+
+    def read_state(self) -> p.State:
+        self._status = int(self.node.sdo[p.STATUS_WORD].raw)
+        return self.state
+
+    def command_state(self, state: p.State, control: int | None = None) -> None:
+        """Write the control word for ``state`` and wait until the status word shows it
+        (DeviceFault valve otherwise)."""
+        word = p.STATE_BITS[state] if control is None else control
+        self.node.sdo[p.CONTROL_WORD].raw = word
+        t_end = time.monotonic() + STATE_TIMEOUT_S
+        while self.read_state() is not state:
+            if time.monotonic() > t_end:
+                raise DeviceFault(
+                    f"the valve does not go {state} (control word 0x{word:04X}, status word "
+                    f"0x{self._status:04X}: {self.state})",
+                    code=FaultCode.VALVE,
+                )
+            time.sleep(0.005)
+
+    def enable(self) -> None:
+        """DISABLED, HOLD, ACTIVE in turn (a FAULT is reset first), setpoint at null."""
+        self.write_setpoint(0.0)
+        if self.read_state() is p.State.FAULT:
+            self.command_state(p.State.DISABLED, p.BIT_R | p.BIT_D)
+        for state in (p.State.DISABLED, p.State.HOLD, p.State.ACTIVE):
+            self.command_state(state)
+
+    def disable(self) -> None:
+        """Setpoint null, HOLD, then DISABLED; never raises (logged)."""
+        try:
+            self.write_setpoint(0.0)
+            self.node.sdo[p.CONTROL_WORD].raw = p.STATE_BITS[p.State.HOLD]
+            self.node.sdo[p.CONTROL_WORD].raw = p.STATE_BITS[p.State.DISABLED]
+        except Exception as e:
+            log.warning("disabling the valve: %s", e)
+
+    # ---- process data ------------------------------------------------------------------
+    def write_setpoint(self, relative: float) -> None:
+        """The setpoint RPDO (relative: ±1 is ±100 % of stroke), sent now."""
+        with self._lock:
+            self._setpoint = relative
+            self.node.rpdo[1][0].raw = p.to_counts(relative)
+            self.node.rpdo[1].transmit()
+
+    def sync(self) -> float:
+        """One SYNC; its send time (monotonic)."""
+        t = time.monotonic()
+        self._last_sync = t
+        self.network.sync.transmit()
+        return t
+
+    def new_stream(self) -> Streams:
+        """The streams of the next :meth:`start_stream` (empty until it starts)."""
+        self.stop_stream()
+        self.streams = Streams()
+        return self.streams
+
+    def start_stream(self, render: Any) -> Streams:
+        """Every ``sync_period_s`` from now: the setpoint ``render(t)`` (t seconds from
+        now) by RPDO, then a SYNC; recorded in :meth:`new_stream`'s streams.
+        :meth:`stop_stream` ends it."""
+        self._stop_stream.clear()
+        t0 = time.monotonic()
+
+        def run() -> None:
+            k = 0
+            while not self._stop_stream.is_set():
+                due = t0 + k * self.sync_period_s
+                now = time.monotonic()
+                if due > now:
+                    time.sleep(due - now)
+                try:
+                    u = float(render(np.array([time.monotonic() - t0]))[0])
+                    self.write_setpoint(u)
+                    ts = self.sync()
+                except Exception as e:  # the bus gone: the heartbeat check reports it
+                    log.warning("setpoint stream: %s", e)
+                    return
+                self.streams.sync_s.append(ts - t0)
+                self.streams.setpoint.append(p.to_counts(u))
+                k = max(k + 1, int((time.monotonic() - t0) / self.sync_period_s))
+
+        self._stream_t0 = t0
+        self._stream_thread = threading.Thread(target=run, daemon=True, name="cia408-stream")
+        self._stream_thread.start()
+        return self.streams
+
+    def stop_stream(self) -> None:
+        self._stop_stream.set()
+        t = self._stream_thread
+        if t is not None and t is not threading.current_thread():
+            t.join(timeout=1)
+        self._stream_thread = None
+
+    def _on_tpdo(self, pdo: Any) -> None:
+        actual = int(pdo[0].raw)
+        status = int(pdo[1].raw)
+        self._status = status
+        s = self.streams
+        t0 = getattr(self, "_stream_t0", 0.0)
+        if self._stream_thread is not None:
+            s.tpdo_sync_s.append(self._last_sync - t0)
+            s.tpdo_arrival_s.append(time.monotonic() - t0)
+            s.actual.append(actual)
+            s.status.append(status)
+        self._actual = actual
+
+    def actual(self) -> float:
+        """The latest actual value (relative)."""
+        return p.from_counts(getattr(self, "_actual", 0))
+
+    # ---- health ----------------------------------------------------------------------------
+    def _on_heartbeat(self, state: int) -> None:
+        self._last_hb = time.monotonic()
+
+    def _on_emcy(self, e: Any) -> None:
+        entry = {"code": int(e.code), "register": int(e.register), "text": str(e)}
+        entry["time"] = time.time()
+        self.emergencies.append(entry)
+        log.warning("EMCY from node %d: %s", self.node_id, e)
+
+    def heartbeat_age_s(self) -> float:
+        return time.monotonic() - self._last_hb if self._last_hb else float("inf")
+
+    def problem(self) -> DeviceFault | None:
+        """The valve's fault now, if any: silent (heartbeat missed), an active emergency,
+        or its status word in FAULT."""
+        limit = HEARTBEAT_MISSES * self.heartbeat_ms / 1e3
+        age = self.heartbeat_age_s()
+        if age > limit:
+            return DeviceFault(
+                f"CANopen node {self.node_id}: no heartbeat for {age * 1e3:.0f} ms "
+                f"(producer {self.heartbeat_ms} ms)",
+                code=FaultCode.NO_ANSWER,
+            )
+        active = [e for e in self.emergencies if e["code"] & 0xFF00]
+        if self.node is not None and self.node.emcy.active:
+            e = self.node.emcy.active[-1]
+            return DeviceFault(
+                f"CANopen node {self.node_id}: emergency 0x{e.code:04X} ({e.get_desc()})",
+                code=FaultCode.VALVE,
+            )
+        if self.state is p.State.FAULT:
+            return DeviceFault(
+                f"CANopen node {self.node_id}: device state FAULT"
+                + (f" (last emergency 0x{active[-1]['code']:04X})" if active else ""),
+                code=FaultCode.VALVE,
+            )
+        return None
+
+    # ---- parameters ------------------------------------------------------------------------
+    def snapshot(self) -> dict[str, Any]:
+        """Every readable object of the EDS read by SDO: ``{"0x6322:01": value}``, an
+        abort as ``{"abort": "0x06020000"}``."""
+        import canopen
+
+        out: dict[str, Any] = {}
+        for obj in self.node.object_dictionary.values():
+            members = list(obj.values()) if hasattr(obj, "values") else [obj]
+            for var in members:
+                if not getattr(var, "readable", True):
+                    continue
+                key = f"0x{var.index:04X}:{var.subindex:02X}"
+                try:
+                    v = self.node.sdo.upload(var.index, var.subindex)
+                    value = var.decode_raw(v)
+                    out[key] = value if isinstance(value, int | float | str) else v.hex()
+                except canopen.SdoAbortedError as e:
+                    out[key] = {"abort": f"0x{e.code:08X}"}
+                except Exception as e:
+                    out[key] = {"error": str(e)}
+        return out
+
+    @staticmethod
+    def changes(before: Mapping[str, Any], after: Mapping[str, Any]) -> list[dict[str, Any]]:
+        """The parameters whose value differs between two snapshots (process data
+        excluded: status, actual value, setpoint, control word, error register)."""
+        out = []
+        for key in sorted(set(before) | set(after)):
+            index, sub = (int(x, 16) for x in key.split(":"))
+            if (index, sub) in LIVE:
+                continue
+            if before.get(key) != after.get(key):
+                out.append({"object": key, "before": before.get(key), "after": after.get(key)})
+        return out
+
+    def describe(self) -> dict[str, Any]:
+        d: dict[str, Any] = {
+            "node_id": self.node_id,
+            "eds": self.eds,
+            "bus": {k: v for k, v in self.bus_config.items()},
+            "sync_period_ms": self.sync_period_s * 1e3,
+            "heartbeat_ms": self.heartbeat_ms,
+            "state": str(self.state),
+            "emergencies": list(self.emergencies),
+        }
+        if self.identity is not None:
+            i = self.identity
+            d["identity"] = {
+                "vendor_id": f"0x{i.vendor_id:08X}",
+                "product_code": f"0x{i.product_code:08X}",
+                "revision": f"0x{i.revision:08X}",
+                "serial": i.serial,
+                "name": i.name,
+            }
+        for k, v in self.snapshots.items():
+            d[f"parameters_{k}"] = v
+        if "before" in self.snapshots and "after" in self.snapshots:
+            d["parameter_changes"] = self.changes(self.snapshots["before"], self.snapshots["after"])
+        return d
+
+    # ---- closing ---------------------------------------------------------------------------
+    def safe(self) -> None:
+        """Stream stopped, setpoint null, the device to HOLD then DISABLED; never raises."""
+        try:
+            self.stop_stream()
+            if self.node is not None and self.heartbeat_age_s() < 1.0:
+                self.disable()
+        except Exception:
+            log.exception("valve safe()")
+
+    def close(self) -> None:
+        """Safe, the after-snapshot (if the node answers), pre-operational, disconnect."""
+        if not self._opened:
+            return
+        self.safe()
+        try:
+            if (
+                self.node is not None
+                and self.heartbeat_age_s() < 1.0
+                and "before" in self.snapshots
+            ):
+                self.snapshots["after"] = self.snapshot()
+                self.node.nmt.state = "PRE-OPERATIONAL"
+        except Exception as e:
+            log.warning("closing the valve: %s", e)
+        try:
+            self.network.disconnect()
+        except Exception:
+            log.debug("disconnect", exc_info=True)
+        self._opened = False
