@@ -39,9 +39,9 @@ log = logging.getLogger(__name__)
 
 #: the setpoint stream's period when the rig file does not say [ms]
 SYNC_PERIOD_MS = 2.0
-#: how long a chunk waits for the TPDOs that cover its samples [s]: a few SYNC periods
-#: and the bus's round trip (a silent valve is the heartbeat check's to report)
-COVER_WAIT_S = 0.05
+#: how long the last chunk waits for the TPDOs that cover its samples [s]: a few SYNC
+#: periods and the bus's round trip (a silent valve is the heartbeat check's to report)
+COVER_WAIT_S = 0.1
 
 
 def capabilities(rig: RigFile | None, limits: Any = None) -> Capabilities:
@@ -138,6 +138,7 @@ class CanopenRig(BaseDevice):
 
         self.daq.on_started = start  # the stream starts with the DAQ's sample clock
         chunks = self.daq.acquire(waveform, sample_rate_hz, load, channels)
+        pending: Chunk | None = None  # one chunk behind: its TPDOs have come by the next
         try:
             for chunk in chunks:
                 if not started.is_set():  # a DAQ that does not say when its clock runs
@@ -147,7 +148,11 @@ class CanopenRig(BaseDevice):
                 if fault is not None:
                     self.daq.stop()
                     raise fault
-                yield self._merge(chunk, streams)
+                if pending is not None:
+                    yield self._merge(pending, streams, wait=False)
+                pending = chunk
+            if pending is not None:
+                yield self._merge(pending, streams, wait=True)
         finally:
             self.daq.on_started = None
             self.valve.stop_stream()
@@ -155,7 +160,7 @@ class CanopenRig(BaseDevice):
                 self.valve.write_setpoint(0.0)
         self.last_streams = streams.summary()
 
-    def _merge(self, chunk: Chunk, s: Any) -> Chunk:
+    def _merge(self, chunk: Chunk, s: Any, wait: bool) -> Chunk:
         """The chunk with ``command`` the setpoint sent (held from each SYNC) and
         ``spool`` the actual value, interpolated between the SYNCs the TPDOs answer. A
         chunk waits (up to :data:`COVER_WAIT_S`) for the TPDOs that cover it."""

@@ -95,6 +95,8 @@ EMCY_CODES = {
     "supply_loss": 0x8000,
 }
 EMCY_GENERIC = 0x1000
+#: an RPDO's deadline (its event timer, 0x1400:05) passed without one (CiA 301)
+EMCY_RPDO_TIMEOUT = 0x8250
 #: abort codes (CiA 301)
 ABORT_NOT_IN_OD = 0x06020000
 ABORT_VALUE_RANGE = 0x06090030
@@ -249,9 +251,10 @@ def objects(identity: Identity, node_id_relative: bool = True) -> list[Entry | G
             Entry(IDENTITY, 4, "Serial number", UNSIGNED32, "ro", identity.serial),
         )),
         Group(RPDO1_COMM, "RPDO1 communication parameter", 9, (
-            _u8(RPDO1_COMM, 2),
+            _u8(RPDO1_COMM, 5),
             Entry(RPDO1_COMM, 1, "COB-ID used by RPDO", UNSIGNED32, "rw", f"{nid}0x200"),
             Entry(RPDO1_COMM, 2, "Transmission type", UNSIGNED8, "rw", 255),
+            Entry(RPDO1_COMM, 5, "Event timer (deadline)", UNSIGNED16, "rw", 0),
         )),
         Group(RPDO1_MAP, "RPDO1 mapping parameter", 9, (
             _u8(RPDO1_MAP, 1, "rw"),

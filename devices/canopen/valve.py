@@ -108,6 +108,7 @@ class Cia408Valve:
         self._setpoint = 0.0
         self._last_sync = 0.0
         self._opened = False
+        self._enabled = False  # the device was stepped up: safe() steps it down
 
     # ---- opening ---------------------------------------------------------------------------
     def open(self) -> None:
@@ -243,6 +244,7 @@ class Cia408Valve:
     def enable(self) -> None:
         """DISABLED, HOLD, ACTIVE in turn (a FAULT is reset first), setpoint at null."""
         self.write_setpoint(0.0)
+        self._enabled = True
         if self.read_state() is p.State.FAULT:
             self.command_state(p.State.DISABLED, p.BIT_R | p.BIT_D)
         for state in (p.State.DISABLED, p.State.HOLD, p.State.ACTIVE):
@@ -437,7 +439,7 @@ class Cia408Valve:
         """Stream stopped, setpoint null, the device to HOLD then DISABLED; never raises."""
         try:
             self.stop_stream()
-            if self.node is not None and self.heartbeat_age_s() < 1.0:
+            if self._enabled and self.node is not None and self.heartbeat_age_s() < 1.0:
                 self.disable()
         except Exception:
             log.exception("valve safe()")

@@ -37,6 +37,8 @@ log = logging.getLogger(__name__)
 
 #: the twin is advanced in steps of at least this much wall time [s]
 TICK_S = 5e-4
+#: with a twin the DAQ server advances, the node only watches it: this often [s]
+SHARED_TICK_S = 5e-3
 #: the longest step the node's clock takes at once (a stalled process catches up) [s]
 MAX_STEP_S = 0.02
 
@@ -95,6 +97,7 @@ class Cia408Node:
         self._pending: list[tuple[int, int, bytes]] = []  # synchronous RPDO data
         self._rpdo_cobs: dict[int, Any] = {}
         self._tpdo_timers: dict[int, float] = {}
+        self._rpdo_seen: dict[int, float] = {}  # the last RPDO's arrival, by COB-ID
         self._known_faults: set[int] = set()
         self._actual = 0
         self._saved: dict[tuple[int, int], bytes] = {}
@@ -137,8 +140,14 @@ class Cia408Node:
             log.exception("frame 0x%X", msg.arbitration_id)
 
     # ---- NMT -----------------------------------------------------------------------------
-    def _boot(self) -> None:
+    def _boot(self, reset: int = 0x81) -> None:
+        """Boot (again): on a node reset (0x81) every value back to its default and the
+        saved parameters over them; on a communication reset (0x82) the communication
+        objects (0x1000–0x1FFF) only."""
         with self._lock:
+            for index in list(self.node.data_store):
+                if reset == 0x81 or index < 0x2000:
+                    del self.node.data_store[index]
             for (index, sub), data in self._saved.items():
                 self.node.data_store.setdefault(index, {})[sub] = data
             self._set_state(p.State.INIT)
@@ -150,7 +159,7 @@ class Cia408Node:
         if len(data) < 2 or data[1] not in (0, self.id):
             return
         if data[0] in (0x81, 0x82):  # reset node / communication: boot again
-            threading.Thread(target=self._boot, daemon=True).start()
+            threading.Thread(target=self._boot, args=(data[0],), daemon=True).start()
         elif data[0] == 0x02:  # stopped: outputs to their safe value
             with self._lock:
                 if self.state in (p.State.HOLD, p.State.ACTIVE):
@@ -346,6 +355,7 @@ class Cia408Node:
             if not self.operational:
                 return
             self.counters["rpdo"] += 1
+            self._rpdo_seen[pdo.cob_id] = time.monotonic()
             pdo.data = bytearray(data)
             values = [(v.index, v.subindex, v.get_data()) for v in pdo.map]
             if pdo.trans_type is not None and pdo.trans_type <= 240:
@@ -397,11 +407,12 @@ class Cia408Node:
         """Real time: advance the twin (with ``own_clock``), follow its spool, react to its
         faults, send event-timer TPDOs; a silent twin mutes the node."""
         last = time.monotonic()
+        tick = TICK_S if self.own_clock else SHARED_TICK_S
         while not self._halt.is_set():
             now = time.monotonic()
             dt = now - last
-            if dt < TICK_S:
-                time.sleep(TICK_S - dt)
+            if dt < tick:
+                time.sleep(tick - dt)
                 continue
             last = now
             try:
@@ -420,6 +431,7 @@ class Cia408Node:
                 log.exception("twin step")
                 time.sleep(0.01)
             self._check_faults()
+            self._check_deadlines(now)
             if self._pdo_dirty and self.operational:
                 self._configure_pdos()
             self._event_timers(now)
@@ -434,6 +446,23 @@ class Cia408Node:
                 self.fault(f"twin fault {f.kind}", code)
         alive = {id(f) for f in self.device.faults.active}
         self._known_faults &= alive
+
+    def _check_deadlines(self, now: float) -> None:
+        """CiA 301's RPDO deadline monitoring: an RPDO with an event timer that does not
+        come again within it, while ACTIVE, is a fault (EMCY 0x8250). Armed by the first
+        RPDO in ACTIVE."""
+        if self.state is not p.State.ACTIVE:
+            self._rpdo_seen.clear()
+            return
+        for pdo in self.node.rpdo.map.values():
+            seen = self._rpdo_seen.get(pdo.cob_id)
+            if not pdo.enabled or not pdo.event_timer or seen is None:
+                continue
+            if now - seen > pdo.event_timer / 1e3:
+                self._rpdo_seen.pop(pdo.cob_id, None)
+                self.fault(
+                    f"RPDO 0x{pdo.cob_id:X}: none for {pdo.event_timer} ms", p.EMCY_RPDO_TIMEOUT
+                )
 
     def _event_timers(self, now: float) -> None:
         if not self.operational:

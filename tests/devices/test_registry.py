@@ -25,7 +25,9 @@ def test_every_kind_resolves_by_name_and_alias_in_any_case(entry: DeviceKind):
 
 
 def test_the_command_line_and_rig_file_names_are_one_kind():
-    assert list(KINDS) == ["twin", "can", "nidaq"]
+    assert list(KINDS) == ["twin", "can", "nidaq", "canopen"]
+    assert kind("CiA408") is KINDS["canopen"] and server("canopen") is KINDS["canopen"]
+    assert KINDS["canopen"].valve_bus and KINDS["canopen"].needs_rig
     assert kind("nidaqmx") is KINDS["nidaq"] and rig_kind("nidaq") is KINDS["nidaq"]
     assert rig_kind("nidaqmx") is KINDS["nidaq"] and rig_kind("CAN") is KINDS["can"]
     assert server("socketcand") is KINDS["can"] and server("can") is KINDS["can"]
