@@ -12,7 +12,7 @@ valve_bus:
   protocol: canopen
   interface: socketcand
   channel: can0
-  options: {host: 127.0.0.1, port: 29540}
+  options: {host: 127.0.0.1, port: 29540, tcp_tune: true}
   node_id: 1
   sync_period_ms: 5
   heartbeat_ms: 100

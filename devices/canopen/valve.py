@@ -121,6 +121,8 @@ class Cia408Valve:
         od = load_eds(self.eds, self.node_id)
         kw = {k: v for k, v in self.bus_config.items() if k not in ("options", "trace")}
         kw.update(self.bus_config.get("options") or {})
+        if kw.get("interface") == "socketcand":  # TCP_NODELAY: no frame waits for an ack
+            kw.setdefault("tcp_tune", True)
         try:
             self.network = canopen.Network()
             self.network.connect(**kw)

@@ -30,6 +30,10 @@ CHANNEL = "can0"
 #: a command longer than this without its closing ``>`` ends the connection: the
 #: longest valid command (``< send 12345678 8 ... >``) is about 40 characters
 MAX_LINE = 4096
+#: Linux's TCP_QUICKACK (None elsewhere): set after every read, so that the server never
+#: delays its acknowledgement (40 ms) — a client with Nagle's algorithm on holds its
+#: next frame until then (python-can's socketcand bus without ``tcp_tune``)
+QUICKACK: int | None = getattr(socket, "TCP_QUICKACK", None)
 #: clients served at once; one more is told ``< error >`` and disconnected
 MAX_CLIENTS = 8
 
@@ -117,6 +121,8 @@ class _Client:
         data = self.conn.recv(4096)
         if not data:
             raise ConnectionError("closed by the client")
+        if QUICKACK is not None:  # ack at once: a client that does not disable Nagle
+            self.conn.setsockopt(socket.IPPROTO_TCP, QUICKACK, 1)  # waits for this ack
         return data.decode("ascii", "replace")
 
     def serve(self) -> None:
