@@ -402,6 +402,14 @@ class TwinDevice(BaseDevice):
         with self._lock:
             self._command = float(np.clip(u, -1.0, 1.0))
 
+    def spool_position(self) -> float:
+        """The spool now as the valve's own position transducer has it (relative, no rig
+        sensor: a digital valve's actual value); DeviceFault when the twin is closed or
+        does not answer."""
+        self._check_usable()
+        with self._lock:
+            return float(self._twin.S[m.Y])
+
     def set_valve_setpoint(self, u: float | None) -> None:
         """A digital valve's setpoint from its own bus (relative; None: back to the DAQ's
         command output)."""

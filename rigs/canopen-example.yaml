@@ -14,7 +14,7 @@ valve_bus:
   channel: can0
   options: {host: 127.0.0.1, port: 29540, tcp_tune: true}
   node_id: 1
-  sync_period_ms: 5
+  sync_period_ms: 10
   heartbeat_ms: 100
 daq: {kind: nidaqmx, device: Dev1}
 channels:

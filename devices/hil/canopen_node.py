@@ -28,6 +28,7 @@ from collections.abc import Callable
 from typing import Any, cast
 
 import can
+import numpy as np
 
 from ..base import DeviceFault
 from ..canopen import profile as p
@@ -101,6 +102,11 @@ class Cia408Node:
         self._known_faults: set[int] = set()
         self._actual = 0
         self._saved: dict[tuple[int, int], bytes] = {}
+        sensor = device.rig.sensors.get("spool")
+        self._noise_rms = (
+            float(sensor.noise_rms) if sensor is not None and device.rig.noise else 0.0
+        )
+        self._rng = np.random.default_rng(device.rig.seed)
         self.node.add_write_callback(self._on_write)
         self.node.add_read_callback(self._on_read)
         self.network.subscribe(0, self._on_nmt)
@@ -192,7 +198,10 @@ class Cia408Node:
     def _read_actual(self) -> int:
         """The twin's spool now, as INTEGER16 counts (the last one if it does not answer)."""
         try:
-            self._actual = p.to_counts(self.device.read().values["spool"])
+            u = self.device.spool_position()
+            if self._noise_rms:  # the valve's own transducer's noise
+                u += float(self._rng.normal(0.0, self._noise_rms))
+            self._actual = p.to_counts(u)
         except DeviceFault:
             pass
         return self._actual
@@ -418,7 +427,7 @@ class Cia408Node:
             try:
                 if self.own_clock:
                     self.device.idle(min(dt, MAX_STEP_S))
-                self.device.read()  # DeviceFault when the twin does not answer
+                self.device.spool_position()  # DeviceFault when the twin does not answer
                 if self.bus.muted:
                     self.bus.muted = False
                     log.warning("the twin answers again: the node speaks")
