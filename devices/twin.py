@@ -201,6 +201,12 @@ class TwinDevice(BaseDevice):
         #: a digital valve's own setpoint (its fieldbus), relative; None: the spool follows
         #: the DAQ's command output (an analogue valve)
         self.valve_setpoint: float | None = None
+        #: the digital valve's setpoint at monotonic wall times (an array of them), for a
+        #: paced twin; None: ``valve_setpoint`` as it is at each wake
+        self.valve_setpoint_at: Callable[[np.ndarray], np.ndarray] | None = None
+        #: called after each wake of the sample loop with the monotonic wall time the
+        #: twin's state now belongs to (a fieldbus node samples its actual value then)
+        self.after_wake: Callable[[float], None] | None = None
         self._supply_pa = 0.0
         self._supply_target_pa = 0.0
         self._twin_clock = 0.0
@@ -558,6 +564,12 @@ class TwinDevice(BaseDevice):
                 vs = self.valve_setpoint
                 if vs is None:
                     u = np.clip(command(t_fine), -1.0, 1.0)
+                elif paced and self.valve_setpoint_at is not None:
+                    # a digital valve: the spool follows its bus, each fine step the
+                    # setpoint the bus had at that step's wall time (a late loop still
+                    # meets each setpoint when it arrived, not when the loop woke)
+                    wall = due - (count * sub - 1 - np.arange(count * sub)) * step
+                    u = np.clip(self.valve_setpoint_at(wall), -1.0, 1.0)
                 else:  # a digital valve: the spool follows its bus, not the AO
                     u = np.full(t_fine.shape, min(1.0, max(-1.0, vs)))
                 ps = self._supply_profile(count * sub, step)
@@ -574,6 +586,9 @@ class TwinDevice(BaseDevice):
                 self._twin_clock += count * dt_s
                 rows.append(np.column_stack([out, ps[sub - 1 :: sub]]))
                 self._trigger_due()
+            hook = self.after_wake
+            if hook is not None:
+                hook(due if paced else time.monotonic())
             done += count
             if not self._answering:
                 break

@@ -21,6 +21,7 @@ the in-process python-can bus the node's ``canopen`` network sends on.
 
 from __future__ import annotations
 
+import bisect
 import logging
 import threading
 import time
@@ -38,6 +39,11 @@ log = logging.getLogger(__name__)
 
 #: the twin is advanced in steps of at least this much wall time [s]
 TICK_S = 5e-4
+#: a twin whose sample loop has not woken for this long is not advancing [s]: a TPDO is
+#: then sampled at once instead of when the twin's state reaches its SYNC's time
+WAKE_GAP_S = 0.02
+#: how long the spool command's history reaches back [s]
+HISTORY_S = 2.0
 #: with a twin the DAQ server advances, the node only watches it: this often [s]
 SHARED_TICK_S = 5e-3
 #: the longest step the node's clock takes at once (a stalled process catches up) [s]
@@ -102,6 +108,13 @@ class Cia408Node:
         self._known_faults: set[int] = set()
         self._actual = 0
         self._saved: dict[tuple[int, int], bytes] = {}
+        self._hist_lock = threading.Lock()
+        self._hist_t: list[float] = []  # when each spool command was set (monotonic)
+        self._hist_u: list[float] = []
+        self._tpdo_due: list[tuple[float, Any]] = []  # SYNC-triggered TPDOs to sample
+        self._last_wake = 0.0
+        device.valve_setpoint_at = self._setpoint_at
+        device.after_wake = self._after_wake
         sensor = device.rig.sensors.get("spool")
         self._noise_rms = (
             float(sensor.noise_rms) if sensor is not None and device.rig.noise else 0.0
@@ -309,10 +322,29 @@ class Cia408Node:
         return max(-1.0, min(1.0, (sp * num / (den or 1) + offset) / p.FULL_SCALE))
 
     def _apply(self) -> None:
+        """The twin's spool command now (and in the history the twin reads it from)."""
         try:
-            self.device.set_valve_setpoint(self._command())
+            u = self._command()
+            with self._hist_lock:
+                now = time.monotonic()
+                self._hist_t.append(now)
+                self._hist_u.append(u)
+                if len(self._hist_t) > 4096:  # keep 2 s and the value before them
+                    k = max(0, bisect.bisect_left(self._hist_t, now - HISTORY_S) - 1)
+                    del self._hist_t[:k], self._hist_u[:k]
+            self.device.set_valve_setpoint(u)
         except Exception:
             log.exception("holding the twin's command")
+
+    def _setpoint_at(self, wall: np.ndarray) -> np.ndarray:
+        """The spool command in force at each monotonic time of ``wall``."""
+        with self._hist_lock:
+            if not self._hist_t:
+                return np.zeros_like(wall)
+            t = np.asarray(self._hist_t)
+            u = np.asarray(self._hist_u)
+        k = np.searchsorted(t, wall, side="right") - 1
+        return np.where(k >= 0, u[np.clip(k, 0, None)], u[0])
 
     def fault(self, reason: str, code: int) -> None:
         """Enter FAULT (spool to null) and send an emergency message with ``code``."""
@@ -398,10 +430,32 @@ class Cia408Node:
         if self._pdo_dirty:
             self._configure_pdos()
         n = self.counters["sync"]
+        now = time.monotonic()
+        advancing = now - self._last_wake < WAKE_GAP_S
         for pdo in self.node.tpdo.map.values():
             tt = pdo.trans_type
             if pdo.enabled and tt is not None and 1 <= tt <= 240 and n % tt == 0:
+                if advancing:  # sampled once the twin's state is that of the SYNC's time
+                    with self._lock:
+                        self._tpdo_due.append((now, pdo))
+                else:
+                    self._transmit(pdo)
+
+    def _after_wake(self, wall: float) -> None:
+        """The twin's state now belongs to monotonic time ``wall``: the TPDOs of the
+        SYNCs that came by then are sampled and sent."""
+        self._last_wake = time.monotonic()
+        self._send_due(wall)
+
+    def _send_due(self, wall: float) -> None:
+        with self._lock:
+            due = [pdo for t, pdo in self._tpdo_due if t <= wall]
+            self._tpdo_due = [(t, pdo) for t, pdo in self._tpdo_due if t > wall]
+        for pdo in due:
+            try:
                 self._transmit(pdo)
+            except Exception:
+                log.exception("TPDO")
 
     def _transmit(self, pdo: Any) -> None:
         """Fill a TPDO from the object dictionary (read callbacks included) and send it."""
@@ -441,6 +495,7 @@ class Cia408Node:
                 time.sleep(0.01)
             self._check_faults()
             self._check_deadlines(now)
+            self._send_due(now - WAKE_GAP_S)  # a twin that stopped advancing: sample now
             if self._pdo_dirty and self.operational:
                 self._configure_pdos()
             self._event_timers(now)

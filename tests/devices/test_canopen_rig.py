@@ -1,0 +1,109 @@
+"""A CiA 408 valve on a whole bench (docs/canopen.md): ``bench twin serve --protocol
+canopen --rig rigs/canopen-example.yaml`` plays the valve on its CANopen bus and the NI
+card from one twin; ``bench run --device canopen`` in another process. A short flow
+run agrees with the embedded twin; an emergency mid-run faults the run safe and closes
+its record."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import ROOT
+from servers import spawn, stop
+
+DATA = ROOT / "tests" / "data"
+RIG = ROOT / "rigs" / "canopen-example.yaml"
+
+
+def _serve(*extra: str):
+    server, doc = spawn(
+        "twin", "serve", "example-servo-40", "--protocol", "canopen", "--rig", str(RIG),
+        "--seconds", "240", *extra,
+    )  # fmt: skip
+    assert doc["daq"]["kind"] == "nidaqmx" and doc["daq"]["port"] > 0
+    return server, doc
+
+
+def _rig(tmp_path: Path, doc: dict) -> Path:
+    """The example rig file with the valve bus at the served node's port."""
+    text = RIG.read_text().replace("port: 29540", f"port: {doc['port']}")
+    path = tmp_path / "rig.yaml"
+    path.write_text(text)
+    return path
+
+
+def _run(tmp_path: Path, doc: dict, recipe: Path) -> tuple[int, dict]:
+    out = tmp_path / "runs"
+    r = subprocess.run(
+        [sys.executable, "-m", "bench.cli", "run", str(recipe), "--device", "canopen",
+         "--rig", str(_rig(tmp_path, doc)), "--nidaq-grpc", f"127.0.0.1:{doc['daq']['port']}",
+         "--no-ui", "--json", "--out", str(out)],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    return r.returncode, json.loads(r.stdout)
+
+
+def _events(record_dir: str) -> list[dict]:
+    lines = (Path(record_dir) / "events.jsonl").read_text().splitlines()
+    return [json.loads(line) for line in lines]
+
+
+def _values(result: dict) -> dict[str, float]:
+    return {k: v for p in result["procedures"] for k, v in p["characteristics"].items()}
+
+
+@pytest.mark.realtime
+def test_a_short_flow_run_agrees_with_the_embedded_twin(tmp_path):
+    """Rated flow within 2 % (the two runs differ by the sensor noise's draws and the
+    10 ms setpoint stream's steps of 0.5 % of stroke, held); hysteresis and null bias
+    within 0.3 % of rated signal absolute: the setpoints start with the DAQ's clock, the
+    remaining offset (about a millisecond) on a ramp of 50 %/s is 0.05 %, the hold of
+    one stream period 0.5 % / 2 on each branch, which the loop's width cancels. The
+    record holds the valve's identity and both parameter snapshots."""
+    from bench.recipe import load_recipe
+    from bench.runner import execute
+
+    recipe = DATA / "canopen_flow.yaml"
+    a = execute(load_recipe(recipe), "twin", out=tmp_path / "a")
+    server, doc = _serve()
+    try:
+        code, b = _run(tmp_path, doc, recipe)
+    finally:
+        stop(server)
+    assert code in (0, 1), b
+    va = {k: v for st in a.steps for k, v in st.characteristics.items()}
+    vb = _values(b)
+    for k in ("rated_flow_pos_lpm", "rated_flow_neg_lpm"):
+        assert abs(vb[k] - va[k]) <= 0.02 * abs(va[k]), (k, va[k], vb[k])
+    for k in ("hysteresis_pct", "null_bias_pct"):
+        assert abs(vb[k] - va[k]) <= 0.3, (k, va[k], vb[k])
+    events = _events(b["record_dir"])
+    started = next(e for e in events if e["kind"] == "run_started")
+    assert started["device"]["canopen"]["identity"]["name"] == "example-servo-40"
+    after = events[-1]["device"]["canopen"]
+    assert after["parameters_before"]["0x1000:00"] & 0xFFFF == 408
+    assert after["parameters_after"]["0x1018:02"] == after["parameters_before"]["0x1018:02"]
+    assert after["parameter_changes"] == []
+
+
+@pytest.mark.realtime
+def test_an_emergency_mid_run_faults_the_run_safe_and_closes_the_record(tmp_path):
+    """The twin's spool sticks 20 s into the served twin's clock (mid-run): the node
+    sends EMCY 0x8611, the run ends in a device fault (exit 3) naming it, the rig is
+    driven safe and the record is closed (its last event the run's end)."""
+    server, doc = _serve("--fault", "spool_stuck@20")
+    try:
+        code, b = _run(tmp_path, doc, ROOT / "recipes" / "flow.yaml")
+    finally:
+        stop(server)
+    assert code == 3, b
+    assert "0x8611" in b["reason"], b["reason"]
+    events = _events(b["record_dir"])
+    assert events[-1]["kind"] == "run_finished"
+    states = [e["state"] for e in events if e["kind"] == "state"]
+    assert states[-2:] == ["safe", "fault"], states
+    assert any(e["code"] == 0x8611 for e in events[-1]["device"]["canopen"]["emergencies"])
