@@ -67,6 +67,7 @@ class CanopenRig(BaseDevice):
         self._open = False
         self._stop = threading.Event()
         self._tank_bar: float | None = None
+        self._ran = False  # an acquisition has run since open
 
     # ---- lifecycle -------------------------------------------------------------------------
     def open(self) -> None:
@@ -128,6 +129,7 @@ class CanopenRig(BaseDevice):
         channels: tuple[str, ...] | None,
     ) -> Iterator[Chunk]:
         self._stop.clear()
+        self._ran = True
         streams = self.valve.new_stream()
         started = threading.Event()
 
@@ -202,6 +204,11 @@ class CanopenRig(BaseDevice):
         return Health(age, (*h.faults, f"valve_{fault.code}"), h.state)
 
     def describe(self) -> dict[str, Any]:
+        """The DAQ's description and the valve's (identity, snapshots, emergencies); once
+        a run has acquired and the rig is safe again (the run's closing description), the
+        "after" snapshot is read first, so that the record holds both."""
+        if self._ran and not self._configured and self._open:
+            self.valve.snapshot_after()
         d: dict[str, Any] = {
             "kind": self.kind,
             "daq": self.daq.describe(),

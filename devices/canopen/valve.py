@@ -35,6 +35,9 @@ STATE_TIMEOUT_S = 0.5
 HEARTBEAT_MISSES = 3
 #: the first heartbeat after connecting must come within [s]
 FIRST_HEARTBEAT_S = 2.0
+#: objects the bench sets itself on open (heartbeat, modes; the PDOs, 0x1400–0x1BFF):
+#: not the valve's parameters, so not in the diff either
+CONFIGURED = {(p.HEARTBEAT, 0), (p.DEVICE_MODE, 0), (p.CONTROL_MODE, 0)}
 #: objects whose value is the device's process data, not a parameter (no diff)
 LIVE = {
     (p.STATUS_WORD, 0),
@@ -400,12 +403,13 @@ class Cia408Valve:
 
     @staticmethod
     def changes(before: Mapping[str, Any], after: Mapping[str, Any]) -> list[dict[str, Any]]:
-        """The parameters whose value differs between two snapshots (process data
-        excluded: status, actual value, setpoint, control word, error register)."""
+        """The parameters whose value differs between two snapshots (process data —
+        status, actual value, setpoint, control word, error register — and what the bench
+        sets itself — heartbeat, modes, PDO configuration — excluded)."""
         out = []
         for key in sorted(set(before) | set(after)):
             index, sub = (int(x, 16) for x in key.split(":"))
-            if (index, sub) in LIVE:
+            if (index, sub) in LIVE | CONFIGURED or 0x1400 <= index <= 0x1BFF:
                 continue
             if before.get(key) != after.get(key):
                 out.append({"object": key, "before": before.get(key), "after": after.get(key)})
@@ -446,18 +450,26 @@ class Cia408Valve:
         except Exception:
             log.exception("valve safe()")
 
+    def snapshot_after(self) -> None:
+        """The "after" snapshot, once (if the node answers and the "before" one exists);
+        never raises."""
+        try:
+            if "after" in self.snapshots or "before" not in self.snapshots:
+                return
+            if self.node is not None and self.heartbeat_age_s() < 1.0:
+                self.snapshots["after"] = self.snapshot()
+        except Exception as e:
+            log.warning("the after snapshot: %s", e)
+
     def close(self) -> None:
-        """Safe, the after-snapshot (if the node answers), pre-operational, disconnect."""
+        """Safe, the after-snapshot (if not taken yet and the node answers),
+        pre-operational, disconnect."""
         if not self._opened:
             return
         self.safe()
+        self.snapshot_after()
         try:
-            if (
-                self.node is not None
-                and self.heartbeat_age_s() < 1.0
-                and "before" in self.snapshots
-            ):
-                self.snapshots["after"] = self.snapshot()
+            if self.node is not None and self.heartbeat_age_s() < 1.0:
                 self.node.nmt.state = "PRE-OPERATIONAL"
         except Exception as e:
             log.warning("closing the valve: %s", e)

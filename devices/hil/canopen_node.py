@@ -153,6 +153,8 @@ class Cia408Node:
         """A frame from the bus (any thread); a silent node hears nothing either."""
         if self.bus.muted or msg.is_error_frame or msg.is_remote_frame:
             return
+        if self._pdo_dirty and self.operational and msg.arbitration_id != 0x600 + self.id:
+            self._configure_pdos()  # before a PDO that needs the new mapping
         try:
             self.network.notify(msg.arbitration_id, bytearray(msg.data), msg.timestamp)
         except Exception:  # one bad frame must not take the node down
@@ -177,7 +179,9 @@ class Cia408Node:
     def _on_nmt(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if len(data) < 2 or data[1] not in (0, self.id):
             return
-        if data[0] in (0x81, 0x82):  # reset node / communication: boot again
+        if data[0] == 0x01:  # start: the PDOs as configured now, before any arrives
+            self._configure_pdos()
+        elif data[0] in (0x81, 0x82):  # reset node / communication: boot again
             threading.Thread(target=self._boot, args=(data[0],), daemon=True).start()
         elif data[0] == 0x02:  # stopped: outputs to their safe value
             with self._lock:

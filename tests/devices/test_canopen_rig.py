@@ -58,12 +58,16 @@ def _values(result: dict) -> dict[str, float]:
 
 @pytest.mark.realtime
 def test_a_short_flow_run_agrees_with_the_embedded_twin(tmp_path):
-    """Rated flow within 2 % (the two runs differ by the sensor noise's draws and the
-    10 ms setpoint stream's steps of 0.5 % of stroke, held); hysteresis and null bias
-    within 0.3 % of rated signal absolute: the setpoints start with the DAQ's clock, the
-    remaining offset (about a millisecond) on a ramp of 50 %/s is 0.05 %, the hold of
-    one stream period 0.5 % / 2 on each branch, which the loop's width cancels. The
-    record holds the valve's identity and both parameter snapshots."""
+    """The flows agree: rated flow within 1 % and flow gain within 2 % (the two runs
+    differ by the sensor noise's draws and the 10 ms setpoint stream's steps of 0.5 % of
+    stroke, held, which average out over a sweep); null bias within 0.3 % of rated
+    signal. Hysteresis within 1.5 % absolute: the recorded command is the setpoint on
+    the bench's time base from the DAQ's start call, the twin's DAQ clock starts up to
+    5 ms after it (its loop's idle step) and a setpoint reaches the twin 1–10 ms after it
+    was sent on a loaded machine (SYNC→TPDO p99 13 ms, benchmarks/canopen_latency.py):
+    up to 15 ms, which on a sweep of 50 %/s widens the loop by up to 1.5 %
+    (docs/canopen.md, "Timing"). The record holds the valve's identity and both
+    parameter snapshots, unchanged."""
     from bench.recipe import load_recipe
     from bench.runner import execute
 
@@ -77,10 +81,15 @@ def test_a_short_flow_run_agrees_with_the_embedded_twin(tmp_path):
     assert code in (0, 1), b
     va = {k: v for st in a.steps for k, v in st.characteristics.items()}
     vb = _values(b)
-    for k in ("rated_flow_pos_lpm", "rated_flow_neg_lpm"):
-        assert abs(vb[k] - va[k]) <= 0.02 * abs(va[k]), (k, va[k], vb[k])
-    for k in ("hysteresis_pct", "null_bias_pct"):
-        assert abs(vb[k] - va[k]) <= 0.3, (k, va[k], vb[k])
+    for k, rel in (
+        ("rated_flow_pos_lpm", 0.01),
+        ("rated_flow_neg_lpm", 0.01),
+        ("flow_gain_pos_lpm_per_pct", 0.02),
+        ("flow_gain_neg_lpm_per_pct", 0.02),
+    ):
+        assert abs(vb[k] - va[k]) <= rel * abs(va[k]), (k, va[k], vb[k])
+    assert abs(vb["null_bias_pct"] - va["null_bias_pct"]) <= 0.3, (va, vb)
+    assert abs(vb["hysteresis_pct"] - va["hysteresis_pct"]) <= 1.5, (va, vb)
     events = _events(b["record_dir"])
     started = next(e for e in events if e["kind"] == "run_started")
     assert started["device"]["canopen"]["identity"]["name"] == "example-servo-40"
