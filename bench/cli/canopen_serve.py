@@ -24,15 +24,8 @@ def serve_canopen(args: argparse.Namespace, vf: Any, params: Any) -> int:
     from devices.hil.canopen_server import CanopenHilServer
     from devices.rigfile import load_rig, rig_path
 
+    check_args(args)
     node_id = 1 if args.node_id is None else args.node_id
-    if args.daq_port is not None and not 0 <= args.daq_port <= 65535:
-        raise UsageError(f"--daq-port {args.daq_port}: must be within 0 .. 65535")
-    if args.daq_port is not None and not args.rig:
-        raise UsageError("--daq-port: the DAQ is served with --rig FILE only")
-    if not 1 <= node_id <= 127:
-        raise UsageError(f"--node-id {node_id}: a CANopen node id is 1 … 127")
-    if args.ui:
-        raise UsageError("--protocol canopen has no twin console yet (--ui)")
     faults = parse_faults(args.fault)
     path = rig_path(args.rig)
     rig = load_rig(path) if path else None
@@ -109,6 +102,22 @@ def serve_canopen(args: argparse.Namespace, vf: Any, params: Any) -> int:
                     stats["daq"] = daq.stats()
                 write_stats(args.stats, ended_by, stats)
     return EXIT_OK
+
+
+def check_args(args: argparse.Namespace) -> None:
+    """UsageError for a bad CANopen option, before the twin is loaded."""
+    node_id = 1 if args.node_id is None else args.node_id
+    if not 1 <= node_id <= 127:
+        raise UsageError(f"--node-id {node_id}: a CANopen node id is 1 … 127")
+    if not 0 <= args.serial_number <= 0xFFFFFFFF:
+        raise UsageError(f"--serial-number {args.serial_number}: 0 … 4294967295 (UNSIGNED32)")
+    if args.daq_port is not None and not 0 <= args.daq_port <= 65535:
+        raise UsageError(f"--daq-port {args.daq_port}: must be within 0 .. 65535")
+    if args.daq_port is not None and not args.rig:
+        raise UsageError("--daq-port: the DAQ is served with --rig FILE only")
+    if args.ui:
+        raise UsageError("--protocol canopen has no twin console yet (--ui)")
+    parse_faults(args.fault)
 
 
 def parse_faults(specs: list[str] | None) -> list[Any]:

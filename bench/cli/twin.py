@@ -164,6 +164,10 @@ def cmd_twin_serve(args: argparse.Namespace) -> int:
         ]
         if given:
             raise UsageError(f"{', '.join(given)}: for --protocol canopen only")
+    else:
+        from .canopen_serve import check_args
+
+        check_args(args)
     if args.cpu is not None and args.cpu < 0:
         raise UsageError(f"--cpu {args.cpu}: a CPU number is 0 or more")
     if args.latency_test and args.seconds is not None and not 0 < args.seconds <= 600:

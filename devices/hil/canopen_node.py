@@ -95,8 +95,7 @@ class Cia408Node:
         self.fault_reason = ""
         self.history: list[int] = []
         self.error_register = 0
-        self.sync_count = 0
-        self.counters = {"sync": 0, "rpdo": 0, "tpdo": 0, "emcy": 0, "sdo_aborts": 0}
+        self.counters = {"sync": 0, "rpdo": 0, "tpdo": 0, "emcy": 0}
         self._lock = threading.RLock()
         self._halt = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -426,7 +425,6 @@ class Cia408Node:
         if not self.operational:
             return
         self.counters["sync"] += 1
-        self.sync_count = data[0] if data else (self.sync_count + 1) & 0xFF
         with self._lock:
             pending, self._pending = self._pending, []
         if pending:

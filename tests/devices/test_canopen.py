@@ -394,3 +394,21 @@ def test_a_bad_eds_in_the_rig_file_is_exit_2_before_anything_moves(tmp_path):
     assert problem["file"] == str(bad) and problem["key"].endswith(".AccessType")
     assert "rx" in bad.read_text().splitlines()[problem["line"] - 1]
     assert not [p for p in out.glob("*") if p.is_dir()]
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("--protocol", "canopen", "--node-id", "128"), "node id is 1"),
+        (("--protocol", "canopen", "--serial-number", "-1"), "UNSIGNED32"),
+        (("--protocol", "canopen", "--fault", "spool_stuck@nan"), "finite"),
+        (("--protocol", "socketcand", "--node-id", "3"), "for --protocol canopen only"),
+    ],
+)
+def test_bad_serve_options_are_refused_before_serving(args, message):
+    r = subprocess.run(
+        [sys.executable, "-m", "bench.cli", "twin", "serve", VALVE, *args, "--json"],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert message in json.loads(r.stdout)["reason"]
