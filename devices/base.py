@@ -198,16 +198,18 @@ class BaseDevice(ABC):
     kind: ClassVar[str] = "device"
     capabilities: Capabilities = Capabilities("device")
     _configured: bool = False
-    #: called the moment an acquisition's sample clock starts (a composed device starts
-    #: what it streams beside the DAQ from there: a digital valve's setpoints)
-    on_started: Callable[[], None] | None = None
+    #: called once an acquisition's sample clock has started, with the monotonic time it
+    #: started at (a composed device streams what it adds beside the DAQ on that time
+    #: base: a digital valve's setpoints)
+    on_started: Callable[[float], None] | None = None
 
-    def _started(self) -> None:
-        """Tell :attr:`on_started` that the sample clock runs; never raises."""
+    def _started(self, at: float) -> None:
+        """Tell :attr:`on_started` that the sample clock started at monotonic time
+        ``at``; never raises."""
         hook = self.on_started
         if hook is not None:
             try:
-                hook()
+                hook(at)
             except Exception:
                 logging.getLogger(__name__).exception("on_started")
 

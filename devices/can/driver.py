@@ -340,7 +340,7 @@ class CanDaq(BaseDevice):
         for f in generator_frames(waveform, sample_rate_hz, self._run_id, buffered):
             self._send(f)
         self._send(message("GEN_START", START_RUN=1, START_RUN_ID=self._run_id))
-        self._started()
+        self._started(time.monotonic())  # the DAQ starts on the frame
         if buffered:
             yield from self._receive_blocks(waveform, sample_rate_hz, buffered)
         else:

@@ -17,6 +17,7 @@ import dataclasses
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any
 
@@ -39,9 +40,11 @@ log = logging.getLogger(__name__)
 
 #: the setpoint stream's period when the rig file does not say [ms]
 SYNC_PERIOD_MS = 2.0
-#: how long the last chunk waits for the TPDOs that cover its samples [s]: a few SYNC
-#: periods and the bus's round trip (a silent valve is the heartbeat check's to report)
-COVER_WAIT_S = 0.1
+#: how long the last chunks wait for the TPDOs that cover their samples [s]: a late
+#: node's answers and the bus's round trip (a silent valve is the heartbeat check's)
+COVER_WAIT_S = 0.5
+#: the longest a chunk is held back for its TPDOs during an acquisition [s]
+HOLD_S = 1.0
 
 
 def capabilities(rig: RigFile | None, limits: Any = None) -> Capabilities:
@@ -133,14 +136,17 @@ class CanopenRig(BaseDevice):
         streams = self.valve.new_stream()
         started = threading.Event()
 
-        def start() -> None:
+        def start(at: float | None = None) -> None:
             if not started.is_set():
                 started.set()
-                self.valve.start_stream(waveform.render)
+                self.valve.start_stream(waveform.render, at)
 
-        self.daq.on_started = start  # the stream starts with the DAQ's sample clock
+        self.daq.on_started = start  # the stream's time base: the DAQ's sample clock
         chunks = self.daq.acquire(waveform, sample_rate_hz, load, channels)
-        pending: Chunk | None = None  # one chunk behind: its TPDOs have come by the next
+        # chunks wait (up to HOLD_S) for the TPDOs that cover them, while the DAQ's are
+        # taken as they come (its heartbeat stays fresh): a late node delays the record's
+        # chunks, it does not make its spool values up
+        pending: deque[tuple[float, Chunk]] = deque()
         try:
             for chunk in chunks:
                 if not started.is_set():  # a DAQ that does not say when its clock runs
@@ -150,17 +156,25 @@ class CanopenRig(BaseDevice):
                 if fault is not None:
                     self.daq.stop()
                     raise fault
-                if pending is not None:
-                    yield self._merge(pending, streams, wait=False)
-                pending = chunk
-            if pending is not None:
-                yield self._merge(pending, streams, wait=True)
+                now = time.monotonic()
+                pending.append((now, chunk))
+                while pending and (
+                    self._covered(pending[0][1], streams) or now - pending[0][0] > HOLD_S
+                ):
+                    yield self._merge(pending.popleft()[1], streams, wait=False)
+            while pending:
+                yield self._merge(pending.popleft()[1], streams, wait=True)
         finally:
             self.daq.on_started = None
             self.valve.stop_stream()
             if self.valve.heartbeat_age_s() < 1.0:
                 self.valve.write_setpoint(0.0)
         self.last_streams = streams.summary()
+
+    @staticmethod
+    def _covered(chunk: Chunk, s: Any) -> bool:
+        """Whether the TPDOs so far reach the chunk's last sample."""
+        return not len(chunk.t) or bool(s.tpdo_sync_s and s.tpdo_sync_s[-1] >= chunk.t[-1])
 
     def _merge(self, chunk: Chunk, s: Any, wait: bool) -> Chunk:
         """The chunk with ``command`` the setpoint sent (held from each SYNC) and

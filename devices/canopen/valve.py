@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +36,8 @@ STATE_TIMEOUT_S = 0.5
 HEARTBEAT_MISSES = 3
 #: the first heartbeat after connecting must come within [s]
 FIRST_HEARTBEAT_S = 2.0
+#: SYNCs without their TPDO kept for pairing (a node that skips answers loses its oldest)
+MAX_UNANSWERED = 1000
 #: objects the bench sets itself on open (heartbeat, modes; the PDOs, 0x1400–0x1BFF):
 #: not the valve's parameters, so not in the diff either
 CONFIGURED = {(p.HEARTBEAT, 0), (p.DEVICE_MODE, 0), (p.CONTROL_MODE, 0)}
@@ -110,6 +113,7 @@ class Cia408Valve:
         self._stream_thread: threading.Thread | None = None
         self._setpoint = 0.0
         self._last_sync = 0.0
+        self._syncs: deque[float] = deque()  # SYNCs sent whose TPDO has not come yet
         self._opened = False
         self._enabled = False  # the device was stepped up: safe() steps it down
 
@@ -273,24 +277,38 @@ class Cia408Valve:
             self.node.rpdo[1].transmit()
 
     def sync(self) -> float:
-        """One SYNC; its send time (monotonic)."""
+        """One SYNC; its send time (monotonic). The TPDOs answer the SYNCs in order (one
+        TPDO1 per SYNC, transmission type 1), so each is paired with the oldest SYNC
+        not answered yet — not with the latest one sent, which a late answer would
+        make up to the node's lateness wrong."""
         t = time.monotonic()
         self._last_sync = t
+        with self._lock:
+            self._syncs.append(t)
+            while len(self._syncs) > MAX_UNANSWERED:
+                self._syncs.popleft()
         self.network.sync.transmit()
         return t
 
     def new_stream(self) -> Streams:
-        """The streams of the next :meth:`start_stream` (empty until it starts)."""
+        """The streams of the next :meth:`start_stream` (empty until it starts); the
+        answers to the last stream's SYNCs are waited for (up to 0.2 s) and dropped."""
         self.stop_stream()
+        t_end = time.monotonic() + 0.2
+        while self._syncs and time.monotonic() < t_end:
+            time.sleep(0.005)
+        with self._lock:
+            self._syncs.clear()
         self.streams = Streams()
         return self.streams
 
-    def start_stream(self, render: Any) -> Streams:
-        """Every ``sync_period_s`` from now: the setpoint ``render(t)`` (t seconds from
-        now) by RPDO, then a SYNC; recorded in :meth:`new_stream`'s streams.
+    def start_stream(self, render: Any, t0: float | None = None) -> Streams:
+        """Every ``sync_period_s`` from monotonic time ``t0`` (None: now; one in the past
+        is caught up at once): the setpoint ``render(t)`` (t seconds from ``t0``) by
+        RPDO, then a SYNC; recorded in :meth:`new_stream`'s streams.
         :meth:`stop_stream` ends it."""
         self._stop_stream.clear()
-        t0 = time.monotonic()
+        t0 = time.monotonic() if t0 is None else t0
 
         def run() -> None:
             k = 0
@@ -329,7 +347,9 @@ class Cia408Valve:
         s = self.streams
         t0 = getattr(self, "_stream_t0", 0.0)
         if self._stream_thread is not None:
-            s.tpdo_sync_s.append(self._last_sync - t0)
+            with self._lock:
+                answers = self._syncs.popleft() if self._syncs else self._last_sync
+            s.tpdo_sync_s.append(answers - t0)
             s.tpdo_arrival_s.append(time.monotonic() - t0)
             s.actual.append(actual)
             s.status.append(status)

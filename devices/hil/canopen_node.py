@@ -39,9 +39,11 @@ log = logging.getLogger(__name__)
 
 #: the twin is advanced in steps of at least this much wall time [s]
 TICK_S = 5e-4
-#: a twin whose sample loop has not woken for this long is not advancing [s]: a TPDO is
-#: then sampled at once instead of when the twin's state reaches its SYNC's time
-WAKE_GAP_S = 0.02
+#: a twin whose sample loop has not woken for this long is not advancing [s] (a DAQ
+#: server that holds it, stopped): a TPDO is then sampled at once instead of when the
+#: twin's state reaches its SYNC's time. A loop that runs late but runs is waited for:
+#: its TPDOs come late, with the actual value of their SYNC's time
+WAKE_GAP_S = 0.2
 #: how long the spool command's history reaches back [s]
 HISTORY_S = 2.0
 #: with a twin the DAQ server advances, the node only watches it: this often [s]

@@ -522,8 +522,10 @@ class NidaqDevice(BaseDevice):
                 ai.start()  # armed on the AO's clock
                 if ci is not None:
                     ci.start()
+                t_call = time.monotonic()
                 ao.start()  # the clock runs: command and response from here
-                self._started()
+                # the clock started during the call: its midpoint (± half the call)
+                self._started((t_call + time.monotonic()) / 2)
             reader = AnalogMultiChannelReader(ai.in_stream)
             creader = CounterReader(ci.in_stream) if ci is not None else None
             flow = _CountedFlow(counter, rate) if isinstance(counter, CounterWiring) else None
