@@ -150,6 +150,15 @@ class TwinDevice(BaseDevice):
         self._is_safe = True
         self._answering = True
         self._command = 0.0
+        #: a digital valve's own setpoint (its fieldbus), relative; None: the spool follows
+        #: the DAQ's command output (an analogue valve)
+        self.valve_setpoint: float | None = None
+        #: the digital valve's setpoint at monotonic wall times (an array of them), for a
+        #: paced twin; None: ``valve_setpoint`` as it is at each wake
+        self.valve_setpoint_at: Callable[[np.ndarray], np.ndarray] | None = None
+        #: called after each wake of the sample loop with the monotonic wall time the
+        #: twin's state now belongs to (a fieldbus node samples its actual value then)
+        self.after_wake: Callable[[float], None] | None = None
         self._supply_pa = 0.0
         self._supply_target_pa = 0.0
         self._twin_clock = 0.0
@@ -388,6 +397,20 @@ class TwinDevice(BaseDevice):
             self._supply_target_pa = max(0.0, supply_pressure_bar) * BAR
             self._is_safe = False
 
+    def spool_position(self) -> float:
+        """The spool now as the valve's own position transducer has it (relative, no rig
+        sensor: a digital valve's actual value); DeviceFault when the twin is closed or
+        does not answer."""
+        self._check_usable()
+        with self._lock:
+            return float(self._twin.S[m.Y])
+
+    def set_valve_setpoint(self, u: float | None) -> None:
+        """A digital valve's setpoint from its own bus (relative; None: back to the DAQ's
+        command output)."""
+        with self._lock:
+            self.valve_setpoint = None if u is None else float(np.clip(u, -1.0, 1.0))
+
     def idle(self, duration_s: float, wake: threading.Event | None = None) -> None:
         """Let ``duration_s`` pass with the held command and supply (paced if real time);
         ``wake`` set ends a paced idle at once (the twin stays at the last step it ran)."""
@@ -544,7 +567,18 @@ class TwinDevice(BaseDevice):
             t_held = (j0 - 1 + done + np.arange(count)) * dt_s
             with self._lock:
                 self._twin.step_s = step
-                u = np.repeat(np.clip(command(t_held), -1.0, 1.0), sub)
+                vs = self.valve_setpoint
+                if vs is None:  # the DAC's samples, each held over its sub-steps
+                    u = np.repeat(np.clip(command(t_held), -1.0, 1.0), sub)
+                elif paced and self.valve_setpoint_at is not None:
+                    # a digital valve: the spool follows its bus, each fine step the
+                    # setpoint the bus had at that step's start by the wall clock (a late
+                    # loop still meets each setpoint when it arrived, not when it woke)
+                    g0 = wall0 + (j0 - 1 + done) * dt_s
+                    wall = g0 + np.arange(count * sub) * step
+                    u = np.clip(self.valve_setpoint_at(wall), -1.0, 1.0)
+                else:  # a digital valve: the spool follows its bus, not the AO
+                    u = np.full(count * sub, min(1.0, max(-1.0, vs)))
                 ps = self._supply_profile(count * sub, step)
                 gain, offset = self.rig.command.error  # the AO's own systematic error
                 out = self._twin.advance(
@@ -560,6 +594,9 @@ class TwinDevice(BaseDevice):
                 self._twin_clock += count * dt_s
                 rows.append(np.column_stack([out, ps[sub - 1 :: sub]]))
                 self._trigger_due()
+            hook = self.after_wake
+            if hook is not None:
+                hook(due if paced else time.monotonic())
             done += count
             if not self._answering:
                 break
