@@ -145,11 +145,13 @@ def test_an_unknown_rule_names_file_line_and_key(tmp_path):
 
 
 def test_a_guarded_run_with_a_value_near_its_limit_is_a_conditional_pass(tmp_path):
-    """The twin's hysteresis (0.2 % set, noise on) reads about 0.20 ± 0.03 (corrected for
-    the noise bias of a maximum): a limit of 0.22 lies inside its interval — a pass under
-    simple acceptance, a conditional pass under the guarded rule (G8's non-binary
-    statement), which fails the run (exit 1) and says so on the certificate."""
-    base = RECIPE.replace("hysteresis_pct: {{max: 0.5{own}}}", "hysteresis_pct: {{max: 0.22}}")
+    """The twin's hysteresis (0.2 % set, noise on) reads 0.187 ± 0.023 on this seeded run
+    (corrected for the noise bias of a maximum and for the DAC's half-sample delay): a
+    limit at the twin's true hysteresis, 0.20, lies inside the interval of a reading whose
+    U covers the truth (the coverage campaign's claim) — here just above the reading: a
+    pass under simple acceptance, a conditional pass under the guarded rule (G8's
+    non-binary statement), which fails the run (exit 1) and says so on the certificate."""
+    base = RECIPE.replace("hysteresis_pct: {{max: 0.5{own}}}", "hysteresis_pct: {{max: 0.20}}")
     for rule, code, decision in (("simple", 0, PASS), ("guarded", 1, CONDITIONAL_PASS)):
         p = tmp_path / f"{rule}.yaml"
         p.write_text(base.format(top=f"decision_rule: {rule}\n"))
@@ -157,7 +159,7 @@ def test_a_guarded_run_with_a_value_near_its_limit_is_a_conditional_pass(tmp_pat
         assert r.returncode == code, r.stdout[-2000:] + r.stderr[-2000:]
         doc = json.loads(r.stdout)
         (check,) = [c for c in doc["procedures"][0]["checks"] if c["name"] == "hysteresis_pct"]
-        assert check["value"] < 0.22 < check["value"] + check["uncertainty"], check
+        assert check["value"] < 0.20 < check["value"] + check["uncertainty"], check
         assert check["decision"] == decision and check["rule"] == rule
         report = (tmp_path / "runs" / doc["run_id"] / "report.html").read_text()
         named = "simple acceptance (ILAC-G8" if rule == "simple" else "guard band w = U"

@@ -311,6 +311,9 @@ def test_one_long_step_equals_many_short_ones(fmus):
 
 
 # ---- against the variable-step reference --------------------------------------------------
+# `bench twin verify --fmu` runs six scenarios against the held (piecewise) reference:
+# 20–40 s each on 2 cores, so the full verification is in the slow tier
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("ref", "fmi"), [(str(FITTED), 2), ("example-servo-40", 3)], ids=["fitted-2", "servo-3"]
 )
@@ -333,7 +336,11 @@ def test_verify_fmu_refuses_what_is_not_an_fmu_of_the_twin(fmus, tmp_path):
     assert r.returncode == 2 and "cannot run it" in r.stderr
     r = bench("twin", "verify", "example-servo-40", "--fmu", tmp_path / "none.fmu")
     assert r.returncode == 2 and "no such file" in r.stderr
-    # a valid FMU of another valve runs, and fails the comparison: exit 1
+
+
+@pytest.mark.slow  # a whole verification (see above)
+def test_verify_fails_a_valid_fmu_of_another_valve(fmus):
+    """A valid FMU of another valve runs, and fails the comparison: exit 1."""
     r = bench("twin", "verify", "example-prop-24", "--fmu", fmus["example-servo-40", 2], "--json")
     assert r.returncode == 1 and json.loads(r.stdout)["passed"] is False
 
