@@ -261,6 +261,8 @@ class Change:
     limit: str
     found: dict[str, Any] | None
     left: dict[str, Any] | None
+    #: the characteristic's display resolution (its procedure's description), None unknown
+    resolution: float | None = None
 
     @property
     def change(self) -> float | None:
@@ -309,8 +311,10 @@ def changes(found: OrderRun | None, left: OrderRun | None) -> list[Change]:
     for key in [*a, *(k for k in b if k not in a)]:
         step, name = key
         one = b.get(key) or a.get(key) or {}
-        unit = str(one.get("unit") or describe(name, str(one.get("procedure") or step))[1])
-        rows.append(Change(step, name, unit, str(one.get("limit", "")), a.get(key), b.get(key)))
+        _, known_unit, resolution = describe(name, str(one.get("procedure") or step))
+        unit = str(one.get("unit") or known_unit)
+        limit = str(one.get("limit", ""))
+        rows.append(Change(step, name, unit, limit, a.get(key), b.get(key), resolution))
     return rows
 
 
@@ -401,13 +405,15 @@ def order_list(db: OrderIndex) -> list[dict[str, Any]]:
     return sorted(out, key=lambda o: -float(o["last"]))
 
 
-def _value(d: dict[str, Any] | None) -> str:
-    from .report import fmt
+def _value(d: dict[str, Any] | None, resolution: float | None) -> str:
+    """One state's cells: value ± U as the run's certificate states it (the
+    characteristic's resolution, U to two significant digits), and the decision."""
+    from .limits import value_with_u
 
     if not d:
         return "<td class=num>—</td><td>—</td>"
     u = d.get("uncertainty")
-    text = fmt(d.get("value")) + (f" ± {fmt(u)}" if u is not None else "")
+    text = html.escape(value_with_u(d.get("value"), u, resolution))
     decision = str(d.get("decision") or ("pass" if d.get("passed") else "fail"))
     cls = "pass" if d.get("passed") else "fail"
     return f"<td class=num>{text}</td><td class={cls}>{html.escape(decision)}</td>"
@@ -443,8 +449,8 @@ def certificate(rep: OrderReport) -> str:
 
     rows = "".join(
         f"<tr><td>{e(c.step)}</td><td>{e(c.characteristic)}</td><td>{e(c.unit)}</td>"
-        f"<td>{e(c.limit)}</td>{_value(c.found)}{_value(c.left)}"
-        f"<td class=num>{fmt(c.change) if c.change is not None else '—'}</td></tr>"
+        f"<td>{e(c.limit)}</td>{_value(c.found, c.resolution)}{_value(c.left, c.resolution)}"
+        f"<td class=num>{fmt(c.change, c.resolution) if c.change is not None else '—'}</td></tr>"
         for c in rep.rows
     )
     notes = "".join(

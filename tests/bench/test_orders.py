@@ -87,13 +87,18 @@ def test_the_order_report_shows_both_values_and_the_change(order):
     assert doc["parts"] == ["FLT-0042", "OR-12x2"]
     page = Path(doc["report"]).read_text()
     assert Path(doc["report"]) == out / "orders" / "RO-2026-17" / "report.html"
+    from bench.limits import value_with_u
     from bench.report import fmt
+    from bench.trend import describe
 
     table = page[page.index("id=changes") : page.index("</table>", page.index("id=changes"))]
     nb = table[table.index("null_bias_pct") :].split("</tr>")[0]
-    for v in (found["null_bias_pct"]["value"], left["null_bias_pct"]["value"], change):
-        assert fmt(v) in nb
-    assert fmt(found["null_bias_pct"]["uncertainty"]) in nb
+    # each value ± U as the run's own certificate states it (resolution, U to 2 digits)
+    res = describe("null_bias_pct", "flow")[2]
+    for state in (found, left):
+        c = state["null_bias_pct"]
+        assert value_with_u(c["value"], c["uncertainty"], res) in nb
+    assert fmt(change, res) in nb
     assert "class=fail>fail" in nb and "class=pass>pass" in nb
     assert "worn &lt;nozzle&gt;" in page and "FLT-0042, OR-12x2" in page
 

@@ -637,7 +637,9 @@ def test_the_orders_pages_show_the_order_as_found_and_as_left(order_client, shop
     assert r.status_code == 200
     cert = r.text[r.text.index("id=order") :]
     # each check's value ± U and decision, as the runs' own results.json have them
+    from bench.limits import value_with_u
     from bench.report import fmt
+    from bench.trend import describe
 
     def results(run_id):
         doc = json.loads((out / run_id / "results.json").read_text())
@@ -647,9 +649,10 @@ def test_the_orders_pages_show_the_order_as_found_and_as_left(order_client, shop
     table = cert[cert.index("id=changes") : cert.index("</table>", cert.index("id=changes"))]
     t90 = table[table.index("<td>t90_ms_a100</td>") :].split("</tr>")[0]
     a, b = found["t90_ms_a100"], left["t90_ms_a100"]
-    assert f"{fmt(a['value'])} ± {fmt(a['uncertainty'])}</td><td class=fail>fail" in t90
-    assert f"{fmt(b['value'])} ± {fmt(b['uncertainty'])}</td><td class=pass>pass" in t90
-    assert fmt(b["value"] - a["value"]) in t90
+    res = describe("t90_ms_a100", "step")[2]  # stated as the run's own certificate does
+    assert f"{value_with_u(a['value'], a['uncertainty'], res)}</td><td class=fail>fail" in t90
+    assert f"{value_with_u(b['value'], b['uncertainty'], res)}</td><td class=pass>pass" in t90
+    assert fmt(b["value"] - a["value"], res) in t90
     assert "pilot &lt;worn&gt;" in cert and "PLT-9" in cert
     assert f"<a href='/runs/{ids[0]}'>" in r.text  # the runs linked
     sn1 = order_client.get("/api/runs", params={"serial": "SN-1"}).json()
