@@ -172,6 +172,7 @@ def _certificate(record: RunRecord) -> str:
         + " This certificate shall not be reproduced except in full without the "
         "laboratory's written approval.</p>"
         + _transducers(meta)
+        + _digital_valve(record)
         + "<div class='signatures'><div>Tested by (name, signature)</div>"
         f"<div>Authorised by {authorised or '(name, function, signature)'}</div>"
         "<div>Date</div></div></section>"
@@ -241,6 +242,80 @@ def _device_text(record: RunRecord) -> str:
             f"{device.get('channel') or ''})"
         )
     return kind
+
+
+#: the identity object's rows (0x1018, 0x1008) as the certificate names them
+IDENTITY_ROWS = (
+    ("name", "Device name (0x1008)"),
+    ("vendor_id", "Vendor id (0x1018:01)"),
+    ("product_code", "Product code (0x1018:02)"),
+    ("revision", "Revision (0x1018:03)"),
+    ("serial", "Serial number (0x1018:04)"),
+)
+
+
+def _digital_valve(record: RunRecord) -> str:
+    """The section of a valve driven over a fieldbus (``device.canopen`` of the run's
+    closing description): the identity the valve reported and every parameter whose
+    value differs between the snapshots read before and after the run (object, name,
+    before, after) — or that none did, or that the after snapshot could not be read.
+    Empty for a run without such a valve."""
+    co = record.device.get("canopen")
+    if not isinstance(co, dict):
+        return ""
+    found = co.get("identity")
+    ident: dict[str, Any] = found if isinstance(found, dict) else {}
+    rows: list[tuple[str, Any]] = [
+        (label, ident.get(key) if ident.get(key) not in (None, "") else "not read")
+        for key, label in IDENTITY_ROWS
+    ]
+    rows.append(("Node id", co.get("node_id", "—")))
+    changes = co.get("parameter_changes")
+    if not isinstance(changes, list):
+        why = (
+            "the parameters were not read before the run"
+            if "parameters_before" not in co
+            else "the parameters could not be read after the run"
+        )
+        diff = f"<p class='note' id='parameter-changes'>Parameter changes unknown: {why}.</p>"
+    elif not changes:
+        diff = (
+            "<p id='parameter-changes'>No parameter changed: every readable object of "
+            "the valve's EDS had the same value after the run as before it (process data "
+            "and the bench's own communication settings excepted).</p>"
+        )
+    else:
+        body = "".join(
+            "<tr>"
+            + "".join(
+                f"<td>{html.escape(_value_text(c.get(k)))}</td>"
+                for k in ("object", "name", "before", "after")
+            )
+            + "</tr>"
+            for c in changes
+            if isinstance(c, dict)
+        )
+        diff = (
+            "<table class='meta' id='parameter-changes'><tr><th>Object</th><th>Name</th>"
+            f"<th>Before</th><th>After</th></tr>{body}</table>"
+        )
+    return (
+        "<section id='digital-valve'><h2>Digital valve</h2>"
+        "<p>Identity as the valve reported it over CANopen, and the parameters that "
+        "changed between the snapshots read before and after the run.</p>"
+        + _meta_table(rows)
+        + diff
+        + "</section>"
+    )
+
+
+def _value_text(v: Any) -> str:
+    """A snapshot value as read: a number, a string, or an SDO abort/error."""
+    if v is None:
+        return "—"
+    if isinstance(v, dict):
+        return ", ".join(f"{k} {x}" for k, x in v.items())
+    return str(v)
 
 
 def _methods(record: RunRecord) -> str:

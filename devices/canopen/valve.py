@@ -457,8 +457,23 @@ class Cia408Valve:
         for k, v in self.snapshots.items():
             d[f"parameters_{k}"] = v
         if "before" in self.snapshots and "after" in self.snapshots:
-            d["parameter_changes"] = self.changes(self.snapshots["before"], self.snapshots["after"])
+            changes = self.changes(self.snapshots["before"], self.snapshots["after"])
+            for c in changes:
+                c["name"] = self._object_name(c["object"])
+            d["parameter_changes"] = changes
         return d
+
+    def _object_name(self, key: str) -> str:
+        """The EDS's name of ``0xIIII:SS`` (the object's and the sub-object's, as the
+        EDS has them), or "" when the dictionary does not hold it."""
+        try:
+            index, sub = (int(x, 16) for x in key.split(":"))
+            obj = self.node.object_dictionary[index]
+            if hasattr(obj, "values"):
+                return f"{obj.name}: {obj[sub].name}"
+            return str(obj.name)
+        except Exception:
+            return ""
 
     # ---- closing ---------------------------------------------------------------------------
     def safe(self) -> None:
