@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from core.yamlspec import Document, Key, Problem, SpecError, check_mapping, load
+from core.yamlspec import Document, Key, Problem, SpecError, check_mapping, dotted, load
 
 #: the table shipped with the recipes (``$BENCH_PARTS`` or ``--parts FILE`` another)
 DEFAULT = Path(__file__).resolve().parents[1] / "recipes" / "parts.yaml"
@@ -40,7 +40,10 @@ ENTRY = {
     "recipe": Key(str),
     "limits": Key(dict),
     "examples": Key(list),
+    "canopen": Key(dict),
 }
+#: ``canopen:`` of an entry: the identity (0x1018) a digital valve of the part reports
+CANOPEN_KEYS = ("vendor_id", "product_code")
 
 
 class PartError(LookupError):
@@ -68,6 +71,23 @@ class Part:
     base: Path = field(repr=False, compare=False)
     #: the code it was matched by (set by :meth:`PartsTable.match`)
     code: str = ""
+    #: the CANopen identity (0x1018:01 vendor id, :02 product code) the part's valve
+    #: must report (``canopen:``; empty: the table does not know it)
+    canopen: dict[str, int] = field(default_factory=dict)
+
+    def expected_identity(self) -> dict[str, Any]:
+        """What ``--device canopen`` checks the valve's identity against (empty without
+        ``canopen:``): the values, the part's code, and where the table states them."""
+        if not self.canopen:
+            return {}
+        key = ("entries", self.index, "canopen")
+        return {
+            **self.canopen,
+            "part": self.code,
+            "file": str(self.doc.file),
+            "line": self.doc.line(key),
+            "key": dotted(key),
+        }
 
     def matches(self, code: str) -> bool:
         c = normal(code)
@@ -175,6 +195,7 @@ def _entry(doc: Document, base: Path, i: int, raw: Any, problems: list[Problem])
     part = Part(
         i, pattern, kind, valve, recipe, dict(raw.get("limits") or {}),
         tuple(str(x) for x in examples), str(raw.get("name", "")), doc, base,
+        canopen=_canopen(doc, path, raw.get("canopen"), problems),
     )  # fmt: skip
     for j, ex in enumerate(examples):
         if not isinstance(ex, str):
@@ -184,6 +205,35 @@ def _entry(doc: Document, base: Path, i: int, raw: Any, problems: list[Problem])
                 doc.problem((*path, "examples", j), f"{ex!r} does not match the entry's {kind}")
             )
     return part
+
+
+def _canopen(
+    doc: Document, path: tuple[Any, ...], raw: Any, problems: list[Problem]
+) -> dict[str, int]:
+    """An entry's ``canopen: {vendor_id, product_code}``: each an UNSIGNED32 (0 …
+    0xFFFFFFFF, YAML's ``0x…`` allowed), at least one given."""
+    if raw is None:
+        return {}
+    out: dict[str, int] = {}
+    where = (*path, "canopen")
+    for k in raw:
+        if k not in CANOPEN_KEYS:
+            problems.append(
+                doc.problem((*where, k), f"unknown key; known: {', '.join(CANOPEN_KEYS)}")
+            )
+    for k in CANOPEN_KEYS:
+        if k not in raw:
+            continue
+        v = raw[k]
+        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 0xFFFFFFFF:
+            problems.append(
+                doc.problem((*where, k), f"{v!r} is not an UNSIGNED32 (0 … 0xFFFFFFFF)")
+            )
+        else:
+            out[k] = v
+    if not raw:
+        problems.append(doc.problem(where, f"give {' and/or '.join(CANOPEN_KEYS)}"))
+    return out
 
 
 def apply_limits(recipe: Any, part: Part) -> Any:

@@ -73,9 +73,14 @@ class DeviceOptions:
     nidaq_grpc: str | None = None
     twin: ValveParams | None = None
     realtime: bool = False
+    #: the identity a digital valve must report, from the parts table's entry of the
+    #: run's part (``bench.parts.Part.expected_identity``; empty: none stated)
+    part_identity: Mapping[str, Any] = field(default_factory=dict)
 
     #: the keys of :meth:`of` that are not CAN settings
-    OWN_KEYS: ClassVar[tuple[str, ...]] = ("rig", "nidaq_grpc", "twin", "realtime")
+    OWN_KEYS: ClassVar[tuple[str, ...]] = (
+        "rig", "nidaq_grpc", "twin", "realtime", "part_identity",
+    )  # fmt: skip
 
     @classmethod
     def of(cls, options: Mapping[str, Any] | None = None, realtime: bool = False) -> DeviceOptions:

@@ -116,10 +116,12 @@ def add_part(p: argparse.ArgumentParser) -> None:
 
 def device_options(args: argparse.Namespace) -> dict[str, Any]:
     """The CLI's device settings: CAN (python-can's), the rig file, ``--nidaq-grpc``."""
+    part = part_of(args)
     return {
         **can_options(args),
         "rig": getattr(args, "rig_file", None),
         "nidaq_grpc": getattr(args, "nidaq_grpc", None),
+        "part_identity": part.expected_identity() if part is not None else {},
     }
 
 

@@ -250,6 +250,7 @@ def build(setup: RunSetup, options: DeviceOptions) -> CanopenRig:
         setup.valve,
         sync_period_s=float(bus.get("sync_period_ms", SYNC_PERIOD_MS)) / 1e3,
         heartbeat_ms=int(bus.get("heartbeat_ms", p.HEARTBEAT_MS)),
+        part=options.part_identity,
     )
     inner = rig_kind(rig.daq_kind)
     daq = inner.build(setup, options)

@@ -81,7 +81,9 @@ class Cia408Valve:
     """The valve at ``node_id`` on the bus python-can opens with ``bus`` (``interface``,
     ``channel``, ``options`` …), its object dictionary from ``eds``; ``expect`` the
     recipe's valve file its identity must match. ``sync_period_s``: the setpoint stream's
-    and the SYNC's period; ``heartbeat_ms``: the producer heartbeat asked of the node."""
+    and the SYNC's period; ``heartbeat_ms``: the producer heartbeat asked of the node;
+    ``part``: the identity the parts table states for the run's part
+    (``bench.parts.Part.expected_identity``), checked too."""
 
     def __init__(
         self,
@@ -92,6 +94,7 @@ class Cia408Valve:
         *,
         sync_period_s: float = 0.002,
         heartbeat_ms: int = p.HEARTBEAT_MS,
+        part: Mapping[str, Any] | None = None,
     ) -> None:
         self.bus_config = dict(bus)
         self.node_id = node_id
@@ -99,6 +102,7 @@ class Cia408Valve:
         self.expect = expect
         self.sync_period_s = sync_period_s
         self.heartbeat_ms = heartbeat_ms
+        self.part = dict(part or {})
         self.network: Any = None
         self.node: Any = None
         self.identity: p.Identity | None = None
@@ -189,19 +193,41 @@ class Cia408Valve:
         wrong = ident.mismatch(self.expect)
         if wrong:
             problems.append(wrong)
+        found = []
         if problems:
-            raise SpecError(
-                [
-                    Problem(
-                        str(self.expect.path),
-                        None,
-                        "valve",
-                        f"the CANopen node {self.node_id} is not a {self.expect.id}: "
-                        + "; ".join(problems),
-                    )
-                ]
+            found.append(
+                Problem(
+                    str(self.expect.path),
+                    None,
+                    "valve",
+                    f"the CANopen node {self.node_id} is not a {self.expect.id}: "
+                    + "; ".join(problems),
+                )
             )
+        part = self.part_mismatch(ident)
+        if part:
+            found.append(part)
+        if found:
+            raise SpecError(found)
         log.info("valve identity %s", ident)
+
+    def part_mismatch(self, ident: p.Identity) -> Problem | None:
+        """Where the identity read differs from the parts table's for the run's part
+        (at the table's file, line and key; expected vs read), or None."""
+        wrong = [
+            f"{label} expected 0x{int(self.part[k]):08X}, read 0x{getattr(ident, k):08X}"
+            for k, label in (("vendor_id", "vendor id"), ("product_code", "product code"))
+            if k in self.part and int(self.part[k]) != getattr(ident, k)
+        ]
+        if not wrong:
+            return None
+        return Problem(
+            str(self.part.get("file", "parts table")),
+            self.part.get("line"),
+            str(self.part.get("key", "canopen")),
+            f"the CANopen node {self.node_id} (device name {ident.name!r}) is not part "
+            f"{self.part.get('part', '?')!r}: " + "; ".join(wrong),
+        )
 
     def _map_pdos(self) -> None:
         """RPDO1: the setpoint 0x6300:01, applied on arrival; TPDO1: the actual value
@@ -445,6 +471,8 @@ class Cia408Valve:
             "state": str(self.state),
             "emergencies": list(self.emergencies),
         }
+        if self.part:
+            d["part_identity"] = dict(self.part)
         if self.identity is not None:
             i = self.identity
             d["identity"] = {

@@ -131,3 +131,34 @@ def test_a_run_by_part_records_it_and_decides_on_the_parts_limits(tmp_path):
     assert (check["min"], check["max"], check["passed"]) == (-0.5, 0.5, False)
     meta = json.loads((Path(res["record_dir"]) / "run.json").read_text())
     assert meta["part"] == "EX-SERVO-40-T" and meta["valve"] == "example-servo-40"
+
+
+def test_a_parts_canopen_identity_is_checked_and_located(tmp_path):
+    """``canopen:`` of an entry: UNSIGNED32 vendor id / product code (YAML hex), refused
+    at its line and key otherwise; a good one is what a digital valve is checked against,
+    with the table's file and line."""
+    good = tmp_path / "parts.yaml"
+    good.write_text(
+        "parts: 1\nentries:\n  - glob: 'X*'\n    valve: example-servo-40\n"
+        "    canopen: {vendor_id: 0x0000029A, product_code: 4711}\n"
+    )
+    part = load_parts(good).match("X1")
+    want = part.expected_identity()
+    assert (want["vendor_id"], want["product_code"]) == (0x29A, 4711)
+    assert (want["file"], want["line"], want["part"]) == (str(good), 5, "X1")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(
+        "parts: 1\nentries:\n  - glob: 'X*'\n    valve: example-servo-40\n"
+        "    canopen:\n      vendor_id: -1\n      product_code: 0x1FFFFFFFF\n"
+        "      prodcut: 1\n"
+        "  - glob: 'Y*'\n    valve: example-servo-40\n    canopen: {}\n"
+    )
+    r = bench("validate", "--part", "X1", "--parts", bad, "--json")
+    assert r.returncode == 2
+    problems = {(p["line"], p["key"]) for p in json.loads(r.stdout)["problems"]}
+    assert (6, "entries[0].canopen.vendor_id") in problems
+    assert (7, "entries[0].canopen.product_code") in problems
+    assert (8, "entries[0].canopen.prodcut") in problems
+    assert (11, "entries[1].canopen") in problems
+    # without canopen: the part states no identity (the valve file's is checked alone)
+    assert load_parts().match("D661-5628C").expected_identity() == {}

@@ -116,3 +116,35 @@ def test_an_emergency_mid_run_faults_the_run_safe_and_closes_the_record(tmp_path
     states = [e["state"] for e in events if e["kind"] == "state"]
     assert states[-2:] == ["safe", "fault"], states
     assert any(e["code"] == 0x8611 for e in events[-1]["device"]["canopen"]["emergencies"])
+
+
+@pytest.mark.realtime
+def test_a_part_whose_identity_differs_is_refused_before_anything_moves(tmp_path):
+    """``bench run --part CODE --device canopen``: the parts table's entry states a
+    product code the served valve does not report — exit 2 at the table's file, line and
+    key, naming expected vs read, before the DAQ is opened or the valve enabled (no
+    acquisition recorded)."""
+    parts = tmp_path / "parts.yaml"
+    parts.write_text(
+        "parts: 1\nentries:\n  - glob: 'EX40*'\n    valve: example-servo-40\n"
+        f"    recipe: {DATA / 'canopen_flow.yaml'}\n"
+        "    canopen: {product_code: 0x12345678}\n"
+    )
+    server, doc = _serve()
+    try:
+        out = tmp_path / "runs"
+        r = subprocess.run(
+            [sys.executable, "-m", "bench.cli", "run", "--part", "EX40-1", "--parts", str(parts),
+             "--device", "canopen", "--rig", str(_rig(tmp_path, doc)),
+             "--nidaq-grpc", f"127.0.0.1:{doc['daq']['port']}", "--no-ui", "--json",
+             "--out", str(out)],
+            cwd=ROOT, capture_output=True, text=True, timeout=300,
+        )  # fmt: skip
+    finally:
+        stop(server)
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    (p,) = json.loads(r.stdout)["problems"]
+    assert (p["file"], p["line"], p["key"]) == (str(parts), 6, "entries[0].canopen"), p
+    assert "product code expected 0x12345678, read 0x" in p["message"], p
+    assert "'EX40-1'" in p["message"] and "example-servo-40" in p["message"], p
+    assert not list(out.rglob("*.h5")), "an acquisition was recorded"
