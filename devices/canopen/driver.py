@@ -186,10 +186,11 @@ class CanopenRig(BaseDevice):
         t_end = time.monotonic() + COVER_WAIT_S
         while (not s.tpdo_sync_s or s.tpdo_sync_s[-1] < t[-1]) and time.monotonic() < t_end:
             time.sleep(self.valve.sync_period_s / 2)
-        n_sp, n_act = len(s.setpoint), len(s.actual)
+        n_sp, n_act = len(s.setpoint_s), len(s.actual)
         data = dict(chunk.data)
         if n_sp:
-            ts = np.asarray(s.sync_s[:n_sp])
+            # each setpoint from the moment its RPDO was sent (applied on arrival)
+            ts = np.asarray(s.setpoint_s[:n_sp])
             k = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, n_sp - 1)
             cmd = np.asarray(s.setpoint[:n_sp], float)[k] / p.FULL_SCALE
             data["command"] = cmd

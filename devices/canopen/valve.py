@@ -36,6 +36,14 @@ STATE_TIMEOUT_S = 0.5
 HEARTBEAT_MISSES = 3
 #: the first heartbeat after connecting must come within [s]
 FIRST_HEARTBEAT_S = 2.0
+#: the setpoint stream's waveform clock advances by at most this many SYNC periods per
+#: SYNC: after a pause of the bench's process the setpoint resumes where it was held and
+#: catches up at 1.25 × the waveform's rate, rather than jumping to its present value (a
+#: step the valve would answer with its step response, which a slow sweep's evaluation
+#: reads as hysteresis). A ramp 25 % faster for the catch-up widens a lag-corrected loop
+#: by 2·0.25·r·τ: 0.06 % of signal at 50 %/s and τ ≈ 2.5 ms (example-servo-40: 2ξ/ω_n
+#: from f_−90 = 110 Hz, plus the DAQ's half sample)
+CATCH_UP = 1.25
 #: SYNCs without their TPDO kept for pairing (a node that skips answers loses its oldest)
 MAX_UNANSWERED = 1000
 #: objects the bench sets itself on open (heartbeat, modes; the PDOs, 0x1400–0x1BFF):
@@ -59,6 +67,10 @@ class Streams:
 
     sync_s: list[float] = field(default_factory=list)
     setpoint: list[int] = field(default_factory=list)
+    #: per setpoint: when its RPDO was sent (the valve applies it on arrival) and the
+    #: waveform's time it is the value of (the stream's own clock) [s from the start]
+    setpoint_s: list[float] = field(default_factory=list)
+    waveform_s: list[float] = field(default_factory=list)
     tpdo_sync_s: list[float] = field(default_factory=list)
     tpdo_arrival_s: list[float] = field(default_factory=list)
     actual: list[int] = field(default_factory=list)
@@ -68,6 +80,17 @@ class Streams:
         """Counts and the SYNC-to-TPDO round trip (p50, p99, max) [ms]."""
         rt = np.asarray(self.tpdo_arrival_s) - np.asarray(self.tpdo_sync_s)
         out: dict[str, Any] = {"syncs": len(self.sync_s), "tpdos": len(self.actual)}
+        if self.setpoint_s:
+            sent = np.asarray(self.setpoint_s)
+            lag = sent - np.asarray(self.waveform_s)
+            gaps = np.diff(sent)
+            out["setpoint_stream"] = {
+                # how far the stream's clock fell behind the DAQ's (a pause of the
+                # bench's process), and the longest time between two setpoints
+                "max_lag_ms": float(lag.max() * 1e3),
+                "final_lag_ms": float(lag[-1] * 1e3),
+                "max_gap_ms": float(gaps.max() * 1e3) if gaps.size else 0.0,
+            }
         if rt.size:
             out["sync_to_tpdo_ms"] = {
                 "p50": float(np.percentile(rt, 50) * 1e3),
@@ -336,23 +359,33 @@ class Cia408Valve:
         self._stop_stream.clear()
         t0 = time.monotonic() if t0 is None else t0
 
+        period = self.sync_period_s
+
         def run() -> None:
             k = 0
+            w = -period  # the stream's own clock: the waveform time last sent [s]
             while not self._stop_stream.is_set():
-                due = t0 + k * self.sync_period_s
+                due = t0 + k * period
                 now = time.monotonic()
                 if due > now:
                     time.sleep(due - now)
                 try:
-                    u = float(render(np.array([time.monotonic() - t0]))[0])
+                    # the waveform's time advances by at most CATCH_UP periods a SYNC:
+                    # after a pause the setpoint resumes where it stopped (held, never a
+                    # jump) and catches up with the DAQ's clock at CATCH_UP × the rate
+                    w = max(0.0, min(time.monotonic() - t0, w + CATCH_UP * period))
+                    u = float(render(np.array([w]))[0])
                     self.write_setpoint(u)
+                    t_sp = time.monotonic()
                     ts = self.sync()
                 except Exception as e:  # the bus gone: the heartbeat check reports it
                     log.warning("setpoint stream: %s", e)
                     return
                 self.streams.sync_s.append(ts - t0)
                 self.streams.setpoint.append(p.to_counts(u))
-                k = max(k + 1, int((time.monotonic() - t0) / self.sync_period_s))
+                self.streams.setpoint_s.append(t_sp - t0)
+                self.streams.waveform_s.append(w)
+                k = max(k + 1, int((time.monotonic() - t0) / period))
 
         self._stream_t0 = t0
         self._stream_thread = threading.Thread(target=run, daemon=True, name="cia408-stream")
