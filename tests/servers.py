@@ -43,3 +43,46 @@ def stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(timeout)
+
+
+class HostSteal:
+    """Watches the host's CPU steal (``/proc/stat``, per CPU, 10 ms ticks) while a timed
+    test runs, from a thread that reads it every 5 ms: ``frozen_ms`` the longest time the
+    hypervisor took one virtual CPU away in one read (benchmarks/host_stalls.py measures
+    the same). On a VM that throttles its virtual CPUs in 100 ms periods, such a freeze
+    stops whatever runs there — a served twin's loop, the bench's receiver — for longer
+    than a real-time budget; a test that compares timed figures then cannot judge them.
+    ``frozen_ms`` 0 where /proc/stat has no steal column (not Linux)."""
+
+    def __init__(self) -> None:
+        import threading
+
+        self.frozen_ms = 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._watch, daemon=True)
+
+    @staticmethod
+    def _steal() -> list[int]:
+        try:
+            with open("/proc/stat") as f:
+                rows = [s.split() for s in f if s.startswith("cpu") and s[3].isdigit()]
+            return [int(r[8]) for r in rows]
+        except (OSError, IndexError, ValueError):
+            return []
+
+    def _watch(self) -> None:
+        prev = self._steal()
+        while not self._stop.wait(0.005):
+            cur = self._steal()
+            if len(cur) == len(prev):
+                grew = [c - p for c, p in zip(cur, prev, strict=True)]
+                self.frozen_ms = max([self.frozen_ms, *(10.0 * g for g in grew)])
+            prev = cur
+
+    def __enter__(self) -> HostSteal:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(timeout=1.0)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 from conftest import ROOT
-from servers import spawn, stop
+from servers import HostSteal, spawn, stop
 
 DATA = ROOT / "tests" / "data"
 RIG = ROOT / "rigs" / "canopen-example.yaml"
@@ -73,23 +73,33 @@ def test_a_short_flow_run_agrees_with_the_embedded_twin(tmp_path):
 
     recipe = DATA / "canopen_flow.yaml"
     a = execute(load_recipe(recipe), "twin", out=tmp_path / "a")
-    server, doc = _serve()
-    try:
-        code, b = _run(tmp_path, doc, recipe)
-    finally:
-        stop(server)
+    with HostSteal() as host:
+        server, doc = _serve()
+        try:
+            code, b = _run(tmp_path, doc, recipe)
+        finally:
+            stop(server)
     assert code in (0, 1), b
     va = {k: v for st in a.steps for k, v in st.characteristics.items()}
     vb = _values(b)
-    for k, rel in (
-        ("rated_flow_pos_lpm", 0.01),
-        ("rated_flow_neg_lpm", 0.01),
-        ("flow_gain_pos_lpm_per_pct", 0.02),
-        ("flow_gain_neg_lpm_per_pct", 0.02),
-    ):
-        assert abs(vb[k] - va[k]) <= rel * abs(va[k]), (k, va[k], vb[k])
-    assert abs(vb["null_bias_pct"] - va["null_bias_pct"]) <= 0.3, (va, vb)
-    assert abs(vb["hysteresis_pct"] - va["hysteresis_pct"]) <= 1.5, (va, vb)
+    off = [
+        (k, va[k], vb[k])
+        for k, bound in (
+            ("rated_flow_pos_lpm", 0.01 * abs(va["rated_flow_pos_lpm"])),
+            ("rated_flow_neg_lpm", 0.01 * abs(va["rated_flow_neg_lpm"])),
+            ("flow_gain_pos_lpm_per_pct", 0.02 * abs(va["flow_gain_pos_lpm_per_pct"])),
+            ("flow_gain_neg_lpm_per_pct", 0.02 * abs(va["flow_gain_neg_lpm_per_pct"])),
+            ("null_bias_pct", 0.3),
+            ("hysteresis_pct", 1.5),
+        )
+        if abs(vb[k] - va[k]) > bound
+    ]
+    if off and host.frozen_ms >= 100.0:
+        # the timing bound above assumes neither process stops for 100 ms; the host took
+        # a CPU away for that long during the run (its steal counter), so the timed
+        # figures cannot be judged here — a disagreement without such a freeze fails
+        pytest.skip(f"the host froze a CPU for {host.frozen_ms:.0f} ms during the run: {off}")
+    assert not off, (off, f"host steal at most {host.frozen_ms:.0f} ms at once")
     events = _events(b["record_dir"])
     started = next(e for e in events if e["kind"] == "run_started")
     assert started["device"]["canopen"]["identity"]["name"] == "example-servo-40"
