@@ -14,6 +14,9 @@ from conftest import ROOT, bench, short_flow_recipe
 
 from bench.orders import add_note, read_order
 
+# one worker builds this module's shared runs once (pyproject: --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("orders")
+
 
 @pytest.fixture(scope="module")
 def order(tmp_path_factory):

@@ -17,6 +17,9 @@ from conftest import BROWSER, DRIVER, ROOT, bench
 
 from bench.report import QUIET_BROWSER_FLAGS
 
+# one worker builds this module's shared runs once (pyproject: --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("qa")
+
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):

@@ -18,6 +18,9 @@ from bench.outcome import Outcome
 from bench.record import RecordError, RunRecord, find_run
 from procedures import PROCEDURES
 
+# one worker builds this module's shared runs once (pyproject: --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("record")
+
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):

@@ -44,6 +44,9 @@ from twin.response import step_time  # noqa: E402
 from twin.solver import Twin  # noqa: E402
 from twin.valvefile import list_valves, load_valve  # noqa: E402
 
+# one worker builds this module's shared runs once (pyproject: --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("fmu")
+
 FITTED = ROOT / "tests" / "data" / "fitted-servo-40.yaml"
 VALVES = [p.stem for p in list_valves()] + [str(FITTED)]
 
