@@ -19,7 +19,9 @@ from dbruns import SHORT, clone, run
 from dbserver import shared_server, start_cluster
 
 psycopg = pytest.importorskip("psycopg")
-pytestmark = pytest.mark.postgres
+# one worker runs them all (pyproject: --dist loadgroup): some stop and restart the
+# shared server, which would cut another test's connections in the middle of its work
+pytestmark = [pytest.mark.postgres, pytest.mark.xdist_group("postgres")]
 
 from bench.record.db import migrations  # noqa: E402
 
