@@ -187,12 +187,21 @@ class CanopenRig(BaseDevice):
         while (not s.tpdo_sync_s or s.tpdo_sync_s[-1] < t[-1]) and time.monotonic() < t_end:
             time.sleep(self.valve.sync_period_s / 2)
         n_sp, n_act = len(s.setpoint_s), len(s.actual)
+        n_held = min(len(s.held), n_act)
         data = dict(chunk.data)
-        if n_sp:
-            # each setpoint from the moment its RPDO was sent (applied on arrival)
+        cmd = None
+        if n_held:
+            # the setpoint the valve reported holding at each SYNC, from that SYNC on:
+            # the command the flow follows, wherever the setpoint was on its way
+            th = np.asarray(s.tpdo_sync_s[:n_held])
+            k = np.clip(np.searchsorted(th, t, side="right") - 1, 0, n_held - 1)
+            cmd = np.asarray(s.held[:n_held], float)[k] / p.FULL_SCALE
+        elif n_sp:
+            # a valve that cannot report it: each setpoint from its RPDO's send
             ts = np.asarray(s.setpoint_s[:n_sp])
             k = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, n_sp - 1)
             cmd = np.asarray(s.setpoint[:n_sp], float)[k] / p.FULL_SCALE
+        if cmd is not None:
             data["command"] = cmd
             data["command_signal"] = np.asarray(self.signal.from_relative(cmd), float)
         if n_act:

@@ -268,9 +268,11 @@ def objects(identity: Identity, node_id_relative: bool = True) -> list[Entry | G
             Entry(TPDO1_COMM, 5, "Event timer", UNSIGNED16, "rw", 0),
         )),
         Group(TPDO1_MAP, "TPDO1 mapping parameter", 9, (
-            _u8(TPDO1_MAP, 2, "rw"),
+            _u8(TPDO1_MAP, 3, "rw"),
             Entry(TPDO1_MAP, 1, "Mapped object 1", UNSIGNED32, "rw", (ACTUAL << 16) | 0x0110),
             Entry(TPDO1_MAP, 2, "Mapped object 2", UNSIGNED32, "rw", (STATUS_WORD << 16) | 0x10),
+            # the setpoint the valve holds at the SYNC: the command the bench records
+            Entry(TPDO1_MAP, 3, "Mapped object 3", UNSIGNED32, "rw", (SETPOINT << 16) | 0x0110),
         )),
         Entry(CONTROL_WORD, None, "Device control word", UNSIGNED16, "rw", 0, pdo=True),
         Entry(STATUS_WORD, None, "Device status word", UNSIGNED16, "ro", 0, pdo=True),

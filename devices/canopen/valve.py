@@ -75,6 +75,10 @@ class Streams:
     tpdo_arrival_s: list[float] = field(default_factory=list)
     actual: list[int] = field(default_factory=list)
     status: list[int] = field(default_factory=list)
+    #: per TPDO: the setpoint the valve held at its SYNC (0x6300:01 mapped into the
+    #: TPDO) [counts]; empty when the valve cannot map it (``held_note`` says so)
+    held: list[int] = field(default_factory=list)
+    held_note: str = ""
 
     def summary(self) -> dict[str, Any]:
         """Counts and the SYNC-to-TPDO round trip (p50, p99, max) [ms]."""
@@ -91,11 +95,44 @@ class Streams:
                 "final_lag_ms": float(lag[-1] * 1e3),
                 "max_gap_ms": float(gaps.max() * 1e3) if gaps.size else 0.0,
             }
+        out["command_source"] = self.held_note or "the valve's setpoint 0x6300:01 per SYNC"
+        if self.held and self.setpoint_s:
+            out["held_vs_sent"] = self._held_vs_sent()
         if rt.size:
             out["sync_to_tpdo_ms"] = {
                 "p50": float(np.percentile(rt, 50) * 1e3),
                 "p99": float(np.percentile(rt, 99) * 1e3),
                 "max": float(rt.max() * 1e3),
+            }
+        return out
+
+    def _held_vs_sent(self) -> dict[str, Any]:
+        """How the setpoint the valve reported held differs from the one sent, each held
+        from its SYNC (reported) or its RPDO's send (sent): the largest difference [% of
+        stroke] and, per SYNC, how long since the RPDO of the value reported was sent
+        (its p50, p99, max; the setpoint's way into the valve plus up to a period) [ms]."""
+        n = min(len(self.held), len(self.tpdo_sync_s))
+        ts = np.asarray(self.tpdo_sync_s[:n])
+        held = np.asarray(self.held[:n])
+        sent_t = np.asarray(self.setpoint_s)
+        sent = np.asarray(self.setpoint[: len(sent_t)])
+        k = np.clip(np.searchsorted(sent_t, ts, side="right") - 1, 0, len(sent) - 1)
+        diff = np.abs(held - sent[k]) / p.FULL_SCALE * 100.0
+        # the newest RPDO sent by the SYNC whose value is the one reported
+        age = []
+        for j in range(n):
+            m = k[j]
+            while m > 0 and sent[m] != held[j] and ts[j] - sent_t[m] < 1.0:
+                m -= 1
+            if sent[m] == held[j]:
+                age.append(ts[j] - sent_t[m])
+        a = np.asarray(age) * 1e3
+        out: dict[str, Any] = {"max_diff_pct": float(diff.max()) if n else 0.0}
+        if a.size:
+            out["age_ms"] = {
+                "p50": float(np.percentile(a, 50)),
+                "p99": float(np.percentile(a, 99)),
+                "max": float(a.max()),
             }
         return out
 
@@ -139,6 +176,7 @@ class Cia408Valve:
         self._stop_stream = threading.Event()
         self._stream_thread: threading.Thread | None = None
         self._setpoint = 0.0
+        self.held_note = ""  # why the TPDO does not carry the held setpoint, if it does not
         self._last_sync = 0.0
         self._syncs: deque[float] = deque()  # SYNCs sent whose TPDO has not come yet
         self._opened = False
@@ -269,11 +307,29 @@ class Cia408Valve:
         tx.clear()
         tx.add_variable(p.ACTUAL, 1)
         tx.add_variable(p.STATUS_WORD)
+        self.held_note = ""
+        if self._mappable(p.SETPOINT, 1):  # the setpoint the valve holds, per SYNC
+            tx.add_variable(p.SETPOINT, 1)
+        else:
+            self.held_note = (
+                f"the EDS {self.eds} does not let 0x6300:01 be mapped into a TPDO: the "
+                "record's command is the setpoint sent"
+            )
+            log.warning("%s", self.held_note)
         tx.trans_type = 1
         tx.enabled = True
         node.rpdo.save()
         node.tpdo.save()
         tx.add_callback(self._on_tpdo)
+
+    def _mappable(self, index: int, sub: int) -> bool:
+        """Whether the EDS lets ``index:sub`` be mapped into a PDO (its PDOMapping=1)."""
+        try:
+            obj = self.node.object_dictionary[index]
+            var = obj[sub] if hasattr(obj, "values") else obj
+            return bool(var.pdo_mappable)
+        except KeyError:
+            return False
 
     # ---- the state machine -----------------------------------------------------------------
     @property
@@ -348,7 +404,7 @@ class Cia408Valve:
             time.sleep(0.005)
         with self._lock:
             self._syncs.clear()
-        self.streams = Streams()
+        self.streams = Streams(held_note=getattr(self, "held_note", ""))
         return self.streams
 
     def start_stream(self, render: Any, t0: float | None = None) -> Streams:
@@ -410,6 +466,8 @@ class Cia408Valve:
                 answers = self._syncs.popleft() if self._syncs else self._last_sync
             s.tpdo_sync_s.append(answers - t0)
             s.tpdo_arrival_s.append(time.monotonic() - t0)
+            if len(pdo) > 2:  # the setpoint held at the SYNC, before the actual value
+                s.held.append(int(pdo[2].raw))
             s.actual.append(actual)
             s.status.append(status)
         self._actual = actual

@@ -112,7 +112,9 @@ class Cia408Node:
         self._hist_lock = threading.Lock()
         self._hist_t: list[float] = []  # when each spool command was set (monotonic)
         self._hist_u: list[float] = []
-        self._tpdo_due: list[tuple[float, Any]] = []  # SYNC-triggered TPDOs to sample
+        # SYNC-triggered TPDOs to sample: the SYNC's time, the PDO, the setpoint (0x6300:01)
+        # the node held at that SYNC
+        self._tpdo_due: list[tuple[float, Any, bytes]] = []
         self._last_wake = 0.0
         device.valve_setpoint_at = self._setpoint_at
         device.after_wake = self._after_wake
@@ -435,15 +437,17 @@ class Cia408Node:
             self._configure_pdos()
         n = self.counters["sync"]
         now = time.monotonic()
+        with self._lock:  # the setpoint held at this SYNC: as received, applied
+            held = bytes(self.node.get_data(p.SETPOINT, 1))
         advancing = now - self._last_wake < WAKE_GAP_S
         for pdo in self.node.tpdo.map.values():
             tt = pdo.trans_type
             if pdo.enabled and tt is not None and 1 <= tt <= 240 and n % tt == 0:
                 if advancing:  # sampled once the twin's state is that of the SYNC's time
                     with self._lock:
-                        self._tpdo_due.append((now, pdo))
+                        self._tpdo_due.append((now, pdo, held))
                 else:
-                    self._transmit(pdo)
+                    self._transmit(pdo, held)
 
     def _after_wake(self, wall: float) -> None:
         """The twin's state now belongs to monotonic time ``wall``: the TPDOs of the
@@ -453,19 +457,24 @@ class Cia408Node:
 
     def _send_due(self, wall: float) -> None:
         with self._lock:
-            due = [pdo for t, pdo in self._tpdo_due if t <= wall]
-            self._tpdo_due = [(t, pdo) for t, pdo in self._tpdo_due if t > wall]
-        for pdo in due:
+            due = [(pdo, held) for t, pdo, held in self._tpdo_due if t <= wall]
+            self._tpdo_due = [d for d in self._tpdo_due if d[0] > wall]
+        for pdo, held in due:
             try:
-                self._transmit(pdo)
+                self._transmit(pdo, held)
             except Exception:
                 log.exception("TPDO")
 
-    def _transmit(self, pdo: Any) -> None:
-        """Fill a TPDO from the object dictionary (read callbacks included) and send it."""
+    def _transmit(self, pdo: Any, held: bytes | None = None) -> None:
+        """Fill a TPDO from the object dictionary (read callbacks included) and send it;
+        a mapped setpoint 0x6300:01 is ``held``, the one the node held at the SYNC the
+        TPDO answers (not a later one received while the TPDO waited for the twin)."""
         with self._lock:
             for var in pdo.map:
-                var.set_data(self.node.get_data(var.index, var.subindex))
+                if held is not None and (var.index, var.subindex) == (p.SETPOINT, 1):
+                    var.set_data(held)
+                else:
+                    var.set_data(self.node.get_data(var.index, var.subindex))
         pdo.transmit()
         self.counters["tpdo"] += 1
 
