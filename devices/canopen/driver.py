@@ -272,15 +272,16 @@ def build(setup: RunSetup, options: DeviceOptions) -> CanopenRig:
 
 def _generated_eds(setup: RunSetup) -> str:
     """The EDS of the recipe's valve as the twin's node has it (a file in the temp
-    folder, named by the valve and its file's hash)."""
+    folder, named by the valve and the EDS text's hash: a newer profile's EDS is never
+    read from an older one's file)."""
+    import hashlib
     import tempfile
     from pathlib import Path
 
     ident = p.Identity.of(setup.valve)
-    path = (
-        Path(tempfile.gettempdir())
-        / f"valvebench-{setup.valve.id}-{setup.valve.text_hash[:12]}.eds"
-    )
+    text = p.eds_text(ident, setup.valve.manufacturer, setup.valve.model)
+    digest = hashlib.sha256(text.encode()).hexdigest()[:12]
+    path = Path(tempfile.gettempdir()) / f"valvebench-{setup.valve.id}-{digest}.eds"
     if not path.exists():
-        path.write_text(p.eds_text(ident, setup.valve.manufacturer, setup.valve.model))
+        path.write_text(text)
     return str(path)

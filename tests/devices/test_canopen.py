@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import ROOT
 from servers import spawn, stop
@@ -236,6 +237,15 @@ def test_the_bench_driver_opens_checks_and_snapshots():
             v.stop_stream()
             assert len(streams.actual) > 20
             assert abs(streams.actual[-1] - 4096) <= 164  # 1 % of stroke, as above
+            # TPDO1 carries the setpoint the node held at each SYNC (6 bytes): the
+            # record's command; each TPDO's is the one sent with its SYNC (the RPDO
+            # precedes the SYNC on the bus), exactly
+            assert len(v.node.tpdo[1].map) == 3 and not v.held_note
+            assert len(streams.held) == len(streams.actual)
+            assert streams.held[-1] == 4096
+            summary = streams.summary()
+            assert summary["command_source"] == "the valve's setpoint 0x6300:01 per SYNC"
+            assert summary["held_vs_sent"]["max_diff_pct"] == 0.0
             assert v.problem() is None
             v.node.sdo[0x6324][1].raw = 10
         finally:
@@ -249,6 +259,50 @@ def test_the_bench_driver_opens_checks_and_snapshots():
             assert _status(node) & 0x7 == 0x1  # DISABLED
         finally:
             net.disconnect()
+    finally:
+        stop(server)
+
+
+@pytest.mark.realtime
+def test_a_valve_that_cannot_map_its_setpoint_records_the_one_sent(tmp_path):
+    """An EDS whose 0x6300:01 is not PDO-mappable (PDOMapping=0): the bench maps only the
+    actual value and status word into TPDO1, says so (``held_note``, the streams'
+    ``command_source``), and the record's command is the setpoint sent."""
+    from devices.canopen.driver import CanopenRig
+    from devices.canopen.valve import Cia408Valve
+
+    def no_map(text: str) -> str:
+        head, _, tail = text.partition("[6300sub1]")
+        body, sep, rest = tail.partition("\n\n")
+        return head + "[6300sub1]" + body.replace("PDOMapping=1", "PDOMapping=0") + sep + rest
+
+    eds = _eds(tmp_path, no_map)
+    server, doc = _serve()
+    try:
+        v = _valve(doc, VALVE)
+        v = Cia408Valve(v.bus_config, v.node_id, eds, v.expect, heartbeat_ms=100)
+        v.open()
+        try:
+            assert len(v.node.tpdo[1].map) == 2
+            assert "0x6300:01" in v.held_note and str(eds) in v.held_note
+            streams = v.new_stream()
+            v.start_stream(lambda t: 0.0 * t + 0.25)
+            time.sleep(0.3)
+            v.stop_stream()
+            assert streams.held == [] and len(streams.actual) > 10
+            assert "setpoint sent" in streams.summary()["command_source"]
+        finally:
+            v.close()
+        # the merge takes the sent setpoints for the chunk's command
+        from core.signals import SignalRange
+        from devices.base import Chunk
+
+        signal = SignalRange.from_dict({"kind": "voltage", "min": -10, "max": 10})
+        rig = CanopenRig(v, None, None, signal)  # type: ignore[arg-type]  # only merging
+        t = np.linspace(0.05, streams.tpdo_sync_s[-1], 20)
+        merged = rig._merge(Chunk(0, t, {}), streams, wait=False)
+        assert np.all(merged.data["command"] == 0.25)
+        assert np.allclose(merged.data["command_signal"], 2.5)
     finally:
         stop(server)
 
