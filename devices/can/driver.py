@@ -8,6 +8,18 @@ encoded and decoded with cantools from ``rig.dbc``.
 Detects and reports: sequence gaps in the measurement stream, a stale heartbeat
 (STATUS older than 100 ms → DeviceFault), the DAQ's fault bits, raw values at the ends of
 their range. Unknown ids, wrong lengths and garbage are counted and logged, never a crash.
+
+Heartbeat age: the bench's monotonic time now minus the receive time of the newest STATUS
+frame, judged after every frame already received has been taken in. The receive time is
+the frame's own ``Message.timestamp`` (python-can's convention: seconds of the wall clock,
+``time.time()``; socketcan: the kernel's receive time; socketcand: the server's frame
+time), converted to ``time.monotonic()`` by the wall-to-monotonic offset at the moment
+the frame is taken in. A stamp of 0/None/non-finite, or one more than STAMP_TRUST_S from
+the arrival (another host's or a hardware clock), is replaced by the arrival time; a stamp
+after its arrival is clamped to it. When the age seen exceeds the limit, the watchdog
+first waits (at most DRAIN_WAIT_S) for the receiver to take every frame pending, then
+judges again: heartbeats that sat unread while the host froze the bench are not the DAQ's
+silence; a DAQ that fell silent has no newer heartbeat pending and still faults.
 """
 
 from __future__ import annotations
@@ -77,6 +89,14 @@ RESEND_ATTEMPTS = 3
 #: a value within this share of its DBC signal's end is "raw value out of range": the
 #: DAQ saturated it (sensor or ADC over range)
 RAW_END = 0.999
+#: a frame stamp further than this from the frame's arrival is not in the bench's wall
+#: clock (another host's, a hardware counter): the arrival time stands for it [s]
+STAMP_TRUST_S = 1.0
+#: how long the watchdog waits for the receiver to take the frames pending before it
+#: judges a stale-looking heartbeat: half the limit, so a receiver still busy after it is
+#: judged on what it has (fail safe), and a real silence faults within limit + period +
+#: the receiver's 10 ms poll (nothing is pending then) [s]
+DRAIN_WAIT_S = HEARTBEAT_LIMIT_S / 2
 
 
 class CanDaq(BaseDevice):
@@ -109,8 +129,11 @@ class CanDaq(BaseDevice):
         self.bus: can.BusABC | None = None
         self.status: dict[str, Any] = {}
         self.monitor: dict[str, Any] = {}
-        self._last_status = 0.0  # time.monotonic() the newest STATUS was taken in
+        self._last_status = 0.0  # time.monotonic() the newest STATUS was received (stamp)
         self._drained = 0.0  # time.monotonic() the receiver last found nothing waiting
+        #: guards the two above and ``status``; notified when the receiver has drained
+        self._rx_cond = threading.Condition()
+        self._untrusted_logged = False
         self._meas: queue.Queue[tuple[str, dict[str, Any]]] = queue.Queue()
         self._pongs: queue.Queue[tuple[int, float]] = queue.Queue()
         self._stop = threading.Event()
@@ -212,10 +235,12 @@ class CanDaq(BaseDevice):
             try:
                 msg = self.bus.recv(timeout=0) if self.bus else None
                 if msg is None:
-                    self._drained = time.monotonic()
+                    self._mark_drained()
                     msg = self.bus.recv(timeout=0.01) if self.bus else None
+                    if msg is None:  # nothing came for 10 ms: caught up again
+                        self._mark_drained()
             except Exception as e:
-                self._drained = time.monotonic()  # nothing more will come from it
+                self._mark_drained()  # nothing more will come from it
                 self.counters["bus_errors"] += 1
                 log.warning("CAN receive error: %s", e)
                 time.sleep(0.05)
@@ -238,14 +263,40 @@ class CanDaq(BaseDevice):
                 continue
             self.counters["frames"] += 1
             if name == "STATUS":
-                self.status = sig
-                self._last_status = time.monotonic()
+                stamp = self._stamp(msg.timestamp)
+                with self._rx_cond:
+                    self.status = sig
+                    self._last_status = max(self._last_status, stamp)
             elif name.startswith("MONITOR"):
                 self.monitor.update(sig)
             elif name.startswith(("MEAS_", "BLK_")) or name == "ACQ_DONE":
                 self._meas.put((name, sig))
             elif name == "PONG":
                 self._pongs.put((sig["PONG_COUNTER"], time.perf_counter()))
+
+    def _mark_drained(self) -> None:
+        with self._rx_cond:
+            self._drained = time.monotonic()
+            self._rx_cond.notify_all()
+
+    def _stamp(self, timestamp: float | None) -> float:
+        """A received frame's receive time in ``time.monotonic()`` [s]: its wall-clock
+        ``timestamp`` converted, or its arrival now where that cannot be trusted."""
+        arrival = time.monotonic()
+        if not timestamp or not math.isfinite(timestamp):
+            return arrival
+        stamp = timestamp - (time.time() - arrival)
+        if abs(stamp - arrival) > STAMP_TRUST_S:
+            self.counters["untrusted_stamps"] += 1
+            if not self._untrusted_logged:
+                self._untrusted_logged = True
+                log.warning(
+                    "CAN frame stamps are %.3f s off the bench's clock: the heartbeat is "
+                    "judged by arrival time",
+                    stamp - arrival,
+                )
+            return arrival
+        return min(stamp, arrival)
 
     @property
     def status_state(self) -> str:
@@ -268,16 +319,18 @@ class CanDaq(BaseDevice):
             ) from e
 
     def status_age(self) -> float:
-        """Age of the newest STATUS frame [s], judged on what the receiver has caught up
-        with: from taking that frame in to the last moment nothing else was waiting on the
-        bus. Frames still queued behind a busy host are not the DAQ's silence; but a
-        receiver that has not caught up for the whole timeout counts it all (fail safe)."""
-        if not self._last_status:
-            return math.inf
-        now = time.monotonic()
-        if now - self._drained > HEARTBEAT_LIMIT_S:
-            return now - self._last_status
-        return max(0.0, self._drained - self._last_status)
+        """Age of the newest STATUS frame [s]: now minus its receive time (its own stamp,
+        see the module's docstring), both ``time.monotonic()``. An age over the limit is
+        judged again once the receiver has taken every frame pending (waiting at most
+        DRAIN_WAIT_S): heartbeats queued while the host froze the bench are not the
+        DAQ's silence; a receiver that does not catch up is judged on what it has."""
+        with self._rx_cond:
+            woke = time.monotonic()
+            if woke - self._last_status > HEARTBEAT_LIMIT_S:
+                self._rx_cond.wait_for(lambda: self._drained >= woke, timeout=DRAIN_WAIT_S)
+            if not self._last_status:
+                return math.inf
+            return max(0.0, time.monotonic() - self._last_status)
 
     def _check_alive(self) -> None:
         age = self.status_age()

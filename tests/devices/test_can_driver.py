@@ -5,6 +5,7 @@ recipes unchanged, python-can's own bus arguments."""
 from __future__ import annotations
 
 import json
+import math
 import threading
 import time
 from pathlib import Path
@@ -109,6 +110,112 @@ def _ages_while(dev: CanDaq, duration_s: float) -> list[float]:
     return ages
 
 
+def _status_daq(channel: str, period_s: float):
+    """A DAQ stub on the virtual bus that sends STATUS every ``period_s`` until its event
+    is cleared; python-can's virtual bus stamps each frame with the send's time.time().
+    Returns (running event, list of the time.monotonic() of each send)."""
+    bus = can.Bus(interface="virtual", channel=channel)
+    running = threading.Event()
+    running.set()
+    sent: list[float] = []
+
+    def loop() -> None:
+        hb = 0
+        try:
+            while running.is_set():
+                hb = (hb + 1) & 0xFF
+                bus.send(
+                    message(
+                        "STATUS",
+                        ST_STATE=1,
+                        ST_CIRCUIT=0,
+                        ST_FAULTS=0,
+                        ST_HEARTBEAT=hb,
+                        ST_OIL_TEMP=40.0,
+                        ST_SUPPLY=0.0,
+                    )
+                )
+                sent.append(time.monotonic())
+                time.sleep(period_s)
+        finally:
+            bus.shutdown()
+
+    threading.Thread(target=loop, daemon=True).start()
+    return running, sent
+
+
+@pytest.mark.realtime
+def test_heartbeats_unread_while_the_bench_froze_are_not_a_stale_heartbeat():
+    """The bench frozen 150 ms (its receiver held on its lock, the watchdog asleep) while
+    the DAQ kept its 10 ms heartbeat: when the watchdog wakes it first lets the receiver
+    take the frames pending, and judges the newest one's own stamp, ~10 ms old: no fault.
+    The age of the newest STATUS taken in before the freeze would be ≥ 150 ms."""
+    channel = "vt-frozen-bench"
+    running, _sent = _status_daq(channel, 0.01)
+    dev = CanDaq("virtual", channel)
+    try:
+        dev.open()
+        for _ in range(3):
+            with dev._rx_cond:  # the receiver blocks on its next STATUS
+                time.sleep(0.15)
+            dev._check_alive()  # no DeviceFault
+            assert dev.health().ok
+    finally:
+        running.clear()
+        dev.close()
+
+
+@pytest.mark.realtime
+def test_heartbeats_that_stop_fault_within_the_limit():
+    """The DAQ falls silent: no newer heartbeat is pending, the fault fires once the
+    newest one's stamp is older than the limit, and before limit + the watchdog's 20 ms
+    period + the receiver's 10 ms poll + 30 ms of scheduling on a loaded 2-core host.
+    The silence begins while the bench is frozen (80 ms, the DAQ stops 10 ms into it):
+    the age counts from the last heartbeat's stamp, not from its late arrival (which
+    would put the fault ≥ 170 ms after the last heartbeat)."""
+    from devices.base import HEARTBEAT_LIMIT_S
+
+    for frozen in (False, True):
+        channel = f"vt-silent-{frozen}"
+        running, sent = _status_daq(channel, 0.01)
+        dev = CanDaq("virtual", channel)
+        try:
+            dev.open()
+            time.sleep(0.05)
+            if frozen:
+                with dev._rx_cond:
+                    time.sleep(0.01)
+                    running.clear()
+                    time.sleep(0.07)
+            else:
+                running.clear()
+            while True:
+                try:
+                    dev._check_alive()
+                except DeviceFault as e:
+                    faulted = time.monotonic()
+                    assert "heartbeat stale" in str(e)
+                    break
+                time.sleep(0.02)  # the watchdog's period in _receive_stream
+            late = faulted - sent[-1]
+            assert late > HEARTBEAT_LIMIT_S
+            assert late < HEARTBEAT_LIMIT_S + 0.02 + 0.01 + 0.03, late
+        finally:
+            running.clear()
+            dev.close()
+
+
+def test_a_frame_stamp_of_zero_or_from_another_clock_is_judged_by_arrival():
+    dev = CanDaq("virtual", "vt-stamps")
+    now = time.monotonic()
+    for bad in (0.0, None, math.nan, time.time() - 3600, time.time() + 3600):
+        assert dev._stamp(bad) == pytest.approx(now, abs=0.05)
+    assert dev.counters["untrusted_stamps"] == 2
+    # a stamp 50 ms ago in the wall clock is 50 ms ago in the monotonic one
+    assert dev._stamp(time.time() - 0.05) == pytest.approx(time.monotonic() - 0.05, abs=0.01)
+    assert dev._stamp(time.time() + 0.05) <= time.monotonic()  # never after its arrival
+
+
 @pytest.mark.realtime
 def test_statuses_queued_behind_a_busy_receiver_are_not_a_stale_heartbeat(monkeypatch):
     """The receiver held up for 70 ms (a collector pause, a slow host): the statuses the
@@ -153,11 +260,12 @@ def test_statuses_queued_behind_a_busy_receiver_are_not_a_stale_heartbeat(monkey
     try:
         dev.open()
         wait_until(lambda: dev.status_age() < 0.03, what="a fresh status")
-        stall["s"] = 0.07
+        stall["s"] = 0.05
         ages = _ages_while(dev, 0.4)
-        # one status period (20 ms) + the receiver's 10 ms idle poll + scheduling; the
-        # wall-clock age since the last status taken in would have reached 70–90 ms
-        assert max(ages) < 0.045
+        # the newest status taken in ages while the receiver is held: 50 ms + one status
+        # period (20 ms) + scheduling, under the limit; once it caught up, fresh again
+        assert max(ages) < cd.HEARTBEAT_LIMIT_S
+        assert ages[-1] < 0.045
         assert "heartbeat_stale" not in dev.health().faults
         stall["s"] = 0.15
         assert max(_ages_while(dev, 0.3)) > cd.HEARTBEAT_LIMIT_S
