@@ -269,7 +269,11 @@ class SensorBank:
         if self.erring:
             x = x * self.gain + self.offset
         if rng is not None and self.noisy:
-            x = x + rng.standard_normal(x.shape) * self.noise
+            # drawn sample by sample (all sensors of sample 0, then of sample 1, …), so a
+            # record's noise does not depend on the blocks it was measured in (a paced twin
+            # measures 1 ms at a time, a catching-up one more, an unpaced one its chunks)
+            draws = rng.standard_normal(x.shape[::-1]).T if x.ndim == 2 else None
+            x = x + (rng.standard_normal(x.shape) if draws is None else draws) * self.noise
         s = self.sig_min + (x - self.low) / self.span * self.sig_span
         np.clip(s, self.sig_min, self.sig_max, out=s)
         if self.quantised:
