@@ -148,6 +148,31 @@ def runs_page(
     return page("Runs", form + table + f"<div class='pages'>{''.join(nav)}</div>" + trend, "runs")
 
 
+def filter_form(
+    action: str,
+    filters: Mapping[str, Any],
+    benches: Sequence[str],
+    dates: bool = False,
+    button_id: str | None = None,
+) -> str:
+    """The filter form of a page across runs (valve, serial, bench, procedure; with
+    ``dates`` also since and until), submitting to ``action`` by GET."""
+    fields = (
+        _field("valve", filters.get("valve"), "valve")
+        + _field("serial", filters.get("serial"), "serial")
+        + _select("bench", benches, filters.get("bench"), "bench")
+        + _field("procedure", filters.get("procedure"), "procedure")
+    )
+    if dates:
+        fields += _field("since", filters.get("since"), "since", "date")
+        fields += _field("until", filters.get("until"), "until", "date")
+    button = f" id='{esc(button_id)}'" if button_id else ""
+    return (
+        f"<form class='filters' method='get' action='{action}'>{fields}"
+        f"<button type='submit'{button}>filter</button></form>"
+    )
+
+
 def trend_page(
     t: Trend,
     filters: Mapping[str, Any],
@@ -156,14 +181,7 @@ def trend_page(
 ) -> str:
     """One characteristic across runs: the plot with its limits, then the values."""
     name = t.characteristic
-    form = (
-        f"<form class='filters' method='get' action='/trend/{quote(name)}'>"
-        + _field("valve", filters.get("valve"), "valve")
-        + _field("serial", filters.get("serial"), "serial")
-        + _select("bench", benches, filters.get("bench"), "bench")
-        + _field("procedure", filters.get("procedure"), "procedure")
-        + "<button type='submit'>filter</button></form>"
-    )
+    form = filter_form(f"/trend/{quote(name)}", filters, benches)
     head = (
         "<tr><th>date</th><th>run</th><th>bench</th><th>serial</th><th>valve</th>"
         f"<th>value ± U [{esc(t.unit)}]</th><th>min</th><th>max</th><th>result</th>"

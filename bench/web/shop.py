@@ -21,7 +21,7 @@ from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 from urllib.parse import quote
 
-from .pages import _field, _select, esc, num, page, when
+from .pages import esc, filter_form, num, page, when
 
 if TYPE_CHECKING:
     from ..orders import OrderReport
@@ -110,16 +110,7 @@ def spc_page(cap: Capability, filters: Mapping[str, Any], benches: Sequence[str]
     """One characteristic's capability: the figures, the U note (and the figures with U
     taken out of the spread), the individuals chart, the first-pass yield, the Pareto."""
     name = cap.characteristic
-    form = (
-        f"<form class='filters' method='get' action='/spc/{quote(name)}'>"
-        + _field("valve", filters.get("valve"), "valve")
-        + _field("serial", filters.get("serial"), "serial")
-        + _select("bench", benches, filters.get("bench"), "bench")
-        + _field("procedure", filters.get("procedure"), "procedure")
-        + _field("since", filters.get("since"), "since", "date")
-        + _field("until", filters.get("until"), "until", "date")
-        + "<button type='submit' id='apply'>filter</button></form>"
-    )
+    form = filter_form(f"/spc/{quote(name)}", filters, benches, dates=True, button_id="apply")
     unit = f" {cap.unit}" if cap.unit else ""
     f3 = lambda v: "—" if v is None else f"{v:.3f}"  # noqa: E731
     figures = (

@@ -110,6 +110,19 @@ def _ages_while(dev: CanDaq, duration_s: float) -> list[float]:
     return ages
 
 
+def _idle_status(heartbeat: int) -> can.Message:
+    """An idle DAQ's STATUS frame: ready, no circuit, no faults, no supply."""
+    return message(
+        "STATUS",
+        ST_STATE=1,
+        ST_CIRCUIT=0,
+        ST_FAULTS=0,
+        ST_HEARTBEAT=heartbeat,
+        ST_OIL_TEMP=40.0,
+        ST_SUPPLY=0.0,
+    )
+
+
 def _status_daq(channel: str, period_s: float):
     """A DAQ stub on the virtual bus that sends STATUS every ``period_s`` until its event
     is cleared; python-can's virtual bus stamps each frame with the send's time.time().
@@ -124,17 +137,7 @@ def _status_daq(channel: str, period_s: float):
         try:
             while running.is_set():
                 hb = (hb + 1) & 0xFF
-                bus.send(
-                    message(
-                        "STATUS",
-                        ST_STATE=1,
-                        ST_CIRCUIT=0,
-                        ST_FAULTS=0,
-                        ST_HEARTBEAT=hb,
-                        ST_OIL_TEMP=40.0,
-                        ST_SUPPLY=0.0,
-                    )
-                )
+                bus.send(_idle_status(hb))
                 sent.append(time.monotonic())
                 time.sleep(period_s)
         finally:
@@ -232,17 +235,7 @@ def test_statuses_queued_behind_a_busy_receiver_are_not_a_stale_heartbeat(monkey
         hb = 0
         while running.is_set():
             hb = (hb + 1) & 0xFF
-            daq_bus.send(
-                message(
-                    "STATUS",
-                    ST_STATE=1,
-                    ST_CIRCUIT=0,
-                    ST_FAULTS=0,
-                    ST_HEARTBEAT=hb,
-                    ST_OIL_TEMP=40.0,
-                    ST_SUPPLY=0.0,
-                )
-            )
+            daq_bus.send(_idle_status(hb))
             time.sleep(1 / 50)
 
     stall = {"s": 0.0}
