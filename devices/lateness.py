@@ -62,14 +62,20 @@ class LatenessHistogram:
         binned = _bin_late_s(int(np.searchsorted(np.cumsum(self.counts), rank)))
         return min(binned, self.max_s)  # a bin's centre may lie above the latest wake
 
-    def summary(self) -> dict[str, Any]:
-        """wakes, lateness p50/p99/p99.9/max [ms], overruns and the simulated seconds."""
+    def percentiles_ms(self) -> dict[str, float]:
+        """Lateness p50, p99, p99.9 and max [ms]."""
         return {
-            "wakes": self.wakes,
             "p50_ms": self.percentile_s(50) * 1e3,
             "p99_ms": self.percentile_s(99) * 1e3,
             "p999_ms": self.percentile_s(99.9) * 1e3,
             "max_ms": self.max_s * 1e3,
+        }
+
+    def summary(self) -> dict[str, Any]:
+        """wakes, lateness p50/p99/p99.9/max [ms], overruns and the simulated seconds."""
+        return {
+            "wakes": self.wakes,
+            **self.percentiles_ms(),
             "overruns": self.overruns,
             "sim_s": self.sim_s,
         }
@@ -144,13 +150,9 @@ class SampleLateness:
         period of the loop, blocks and block overruns."""
         with self._lock:
             self._fold()
-            h = self.histogram
             return {
                 "samples": self.samples,
-                "p50_ms": h.percentile_s(50) * 1e3,
-                "p99_ms": h.percentile_s(99) * 1e3,
-                "p999_ms": h.percentile_s(99.9) * 1e3,
-                "max_ms": h.max_s * 1e3,
+                **self.histogram.percentiles_ms(),
                 "within_period": self.within_period / self.samples if self.samples else 0.0,
                 "blocks": self.blocks,
                 "block_overruns": self.block_overruns,
