@@ -600,7 +600,11 @@ def acquire(plan: Plan, device: Device) -> list[Recording]:
 
 def dac_delay_s(rec: Recording) -> float:
     """The command DAC's delay [s]: each sample is held for a sample period T, so a
-    slowly varying command reaches the valve T/2 late (the hold's half-sample delay)."""
+    slowly varying command reaches the valve T/2 late (the hold's half-sample delay).
+    0 where no DAC drives the valve (``device["command_dac"]`` false: a digital valve
+    whose recorded command is the setpoint it held, from the instant it held it)."""
+    if isinstance(rec.device, dict) and rec.device.get("command_dac", True) is False:
+        return 0.0
     return 0.5 / rec.sample_rate_hz if rec.sample_rate_hz > 0 else 0.0
 
 
@@ -609,7 +613,9 @@ def chain_lag_s(rec: Recording, valve: ValveInfo) -> float:
     half-sample delay (:func:`dac_delay_s`), the spool's small-signal lag
     (:meth:`ValveInfo.spool_lag_s`) and the flow meter's time constant from the rig's
     description (0 where the rig does not state it)."""
-    rig = rec.device.get("rig", {}) if isinstance(rec.device, dict) else {}
+    dev = rec.device if isinstance(rec.device, dict) else {}
+    # a composed device (a digital valve's rig) describes its rig in its DAQ's description
+    rig = dev.get("rig") or (dev.get("daq") or {}).get("rig") or {}
     meter_s = float(rig.get("meter_lag_ms", 0.0) or 0.0) * 1e-3
     return dac_delay_s(rec) + valve.spool_lag_s() + meter_s
 

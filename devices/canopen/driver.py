@@ -174,17 +174,18 @@ class CanopenRig(BaseDevice):
     @staticmethod
     def _covered(chunk: Chunk, s: Any) -> bool:
         """Whether the TPDOs so far reach the chunk's last sample."""
-        return not len(chunk.t) or bool(s.tpdo_sync_s and s.tpdo_sync_s[-1] >= chunk.t[-1])
+        return not len(chunk.t) or bool(s.tpdo_s and s.tpdo_s[-1] >= chunk.t[-1])
 
     def _merge(self, chunk: Chunk, s: Any, wait: bool) -> Chunk:
-        """The chunk with ``command`` the setpoint sent (held from each SYNC) and
-        ``spool`` the actual value, interpolated between the SYNCs the TPDOs answer. A
-        chunk waits (up to :data:`COVER_WAIT_S`) for the TPDOs that cover it."""
+        """The chunk with ``command`` the setpoint the valve held (from each TPDO's time
+        on) and ``spool`` the actual value, interpolated between the TPDOs' times — the
+        valve's own time stamps where it sends them, else the SYNCs they answer. A chunk
+        waits (up to :data:`COVER_WAIT_S`) for the TPDOs that cover it."""
         t = chunk.t
         if not len(t):
             return chunk
         t_end = time.monotonic() + COVER_WAIT_S
-        while (not s.tpdo_sync_s or s.tpdo_sync_s[-1] < t[-1]) and time.monotonic() < t_end:
+        while (not s.tpdo_s or s.tpdo_s[-1] < t[-1]) and time.monotonic() < t_end:
             time.sleep(self.valve.sync_period_s / 2)
         n_sp, n_act = len(s.setpoint_s), len(s.actual)
         n_held = min(len(s.held), n_act)
@@ -193,7 +194,7 @@ class CanopenRig(BaseDevice):
         if n_held:
             # the setpoint the valve reported holding at each SYNC, from that SYNC on:
             # the command the flow follows, wherever the setpoint was on its way
-            th = np.asarray(s.tpdo_sync_s[:n_held])
+            th = np.asarray(s.tpdo_s[:n_held])
             k = np.clip(np.searchsorted(th, t, side="right") - 1, 0, n_held - 1)
             cmd = np.asarray(s.held[:n_held], float)[k] / p.FULL_SCALE
         elif n_sp:
@@ -205,7 +206,7 @@ class CanopenRig(BaseDevice):
             data["command"] = cmd
             data["command_signal"] = np.asarray(self.signal.from_relative(cmd), float)
         if n_act:
-            ta = np.asarray(s.tpdo_sync_s[:n_act])
+            ta = np.asarray(s.tpdo_s[:n_act])
             data["spool"] = np.interp(t, ta, np.asarray(s.actual[:n_act], float)) / p.FULL_SCALE
         return dataclasses.replace(chunk, data=data)
 
@@ -235,6 +236,9 @@ class CanopenRig(BaseDevice):
             self.valve.snapshot_after()
         d: dict[str, Any] = {
             "kind": self.kind,
+            # the recorded command is the setpoint the valve held, not a DAC's output:
+            # no half-sample hold delay (procedures.base.dac_delay_s)
+            "command_dac": False,
             "daq": self.daq.describe(),
             "canopen": self.valve.describe(),
         }

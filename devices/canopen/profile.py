@@ -51,11 +51,15 @@ DEVICE_NAME = 0x1008
 SOFTWARE_VERSION = 0x100A
 STORE = 0x1010
 RESTORE = 0x1011
+#: the node's high-resolution time stamp (CiA 301, UNSIGNED32 µs, wraps every 71.6 min):
+#: mapped into the actual-value TPDO, it dates each sample on the valve's own clock
+TIME_STAMP = 0x1013
 COB_ID_EMCY = 0x1014
 HEARTBEAT = 0x1017
 IDENTITY = 0x1018
 RPDO1_COMM, RPDO1_MAP = 0x1400, 0x1600
 TPDO1_COMM, TPDO1_MAP = 0x1800, 0x1A00
+TPDO2_COMM, TPDO2_MAP = 0x1801, 0x1A01
 CONTROL_WORD = 0x6040
 STATUS_WORD = 0x6041
 DEVICE_MODE = 0x6042
@@ -241,6 +245,7 @@ def objects(identity: Identity, node_id_relative: bool = True) -> list[Entry | G
         Group(RESTORE, "Restore default parameters", 8,
               (_u8(RESTORE, 1),
                Entry(RESTORE, 1, "Restore all default parameters", UNSIGNED32, "rw", 1))),
+        Entry(TIME_STAMP, None, "High resolution time stamp", UNSIGNED32, "ro", 0, pdo=True),
         Entry(COB_ID_EMCY, None, "COB-ID EMCY", UNSIGNED32, "ro", f"{nid}0x80"),
         Entry(HEARTBEAT, None, "Producer heartbeat time", UNSIGNED16, "rw", HEARTBEAT_MS),
         Group(IDENTITY, "Identity object", 9, (
@@ -273,6 +278,19 @@ def objects(identity: Identity, node_id_relative: bool = True) -> list[Entry | G
             Entry(TPDO1_MAP, 2, "Mapped object 2", UNSIGNED32, "rw", (STATUS_WORD << 16) | 0x10),
             # the setpoint the valve holds at the SYNC: the command the bench records
             Entry(TPDO1_MAP, 3, "Mapped object 3", UNSIGNED32, "rw", (SETPOINT << 16) | 0x0110),
+        )),
+        Group(TPDO2_COMM, "TPDO2 communication parameter", 9, (
+            _u8(TPDO2_COMM, 5),
+            Entry(TPDO2_COMM, 1, "COB-ID used by TPDO", UNSIGNED32, "rw",
+                  f"{nid}0x80000280"),  # disabled until a master maps it
+            Entry(TPDO2_COMM, 2, "Transmission type", UNSIGNED8, "rw", 1),
+            Entry(TPDO2_COMM, 3, "Inhibit time", UNSIGNED16, "rw", 0),
+            Entry(TPDO2_COMM, 5, "Event timer", UNSIGNED16, "rw", 0),
+        )),
+        Group(TPDO2_MAP, "TPDO2 mapping parameter", 9, (
+            _u8(TPDO2_MAP, 0, "rw"),
+            *(Entry(TPDO2_MAP, k, f"Mapped object {k}", UNSIGNED32, "rw", 0)
+              for k in (1, 2, 3)),
         )),
         Entry(CONTROL_WORD, None, "Device control word", UNSIGNED16, "rw", 0, pdo=True),
         Entry(STATUS_WORD, None, "Device status word", UNSIGNED16, "ro", 0, pdo=True),
@@ -343,7 +361,7 @@ def eds_text(identity: Identity, manufacturer: str, model: str) -> str:
         "BaudRate_1000=1",
         "SimpleBootUpSlave=1",
         "NrOfRXPDO=1",
-        "NrOfTXPDO=1",
+        "NrOfTXPDO=2",
         "",
     ]
     mandatory = [

@@ -27,6 +27,7 @@ from core.yamlspec import Problem, SpecError
 from ..base import DeviceFault, FaultCode
 from . import profile as p
 from .eds import load_eds
+from .timebase import ValveClock
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +57,7 @@ LIVE = {
     (p.SETPOINT, 1),
     (p.CONTROL_WORD, 0),
     (p.ERROR_REGISTER, 0),
+    (p.TIME_STAMP, 0),
 }
 
 
@@ -79,11 +81,29 @@ class Streams:
     #: TPDO) [counts]; empty when the valve cannot map it (``held_note`` says so)
     held: list[int] = field(default_factory=list)
     held_note: str = ""
+    #: per TPDO: the time its values belong to [s from the start]: the valve's own time
+    #: stamp (0x1013) on the stream's time base (:class:`ValveClock`) where the TPDO
+    #: carries one, else the SYNC it answers
+    tpdo_s: list[float] = field(default_factory=list)
+    clock: ValveClock | None = None  # None: the TPDO carries no time stamp
 
     def summary(self) -> dict[str, Any]:
         """Counts and the SYNC-to-TPDO round trip (p50, p99, max) [ms]."""
         rt = np.asarray(self.tpdo_arrival_s) - np.asarray(self.tpdo_sync_s)
         out: dict[str, Any] = {"syncs": len(self.sync_s), "tpdos": len(self.actual)}
+        out["time_base"] = (
+            "the valve's time stamp 0x1013" if self.clock is not None else "the SYNC answered"
+        )
+        if self.clock is not None and self.tpdo_s:
+            # how much later than its SYNC the valve dated each sample: the valve's (or the
+            # served twin's) lateness, which the time stamp takes out of the record
+            late = np.asarray(self.tpdo_s) - np.asarray(self.tpdo_sync_s[: len(self.tpdo_s)])
+            out["valve_late_ms"] = {
+                "p50": float(np.percentile(late, 50) * 1e3),
+                "p99": float(np.percentile(late, 99) * 1e3),
+                "max": float(late.max() * 1e3),
+            }
+            out["clock_offset_s"] = self.clock.offset_s
         if self.setpoint_s:
             sent = np.asarray(self.setpoint_s)
             lag = sent - np.asarray(self.waveform_s)
@@ -291,8 +311,12 @@ class Cia408Valve:
         )
 
     def _map_pdos(self) -> None:
-        """RPDO1: the setpoint 0x6300:01, applied on arrival; TPDO1: the actual value
-        0x6301:01 and the status word, on every SYNC; the producer heartbeat."""
+        """RPDO1: the setpoint 0x6300:01, applied on arrival; on every SYNC, TPDO1: the
+        actual value 0x6301:01, the setpoint held 0x6300:01 and the valve's time stamp
+        0x1013 (8 bytes), and TPDO2 the status word — where the EDS allows; a valve that
+        cannot time-stamp or has no second TPDO gets TPDO1 with the actual value, the
+        status word and (if mappable) the setpoint held, timed by the SYNC it answers.
+        Then the producer heartbeat."""
         node = self.node
         node.sdo[p.HEARTBEAT].raw = self.heartbeat_ms
         node.nmt.state = "PRE-OPERATIONAL"
@@ -303,19 +327,39 @@ class Cia408Valve:
         rx.add_variable(p.SETPOINT, 1)
         rx.trans_type = 255
         rx.enabled = True
-        tx = node.tpdo[1]
-        tx.clear()
-        tx.add_variable(p.ACTUAL, 1)
-        tx.add_variable(p.STATUS_WORD)
+        held = self._mappable(p.SETPOINT, 1)
+        self.stamped = (
+            held and self._mappable(p.TIME_STAMP, 0) and p.TPDO2_MAP in node.object_dictionary
+        )
         self.held_note = ""
-        if self._mappable(p.SETPOINT, 1):  # the setpoint the valve holds, per SYNC
-            tx.add_variable(p.SETPOINT, 1)
-        else:
+        if not held:
             self.held_note = (
                 f"the EDS {self.eds} does not let 0x6300:01 be mapped into a TPDO: the "
                 "record's command is the setpoint sent"
             )
             log.warning("%s", self.held_note)
+        elif not self.stamped:
+            log.warning(
+                "the EDS %s has no mappable time stamp 0x1013 or no TPDO2: the valve's "
+                "samples are timed by the SYNC they answer",
+                self.eds,
+            )
+        tx = node.tpdo[1]
+        tx.clear()
+        tx.add_variable(p.ACTUAL, 1)
+        if self.stamped:
+            tx.add_variable(p.SETPOINT, 1)
+            tx.add_variable(p.TIME_STAMP)
+            tx2 = node.tpdo[2]
+            tx2.clear()
+            tx2.add_variable(p.STATUS_WORD)
+            tx2.trans_type = 1
+            tx2.enabled = True
+            tx2.add_callback(self._on_status_pdo)
+        else:
+            tx.add_variable(p.STATUS_WORD)
+            if held:  # the setpoint the valve holds, per SYNC
+                tx.add_variable(p.SETPOINT, 1)
         tx.trans_type = 1
         tx.enabled = True
         node.rpdo.save()
@@ -404,7 +448,10 @@ class Cia408Valve:
             time.sleep(0.005)
         with self._lock:
             self._syncs.clear()
-        self.streams = Streams(held_note=getattr(self, "held_note", ""))
+        self.streams = Streams(
+            held_note=getattr(self, "held_note", ""),
+            clock=ValveClock() if getattr(self, "stamped", False) else None,
+        )
         return self.streams
 
     def start_stream(self, render: Any, t0: float | None = None) -> Streams:
@@ -456,21 +503,34 @@ class Cia408Valve:
         self._stream_thread = None
 
     def _on_tpdo(self, pdo: Any) -> None:
-        actual = int(pdo[0].raw)
-        status = int(pdo[1].raw)
-        self._status = status
+        """TPDO1: the actual value (and the setpoint held, the time stamp, the status
+        word, as mapped), attributed to the SYNC it answers and dated."""
+        got = {(v.index, v.subindex): int(v.raw) for v in pdo.map}
+        actual = got[(p.ACTUAL, 1)]
+        if (p.STATUS_WORD, 0) in got:
+            self._status = got[(p.STATUS_WORD, 0)]
         s = self.streams
         t0 = getattr(self, "_stream_t0", 0.0)
         if self._stream_thread is not None:
             with self._lock:
                 answers = self._syncs.popleft() if self._syncs else self._last_sync
-            s.tpdo_sync_s.append(answers - t0)
+            sync_s = answers - t0
+            s.tpdo_sync_s.append(sync_s)
             s.tpdo_arrival_s.append(time.monotonic() - t0)
-            if len(pdo) > 2:  # the setpoint held at the SYNC, before the actual value
-                s.held.append(int(pdo[2].raw))
+            if (p.SETPOINT, 1) in got:  # the setpoint held at the SYNC
+                s.held.append(got[(p.SETPOINT, 1)])
+            stamp = got.get((p.TIME_STAMP, 0))
+            if stamp is not None and s.clock is not None:
+                s.tpdo_s.append(s.clock.add(stamp, sync_s))
+            else:
+                s.tpdo_s.append(sync_s)
             s.actual.append(actual)
-            s.status.append(status)
+            s.status.append(self._status)
         self._actual = actual
+
+    def _on_status_pdo(self, pdo: Any) -> None:
+        """TPDO2: the status word on every SYNC."""
+        self._status = int(pdo[0].raw)
 
     def actual(self) -> float:
         """The latest actual value (relative)."""

@@ -52,6 +52,12 @@ SHARED_TICK_S = 5e-3
 MAX_STEP_S = 0.02
 
 
+def stamp_us(t: float) -> bytes:
+    """The node's high-resolution time stamp (0x1013) of monotonic time ``t`` [s]: its
+    microseconds modulo 2³², as the object's UNSIGNED32 bytes."""
+    return (int(t * 1e6) & 0xFFFFFFFF).to_bytes(4, "little")
+
+
 class NodeBus(can.BusABC):
     """The node's side of an in-process bus: ``send`` hands each frame to ``out`` (the
     socketcand server's send) unless ``muted``; frames for the node come through
@@ -209,6 +215,8 @@ class Cia408Node:
             return self._read_actual()
         if index == p.ERROR_REGISTER:
             return self.error_register
+        if index == p.TIME_STAMP:
+            return int.from_bytes(stamp_us(time.monotonic()), "little")
         if index == p.ERROR_HISTORY:
             if subindex == 0:
                 return len(self.history)
@@ -447,7 +455,7 @@ class Cia408Node:
                     with self._lock:
                         self._tpdo_due.append((now, pdo, held))
                 else:
-                    self._transmit(pdo, held)
+                    self._transmit(pdo, held, now)
 
     def _after_wake(self, wall: float) -> None:
         """The twin's state now belongs to monotonic time ``wall``: the TPDOs of the
@@ -457,22 +465,26 @@ class Cia408Node:
 
     def _send_due(self, wall: float) -> None:
         with self._lock:
-            due = [(pdo, held) for t, pdo, held in self._tpdo_due if t <= wall]
+            due = [d for d in self._tpdo_due if d[0] <= wall]
             self._tpdo_due = [d for d in self._tpdo_due if d[0] > wall]
-        for pdo, held in due:
+        for t, pdo, held in due:
             try:
-                self._transmit(pdo, held)
+                self._transmit(pdo, held, t)
             except Exception:
                 log.exception("TPDO")
 
-    def _transmit(self, pdo: Any, held: bytes | None = None) -> None:
+    def _transmit(self, pdo: Any, held: bytes | None = None, at: float | None = None) -> None:
         """Fill a TPDO from the object dictionary (read callbacks included) and send it;
         a mapped setpoint 0x6300:01 is ``held``, the one the node held at the SYNC the
-        TPDO answers (not a later one received while the TPDO waited for the twin)."""
+        TPDO answers (not a later one received while the TPDO waited for the twin), and a
+        mapped time stamp 0x1013 dates the sample: the node's clock at that SYNC
+        (``at``, monotonic; now for a TPDO of its event timer)."""
         with self._lock:
             for var in pdo.map:
                 if held is not None and (var.index, var.subindex) == (p.SETPOINT, 1):
                     var.set_data(held)
+                elif var.index == p.TIME_STAMP:
+                    var.set_data(stamp_us(time.monotonic() if at is None else at))
                 else:
                     var.set_data(self.node.get_data(var.index, var.subindex))
         pdo.transmit()

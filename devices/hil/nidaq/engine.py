@@ -86,6 +86,7 @@ class Engine:
         self.stop = threading.Event()
         self.finished = threading.Event()
         self.running = threading.Event()
+        self._origin: float | None = None  # when the first task's StartTask started it
 
     # ---- membership (RPC threads) ------------------------------------------------------
     def next_start(self) -> int:
@@ -101,7 +102,14 @@ class Engine:
             if self.stop.is_set():
                 return False
             s = self.next_start()
-            now = self.wall0 + s / self.rate if self.running.is_set() else time.monotonic()
+            if self.running.is_set():
+                now = self.wall0 + s / self.rate
+            else:
+                # the clock starts now, in the StartTask call, as a card's does: the rig's
+                # thread that runs it wakes later (up to a few ms) and catches up
+                now = time.monotonic()
+                if self._origin is None:
+                    self._origin = now
             for t in tasks:
                 t.start_index, t.next_k, t.generated, t.ticks_seen = s, 0, 0, 0
                 t.t0_wall = now
@@ -249,8 +257,8 @@ class Engine:
         rig = self.rig
         load = _Live(self, rig.rig.load_valve) if rig.rig.load_valve is not None else None
         produced = 0
-        self.wall0 = time.monotonic()
         with self.lock:
+            self.wall0 = time.monotonic() if self._origin is None else self._origin
             if self.stop.is_set():  # stopped before it ran
                 return 0
             self.running.set()

@@ -1,0 +1,59 @@
+"""The valve's clock on the bench's time base (devices/canopen/timebase.py): the lower
+envelope of stamp − SYNC time sees through a valve that answers late, follows a drift of
+the two clocks, and unwraps the 32-bit microsecond stamp."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from devices.canopen.timebase import WRAP, ValveClock
+
+PERIOD = 0.01  # the SYNC period of rigs/canopen-example.yaml [s]
+
+
+def _stamp(v_s: float) -> int:
+    return round(v_s * 1e6) % WRAP
+
+
+def test_a_stall_of_the_valve_dates_its_samples_when_it_took_them():
+    """SYNCs every 10 ms; the valve's clock 1234.5 s ahead of the bench's, the SYNC's way
+    0.3–0.6 ms. From SYNC 100 the valve stalls 100 ms: it answers SYNCs 100–109 all at
+    the end of the stall. The mapped times are the SYNCs' own (within the way's 0.3 ms
+    jitter) before and after, and the stall's end for the ten it answered late."""
+    rng = np.random.default_rng(1)
+    clock = ValveClock()
+    offset = 1234.5
+    n = 300
+    sync = np.arange(n) * PERIOD
+    way = rng.uniform(0.3e-3, 0.6e-3, n)
+    taken = sync + way
+    taken[100:110] = sync[110] + way[110]  # the valve resumes with SYNC 110
+    got = np.array([clock.add(_stamp(t + offset), s) for t, s in zip(taken, sync, strict=True)])
+    # the envelope is the offset and the shortest way seen in the window; each time is
+    # the valve's own, less that: within the way's spread (0.3 ms) of when it was taken
+    assert got == pytest.approx(taken - 0.3e-3, abs=0.31e-3)
+    assert got[100:110].min() > sync[109]  # not the SYNCs' times: the valve's
+    assert clock.offset_s == pytest.approx(offset + 0.3e-3, abs=0.05e-3)
+
+
+def test_the_envelope_follows_a_drift_of_the_clocks():
+    """The valve's clock 200 ppm fast over 60 s (12 ms): the trailing 2 s envelope lags
+    the drift by at most 200 ppm × 2 s = 0.4 ms, the way's spread adds 0.3 ms."""
+    rng = np.random.default_rng(2)
+    clock = ValveClock()
+    sync = np.arange(6000) * PERIOD
+    taken = sync + rng.uniform(0.3e-3, 0.6e-3, sync.size)
+    valve = taken * (1 + 200e-6) + 7.0
+    got = np.array([clock.add(_stamp(v), s) for v, s in zip(valve, sync, strict=True)])
+    assert np.abs(got - taken).max() < 0.4e-3 + 0.3e-3 + 2e-6  # + the stamp's 1 µs
+    assert np.all(np.diff(got) >= 0)
+
+
+def test_the_stamp_unwraps_past_its_32_bits():
+    """2³² µs is 71.6 min: a valve whose clock wraps during a run keeps a continuous time."""
+    clock = ValveClock()
+    start = WRAP / 1e6 - 0.05  # 50 ms before the wrap
+    got = [clock.add(_stamp(start + k * PERIOD), k * PERIOD) for k in range(20)]
+    assert np.diff(got) == pytest.approx(PERIOD, abs=2e-6)
+    assert clock.unwrap(_stamp(start + 0.19)) == pytest.approx(start + 0.19, abs=2e-6)
