@@ -270,6 +270,7 @@ def _digital_valve(record: RunRecord) -> str:
         for key, label in IDENTITY_ROWS
     ]
     rows.append(("Node id", co.get("node_id", "—")))
+    rows += _stream_rows(co.get("streams"))
     changes = co.get("parameter_changes")
     if not isinstance(changes, list):
         why = (
@@ -307,6 +308,35 @@ def _digital_valve(record: RunRecord) -> str:
         + diff
         + "</section>"
     )
+
+
+def _stream_rows(streams: Any) -> list[tuple[str, Any]]:
+    """The run's setpoint and actual-value streams as the certificate states them: the
+    time base the valve's samples were dated on, how late the valve took them behind
+    the SYNC (the worst acquisition's p99 and maximum), and the valve's own pressure
+    transducer against the rig's p_A − p_B (mean ± standard deviation of the difference,
+    its largest magnitude, the number of samples)."""
+    if not isinstance(streams, dict) or not streams.get("acquisitions"):
+        return []
+    rows: list[tuple[str, Any]] = [("Time base of the valve's samples", streams.get("time_base"))]
+    if "valve_late_max_ms" in streams:
+        rows.append(
+            (
+                "Valve behind its SYNC (worst p99 / max)",
+                f"{streams.get('valve_late_p99_ms', 0.0):.1f} / "
+                f"{streams['valve_late_max_ms']:.1f} ms",
+            )
+        )
+    pv = streams.get("valve_pressure_vs_rig")
+    if isinstance(pv, dict) and pv.get("n"):
+        rows.append(
+            (
+                "Valve's pressure transducer − rig's p_A − p_B",
+                f"{pv['mean_bar']:+.2f} ± {pv['sd_bar']:.2f} bar (max |Δ| "
+                f"{pv['max_abs_bar']:.2f} bar, {pv['n']} samples)",
+            )
+        )
+    return rows
 
 
 def _value_text(v: Any) -> str:

@@ -405,6 +405,14 @@ class TwinDevice(BaseDevice):
         with self._lock:
             return float(self._twin.S[m.Y])
 
+    def load_pressure_bar(self) -> float:
+        """The load pressure p_A − p_B now as the valve's own transducer has it [bar] (a
+        digital valve with pressure feedback reports it); DeviceFault as
+        :meth:`spool_position`."""
+        self._check_usable()
+        with self._lock:
+            return float(self._twin.S[m.PA] - self._twin.S[m.PB]) / BAR
+
     def set_valve_setpoint(self, u: float | None) -> None:
         """A digital valve's setpoint from its own bus (relative; None: back to the DAQ's
         command output)."""

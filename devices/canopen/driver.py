@@ -31,7 +31,7 @@ from ..capabilities import Capabilities
 from ..registry import KINDS, DeviceOptions, RunSetup, rig_kind
 from ..waveforms import Waveform
 from . import profile as p
-from .valve import Cia408Valve
+from .valve import Cia408Valve, PressureCheck
 
 if TYPE_CHECKING:
     from ..rigfile import RigFile
@@ -71,6 +71,9 @@ class CanopenRig(BaseDevice):
         self._stop = threading.Event()
         self._tank_bar: float | None = None
         self._ran = False  # an acquisition has run since open
+        self.run_streams: dict[str, Any] = {}  # every acquisition's streams, tallied
+        self._draining = False  # the DAQ's acquisition has ended, TPDOs still awaited
+        self._pressure = PressureCheck()
 
     # ---- lifecycle -------------------------------------------------------------------------
     def open(self) -> None:
@@ -162,14 +165,36 @@ class CanopenRig(BaseDevice):
                     self._covered(pending[0][1], streams) or now - pending[0][0] > HOLD_S
                 ):
                     yield self._merge(pending.popleft()[1], streams, wait=False)
+            # the DAQ's samples are all in: what is left waits for the valve's TPDOs, and
+            # the DAQ's heartbeat (its newest data) ages meanwhile without meaning
+            # anything; the valve's heartbeat is the one that counts (health)
+            self._draining = True
             while pending:
                 yield self._merge(pending.popleft()[1], streams, wait=True)
         finally:
+            self._draining = False
             self.daq.on_started = None
             self.valve.stop_stream()
             if self.valve.heartbeat_age_s() < 1.0:
                 self.valve.write_setpoint(0.0)
         self.last_streams = streams.summary()
+        self._tally(streams)
+
+    def _tally(self, s: Any) -> None:
+        """The run's streams so far, over every acquisition (the certificate's): how many,
+        the time base, the valve's worst lateness (p99 and max of an acquisition) and
+        its pressure transducer against the rig's, pooled."""
+        t = self.run_streams
+        t["acquisitions"] = int(t.get("acquisitions", 0)) + 1
+        summary = self.last_streams
+        t["time_base"] = summary["time_base"]
+        late = summary.get("valve_late_ms")
+        if late:
+            t["valve_late_p99_ms"] = max(float(t.get("valve_late_p99_ms", 0.0)), late["p99"])
+            t["valve_late_max_ms"] = max(float(t.get("valve_late_max_ms", 0.0)), late["max"])
+        self._pressure.merge(s.pressure_diff)
+        if self._pressure.n:
+            t["valve_pressure_vs_rig"] = self._pressure.summary()
 
     @staticmethod
     def _covered(chunk: Chunk, s: Any) -> bool:
@@ -208,7 +233,22 @@ class CanopenRig(BaseDevice):
         if n_act:
             ta = np.asarray(s.tpdo_s[:n_act])
             data["spool"] = np.interp(t, ta, np.asarray(s.actual[:n_act], float)) / p.FULL_SCALE
+        self._check_pressure(chunk, s)
         return dataclasses.replace(chunk, data=data)
+
+    @staticmethod
+    def _check_pressure(chunk: Chunk, s: Any) -> None:
+        """The valve's load pressures dated within the chunk against the rig's p_A − p_B
+        there (linear between the DAQ's samples): into ``s.pressure_diff``."""
+        if not s.pressure_s or "p_a" in chunk.absent or "p_b" in chunk.absent:
+            return
+        n = min(len(s.pressure_s), len(s.pressure_bar))
+        tv = np.asarray(s.pressure_s[:n])
+        t = chunk.t
+        inside = (tv >= t[0]) & (tv <= t[-1])
+        if inside.any():
+            rig = np.interp(tv[inside], t, chunk.data["p_a"] - chunk.data["p_b"])
+            s.pressure_diff.add(np.asarray(s.pressure_bar[:n])[inside] - rig)
 
     def read(self) -> Sample:
         s = self.daq.read()
@@ -218,8 +258,12 @@ class CanopenRig(BaseDevice):
 
     def health(self) -> Health:
         """The DAQ's health with the valve's fault (``valve_<code>``) added; a silent valve
-        makes the heartbeat as old as its last heartbeat."""
+        makes the heartbeat as old as its last heartbeat. Once the DAQ's acquisition has
+        delivered its last samples and the chunks wait for the valve's TPDOs, the age is
+        the younger of the DAQ's and the valve's heartbeat."""
         h = self.daq.health()
+        if self._draining:  # the DAQ has delivered; the chunks wait for the valve's TPDOs
+            h = Health(min(h.heartbeat_age_s, self.valve.heartbeat_age_s()), h.faults, h.state)
         fault = self.valve.problem()
         if fault is None:
             return h
@@ -244,6 +288,7 @@ class CanopenRig(BaseDevice):
         }
         if hasattr(self, "last_streams"):
             d["canopen"]["last_streams"] = self.last_streams
+            d["canopen"]["streams"] = dict(self.run_streams)
         return d
 
 

@@ -66,6 +66,10 @@ DEVICE_MODE = 0x6042
 CONTROL_MODE = 0x6043
 SETPOINT = 0x6300
 ACTUAL = 0x6301
+#: the valve's load pressure p_A − p_B from its own transducer (sub 1, INTEGER16 in
+#: units of :data:`PRESSURE_UNIT_BAR`; our reading of CiA 408's pressure actual value)
+PRESSURE_ACTUAL = 0x6381
+PRESSURE_UNIT_BAR = 0.1
 #: the customer's setpoint scaling: numerator (sub 1) / denominator (sub 2)
 GAIN = 0x6322
 #: the customer's zero correction: an offset added to the scaled setpoint (sub 1)
@@ -140,6 +144,13 @@ def to_counts(relative: float) -> int:
     if not math.isfinite(relative):
         raise ValueError(f"setpoint {relative!r} is not a finite number")
     return max(-32768, min(32767, round(relative * FULL_SCALE)))
+
+
+def pressure_counts(bar: float) -> int:
+    """A load pressure [bar] as 0x6381:01's INTEGER16 counts (saturating)."""
+    if not math.isfinite(bar):
+        return 0
+    return max(-32768, min(32767, round(bar / PRESSURE_UNIT_BAR)))
 
 
 def from_counts(counts: int) -> float:
@@ -304,6 +315,11 @@ def objects(identity: Identity, node_id_relative: bool = True) -> list[Entry | G
         Group(ACTUAL, "Valve spool position actual value", 9, (
             _u8(ACTUAL, 1),
             Entry(ACTUAL, 1, "Actual value", INTEGER16, "ro", 0, pdo=True),
+        )),
+        Group(PRESSURE_ACTUAL, "Valve pressure actual value", 9, (
+            _u8(PRESSURE_ACTUAL, 1),
+            Entry(PRESSURE_ACTUAL, 1, "Load pressure p_A - p_B [0.1 bar]", INTEGER16, "ro", 0,
+                  pdo=True),
         )),
         Group(GAIN, "Setpoint scaling (customer gain)", 9, (
             _u8(GAIN, 2),

@@ -62,6 +62,45 @@ LIVE = {
 
 
 @dataclass
+class PressureCheck:
+    """The valve's load pressure against the rig's transducers: per sample the valve's
+    reading less the rig's p_A − p_B interpolated at the valve's time [bar], summed as
+    they come (count, sum, sum of squares, largest magnitude)."""
+
+    n: int = 0
+    total: float = 0.0
+    squares: float = 0.0
+    largest: float = 0.0
+
+    def add(self, diff: np.ndarray) -> None:
+        d = diff[np.isfinite(diff)]
+        if d.size:
+            self.n += int(d.size)
+            self.total += float(d.sum())
+            self.squares += float((d * d).sum())
+            self.largest = max(self.largest, float(np.abs(d).max()))
+
+    def merge(self, other: PressureCheck) -> None:
+        """Pool ``other``'s samples into these."""
+        self.n += other.n
+        self.total += other.total
+        self.squares += other.squares
+        self.largest = max(self.largest, other.largest)
+
+    def summary(self) -> dict[str, Any]:
+        """``n``, ``mean_bar`` (the valve's transducer's offset from the rig's), ``sd_bar``
+        and ``max_abs_bar``."""
+        mean = self.total / self.n
+        var = max(0.0, self.squares / self.n - mean * mean)
+        return {
+            "n": self.n,
+            "mean_bar": mean,
+            "sd_bar": float(np.sqrt(var * self.n / max(1, self.n - 1))),
+            "max_abs_bar": self.largest,
+        }
+
+
+@dataclass
 class Streams:
     """What one acquisition's setpoint and actual-value streams were: per SYNC its send
     time (``time.monotonic``) and the setpoint sent with it [counts]; per TPDO the SYNC
@@ -86,6 +125,11 @@ class Streams:
     #: carries one, else the SYNC it answers
     tpdo_s: list[float] = field(default_factory=list)
     clock: ValveClock | None = None  # None: the TPDO carries no time stamp
+    #: the valve's own load pressure (0x6381:01, TPDO2) where it reports one: when [s
+    #: from the start] and how much [bar]; and its comparison with the rig's p_A − p_B
+    pressure_s: list[float] = field(default_factory=list)
+    pressure_bar: list[float] = field(default_factory=list)
+    pressure_diff: PressureCheck = field(default_factory=lambda: PressureCheck())
 
     def summary(self) -> dict[str, Any]:
         """Counts and the SYNC-to-TPDO round trip (p50, p99, max) [ms]."""
@@ -104,6 +148,9 @@ class Streams:
                 "max": float(late.max() * 1e3),
             }
             out["clock_offset_s"] = self.clock.offset_s
+        if self.pressure_diff.n:
+            # the valve's own pressure transducer checked against the rig's (p_A − p_B)
+            out["valve_pressure_vs_rig"] = self.pressure_diff.summary()
         if self.setpoint_s:
             sent = np.asarray(self.setpoint_s)
             lag = sent - np.asarray(self.waveform_s)
@@ -197,6 +244,8 @@ class Cia408Valve:
         self._stream_thread: threading.Thread | None = None
         self._setpoint = 0.0
         self.held_note = ""  # why the TPDO does not carry the held setpoint, if it does not
+        self.stamped = False  # the actual-value TPDO carries the valve's time stamp
+        self.reports_pressure = False  # TPDO2 carries the valve's load pressure
         self._last_sync = 0.0
         self._syncs: deque[float] = deque()  # SYNCs sent whose TPDO has not come yet
         self._opened = False
@@ -353,6 +402,9 @@ class Cia408Valve:
             tx2 = node.tpdo[2]
             tx2.clear()
             tx2.add_variable(p.STATUS_WORD)
+            self.reports_pressure = self._mappable(p.PRESSURE_ACTUAL, 1)
+            if self.reports_pressure:  # the valve's own load pressure, per SYNC
+                tx2.add_variable(p.PRESSURE_ACTUAL, 1)
             tx2.trans_type = 1
             tx2.enabled = True
             tx2.add_callback(self._on_status_pdo)
@@ -529,8 +581,15 @@ class Cia408Valve:
         self._actual = actual
 
     def _on_status_pdo(self, pdo: Any) -> None:
-        """TPDO2: the status word on every SYNC."""
-        self._status = int(pdo[0].raw)
+        """TPDO2: the status word (and the valve's load pressure) on every SYNC, sent
+        after TPDO1 of the same SYNC: the pressure is dated as that TPDO1."""
+        got = {(v.index, v.subindex): int(v.raw) for v in pdo.map}
+        self._status = got[(p.STATUS_WORD, 0)]
+        counts = got.get((p.PRESSURE_ACTUAL, 1))
+        s = self.streams
+        if counts is not None and self._stream_thread is not None and s.tpdo_s:
+            s.pressure_s.append(s.tpdo_s[-1])
+            s.pressure_bar.append(counts * p.PRESSURE_UNIT_BAR)
 
     def actual(self) -> float:
         """The latest actual value (relative)."""

@@ -128,6 +128,15 @@ class Cia408Node:
         self._noise_rms = (
             float(sensor.noise_rms) if sensor is not None and device.rig.noise else 0.0
         )
+        # the valve's pressure transducer: as noisy as the rig's p_A and p_B together (a
+        # twin's assumption: a catalogue states no figure for it)
+        pa, pb = device.rig.sensors.get("p_a"), device.rig.sensors.get("p_b")
+        self._pressure_noise_bar = (
+            float(np.hypot(pa.noise_rms, pb.noise_rms))
+            if pa is not None and pb is not None and device.rig.noise
+            else 0.0
+        )
+        self._pressure = 0
         self._rng = np.random.default_rng(device.rig.seed)
         self.node.add_write_callback(self._on_write)
         self.node.add_read_callback(self._on_read)
@@ -215,6 +224,8 @@ class Cia408Node:
             return self._read_actual()
         if index == p.ERROR_REGISTER:
             return self.error_register
+        if index == p.PRESSURE_ACTUAL and subindex == 1:
+            return self._read_pressure()
         if index == p.TIME_STAMP:
             return int.from_bytes(stamp_us(time.monotonic()), "little")
         if index == p.ERROR_HISTORY:
@@ -233,6 +244,18 @@ class Cia408Node:
         except DeviceFault:
             pass
         return self._actual
+
+    def _read_pressure(self) -> int:
+        """The twin's load pressure now, as 0x6381:01's counts (the last one if it does
+        not answer), with the valve's transducer's noise."""
+        try:
+            bar = self.device.load_pressure_bar()
+            if self._pressure_noise_bar:
+                bar += float(self._rng.normal(0.0, self._pressure_noise_bar))
+            self._pressure = p.pressure_counts(bar)
+        except DeviceFault:
+            pass
+        return self._pressure
 
     def _on_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
         """Checks and effects of a write (SDO or PDO), before LocalNode stores it; an

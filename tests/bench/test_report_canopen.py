@@ -101,3 +101,39 @@ def test_no_change_and_an_unread_after_snapshot_are_said_so(tmp_path):
 def test_a_run_without_a_digital_valve_has_no_such_section(tmp_path):
     page = _render(tmp_path, {"kind": "twin"})
     assert "digital-valve" not in page
+
+
+def test_the_valves_pressure_transducer_and_timing_are_stated(tmp_path):
+    """Two acquisitions' differences between the valve's load pressure and the rig's
+    p_A − p_B, pooled as the driver pools them (PressureCheck.merge): the certificate
+    states the pooled mean ± standard deviation, the largest magnitude, the count, and
+    the valve's worst lateness behind its SYNC."""
+    import numpy as np
+
+    from devices.canopen.valve import PressureCheck
+
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(0.3, 0.1, 400), rng.normal(0.1, 0.1, 600)
+    pooled, first, second = PressureCheck(), PressureCheck(), PressureCheck()
+    first.add(np.append(a, np.nan))  # a NaN (a sample the rig did not take) is left out
+    second.add(b)
+    pooled.merge(first)
+    pooled.merge(second)
+    both = np.concatenate([a, b])
+    s = pooled.summary()
+    assert s["n"] == 1000
+    assert s["mean_bar"] == pytest.approx(both.mean(), abs=1e-12)
+    assert s["sd_bar"] == pytest.approx(both.std(ddof=1), rel=1e-9)
+    assert s["max_abs_bar"] == pytest.approx(np.abs(both).max())
+    device = _described(tmp_path, {})
+    device["canopen"]["streams"] = {
+        "acquisitions": 2,
+        "time_base": "the valve's time stamp 0x1013",
+        "valve_late_p99_ms": 4.46,
+        "valve_late_max_ms": 12.71,
+        "valve_pressure_vs_rig": s,
+    }
+    sec = _section(_render(tmp_path, device))
+    assert "the valve&#x27;s time stamp 0x1013" in sec
+    assert "4.5 / 12.7 ms" in sec
+    assert f"{s['mean_bar']:+.2f} ± {s['sd_bar']:.2f} bar" in sec and "1000 samples" in sec
