@@ -620,6 +620,38 @@ def chain_lag_s(rec: Recording, valve: ValveInfo) -> float:
     return dac_delay_s(rec) + valve.spool_lag_s() + meter_s
 
 
+#: the window over which a command's movement is judged against its sweep's [s]: two
+#: SYNC periods of a digital valve's 10 ms setpoint stream
+JUMP_WINDOW_S = 0.02
+#: a movement this many times the sweep's typical one in the window is a jump
+JUMP_FACTOR = 3.0
+
+
+def quasi_static(rec: Recording, settle_s: float) -> np.ndarray:
+    """Which samples of a slow sweep are quasi-static (ISO 10770-1's slow cycle: the
+    signal varied slowly enough that the valve's dynamics do not show): all, except
+    ``settle_s`` from each jump of the recorded command — a movement over
+    :data:`JUMP_WINDOW_S` more than :data:`JUMP_FACTOR` times the sweep's typical one
+    there (the median of the moving samples'). A smooth or finely stepped command has
+    none; a digital valve that took its setpoints late (its stream held, then caught
+    up at once) has one where it caught up, and its step response there is not a
+    point of the static characteristic."""
+    u = np.asarray(rec["command"], float)
+    ok = np.ones(u.size, bool)
+    m = max(1, round(JUMP_WINDOW_S * rec.sample_rate_hz))
+    if u.size <= m or not settle_s > 0:
+        return ok
+    d = np.abs(u[m:] - u[:-m])
+    moving = d[d > 0]
+    if not moving.size:
+        return ok
+    jumps = np.flatnonzero(d > JUMP_FACTOR * float(np.median(moving))) + m
+    n_settle = max(1, round(settle_s * rec.sample_rate_hz))
+    for j in jumps:  # from the window's start, where the jump may have begun
+        ok[max(0, j - m) : j + n_settle] = False
+    return ok
+
+
 class PerAmplitude(Procedure):
     """A procedure that measures each of its quantities at every amplitude of its
     ``amplitudes_pct`` parameter, named ``<quantity>_a<A>``."""

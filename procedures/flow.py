@@ -52,8 +52,20 @@ from .base import (
     Result,
     ValveInfo,
     chain_lag_s,
+    quasi_static,
     ramp_params,
 )
+
+#: how long a command's jump is left out for, in the measuring chain's lags: a spool's
+#: second-order response settles to 2 % in about 4/(ξ·ω_n), 3 to 5 of its lags 2ξ/ω_n at
+#: ξ 0.6–0.8, the flow meter's first-order lag to 1 % in 5 of its time constants
+SETTLE_LAGS = 10.0
+
+
+def _jumps(static: np.ndarray) -> int:
+    """How many runs of samples a mask leaves out."""
+    return int(np.count_nonzero(np.diff(np.concatenate([[1], static.astype(int)])) == -1))
+
 
 QUANTITIES = [
     Quantity(
@@ -495,7 +507,16 @@ class Flow(RampProcedure):
         dp_v = rec["p_p"] - rec["p_t"] - np.abs(rec["p_a"] - rec["p_b"])
         with np.errstate(invalid="ignore", divide="ignore"):
             qn = rec["flow"] * np.sqrt(valve.rated_dp_bar / np.where(dp_v > 0.5, dp_v, np.nan))
-        ok = np.isfinite(qn)
+        # a jump of the command (a digital valve's stream caught up at once) and the
+        # valve's response to it are no points of the static curve: left out for the
+        # chain's settling, 10 of its lags
+        static = quasi_static(rec, SETTLE_LAGS * tau)
+        ok = np.isfinite(qn) & static
+        if not static.all():
+            res.notes["hysteresis_pct"] = (
+                f"{int((~static).sum())} samples after {_jumps(static)} jump(s) of the "
+                "command left out (not quasi-static)"
+            )
         if ok.sum() < 10:
             for c in NAMES:
                 res.missing(c, "no supply pressure across the valve")
@@ -558,9 +579,9 @@ class Flow(RampProcedure):
                 "the loop branches do not overlap in flow",
             )
         if flat is not None:
-            res.notes["hysteresis_pct"] = (
-                f"flat zone between {flat[0]:.3g} and {flat[1]:.3g} l/min left out"
-            )
+            zone = f"flat zone between {flat[0]:.3g} and {flat[1]:.3g} l/min left out"
+            before = res.notes.get("hysteresis_pct")
+            res.notes["hysteresis_pct"] = f"{before}; {zone}" if before else zone
         if lines is None:
             for c in (*LINE_NAMES, "overlap_stroke_pct", "null_flat_centre_pct"):
                 res.missing(c, "flow does not cover 10–90 % of rated flow on both sides")
