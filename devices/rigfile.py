@@ -149,6 +149,9 @@ VALVE_BUS_KEYS = {
     "eds": Key(str, doc="the valve's EDS (relative to the rig file); default: the recipe's"),
     "sync_period_ms": Key(NUMBER, False, (Range(0.5, 100, unit="ms"),)),
     "heartbeat_ms": Key(int, False, (Range(10, 10_000, integer=True, unit="ms"),)),
+    # node guarding instead of the heartbeat: 0x100C (UNSIGNED16 ms), 0x100D (UNSIGNED8)
+    "guard_ms": Key(int, False, (Range(10, 65_535, integer=True, unit="ms"),)),
+    "life_time_factor": Key(int, False, (Range(1, 255, integer=True),)),
 }
 
 
@@ -473,6 +476,7 @@ def load_rig(path: str | Path) -> RigFile:
     bus = d.get("valve_bus")
     if isinstance(bus, dict):
         problems += check_mapping(doc, ("valve_bus",), bus, VALVE_BUS_KEYS)
+        problems += _supervision_problems(doc, bus)
         if isinstance(bus.get("eds"), str):
             eds = Path(path).parent / bus["eds"]
             if not eds.is_file():
@@ -495,6 +499,27 @@ def load_rig(path: str | Path) -> RigFile:
             bus["eds"] = str(Path(path).parent / bus["eds"])
         rig = dataclasses.replace(rig, valve_bus=bus)
     return rig
+
+
+def _supervision_problems(doc: Document, bus: dict[str, Any]) -> list[Problem]:
+    """A valve is watched by its heartbeat or by node guarding, not both; a life time
+    factor is node guarding's."""
+    if "guard_ms" in bus and "heartbeat_ms" in bus:
+        return [
+            doc.problem(
+                ("valve_bus", "guard_ms"),
+                "guard_ms (node guarding) and heartbeat_ms (the heartbeat) both given: "
+                "the valve is watched by one of them; drop one",
+            )
+        ]
+    if "life_time_factor" in bus and "guard_ms" not in bus:
+        return [
+            doc.problem(
+                ("valve_bus", "life_time_factor"),
+                "a life time factor without guard_ms: it is node guarding's (give guard_ms)",
+            )
+        ]
+    return []
 
 
 def _load_rig(

@@ -167,7 +167,7 @@ class CanopenRig(BaseDevice):
         finally:
             self.daq.on_started = None
             self.valve.stop_stream()
-            if self.valve.heartbeat_age_s() < 1.0:
+            if self.valve.answering():
                 self.valve.write_setpoint(0.0)
         self.last_streams = streams.summary()
 
@@ -261,6 +261,8 @@ def build(setup: RunSetup, options: DeviceOptions) -> CanopenRig:
         sync_period_s=float(bus.get("sync_period_ms", SYNC_PERIOD_MS)) / 1e3,
         heartbeat_ms=int(bus.get("heartbeat_ms", p.HEARTBEAT_MS)),
         part=options.part_identity,
+        guard_ms=int(bus["guard_ms"]) if "guard_ms" in bus else None,
+        life_time_factor=int(bus.get("life_time_factor", 3)),
     )
     inner = rig_kind(rig.daq_kind)
     daq = inner.build(setup, options)

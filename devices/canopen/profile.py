@@ -49,6 +49,11 @@ ERROR_HISTORY = 0x1003
 COB_ID_SYNC = 0x1005
 DEVICE_NAME = 0x1008
 SOFTWARE_VERSION = 0x100A
+#: node guarding (CiA 301): the guard time [ms] and the life time factor; the node's life
+#: time is their product, and a node guarded once that hears no guard request for it
+#: signals a life guarding event
+GUARD_TIME = 0x100C
+LIFE_TIME_FACTOR = 0x100D
 STORE = 0x1010
 RESTORE = 0x1011
 COB_ID_EMCY = 0x1014
@@ -97,6 +102,8 @@ EMCY_CODES = {
 EMCY_GENERIC = 0x1000
 #: an RPDO's deadline (its event timer, 0x1400:05) passed without one (CiA 301)
 EMCY_RPDO_TIMEOUT = 0x8250
+#: a life guarding event: guarded, no guard request within the node's life time (CiA 301)
+EMCY_LIFE_GUARD = 0x8130
 #: abort codes (CiA 301)
 ABORT_NOT_IN_OD = 0x06020000
 ABORT_VALUE_RANGE = 0x06090030
@@ -236,6 +243,8 @@ def objects(identity: Identity, node_id_relative: bool = True) -> list[Entry | G
               identity.name),
         Entry(SOFTWARE_VERSION, None, "Manufacturer software version", VISIBLE_STRING, "const",
               "ValveBench twin node"),
+        Entry(GUARD_TIME, None, "Guard time", UNSIGNED16, "rw", 0),
+        Entry(LIFE_TIME_FACTOR, None, "Life time factor", UNSIGNED8, "rw", 0),
         Group(STORE, "Store parameters", 8,
               (_u8(STORE, 1), Entry(STORE, 1, "Save all parameters", UNSIGNED32, "rw", 1))),
         Group(RESTORE, "Restore default parameters", 8,

@@ -49,6 +49,7 @@ MAX_UNANSWERED = 1000
 #: objects the bench sets itself on open (heartbeat, modes; the PDOs, 0x1400–0x1BFF):
 #: not the valve's parameters, so not in the diff either
 CONFIGURED = {(p.HEARTBEAT, 0), (p.DEVICE_MODE, 0), (p.CONTROL_MODE, 0)}
+CONFIGURED |= {(p.GUARD_TIME, 0), (p.LIFE_TIME_FACTOR, 0)}  # node guarding's
 #: objects whose value is the device's process data, not a parameter (no diff)
 LIVE = {
     (p.STATUS_WORD, 0),
@@ -143,7 +144,10 @@ class Cia408Valve:
     recipe's valve file its identity must match. ``sync_period_s``: the setpoint stream's
     and the SYNC's period; ``heartbeat_ms``: the producer heartbeat asked of the node;
     ``part``: the identity the parts table states for the run's part
-    (``bench.parts.Part.expected_identity``), checked too."""
+    (``bench.parts.Part.expected_identity``), checked too. ``guard_ms``: node guarding
+    instead of the heartbeat (CiA 301) — the bench sends a guard request every
+    ``guard_ms`` and the node's life time is ``guard_ms`` × ``life_time_factor``; no
+    answer with the right toggle bit for that long is a silent valve."""
 
     def __init__(
         self,
@@ -155,6 +159,8 @@ class Cia408Valve:
         sync_period_s: float = 0.002,
         heartbeat_ms: int = p.HEARTBEAT_MS,
         part: Mapping[str, Any] | None = None,
+        guard_ms: int | None = None,
+        life_time_factor: int = 3,
     ) -> None:
         self.bus_config = dict(bus)
         self.node_id = node_id
@@ -163,6 +169,11 @@ class Cia408Valve:
         self.sync_period_s = sync_period_s
         self.heartbeat_ms = heartbeat_ms
         self.part = dict(part or {})
+        self.guard_ms = guard_ms
+        self.life_time_factor = life_time_factor
+        self._guarding = False  # guard answers (not heartbeats) keep the valve alive
+        self._guard_toggle: int | None = None  # the toggle bit the next answer must have
+        self.guard_counts = {"answers": 0, "toggle_errors": 0}
         self.network: Any = None
         self.node: Any = None
         self.identity: p.Identity | None = None
@@ -203,20 +214,26 @@ class Cia408Valve:
         self.node = canopen.RemoteNode(self.node_id, od)
         self.network.add_node(self.node)
         self.node.nmt.add_heartbeat_callback(self._on_heartbeat)
+        self.network.subscribe(0x700 + self.node_id, self._on_guard_answer)
         self.node.emcy.add_callback(self._on_emcy)
         self._opened = True
         try:
+            if self.guard_ms:  # a guard answer is as good a first sign as a heartbeat
+                self.node.nmt.start_node_guarding(self.guard_ms / 1e3)
             self.node.nmt.wait_for_heartbeat(FIRST_HEARTBEAT_S)
         except Exception:
             self.close()
             raise DeviceFault(
-                f"CANopen node {self.node_id} sends no heartbeat within {FIRST_HEARTBEAT_S:g} s",
+                f"CANopen node {self.node_id} sends no heartbeat"
+                + (" and no node-guarding answer" if self.guard_ms else "")
+                + f" within {FIRST_HEARTBEAT_S:g} s",
                 code=FaultCode.NO_ANSWER,
             ) from None
         try:
             self._check_identity()
             self.snapshots["before"] = self.snapshot()
             self._map_pdos()
+            self._configure_guarding()
             self.node.sdo[p.DEVICE_MODE].raw = p.DEVICE_MODE_BUS
             self.node.sdo[p.CONTROL_MODE].raw = p.CONTROL_MODE_SPOOL_CLOSED
             self.node.nmt.state = "OPERATIONAL"
@@ -321,6 +338,44 @@ class Cia408Valve:
         node.rpdo.save()
         node.tpdo.save()
         tx.add_callback(self._on_tpdo)
+
+    def _configure_guarding(self) -> None:
+        """With ``guard_ms``: the guard time 0x100C and life time factor 0x100D written, the
+        producer heartbeat 0x1017 off; from then on only guard answers with the right
+        toggle bit keep the valve alive (the first one after this sets the toggle's
+        phase: the node toggled on every request before)."""
+        if not self.guard_ms:
+            return
+        sdo = self.node.sdo
+        sdo[p.GUARD_TIME].raw = self.guard_ms
+        sdo[p.LIFE_TIME_FACTOR].raw = self.life_time_factor
+        sdo[p.HEARTBEAT].raw = 0
+        with self._lock:
+            self._guard_toggle = None
+            self._guarding = True
+            self._last_hb = time.monotonic()  # the SDO answers were signs of life
+        log.info(
+            "node guarding: every %d ms, life time factor %d",
+            self.guard_ms,
+            self.life_time_factor,
+        )
+
+    def _stop_guarding(self, answering: bool) -> None:
+        """Life guarding off in the node (guard time 0, its heartbeat back) if it
+        ``answering``, then no more guard requests; never raises."""
+        if not self.guard_ms or self.node is None:
+            return
+        was, self._guarding = self._guarding, False
+        try:
+            if was and answering:
+                self.node.sdo[p.GUARD_TIME].raw = 0
+                self.node.sdo[p.HEARTBEAT].raw = self.heartbeat_ms
+        except Exception as e:
+            log.warning("ending node guarding: %s", e)
+        try:
+            self.node.nmt.stop_node_guarding()
+        except Exception:
+            log.debug("stop_node_guarding", exc_info=True)
 
     def _mappable(self, index: int, sub: int) -> bool:
         """Whether the EDS lets ``index:sub`` be mapped into a PDO (its PDOMapping=1)."""
@@ -478,7 +533,30 @@ class Cia408Valve:
 
     # ---- health ----------------------------------------------------------------------------
     def _on_heartbeat(self, state: int) -> None:
-        self._last_hb = time.monotonic()
+        if not self._guarding:  # guarded: :meth:`_on_guard_answer` checks the toggle
+            self._last_hb = time.monotonic()
+
+    def _on_guard_answer(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        """A frame on 0x700 + id while guarding: a guard answer, one byte, NMT state |
+        toggle bit 0x80, which must alternate (canopen's NMT master masks the toggle
+        out). An answer with the wrong toggle is a missed one: it does not count as a
+        sign of life, and the next is expected to alternate from it. A frame without
+        data is another master's guard request."""
+        if not self._guarding or len(data) != 1:
+            return
+        toggle = data[0] & 0x80
+        with self._lock:
+            if self._guard_toggle is None or toggle == self._guard_toggle:
+                self._last_hb = time.monotonic()
+                self.guard_counts["answers"] += 1
+            else:
+                self.guard_counts["toggle_errors"] += 1
+                log.warning(
+                    "node %d: guard answer 0x%02X with the wrong toggle bit",
+                    self.node_id,
+                    data[0],
+                )
+            self._guard_toggle = toggle ^ 0x80
 
     def _on_emcy(self, e: Any) -> None:
         entry = {"code": int(e.code), "register": int(e.register), "text": str(e)}
@@ -487,14 +565,38 @@ class Cia408Valve:
         log.warning("EMCY from node %d: %s", self.node_id, e)
 
     def heartbeat_age_s(self) -> float:
+        """Since the last sign of life: a heartbeat, or guarded, a guard answer with the
+        right toggle bit [s]."""
         return time.monotonic() - self._last_hb if self._last_hb else float("inf")
 
+    def silence_limit_s(self) -> float:
+        """The longest silence that is not a silent valve: HEARTBEAT_MISSES producer
+        periods, or guarded, the node's life time (guard time × life time factor) [s]."""
+        if self._guarding and self.guard_ms:
+            return self.guard_ms * self.life_time_factor / 1e3
+        return HEARTBEAT_MISSES * self.heartbeat_ms / 1e3
+
+    def answering(self) -> bool:
+        """Whether the node still counts as answering (its silence within the limit and
+        under 1 s): what closing writes to it only then."""
+        return self.node is not None and self.heartbeat_age_s() < min(1.0, self.silence_limit_s())
+
     def problem(self) -> DeviceFault | None:
-        """The valve's fault now, if any: silent (heartbeat missed), an active emergency,
-        or its status word in FAULT."""
-        limit = HEARTBEAT_MISSES * self.heartbeat_ms / 1e3
+        """The valve's fault now, if any: silent (heartbeat missed for HEARTBEAT_MISSES
+        periods; guarded: no guard answer with the right toggle for the node's life
+        time, guard time × life time factor), an active emergency, or its status word in
+        FAULT."""
         age = self.heartbeat_age_s()
-        if age > limit:
+        if self._guarding and self.guard_ms:
+            if age > self.silence_limit_s():
+                return DeviceFault(
+                    f"CANopen node {self.node_id}: no node-guarding answer for "
+                    f"{age * 1e3:.0f} ms (guard time {self.guard_ms} ms × life time factor "
+                    f"{self.life_time_factor}; {self.guard_counts['toggle_errors']} answers "
+                    "with the wrong toggle bit)",
+                    code=FaultCode.NO_ANSWER,
+                )
+        elif age > HEARTBEAT_MISSES * self.heartbeat_ms / 1e3:
             return DeviceFault(
                 f"CANopen node {self.node_id}: no heartbeat for {age * 1e3:.0f} ms "
                 f"(producer {self.heartbeat_ms} ms)",
@@ -560,6 +662,15 @@ class Cia408Valve:
             "sync_period_ms": self.sync_period_s * 1e3,
             "heartbeat_ms": self.heartbeat_ms,
             "state": str(self.state),
+            **(
+                {
+                    "guard_ms": self.guard_ms,
+                    "life_time_factor": self.life_time_factor,
+                    "guarding": dict(self.guard_counts),
+                }
+                if self.guard_ms
+                else {}
+            ),
             "emergencies": list(self.emergencies),
         }
         if self.part:
@@ -599,7 +710,7 @@ class Cia408Valve:
         """Stream stopped, setpoint null, the device to HOLD then DISABLED; never raises."""
         try:
             self.stop_stream()
-            if self._enabled and self.node is not None and self.heartbeat_age_s() < 1.0:
+            if self._enabled and self.answering():
                 self.disable()
         except Exception:
             log.exception("valve safe()")
@@ -610,7 +721,7 @@ class Cia408Valve:
         try:
             if "after" in self.snapshots or "before" not in self.snapshots:
                 return
-            if self.node is not None and self.heartbeat_age_s() < 1.0:
+            if self.answering():
                 self.snapshots["after"] = self.snapshot()
         except Exception as e:
             log.warning("the after snapshot: %s", e)
@@ -622,8 +733,10 @@ class Cia408Valve:
             return
         self.safe()
         self.snapshot_after()
+        answering = self.answering()
+        self._stop_guarding(answering)
         try:
-            if self.node is not None and self.heartbeat_age_s() < 1.0:
+            if answering:
                 self.node.nmt.state = "PRE-OPERATIONAL"
         except Exception as e:
             log.warning("closing the valve: %s", e)

@@ -12,7 +12,9 @@ built on it (docs/canopen.md, "The twin's node"):
   own; the mapping is re-read whenever a master writes 0x14xx–0x1Axx;
 - NMT resets (boot-up again, the saved parameters back) and emergency messages on the
   twin's faults; a twin that stops answering makes the node silent (no heartbeat, no
-  PDO, no SDO answer).
+  PDO, no SDO answer);
+- node guarding answered (the NMT state and the toggle bit; LocalNode has no guarding)
+  and life guarding on guard time 0x100C × life time factor 0x100D (EMCY 0x8130).
 
 The spool is the twin's: the node holds the twin's command at the setpoint while ACTIVE
 (null otherwise) and reports the twin's spool as the actual value. :class:`NodeBus` is
@@ -97,7 +99,11 @@ class Cia408Node:
         self.fault_reason = ""
         self.history: list[int] = []
         self.error_register = 0
-        self.counters = {"sync": 0, "rpdo": 0, "tpdo": 0, "emcy": 0}
+        self.counters = {"sync": 0, "rpdo": 0, "tpdo": 0, "emcy": 0, "guard": 0, "life_guard": 0}
+        #: node guarding (CiA 301): the next answer's toggle bit (0x80 alternating from 0
+        #: after a boot) and when the last guard request came (None: not guarded)
+        self._guard_toggle = 0
+        self._guarded_at: float | None = None
         self._lock = threading.RLock()
         self._halt = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -127,6 +133,7 @@ class Cia408Node:
         self.node.add_read_callback(self._on_read)
         self.network.subscribe(0, self._on_nmt)
         self.network.subscribe(0x80, self._on_sync)
+        self.network.subscribe(0x700 + node_id, self._on_guard)
 
     # ---- lifecycle ---------------------------------------------------------------------
     def start(self) -> None:
@@ -154,7 +161,11 @@ class Cia408Node:
 
     def deliver(self, msg: can.Message) -> None:
         """A frame from the bus (any thread); a silent node hears nothing either."""
-        if self.bus.muted or msg.is_error_frame or msg.is_remote_frame:
+        if self.bus.muted or msg.is_error_frame:
+            return
+        if msg.is_remote_frame:  # a remote frame (an in-process bus): only guarding's
+            if msg.arbitration_id == 0x700 + self.id:
+                self._guard_request()
             return
         if self._pdo_dirty and self.operational and msg.arbitration_id != 0x600 + self.id:
             self._configure_pdos()  # before a PDO that needs the new mapping
@@ -176,6 +187,7 @@ class Cia408Node:
                 self.node.data_store.setdefault(index, {})[sub] = data
             self._set_state(p.State.INIT)
             self._pdo_dirty = True
+            self._guard_toggle, self._guarded_at = 0, None
         self.node.nmt.send_command(0x81)  # reset: boot-up message
         self.node.nmt.send_command(0x80)  # pre-operational: heartbeat starts (0x1017)
 
@@ -190,6 +202,48 @@ class Cia408Node:
             with self._lock:
                 if self.state in (p.State.HOLD, p.State.ACTIVE):
                     self._set_state(p.State.DISABLED)
+
+    def _on_guard(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        """A frame on 0x700 + id: with no data, a guard request (python-can's socketcand
+        interface sends a remote frame as a data frame of length 0); others are heartbeats
+        or guard answers (of another node with this id: ignored)."""
+        if not data:
+            self._guard_request()
+
+    def _guard_request(self) -> None:
+        """Answer a guard request: one byte, the NMT state with the toggle bit (0x80),
+        which alternates from 0 (CiA 301); life guarding armed from now."""
+        from canopen.nmt import NMT_STATES
+
+        codes = {name: code for code, name in NMT_STATES.items()}
+        with self._lock:
+            answer = codes.get(self.node.nmt.state, 0) | self._guard_toggle
+            self._guard_toggle ^= 0x80
+            self._guarded_at = time.monotonic()
+            self.counters["guard"] += 1
+        self.network.send_message(0x700 + self.id, bytes([answer]))
+
+    def _check_life_guard(self, now: float) -> None:
+        """Life guarding (CiA 301): guarded once, with guard time (0x100C) and life time
+        factor (0x100D) both set, no guard request for their product is a life guarding
+        event — EMCY 0x8130 and FAULT (the spool to null). Once per loss: the next guard
+        request arms it again."""
+        seen = self._guarded_at
+        if seen is None:
+            return
+        try:
+            life_s = self._raw(p.GUARD_TIME) * self._raw(p.LIFE_TIME_FACTOR) / 1e3
+        except KeyError:  # an object dictionary without guarding
+            return
+        if life_s and now - seen > life_s:
+            with self._lock:
+                self._guarded_at = None
+                self.counters["life_guard"] += 1
+            self.fault(
+                f"life guarding: no guard request for {(now - seen) * 1e3:.0f} ms "
+                f"(life time {life_s * 1e3:.0f} ms)",
+                p.EMCY_LIFE_GUARD,
+            )
 
     @property
     def operational(self) -> bool:
@@ -508,6 +562,7 @@ class Cia408Node:
                 time.sleep(0.01)
             self._check_faults()
             self._check_deadlines(now)
+            self._check_life_guard(time.monotonic())
             self._send_due(now - WAKE_GAP_S)  # a twin that stopped advancing: sample now
             if self._pdo_dirty and self.operational:
                 self._configure_pdos()
