@@ -8,7 +8,7 @@ import logging
 import signal
 import socket
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from typing import Any
@@ -206,6 +206,7 @@ def starter(
     device: str = "twin",
     *,
     for_part: Callable[[str], Recipe] | None = None,
+    identity_for_part: Callable[[str], Mapping[str, Any]] | None = None,
     **options: Any,
 ) -> Callable[..., RunHandle]:
     """The ``start(serial, operator, model, order="", stage="", part="")`` the operator UI
@@ -213,7 +214,9 @@ def starter(
     the UI's model listening, and ``options`` (``realtime``, ``out``, ``device_options``,
     ``extra_meta``…). A repair order and its stage, and a part's ordering code, go into
     the run's metadata (in place of those of ``extra_meta``); with a part the recipe is
-    ``for_part(code)`` (its valve, recipe and limits from the parts table)."""
+    ``for_part(code)`` (its valve, recipe and limits from the parts table) and the
+    device's ``part_identity`` option ``identity_for_part(code)`` (the CANopen identity
+    the table states for it; None: the part states none), as ``--part CODE`` sets both."""
 
     def start(
         serial: str,
@@ -230,7 +233,11 @@ def starter(
             if for_part is None:
                 raise ValueError(f"part {part!r}: this bench has no parts table to resolve it")
             chosen = for_part(part)
-        kw = {**options, "extra_meta": meta}
+            identity = dict(identity_for_part(part)) if identity_for_part else {}
+            device_options = {**(options.get("device_options") or {}), "part_identity": identity}
+            kw = {**options, "extra_meta": meta, "device_options": device_options}
+        else:
+            kw = {**options, "extra_meta": meta}
         return prepare(chosen, device, serial=serial, operator=operator, listeners=[model], **kw)
 
     return start

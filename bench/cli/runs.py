@@ -299,12 +299,13 @@ def run_with_ui(args: argparse.Namespace, recipe: Any) -> int:
     from ..runner import starter
     from ..ui.app import RunApp
 
-    resolve, for_part = part_resolver(args)
+    parts = PartResolver(args)
     app = RunApp(
         starter(
             recipe,
             args.device,
-            for_part=for_part,
+            for_part=parts.recipe,
+            identity_for_part=parts.identity,
             realtime=args.realtime,
             out=args.out,
             device_options=device_options(args),
@@ -325,7 +326,7 @@ def run_with_ui(args: argparse.Namespace, recipe: Any) -> int:
         order=getattr(args, "order", None) or "",
         stage=getattr(args, "stage", None) or "",
         part=getattr(args, "part", None) or "",
-        resolve_part=resolve,
+        resolve_part=parts.describe,
     )
     result = app.run() or app.result
     if result is None:
@@ -335,34 +336,48 @@ def run_with_ui(args: argparse.Namespace, recipe: Any) -> int:
     return exit_code(result.status)
 
 
-def part_resolver(args: argparse.Namespace) -> tuple[Callable[[str], str], Callable[[str], Any]]:
-    """For the start dialog: ``describe(code)`` — what a part number resolves to (its
-    entry, valve and recipe), ValueError with the parts table's words (the close matches
-    of an unknown or ambiguous code) — and ``recipe(code)``, the recipe a run of that part
-    runs (the command line's recipe, else the entry's; the entry's valve and limits), each
-    resolved once."""
-    import copy
+class PartResolver:
+    """For the start dialog, each part number resolved once, as ``--part CODE`` on the
+    command line would be: :meth:`describe` (its entry, valve and recipe; ValueError with
+    the parts table's words — the close matches of an unknown or ambiguous code),
+    :meth:`recipe` (the command line's recipe, else the entry's; the entry's valve and
+    limits) and :meth:`identity` (the CANopen identity the entry states, the device
+    options' ``part_identity``)."""
 
-    from core.yamlspec import SpecError
+    def __init__(self, args: argparse.Namespace) -> None:
+        self.args = args
+        self._cache: dict[str, tuple[Any, Any]] = {}
 
-    cache: dict[str, Any] = {}
+    def _resolve(self, code: str) -> tuple[Any, Any]:
+        import copy
 
-    def recipe(code: str) -> Any:
-        if code not in cache:
-            given = copy.copy(args)
+        from core.yamlspec import SpecError
+
+        if code not in self._cache:
+            given = copy.copy(self.args)
             given.part = code
             try:
-                cache[code] = (load(given), part_of(given))
+                self._cache[code] = (load(given), part_of(given))
             except (UsageError, SpecError) as e:
                 raise ValueError(str(e)) from None
-        return cache[code][0]
+        return self._cache[code]
 
-    def describe(code: str) -> str:
-        r = recipe(code)
-        part = cache[code][1]
+    def recipe(self, code: str) -> Any:
+        return self._resolve(code)[0]
+
+    def identity(self, code: str) -> dict[str, Any]:
+        """What ``device_options`` sets for ``--part CODE``: the part's expected identity."""
+        return dict(self._resolve(code)[1].expected_identity())
+
+    def describe(self, code: str) -> str:
+        r, part = self._resolve(code)
         return f"{part.name or part.pattern}: valve {r.valve.id}, recipe {r.name}"
 
-    return describe, recipe
+
+def part_resolver(args: argparse.Namespace) -> tuple[Callable[[str], str], Callable[[str], Any]]:
+    """:class:`PartResolver`'s ``describe`` and ``recipe`` of ``args``."""
+    parts = PartResolver(args)
+    return parts.describe, parts.recipe
 
 
 def _max_duration(p: argparse.ArgumentParser) -> None:

@@ -162,3 +162,59 @@ def test_a_parts_canopen_identity_is_checked_and_located(tmp_path):
     assert (11, "entries[1].canopen") in problems
     # without canopen: the part states no identity (the valve file's is checked alone)
     assert load_parts().match("D661-5628C").expected_identity() == {}
+
+
+def test_the_start_dialogs_part_reaches_the_device_as_part_does(tmp_path):
+    """A part entered in the operator UI's start dialog (the ``start(…, part=CODE)`` the
+    dialog calls) builds the device with that part's CANopen identity from the parts
+    table — the same ``part_identity`` ``bench run --part CODE`` gives it — and another
+    part of the table its own; nothing is opened (the identity is checked at open)."""
+    from bench.cli import build_parser
+    from bench.cli.runs import PartResolver, device_options, load
+    from bench.runner import starter
+
+    table = tmp_path / "parts.yaml"
+    table.write_text(
+        "parts: 1\nentries:\n  - glob: 'X*'\n    valve: example-servo-40\n"
+        "    canopen: {vendor_id: 0x0000029A, product_code: 4711}\n"
+        "  - glob: 'Y*'\n    valve: example-servo-40\n"
+        "    canopen: {product_code: 0x0BADCAFE}\n"
+    )
+    rig = str(ROOT / "rigs" / "canopen-example.yaml")
+    words = ["run", "recipes/flow.yaml", "--device", "canopen", "--no-ui", "--rig", rig,
+             "--parts", str(table)]  # fmt: skip
+
+    def cli(*more: str):
+        args = build_parser().parse_args([*words, *more])
+        return args, load(args)
+
+    args, recipe = cli()  # no --part on the command line: the dialog chooses it
+    parts = PartResolver(args)
+    start = starter(
+        recipe, "canopen", for_part=parts.recipe, identity_for_part=parts.identity,
+        out=tmp_path / "runs", device_options=device_options(args),
+    )  # fmt: skip
+
+    class Quiet:
+        critical = False
+
+        def on_event(self, event):
+            pass
+
+    for code, want in (("X1", {"vendor_id": 0x29A, "product_code": 4711}),
+                       ("Y2", {"product_code": 0x0BADCAFE})):  # fmt: skip
+        by_flag, _ = cli("--part", code)
+        handle = start("SN-1", "ada", Quiet(), part=code)
+        try:
+            got = handle.device.valve.part
+            assert got == device_options(by_flag)["part_identity"]
+            assert {k: got[k] for k in want} == want and got["part"] == code
+            assert got["file"] == str(table)
+        finally:
+            handle.close()
+    # without a part the dialog's run checks none (the command line gave none)
+    handle = start("SN-1", "ada", Quiet())
+    try:
+        assert handle.device.valve.part == {}
+    finally:
+        handle.close()
