@@ -17,7 +17,8 @@ from .common import EXIT_OK, UsageError, err
 def serve_canopen(args: argparse.Namespace, vf: Any, params: Any) -> int:
     """Serve until Ctrl-C (or ``--seconds``); ``--json`` prints one line once listening
     (protocol, host, port, node id, the EDS's path, and the DAQ's server with ``--rig``);
-    ``--stats`` writes the node's counters and loop health at exit."""
+    ``--ui`` runs the twin console on the node; ``--stats`` writes the node's counters
+    and loop health at exit."""
     from core.signals import SignalRange
     from devices.canopen.profile import Identity
     from devices.hil.can_server import realtime_process
@@ -84,11 +85,25 @@ def serve_canopen(args: argparse.Namespace, vf: Any, params: Any) -> int:
             also = f"; the rig's DAQ ({rig.daq_kind}) on port {daq_port}" if rig else ""
             err.print(
                 f"twin of {vf.id} serving CiA 408 node {node_id} (CANopen over socketcand) on "
-                f"{args.host}:{port}, channel can0, EDS {hil.eds}{also} — Ctrl-C to stop",
+                f"{args.host}:{port}, channel can0, EDS {hil.eds}{also} — "
+                f"{'ctrl+q' if args.ui else 'Ctrl-C'} to stop",
                 soft_wrap=True,
             )
         try:
-            ended_by = signals.wait(args.seconds)
+            if args.ui:
+                from ..ui.twin_console import TwinConsole
+
+                console = TwinConsole(
+                    hil.console_view(daq),
+                    hil.server,
+                    title=f"twin console — {vf.id} as CiA 408 node {node_id} on {args.host}:{port}",
+                    seconds=args.seconds,
+                    stop=signals.stop,
+                )
+                console.run()
+                ended_by = signals.release(console.ended_by)
+            else:
+                ended_by = signals.wait(args.seconds)
         except KeyboardInterrupt:
             ended_by = "SIGINT"
         finally:
@@ -115,8 +130,6 @@ def check_args(args: argparse.Namespace) -> None:
         raise UsageError(f"--daq-port {args.daq_port}: must be within 0 .. 65535")
     if args.daq_port is not None and not args.rig:
         raise UsageError("--daq-port: the DAQ is served with --rig FILE only")
-    if args.ui:
-        raise UsageError("--protocol canopen has no twin console yet (--ui)")
     parse_faults(args.fault)
 
 

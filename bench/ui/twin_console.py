@@ -32,11 +32,15 @@ HELP = (
     "fault KIND [CHANNEL|VALUE_BAR] injects a fault now (kinds: " + ", ".join(KINDS) + ");  "
     "clear [KIND] clears faults"
 )
+#: served as a CANopen node, one command more
+EMCY_HELP = ";  emcy CODE sends an emergency (e.g. emcy 0x5000) and faults the node"
 CHANNELS = BENCH_CHANNELS
 
 
 class TwinConsole(App):
-    """``daq``: the TwinDaq being served; ``server``: the socketcand server (for clients);
+    """``daq``: the TwinDaq being served (the NI server's TwinRig; a CANopen node's
+    :class:`~devices.hil.canopen_server.NodeConsoleView`, whose ``emergency`` adds the
+    ``emcy CODE`` command); ``server``: the socketcand server (for clients);
     ``seconds``: how long it runs (None: until ctrl+q); ``stop``: an event that ends it
     once set (the server's SIGTERM/SIGINT, :class:`bench.cli.serving.StopSignals`).
     :attr:`ended_by` says what ended it: "ui" (ctrl+q), "seconds" or "signal"."""
@@ -71,7 +75,7 @@ class TwinConsole(App):
         with Horizontal(id="top"):
             yield DataTable(id="states")
             yield DataTable(id="health")
-        yield Static(HELP, id="help")
+        yield Static(HELP + (EMCY_HELP if hasattr(self.daq, "emergency") else ""), id="help")
         yield Input(placeholder="hysteresis_pct=3   ·   fault spool_stuck", id="command")
         yield RichLog(id="log", markup=False)
         yield Footer()
@@ -80,8 +84,9 @@ class TwinConsole(App):
         st = self.query_one("#states", DataTable)
         st.add_column("channel", key="channel")
         st.add_column("value", key="value", width=40)
+        state_row = getattr(self.daq, "state_row", "DAQ state")
         for ch in (*CHANNELS, "circuit", "DAQ state", "faults"):
-            st.add_row(ch, "", key=ch)
+            st.add_row(state_row if ch == "DAQ state" else ch, "", key=ch)
         h = self.query_one("#health", DataTable)
         h.add_column("loop health", key="name")
         h.add_column("value", key="value", width=30)
@@ -131,7 +136,9 @@ class TwinConsole(App):
             what = f"refused: {why}" if why else "applied"
             self._logged(f"adjust channel: {param} = {value:g} {what} (t = {t_s:.3f} s)")
         st.update_cell("circuit", "value", str(dev.circuit or "isolated"))
-        st.update_cell("DAQ state", "value", self.daq.state if self.daq.state in STATES else "?")
+        states = getattr(self.daq, "states", STATES)  # None: the state as the daq says it
+        state = self.daq.state
+        st.update_cell("DAQ state", "value", state if states is None or state in states else "?")
         active = [f.kind + (f" {f.channel}" if f.channel else "") for f in dev.faults.active]
         st.update_cell("faults", "value", ", ".join(sorted(self.daq.faults) + active) or "none")
         t, n = time.monotonic(), self.daq.frames_sent
@@ -168,6 +175,8 @@ class TwinConsole(App):
                 line = self._null(text)
             elif text.split()[0] == "clear":
                 line = self._clear(text)
+            elif text.split()[0] == "emcy" and hasattr(self.daq, "emergency"):
+                line = self._emcy(text)
             else:
                 line = self._set(text)
         except (ValueError, ParameterError) as e:  # SpecError is a ValueError
@@ -203,6 +212,17 @@ class TwinConsole(App):
         dev = self.daq.device
         dev.set_valve(dev.valve.replace(**{key.strip(): value}))
         return f"set {key.strip()} = {value!r} (t = {dev.time_s:.3f} s on the twin)"
+
+    def _emcy(self, text: str) -> str:
+        """``emcy CODE`` (a served CANopen node): that emergency sent now, the node FAULT."""
+        parts = text.split()
+        if len(parts) != 2:
+            raise ValueError("expected 'emcy CODE' (e.g. emcy 0x5000)")
+        try:
+            code = int(parts[1], 0)
+        except ValueError:
+            raise ValueError(f"emcy {parts[1]!r}: not an integer (0x5000 or 20480)") from None
+        return str(self.daq.emergency(code))
 
     def _clear(self, text: str) -> str:
         parts = text.split()

@@ -123,9 +123,65 @@ class CanopenHilServer:
             "loop": self.device.lateness.summary(),
         }
 
+    def console_view(self, pacing_of: Any = None) -> NodeConsoleView:
+        """What the twin console (``--ui``) shows and changes of this node; ``pacing_of``:
+        the DAQ server whose acquisitions' pacing it shows (with ``--rig``)."""
+        return NodeConsoleView(self, pacing_of)
+
     def __enter__(self) -> CanopenHilServer:
         self.start()
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class NodeConsoleView:
+    """The served node as the twin console (:class:`bench.ui.twin_console.TwinConsole`)
+    reads it: the twin ``device`` its commands change (parameters, faults — a twin fault
+    the node maps to an emergency sends it), the frames the node sent, its device and NMT
+    state, its fault, and :meth:`emergency` (an EMCY with any code, and FAULT)."""
+
+    #: the console shows :attr:`state` as it is (not one of the CAN DAQ's states)
+    states = None
+    state_row = "node state"
+
+    def __init__(self, hil: CanopenHilServer, pacing_of: Any = None) -> None:
+        self.hil = hil
+        self.device = hil.device
+        self._pacing_of = pacing_of
+
+    @property
+    def frames_sent(self) -> int:
+        return int(self.hil.bus.sent)
+
+    @property
+    def state(self) -> str:
+        node = self.hil.node
+        return f"{node.state}, NMT {str(node.node.nmt.state).lower()}"
+
+    @property
+    def faults(self) -> set[str]:
+        node = self.hil.node
+        return {f"node: {node.fault_reason}"} if node.fault_reason else set()
+
+    @property
+    def pacing(self) -> list[Any]:
+        """The DAQ server's acquisitions' pacing (with ``--rig``), else none: the node's
+        own clock has no acquisitions."""
+        src = self._pacing_of
+        if src is None:
+            return []
+        for name in ("daq", "rig"):  # the CAN DAQ's TwinDaq, the NI server's TwinRig
+            served: Any = getattr(src, name, None)
+            if hasattr(served, "pacing"):
+                return list(served.pacing)
+        return []
+
+    def emergency(self, code: int) -> str:
+        """An emergency ``code`` (0x1000 … 0xFFFF) sent now, the device to FAULT (reset
+        by the control word's R); ValueError for a code outside that."""
+        if not 0x1000 <= code <= 0xFFFF:
+            raise ValueError(f"emergency code 0x{code:04X}: 0x1000 … 0xFFFF (CiA 301)")
+        self.hil.node.fault("the twin console", code)
+        return f"EMCY 0x{code:04X} sent, device FAULT"
