@@ -226,6 +226,45 @@ def test_a_guard_answer_with_the_wrong_toggle_counts_as_missed():
         stop(server)
 
 
+@pytest.mark.realtime
+def test_the_node_answers_a_remote_frame_as_a_guard_request():
+    """On an in-process bus a guard request is a real remote frame (socketcand turns it
+    into a zero-length data frame, which the tests above send): the node answers each
+    with one byte, its NMT state (0x7F pre-operational, 0x05 operational) with the toggle
+    bit alternating from 0."""
+    import can
+
+    from core.signals import SignalRange
+    from devices.canopen.profile import Identity
+    from devices.hil.canopen_server import CanopenHilServer
+    from twin.catalogue import from_catalogue
+    from twin.valvefile import load_valve
+
+    vf = load_valve(VALVE)
+    hil = CanopenHilServer(
+        from_catalogue(VALVE), SignalRange.from_dict(vf.signal), Identity.of(vf),
+        manufacturer=vf.manufacturer, model=vf.model, port=0,
+    )  # fmt: skip
+    sent: list[can.Message] = []
+    out = hil.bus.out
+    hil.bus.out = lambda m: (sent.append(m), out(m))
+    hil.start()
+    try:
+        hil.node.node.sdo[0x1017].raw = 0  # no heartbeat: every frame on 0x701 an answer
+        time.sleep(0.1)
+        sent.clear()
+        rtr = can.Message(arbitration_id=0x701, is_remote_frame=True, is_extended_id=False)
+        for _ in range(3):
+            hil.node.deliver(rtr)
+        hil.node.deliver(can.Message(arbitration_id=0, data=[0x01, 1], is_extended_id=False))
+        hil.node.deliver(rtr)
+        answers = [bytes(m.data) for m in sent if m.arbitration_id == 0x701]
+        assert answers == [b"\x7f", b"\xff", b"\x7f", b"\x85"], answers
+        assert hil.node.stats()["guard"] == 4
+    finally:
+        hil.close()
+
+
 @pytest.mark.parametrize(
     ("line", "message"),
     [
