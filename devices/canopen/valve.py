@@ -174,6 +174,7 @@ class Cia408Valve:
         self._guarding = False  # guard answers (not heartbeats) keep the valve alive
         self._guard_toggle: int | None = None  # the toggle bit the next answer must have
         self.guard_counts = {"answers": 0, "toggle_errors": 0}
+        self.guard_max_gap_s = 0.0  # the longest time between two good guard answers
         self.network: Any = None
         self.node: Any = None
         self.identity: p.Identity | None = None
@@ -547,7 +548,10 @@ class Cia408Valve:
         toggle = data[0] & 0x80
         with self._lock:
             if self._guard_toggle is None or toggle == self._guard_toggle:
-                self._last_hb = time.monotonic()
+                now = time.monotonic()
+                if self.guard_counts["answers"]:
+                    self.guard_max_gap_s = max(self.guard_max_gap_s, now - self._last_hb)
+                self._last_hb = now
                 self.guard_counts["answers"] += 1
             else:
                 self.guard_counts["toggle_errors"] += 1
@@ -666,7 +670,10 @@ class Cia408Valve:
                 {
                     "guard_ms": self.guard_ms,
                     "life_time_factor": self.life_time_factor,
-                    "guarding": dict(self.guard_counts),
+                    "guarding": {
+                        **self.guard_counts,
+                        "max_gap_ms": round(self.guard_max_gap_s * 1e3, 1),
+                    },
                 }
                 if self.guard_ms
                 else {}

@@ -14,8 +14,11 @@ from conftest import ROOT
 from servers import spawn, stop
 
 VALVE = "example-servo-40"
-#: guard time and life time factor of these tests: a life time of 150 ms
-GUARD_MS, FACTOR = 50, 3
+#: guard time and life time factor of these tests: a life time of 300 ms, as the
+#: heartbeat tests' three periods of 100 ms (on this shared machine either process may
+#: stall for 100–200 ms: a run with 50 ms × 3 faulted on such a stall, docs/canopen.md)
+GUARD_MS, FACTOR = 100, 3
+LIFE_S = GUARD_MS * FACTOR / 1e3
 
 
 def _serve(*extra: str):
@@ -77,15 +80,15 @@ def test_a_guarded_valve_runs_and_closes_clean():
             time.sleep(0.6)
             v.stop_stream()
             assert abs(streams.actual[-1] - 4096) <= 164  # 1 % of stroke (test_canopen.py)
-            # one request per 50 ms: 12 in 0.6 s; at least 6 answered leaves room for a
+            # one request per 100 ms: 6 in 0.6 s; at least 3 answered leaves room for a
             # loaded machine's late periodic sender without hiding a guarding that stopped
-            assert v.guard_counts["answers"] - n0 >= 6
+            assert v.guard_counts["answers"] - n0 >= 3
             assert v.guard_counts["toggle_errors"] == 0
             assert v.problem() is None
             assert v.describe()["guard_ms"] == GUARD_MS
         finally:
             v.close()
-        time.sleep(0.5)  # > 3 life times of 150 ms
+        time.sleep(2 * LIFE_S)  # life guarding, were it on, would have faulted it
         net, node = _client(doc)  # a heartbeat again (wait_for_heartbeat)
         try:
             assert int(node.sdo[0x6041].raw) & 0xF == 0x1  # DISABLED, no fault bit
@@ -102,7 +105,7 @@ def test_a_guarded_valve_runs_and_closes_clean():
 def test_a_silent_node_is_detected_by_guarding():
     """The twin stops answering (``--fault no_answer@S``, as the heartbeat's silent-node
     test): no guard answers, and the valve's ``problem()`` is ``no_answer`` once the last
-    good answer is older than the node's life time (50 ms × 3)."""
+    good answer is older than the node's life time (100 ms × 3)."""
     from devices.base import FaultCode
 
     server, doc = _serve("--fault", "no_answer@4")
@@ -118,7 +121,7 @@ def test_a_silent_node_is_detected_by_guarding():
             assert "node-guarding" in fault.reason and "life time factor 3" in fault.reason
             # found within its life time and the poll's 10 ms, plus 100 ms for a loaded
             # machine's late wake of this loop
-            assert 0.15 < age < 0.15 + 0.01 + 0.1, age
+            assert LIFE_S < age < LIFE_S + 0.01 + 0.1, age
         finally:
             v.close()
     finally:
@@ -127,10 +130,10 @@ def test_a_silent_node_is_detected_by_guarding():
 
 @pytest.mark.realtime
 def test_the_nodes_life_guarding_faults_it_when_the_master_stops():
-    """A plain ``canopen`` master guards the node (0x100C = 50 ms, 0x100D = 3): each
+    """A plain ``canopen`` master guards the node (0x100C = 100 ms, 0x100D = 3): each
     answer is one byte, the NMT state with a toggle bit alternating from 0. While guarded
     the node stays ACTIVE; when the master stops guarding, the node sends EMCY 0x8130
-    (life guarding) after its life time of 150 ms and goes FAULT, its spool to null."""
+    (life guarding) after its life time of 300 ms and goes FAULT, its spool to null."""
     server, doc = _serve()
     try:
         net, node = _client(doc)
@@ -149,7 +152,7 @@ def test_the_nodes_life_guarding_faults_it_when_the_master_stops():
             node.sdo[0x6300][1].raw = 8192  # 50 % of stroke
             time.sleep(0.6)
             got = [d for _, d in answers]
-            assert len(got) >= 6 and all(len(d) == 1 for d in got), got
+            assert len(got) >= 4 and all(len(d) == 1 for d in got), got
             assert [d[0] & 0x80 for d in got[:4]] == [0, 0x80, 0, 0x80], got
             assert got[-1][0] & 0x7F == 5  # operational
             assert int(node.sdo[0x6041].raw) & 0xF == 0x7  # still ACTIVE
@@ -162,7 +165,7 @@ def test_the_nodes_life_guarding_faults_it_when_the_master_stops():
             took = time.monotonic() - t_stop
             # the life time, less the time since the last request, plus 100 ms of slack
             # for the node's loop on a loaded machine
-            assert 0.15 - GUARD_MS / 1e3 < took < 0.15 + 0.1, took
+            assert LIFE_S - GUARD_MS / 1e3 < took < LIFE_S + 0.1, took
             status = int(node.sdo[0x6041].raw)
             assert status & 0x8, hex(status)  # FAULT
             assert int(node.sdo[0x1003][1].raw) == 0x8130  # the newest error first
