@@ -203,6 +203,21 @@ class Cia408Valve:
         import canopen
 
         od = load_eds(self.eds, self.node_id)
+        if self.guard_ms:  # before the bus: an EDS that cannot be guarded is the file's
+            missing = [i for i in (p.GUARD_TIME, p.LIFE_TIME_FACTOR) if i not in od]
+            if missing:
+                raise SpecError(
+                    [
+                        Problem(
+                            self.eds,
+                            None,
+                            f"[{i:04X}]",
+                            "missing: node guarding (the rig file's valve_bus.guard_ms) "
+                            "needs the guard time 0x100C and the life time factor 0x100D",
+                        )
+                        for i in missing
+                    ]
+                )
         kw = {k: v for k, v in self.bus_config.items() if k not in ("options", "trace")}
         kw.update(self.bus_config.get("options") or {})
         if kw.get("interface") == "socketcand":  # TCP_NODELAY: no frame waits for an ack

@@ -268,6 +268,32 @@ def test_the_node_answers_a_remote_frame_as_a_guard_request():
         hil.close()
 
 
+def test_guarding_a_valve_whose_eds_lacks_it_is_refused_before_the_bus(tmp_path):
+    """``guard_ms`` with an EDS without 0x100C: SpecError at the EDS and the missing
+    object, before any bus is opened (the bus here leads nowhere)."""
+    from core.yamlspec import SpecError
+    from devices.canopen.profile import Identity, eds_text
+    from devices.canopen.valve import Cia408Valve
+    from twin.valvefile import load_valve
+
+    vf = load_valve(VALVE)
+    text = eds_text(Identity.of(vf), vf.manufacturer, vf.model)
+    head, _, tail = text.partition("[100C]\n")
+    text = head + tail.partition("\n\n")[2]
+    text = text.replace("=0x100C\n", "=0x2FFF\n")  # the list of optional objects
+    eds = tmp_path / "unguarded.eds"
+    eds.write_text(text)
+    v = Cia408Valve(
+        {"interface": "socketcand", "channel": "can0", "options": {"host": "127.0.0.1", "port": 1}},
+        1, eds, vf, guard_ms=GUARD_MS,
+    )  # fmt: skip
+    with pytest.raises(SpecError) as e:
+        v.open()
+    (p,) = e.value.problems
+    assert p.file == str(eds) and p.key == "[100C]" and "0x100C" in p.message
+    assert v.network is None  # no bus was opened
+
+
 @pytest.mark.parametrize(
     ("line", "message"),
     [
