@@ -598,12 +598,19 @@ def acquire(plan: Plan, device: Device) -> list[Recording]:
     return recs
 
 
+def has_command_dac(rec: Recording) -> bool:
+    """Whether a DAC drove the valve with the recorded command (held for a sample
+    period each): false for a digital valve, whose recorded command is the setpoint it
+    held, from the instant it held it (``device["command_dac"]`` false)."""
+    return not (isinstance(rec.device, dict) and rec.device.get("command_dac", True) is False)
+
+
 def dac_delay_s(rec: Recording) -> float:
     """The command DAC's delay [s]: each sample is held for a sample period T, so a
     slowly varying command reaches the valve T/2 late (the hold's half-sample delay).
     0 where no DAC drives the valve (``device["command_dac"]`` false: a digital valve
     whose recorded command is the setpoint it held, from the instant it held it)."""
-    if isinstance(rec.device, dict) and rec.device.get("command_dac", True) is False:
+    if not has_command_dac(rec):
         return 0.0
     return 0.5 / rec.sample_rate_hz if rec.sample_rate_hz > 0 else 0.0
 
@@ -650,6 +657,27 @@ def quasi_static(rec: Recording, settle_s: float) -> np.ndarray:
     for j in jumps:  # from the window's start, where the jump may have begun
         ok[max(0, j - m) : j + n_settle] = False
     return ok
+
+
+def command_seen(rec: Recording, tau_s: float) -> np.ndarray:
+    """The recorded command as the measuring chain's output sees it, a chain of lag
+    ``tau_s`` behind it: a DAC's finely stepped command shifted by ``tau_s`` (a lag is a
+    delay on a slow sweep); a digital valve's, whose setpoint moves in stairs of a SYNC
+    period (coarse against the lag: the flow settles on each stair), passed through a
+    first-order lag of ``tau_s``, exact for the held stairs (each sample's value held
+    until the next: y[n] = a·y[n−1] + (1 − a)·u[n−1], a = e^(−dt/τ)). The shift would
+    pair the flow's moves after each stair with the stair before it and read the loop
+    narrower by up to a stair."""
+    u = np.asarray(rec["command"], float)
+    if has_command_dac(rec) or not tau_s > 0 or u.size < 2:
+        shifted: np.ndarray = np.interp(rec.t - tau_s, rec.t, u)
+        return shifted
+    from scipy.signal import lfilter
+
+    a = math.exp(-1.0 / (rec.sample_rate_hz * tau_s))
+    y0 = u[0]
+    out: np.ndarray = lfilter([0.0, 1.0 - a], [1.0, -a], u - y0) + y0
+    return out
 
 
 class PerAmplitude(Procedure):

@@ -52,6 +52,7 @@ from .base import (
     Result,
     ValveInfo,
     chain_lag_s,
+    command_seen,
     quasi_static,
     ramp_params,
 )
@@ -503,7 +504,7 @@ class Flow(RampProcedure):
         rec = self.slow_cycles(recordings[0], plan.params)
         amp = plan.params["amplitude_pct"]
         tau = chain_lag_s(rec, valve)
-        u = np.interp(rec.t - tau, rec.t, rec["command"]) * 100  # the command as the meter sees it
+        u = command_seen(rec, tau) * 100  # the command as the meter sees it
         dp_v = rec["p_p"] - rec["p_t"] - np.abs(rec["p_a"] - rec["p_b"])
         with np.errstate(invalid="ignore", divide="ignore"):
             qn = rec["flow"] * np.sqrt(valve.rated_dp_bar / np.where(dp_v > 0.5, dp_v, np.nan))

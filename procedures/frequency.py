@@ -61,6 +61,7 @@ from .base import (
     Result,
     ValveInfo,
     amp_suffix,
+    has_command_dac,
     output_param,
     positive_or_auto,
     with_defaults,
@@ -394,4 +395,6 @@ def response(rec: Recording, channel: str) -> complex:
     sel = rec.t >= settle / f - 1e-12
     t = rec.t[sel]
     out, command = harmonics(t, np.column_stack([rec[channel][sel], rec["command"][sel]]), f)
-    return complex(out / (command * zero_order_hold(f, rec.sample_rate_hz)))
+    # a digital valve's recorded command is what it held: no DAC's hold to divide out
+    hold = zero_order_hold(f, rec.sample_rate_hz) if has_command_dac(rec) else 1.0
+    return complex(out / (command * hold))
