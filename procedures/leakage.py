@@ -51,6 +51,7 @@ from .base import (
     Result,
     ValveInfo,
     chain_lag_s,
+    command_seen,
     number_list,
     ramp_params,
     with_defaults,
@@ -240,7 +241,7 @@ class Leakage(RampProcedure):
         # the tank line's flow lags the command as the flow does (the spool, the meter):
         # the branches are formed against the command as the meter sees it
         tau = chain_lag_s(rec, valve)
-        u = np.interp(rec.t - tau, rec.t, rec["command"]) * 100
+        u = command_seen(rec, tau) * 100
         q = rec["tank_flow"]
         if float(np.median(rec["p_p"])) < 1.0:
             for c in NAMES:

@@ -35,6 +35,7 @@ from .base import (
     RampProcedure,
     Result,
     ValveInfo,
+    command_seen,
     dac_delay_s,
     ramp_params,
 )
@@ -112,7 +113,7 @@ class Spool(RampProcedure):
         # half-sample hold: on a ramp of rate r that would widen the loop by 2·r·τ, so
         # the branches are formed against u(t − τ)
         tau = valve.spool_lag_s() + dac_delay_s(rec)
-        u = np.interp(rec.t - tau, rec.t, np.asarray(rec["command"], float)) * 100
+        u = command_seen(rec, tau) * 100
         ok = np.isfinite(y)
         if ok.sum() < 20 or np.ptp(y[ok]) < 1.0:
             return res.all_missing(NAMES, "no spool position response to the command")
