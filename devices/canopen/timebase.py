@@ -67,3 +67,29 @@ class ValveClock:
         # window must not reorder samples
         self._last_t = max(self._last_t, v - self.offset_s)
         return self._last_t
+
+
+#: how far ahead of the oldest unanswered SYNC a TPDO's setpoint is looked for [SYNCs]
+PAIR_LOOKAHEAD = 64
+
+
+def answered_sync(pending: deque[tuple[float, int]], held: int | None) -> tuple[float, int] | None:
+    """The SYNC a TPDO answers, taken from ``pending`` (the SYNCs sent and not answered
+    yet, oldest first: their send time [s] and the setpoint sent with them [counts]):
+    the oldest — the TPDOs answer the SYNCs in order — unless the setpoint the TPDO says
+    the valve held (``held``; None: not mapped) is not that SYNC's but a later one's
+    (within :data:`PAIR_LOOKAHEAD`): the answers to the SYNCs before it were lost (or
+    never sent) and those SYNCs are dropped. A late answer is told from a lost one
+    this way, which neither the valve's stamp (late is late) nor a count can do.
+    (SYNC, how many were dropped before it); None when nothing is pending."""
+    if not pending:
+        return None
+    dropped = 0
+    if held is not None and pending[0][1] != held:
+        for j in range(1, min(len(pending), PAIR_LOOKAHEAD)):
+            if pending[j][1] == held:
+                for _ in range(j):
+                    pending.popleft()
+                dropped = j
+                break
+    return pending.popleft()[0], dropped

@@ -27,7 +27,7 @@ from core.yamlspec import Problem, SpecError
 from ..base import DeviceFault, FaultCode
 from . import profile as p
 from .eds import load_eds
-from .timebase import ValveClock
+from .timebase import ValveClock, answered_sync
 
 log = logging.getLogger(__name__)
 
@@ -126,6 +126,8 @@ class Streams:
     #: carries one, else the SYNC it answers
     tpdo_s: list[float] = field(default_factory=list)
     clock: ValveClock | None = None  # None: the TPDO carries no time stamp
+    #: SYNCs whose answer never came (a TPDO answering a later one, by its setpoint)
+    unanswered: int = 0
     #: the valve's own load pressure (0x6381:01, TPDO2) where it reports one: when [s
     #: from the start] and how much [bar]; and its comparison with the rig's p_A − p_B
     pressure_s: list[float] = field(default_factory=list)
@@ -135,7 +137,11 @@ class Streams:
     def summary(self) -> dict[str, Any]:
         """Counts and the SYNC-to-TPDO round trip (p50, p99, max) [ms]."""
         rt = np.asarray(self.tpdo_arrival_s) - np.asarray(self.tpdo_sync_s)
-        out: dict[str, Any] = {"syncs": len(self.sync_s), "tpdos": len(self.actual)}
+        out: dict[str, Any] = {
+            "syncs": len(self.sync_s),
+            "tpdos": len(self.actual),
+            "unanswered": self.unanswered,
+        }
         out["time_base"] = (
             "the valve's time stamp 0x1013" if self.clock is not None else "the SYNC answered"
         )
@@ -259,7 +265,8 @@ class Cia408Valve:
         self.stamped = False  # the actual-value TPDO carries the valve's time stamp
         self.reports_pressure = False  # TPDO2 carries the valve's load pressure
         self._last_sync = 0.0
-        self._syncs: deque[float] = deque()  # SYNCs sent whose TPDO has not come yet
+        # SYNCs sent whose TPDO has not come yet: when, and the setpoint sent with them
+        self._syncs: deque[tuple[float, int]] = deque()
         self._opened = False
         self._enabled = False  # the device was stepped up: safe() steps it down
 
@@ -552,11 +559,12 @@ class Cia408Valve:
         """One SYNC; its send time (monotonic). The TPDOs answer the SYNCs in order (one
         TPDO1 per SYNC, transmission type 1), so each is paired with the oldest SYNC
         not answered yet — not with the latest one sent, which a late answer would
-        make up to the node's lateness wrong."""
+        make up to the node's lateness wrong — unless its setpoint held says it answers
+        a later one (:func:`~devices.canopen.timebase.answered_sync`)."""
         t = time.monotonic()
         self._last_sync = t
         with self._lock:
-            self._syncs.append(t)
+            self._syncs.append((t, p.to_counts(self._setpoint)))
             while len(self._syncs) > MAX_UNANSWERED:
                 self._syncs.popleft()
         self.network.sync.transmit()
@@ -636,7 +644,9 @@ class Cia408Valve:
         t0 = getattr(self, "_stream_t0", 0.0)
         if self._stream_thread is not None:
             with self._lock:
-                answers = self._syncs.popleft() if self._syncs else self._last_sync
+                pair = answered_sync(self._syncs, got.get((p.SETPOINT, 1)))
+            answers, dropped = pair if pair is not None else (self._last_sync, 0)
+            s.unanswered += dropped
             sync_s = answers - t0
             s.tpdo_sync_s.append(sync_s)
             s.tpdo_arrival_s.append(time.monotonic() - t0)

@@ -57,3 +57,24 @@ def test_the_stamp_unwraps_past_its_32_bits():
     got = [clock.add(_stamp(start + k * PERIOD), k * PERIOD) for k in range(20)]
     assert np.diff(got) == pytest.approx(PERIOD, abs=2e-6)
     assert clock.unwrap(_stamp(start + 0.19)) == pytest.approx(start + 0.19, abs=2e-6)
+
+
+def test_a_lost_answer_is_told_from_a_late_one_by_the_setpoint_held():
+    """SYNCs 0–9 sent with setpoints 100·k on a ramp. The answer to SYNC 3 is lost: the
+    next TPDO holds 400, so SYNC 3 is dropped and it pairs with SYNC 4 — by count alone
+    it would pair with 3 and every later answer would be a period off. Answers that
+    come late but in order pair by count; a hold (equal setpoints) pairs by count too."""
+    from collections import deque
+
+    from devices.canopen.timebase import answered_sync
+
+    pending = deque((k * PERIOD, 100 * k) for k in range(10))
+    got = [answered_sync(pending, h) for h in (0, 100, 200, 400, 500)]
+    assert [round(g[0] / PERIOD) for g in got if g] == [0, 1, 2, 4, 5]
+    assert [g[1] for g in got if g] == [0, 0, 0, 1, 0]
+    # a valve that does not map its setpoint (None) and one holding a value never sent
+    assert answered_sync(pending, None) == (6 * PERIOD, 0)
+    assert answered_sync(pending, 12345) == (7 * PERIOD, 0)
+    held = deque([(0.0, 7), (PERIOD, 7), (2 * PERIOD, 7)])
+    assert [answered_sync(held, 7)[0] for _ in range(3)] == [0.0, PERIOD, 2 * PERIOD]
+    assert answered_sync(held, 7) is None
