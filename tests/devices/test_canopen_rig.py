@@ -11,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import ROOT
 from servers import HostSteal, spawn, stop
@@ -28,20 +29,24 @@ def _serve(*extra: str):
     return server, doc
 
 
-def _rig(tmp_path: Path, doc: dict) -> Path:
-    """The example rig file with the valve bus at the served node's port."""
+def _rig(tmp_path: Path, doc: dict, sync_ms: float | None = None) -> Path:
+    """The example rig file with the valve bus at the served node's port (and SYNC every
+    ``sync_ms``)."""
     text = RIG.read_text().replace("port: 29540", f"port: {doc['port']}")
+    if sync_ms is not None:
+        assert "  sync_period_ms: 10\n" in text
+        text = text.replace("  sync_period_ms: 10\n", f"  sync_period_ms: {sync_ms:g}\n")
     path = tmp_path / "rig.yaml"
     path.write_text(text)
     return path
 
 
-def _run(tmp_path: Path, doc: dict, recipe: Path) -> tuple[int, dict]:
+def _run(tmp_path: Path, doc: dict, recipe: Path, rig: Path | None = None) -> tuple[int, dict]:
     out = tmp_path / "runs"
     r = subprocess.run(
         [sys.executable, "-m", "bench.cli", "run", str(recipe), "--device", "canopen",
-         "--rig", str(_rig(tmp_path, doc)), "--nidaq-grpc", f"127.0.0.1:{doc['daq']['port']}",
-         "--no-ui", "--json", "--out", str(out)],
+         "--rig", str(rig or _rig(tmp_path, doc)),
+         "--nidaq-grpc", f"127.0.0.1:{doc['daq']['port']}", "--no-ui", "--json", "--out", str(out)],
         cwd=ROOT, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     return r.returncode, json.loads(r.stdout)
@@ -52,54 +57,176 @@ def _events(record_dir: str) -> list[dict]:
     return [json.loads(line) for line in lines]
 
 
-def _values(result: dict) -> dict[str, float]:
-    return {k: v for p in result["procedures"] for k, v in p["characteristics"].items()}
+#: the setpoint stream's and SYNC's period of the agreement test's rig [s]: the driver's
+#: default (devices/canopen/driver.py); rigs/canopen-example.yaml's 10 ms samples the
+#: spool at 100 Hz, below the 110 Hz the frequency response is to find (docstring below)
+SYNC_S = 0.002
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory):
+    """One served session for the module's runs that leave the node as they found it
+    (a refused identity, the agreement run): (listening line, the rig file at its port
+    with SYNC every ``SYNC_S``)."""
+    server, doc = _serve("--seconds", "600")
+    try:
+        yield doc, _rig(tmp_path_factory.mktemp("served"), doc, sync_ms=SYNC_S * 1e3)
+    finally:
+        stop(server)
+
+
+def _step_t90_over_the_bus(record_dir: str, sync_s: float) -> tuple[float, float]:
+    """The range of ``t90_ms_a100`` the embedded twin's step record gives when its spool
+    is read as the bus reads it: sampled every ``sync_s`` (one TPDO a SYNC) and
+    interpolated linearly between, for every phase of the SYNC grid against the edge."""
+    from bench.record import RunRecord
+    from procedures.step import LEVELS, OUT_OF_NULL, dac_edge, edge_figures
+
+    (acq,) = RunRecord.open(record_dir).acquisitions(step=3)
+    cols, _, _ = acq.read()
+    t, y = cols["t"], cols["spool"]
+    hold = 0.1  # the step procedure's default hold_s (tests/data/nidaq_acceptance.yaml)
+    assert len(LEVELS) * hold == pytest.approx(t[-1] - t[0], abs=0.01)
+    out = []
+    for phase in np.linspace(0.0, sync_s, 9)[:-1]:
+        grid = np.arange(t[0] + phase, t[-1], sync_s)
+        yb = np.interp(t, grid, np.interp(grid, t, y))
+        vals = [edge_figures(t, yb, dac_edge(t, k * hold), hold)["t90_ms"] for k in OUT_OF_NULL]
+        out.append(float(np.mean(vals)))
+    return min(out), max(out)
+
+
+def _bode_over_the_bus(step, record_dir: str, sync_s: float) -> dict[str, float | None]:
+    """The frequency figures the bus predicts from the embedded twin's Bode points: the
+    valve gets the setpoint as a stair of ``sync_s`` (and the record's command is that
+    stair, so the DAQ's hold the evaluation divides out, sinc(f/fs)·e^(−jπf/fs), is not
+    in the valve's command), and its spool is sampled once a SYNC and interpolated
+    linearly (its fundamental × sinc²(f·sync_s), no phase). Below the SYNC's Nyquist
+    frequency only (above it the spool's samples alias)."""
+    from bench.record import RunRecord
+    from procedures.analysis import crossing_log
+
+    c = step.curves["a5"]
+    f = np.asarray(c["f_hz"], float)
+    rates = [
+        float(a.read()[2]["sample_rate_hz"])
+        for a in RunRecord.open(record_dir).acquisitions(step=4)
+    ]
+    assert len(rates) == f.size
+    fs = np.asarray(rates)
+    gain = np.sinc(f * sync_s) ** 2 / np.sinc(f / fs)
+    lead = 180.0 * f / fs
+    mag = np.asarray(c["magnitude_db"]) + 20 * np.log10(gain / gain[0])
+    phase = np.asarray(c["phase_deg"]) + lead - lead[0]
+    below = f < 0.5 / sync_s
+    return {
+        "f_minus3db_hz_a5": crossing_log(f[below], mag[below], -3.0),
+        "f_minus90deg_hz_a5": crossing_log(f[below], phase[below], -90.0),
+    }
 
 
 @pytest.mark.realtime
-def test_a_short_flow_run_agrees_with_the_embedded_twin(tmp_path):
-    """The flows agree: rated flow within 1 % and flow gain within 2 % (the two runs
-    differ by the sensor noise's draws and the 10 ms setpoint stream's steps of 0.5 % of
-    stroke, held, which average out over a sweep); null bias within 0.3 % of rated
-    signal. Hysteresis within 1.5 % absolute: the recorded command is the setpoint on
-    the bench's time base from the DAQ's start call, the twin's DAQ clock starts up to
-    5 ms after it (its loop's idle step) and a setpoint reaches the twin 1–10 ms after it
-    was sent on a loaded machine (SYNC→TPDO p99 13 ms, benchmarks/canopen_latency.py):
-    up to 15 ms, which on a sweep of 50 %/s widens the loop by up to 1.5 %
-    (docs/canopen.md, "Timing"). The record holds the valve's identity and both
-    parameter snapshots, unchanged."""
-    from bench.recipe import load_recipe
-    from bench.runner import execute
+def test_every_procedure_on_a_canopen_valve_agrees_with_the_embedded_twin(served, tmp_path):
+    """Every procedure (tests/data/nidaq_acceptance.yaml: flow, pressure, leakage, step,
+    frequency, threshold, flow_load, null_shift) through ``bench run --device canopen``
+    against the served valve and NI card, and on the embedded twin with the same rig
+    file (SYNC every 2 ms). The bounds:
 
-    recipe = DATA / "canopen_flow.yaml"
-    a = execute(load_recipe(recipe), "twin", out=tmp_path / "a")
+    - untimed (flow at rated drop and its exponent at settled points, the null shift's
+      limit): as the NI agreement test (tests/devices/test_nidaq.py), asserted always;
+    - the flows of the sweep: rated flow within 1 % and flow gain within 2 %, null bias
+      within 0.3 % of rated signal, hysteresis within 1.5 % absolute — the setpoint's
+      way to the served twin (the recorded command is the setpoint sent, the twin
+      applies it on arrival, 1–10 ms later on a loaded machine; SYNC→TPDO p99 13 ms,
+      benchmarks/canopen_latency.py) on a sweep of up to 50 %/s: up to 15 ms, 1.5 %
+      (docs/canopen.md, "Timing"); pressure null bias within 0.3 % the same way;
+      leakage at null within 2 % (its narrow peak on a ramp of 100 %/s: a 2 ms stair
+      of 0.2 % steps);
+    - step: the spool is the valve's actual value, one TPDO a SYNC, interpolated
+      linearly between: t90 (7 ms) is read off a 2 ms grid. What that predicts is
+      computed from the embedded twin's own 10 kHz spool, resampled so for every phase
+      of the grid (_step_t90_over_the_bus); the served t90 lies in that range ± 1 % (the
+      NI test's bound: noise draws). The setpoint's transport delay drops out: the RPDO
+      and the SYNC after it travel in order on one bus and are delayed alike;
+    - frequency: the valve gets a 2 ms stair and its spool is sampled at 500 Hz and
+      interpolated — −1.4 dB at 110 Hz — so f_−3dB and f_−90 are predicted from the
+      embedded twin's Bode points (_bode_over_the_bus) and must agree with that within
+      3 % (the CAN HiL test's bound for a bus). At rigs/canopen-example.yaml's 10 ms the
+      spool is sampled at 100 Hz, below the 110 Hz of f_−90: not measurable there;
+    - threshold: each within two of the staircase's 0.01 % increments of the twin's true
+      threshold (its hard play): the kink fit reads a noisy staircase's onset to one
+      increment and the threshold is the next tested increment; the setpoint and the
+      actual value travel in counts of 1/16384 of stroke (0.006 %), finer than that.
+
+    A host that takes a CPU away for 100 ms or more during the served run (HostSteal)
+    stops both processes longer than the timed bounds assume: a timed disagreement
+    then skips naming it; without such a freeze it fails. The record holds the valve's
+    identity and both parameter snapshots, unchanged."""
+    from bench.recipe import load_recipe
+    from bench.rigs import with_rig
+    from bench.runner import execute
+    from devices.rigfile import load_rig
+    from twin.catalogue import from_catalogue
+
+    doc, rig = served
+    recipe = DATA / "nidaq_acceptance.yaml"
+    a = execute(with_rig(load_recipe(recipe), load_rig(rig)), "twin", out=tmp_path / "a")
+    assert a.status == "passed", (a.reason, a.failed_checks)
     with HostSteal() as host:
-        server, doc = _serve()
-        try:
-            code, b = _run(tmp_path, doc, recipe)
-        finally:
-            stop(server)
+        code, b = _run(tmp_path, doc, recipe, rig=rig)
+    frozen = host.frozen_ms
     assert code in (0, 1), b
-    va = {k: v for st in a.steps for k, v in st.characteristics.items()}
-    vb = _values(b)
-    off = [
-        (k, va[k], vb[k])
-        for k, bound in (
-            ("rated_flow_pos_lpm", 0.01 * abs(va["rated_flow_pos_lpm"])),
-            ("rated_flow_neg_lpm", 0.01 * abs(va["rated_flow_neg_lpm"])),
-            ("flow_gain_pos_lpm_per_pct", 0.02 * abs(va["flow_gain_pos_lpm_per_pct"])),
-            ("flow_gain_neg_lpm_per_pct", 0.02 * abs(va["flow_gain_neg_lpm_per_pct"])),
-            ("null_bias_pct", 0.3),
-            ("hysteresis_pct", 1.5),
-        )
-        if abs(vb[k] - va[k]) > bound
-    ]
-    if off and host.frozen_ms >= 100.0:
-        # the timing bound above assumes neither process stops for 100 ms; the host took
-        # a CPU away for that long during the run (its steal counter), so the timed
-        # figures cannot be judged here — a disagreement without such a freeze fails
-        pytest.skip(f"the host froze a CPU for {host.frozen_ms:.0f} ms during the run: {off}")
-    assert not off, (off, f"host steal at most {host.frozen_ms:.0f} ms at once")
+    ref = {s.procedure: s.characteristics for s in a.steps}
+    got = {p["name"]: p["characteristics"] for p in b["procedures"]}
+    assert list(got) == list(ref) == [
+        "flow", "pressure", "leakage", "step", "frequency", "threshold", "flow_load",
+        "null_shift",
+    ]  # fmt: skip
+    # untimed: settled points, as the NI test
+    assert got["flow_load"]["flow_at_rated_dp_lpm_a100"] == pytest.approx(
+        ref["flow_load"]["flow_at_rated_dp_lpm_a100"], rel=0.005
+    )
+    # the exponent of the same settled flows over a pressure ratio of about 2: 0.5 % in
+    # flow is log(1.005)/log(2) = 0.007 in the exponent
+    assert got["flow_load"]["flow_exponent_a100"] == pytest.approx(
+        ref["flow_load"]["flow_exponent_a100"], abs=0.01
+    )
+    assert abs(got["null_shift"]["null_shift_pct"]) <= 1.0  # the recipe's limit
+    # timed
+    lo, hi = _step_t90_over_the_bus(a.record_dir, SYNC_S)
+    bode = _bode_over_the_bus(a.steps[4], a.record_dir, SYNC_S)
+    play = float(from_catalogue("example-servo-40").threshold_pct)
+    rows = [  # (procedure, characteristic, embedded or predicted, low, high)
+        *(
+            ("flow", k, ref["flow"][k], rel * abs(ref["flow"][k]))
+            for k, rel in (
+                ("rated_flow_pos_lpm", 0.01),
+                ("rated_flow_neg_lpm", 0.01),
+                ("flow_gain_pos_lpm_per_pct", 0.02),
+                ("flow_gain_neg_lpm_per_pct", 0.02),
+            )
+        ),
+        ("flow", "null_bias_pct", ref["flow"]["null_bias_pct"], 0.3),
+        ("flow", "hysteresis_pct", ref["flow"]["hysteresis_pct"], 1.5),
+        ("pressure", "null_bias_pct", ref["pressure"]["null_bias_pct"], 0.3),
+        ("leakage", "leakage_null_lpm", ref["leakage"]["leakage_null_lpm"],
+         0.02 * ref["leakage"]["leakage_null_lpm"]),
+        ("threshold", "threshold_pct", play, 0.02 + 1e-9),
+    ]  # fmt: skip
+    bounds = [(p, k, v, v - d, v + d) for p, k, v, d in rows]
+    bounds.append(("step", "t90_ms_a100", ref["step"]["t90_ms_a100"], 0.99 * lo, 1.01 * hi))
+    for k, v in bode.items():
+        assert v is not None, (k, "the prediction does not reach it", a.steps[4].curves)
+        bounds.append(("frequency", k, v, 0.97 * v, 1.03 * v))
+    table = [(p, k, ref[p].get(k), got[p].get(k), low, high) for p, k, _, low, high in bounds]
+    off = [row for row in table if row[3] is None or not row[4] <= row[3] <= row[5]]
+    print("\n".join(f"{p}.{k}: embedded {e}, served {s}, bound [{lo}, {hi}]"
+                    for p, k, e, s, lo, hi in table))  # fmt: skip
+    if off and frozen >= 100.0:
+        # the timed bounds assume neither process stops for 100 ms; the host took a CPU
+        # away that long during the run (its steal counter): the figures cannot be judged
+        pytest.skip(f"the host froze a CPU for {frozen:.0f} ms during the run: {off}")
+    assert not off, (off, f"host steal at most {frozen:.0f} ms at once")
     events = _events(b["record_dir"])
     started = next(e for e in events if e["kind"] == "run_started")
     assert started["device"]["canopen"]["identity"]["name"] == "example-servo-40"
@@ -129,7 +256,7 @@ def test_an_emergency_mid_run_faults_the_run_safe_and_closes_the_record(tmp_path
 
 
 @pytest.mark.realtime
-def test_a_part_whose_identity_differs_is_refused_before_anything_moves(tmp_path):
+def test_a_part_whose_identity_differs_is_refused_before_anything_moves(served, tmp_path):
     """``bench run --part CODE --device canopen``: the parts table's entry states a
     product code the served valve does not report — exit 2 at the table's file, line and
     key, naming expected vs read, before the DAQ is opened or the valve enabled (no
@@ -140,18 +267,15 @@ def test_a_part_whose_identity_differs_is_refused_before_anything_moves(tmp_path
         f"    recipe: {DATA / 'canopen_flow.yaml'}\n"
         "    canopen: {product_code: 0x12345678}\n"
     )
-    server, doc = _serve()
-    try:
-        out = tmp_path / "runs"
-        r = subprocess.run(
-            [sys.executable, "-m", "bench.cli", "run", "--part", "EX40-1", "--parts", str(parts),
-             "--device", "canopen", "--rig", str(_rig(tmp_path, doc)),
-             "--nidaq-grpc", f"127.0.0.1:{doc['daq']['port']}", "--no-ui", "--json",
-             "--out", str(out)],
-            cwd=ROOT, capture_output=True, text=True, timeout=300,
-        )  # fmt: skip
-    finally:
-        stop(server)
+    doc, rig = served
+    out = tmp_path / "runs"
+    r = subprocess.run(
+        [sys.executable, "-m", "bench.cli", "run", "--part", "EX40-1", "--parts", str(parts),
+         "--device", "canopen", "--rig", str(rig),
+         "--nidaq-grpc", f"127.0.0.1:{doc['daq']['port']}", "--no-ui", "--json",
+         "--out", str(out)],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
     assert r.returncode == 2, (r.stdout, r.stderr)
     (p,) = json.loads(r.stdout)["problems"]
     assert (p["file"], p["line"], p["key"]) == (str(parts), 6, "entries[0].canopen"), p

@@ -246,24 +246,31 @@ def test_killing_the_server_mid_run_faults_to_safe_and_keeps_data(tmp_path):
 
 @pytest.mark.realtime
 @pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
-def test_a_stop_signal_ends_the_can_server_gracefully_with_its_stats(sig, tmp_path):
-    """A run through the bench's CAN driver, then SIGTERM or SIGINT: the server exits 0
-    within 5 s and writes its stats (frames, clients, the loop's lateness, wall time)."""
+def test_a_stop_signal_ends_the_can_server_gracefully_with_its_stats(
+    sig, tmp_path, realtime_process
+):
+    """An acquisition through the bench's CAN driver (over socketcand, in this process:
+    the whole run through ``bench run`` is the tests' above), then SIGTERM or SIGINT: the
+    server exits 0 within 5 s and writes its stats (frames, clients, the loop's lateness,
+    wall time)."""
     import signal
+
+    from devices.base import Circuit, record
+    from devices.can.driver import CanDaq
+    from devices.waveforms import triangle
 
     stats = tmp_path / "stats.json"
     server, doc = spawn(
         "twin", "serve", "example-servo-40", "--seconds", "120", "--stats", str(stats)
     )
     try:
-        r = subprocess.run(
-            _can_run(DATA / "hil_flow.yaml", doc["port"], tmp_path),
-            cwd=ROOT,
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
-        assert r.returncode == 0, r.stderr[-3000:]
+        dev = CanDaq("socketcand", "can0", {"host": "127.0.0.1", "port": doc["port"]})
+        try:
+            dev.open()
+            dev.configure(Circuit.FLOW, 70)
+            assert record(dev, triangle(0.5, 0.5), 1000.0).complete
+        finally:
+            dev.close()
         server.send_signal(getattr(signal, sig))
         assert server.wait(5) == 0
     finally:
