@@ -1,8 +1,9 @@
 """A CiA 408 valve on a whole bench (docs/canopen.md): ``bench twin serve --protocol
 canopen --rig rigs/canopen-example.yaml`` plays the valve on its CANopen bus and the NI
-card from one twin; ``bench run --device canopen`` in another process. A short flow
-run agrees with the embedded twin; an emergency mid-run faults the run safe and closes
-its record."""
+card from one twin; ``bench run --device canopen`` in another process. Every procedure
+agrees with the embedded twin (or with what the bus's SYNC grid predicts of it); an
+emergency mid-run faults the run safe and closes its record; a part whose identity
+differs is refused before anything moves."""
 
 from __future__ import annotations
 
