@@ -51,6 +51,6 @@ steps:
       flow_exponent_a100: {min: 0.45, max: 0.55}
   - procedure: null_shift
     supply_pressures_bar: [50, 100]
-    ramp_time_s: 2
+    ramp_time_s: 1      # a ±5 % cycle at 10 %/s: its lag is the same both ways, the null bias their mean
     limits:
       null_shift_pct: {max: 1.0}

@@ -237,12 +237,19 @@ def test_every_procedure_on_a_canopen_valve_agrees_with_the_embedded_twin(served
     assert after["parameter_changes"] == []
 
 
+#: when the served twin's spool sticks [s of its clock, from its start]: the bench's run
+#: acquires from about 4 s on (its start, the valve's identity and snapshot, the supply
+#: settled) for the 41 s of recipes/flow.yaml's sweep; the test checks it was acquiring
+STUCK_AT_S = 10
+
+
 @pytest.mark.realtime
 def test_an_emergency_mid_run_faults_the_run_safe_and_closes_the_record(tmp_path):
-    """The twin's spool sticks 20 s into the served twin's clock (mid-run): the node
-    sends EMCY 0x8611, the run ends in a device fault (exit 3) naming it, the rig is
-    driven safe and the record is closed (its last event the run's end)."""
-    server, doc = _serve("--fault", "spool_stuck@20")
+    """The twin's spool sticks ``STUCK_AT_S`` into the served twin's clock, while the
+    run acquires: the node sends EMCY 0x8611, the run ends in a device fault (exit 3)
+    naming it, the rig is driven safe and the record is closed (its last event the
+    run's end)."""
+    server, doc = _serve("--fault", f"spool_stuck@{STUCK_AT_S}")
     try:
         code, b = _run(tmp_path, doc, ROOT / "recipes" / "flow.yaml")
     finally:
@@ -250,6 +257,9 @@ def test_an_emergency_mid_run_faults_the_run_safe_and_closes_the_record(tmp_path
     assert code == 3, b
     assert "0x8611" in b["reason"], b["reason"]
     events = _events(b["record_dir"])
+    kinds = [e["kind"] for e in events]
+    # mid-run: the sweep's acquisition started and did not end
+    assert "acquisition_started" in kinds and "acquisition_done" not in kinds, kinds
     assert events[-1]["kind"] == "run_finished"
     states = [e["state"] for e in events if e["kind"] == "state"]
     assert states[-2:] == ["safe", "fault"], states

@@ -346,7 +346,9 @@ def test_validate_prints_the_wiring_and_checks_rates_without_a_device():
     assert r.returncode == 2 and "--rig" in json.loads(r.stdout)["problems"][0]["key"]
 
 
-@pytest.mark.realtime
+# a served device, but nothing timed: validation reads what the device has (channels,
+# ranges), which no wall-clock pacing changes — with the long tests, in parallel
+@pytest.mark.slow
 def test_validate_against_the_device_names_the_rig_files_key(tmp_path):
     text = RIG.read_text()
     bad = tmp_path / "bad.yaml"
