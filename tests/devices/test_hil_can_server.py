@@ -194,7 +194,7 @@ def test_killing_the_server_mid_run_faults_to_safe_and_keeps_data(tmp_path):
 
     server, port = _serve(tmp_path)
     bench = subprocess.Popen(
-        _can_run(DATA / "can_flow.yaml", port, tmp_path),
+        _can_run(DATA / "can_kill.yaml", port, tmp_path),
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
