@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from conftest import ROOT
 from servers import HostSteal, spawn, stop
 
@@ -62,6 +63,8 @@ def _events(record_dir: str) -> list[dict]:
 #: default (devices/canopen/driver.py); rigs/canopen-example.yaml's 10 ms samples the
 #: spool at 100 Hz, below the 110 Hz the frequency response is to find (docstring below)
 SYNC_S = 0.002
+#: the setpoint's way to the served twin on a loaded machine, at most [s] (docstring below)
+LAG_S = 0.015
 
 
 @pytest.fixture(scope="module")
@@ -136,13 +139,16 @@ def test_every_procedure_on_a_canopen_valve_agrees_with_the_embedded_twin(served
     - untimed (flow at rated drop and its exponent at settled points, the null shift's
       limit): as the NI agreement test (tests/devices/test_nidaq.py), asserted always;
     - the flows of the sweep: rated flow within 1 % and flow gain within 2 %, null bias
-      within 0.3 % of rated signal, hysteresis within 1.5 % absolute — the setpoint's
-      way to the served twin (the recorded command is the setpoint sent, the twin
-      applies it on arrival, 1–10 ms later on a loaded machine; SYNC→TPDO p99 13 ms,
-      benchmarks/canopen_latency.py) on a sweep of up to 50 %/s: up to 15 ms, 1.5 %
-      (docs/canopen.md, "Timing"); pressure null bias within 0.3 % the same way;
-      leakage at null within 2 % (its narrow peak on a ramp of 100 %/s: a 2 ms stair
-      of 0.2 % steps);
+      within 0.3 % of rated signal (the short flow run's bounds this test replaces:
+      the runs differ by the noise's draws and the setpoint stream's held steps, which
+      average out over a sweep); hysteresis within 2 × rate × 15 ms absolute — the
+      recorded command is the setpoint sent, the twin applies it on arrival, up to
+      15 ms later on a loaded machine (SYNC→TPDO p99 13 ms, benchmarks/canopen_latency.py;
+      docs/canopen.md, "Timing"), which moves each direction's curve by rate × 15 ms:
+      ±100 % in 3 s is 67 %/s, 2.0 %; pressure null bias within 0.3 %: the same lag
+      moves the two directions' crossings on its ±10 % in 2 s (10 %/s) apart by up to
+      0.3 %, and their mean, the null bias, by less; leakage at null within 2 % (the NI
+      test's bound; the 2 ms stair's steps are 0.2 % of signal on its 100 %/s ramp);
     - step: the spool is the valve's actual value, one TPDO a SYNC, interpolated
       linearly between: t90 (7 ms) is read off a 2 ms grid. What that predicts is
       computed from the embedded twin's own 10 kHz spool, resampled so for every phase
@@ -197,6 +203,10 @@ def test_every_procedure_on_a_canopen_valve_agrees_with_the_embedded_twin(served
     lo, hi = _step_t90_over_the_bus(a.record_dir, SYNC_S)
     bode = _bode_over_the_bus(a.steps[4], a.record_dir, SYNC_S)
     play = float(from_catalogue("example-servo-40").threshold_pct)
+    # the flow sweep's rate [% of signal per s]: ±100 % per ramp_time_s
+    steps = yaml.safe_load(recipe.read_text())["steps"]
+    (flow,) = (st for st in steps if st["procedure"] == "flow")
+    sweep = 200 / flow["ramp_time_s"]
     rows = [  # (procedure, characteristic, embedded or predicted, low, high)
         *(
             ("flow", k, ref["flow"][k], rel * abs(ref["flow"][k]))
@@ -208,7 +218,7 @@ def test_every_procedure_on_a_canopen_valve_agrees_with_the_embedded_twin(served
             )
         ),
         ("flow", "null_bias_pct", ref["flow"]["null_bias_pct"], 0.3),
-        ("flow", "hysteresis_pct", ref["flow"]["hysteresis_pct"], 1.5),
+        ("flow", "hysteresis_pct", ref["flow"]["hysteresis_pct"], 2 * sweep * LAG_S),
         ("pressure", "null_bias_pct", ref["pressure"]["null_bias_pct"], 0.3),
         ("leakage", "leakage_null_lpm", ref["leakage"]["leakage_null_lpm"],
          0.02 * ref["leakage"]["leakage_null_lpm"]),
