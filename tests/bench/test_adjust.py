@@ -193,9 +193,10 @@ def _rate(times: list[float]) -> float:
 
 @pytest.mark.realtime
 def test_bench_adjust_json_reads_the_mis_adjusted_null_outside_its_window():
+    # 5 s: the excitation's 1 s period read every half period, u_B from the first reading
     r = bench(
         "adjust", "--valve", VALVE, "--twin-set", "null_bias_pct=1.2", "--json",
-        "--duration-s", "10",
+        "--duration-s", "5",
     )  # fmt: skip
     assert r.returncode == 0, r.stderr
     docs = [json.loads(line) for line in r.stdout.splitlines()]
