@@ -70,13 +70,38 @@ LAG_S = 0.015
 @pytest.fixture(scope="module")
 def served(tmp_path_factory):
     """One served session for the module's runs that leave the node as they found it
-    (a refused identity, the agreement run): (listening line, the rig file at its port
-    with SYNC every ``SYNC_S``)."""
-    server, doc = _serve("--seconds", "600")
+    (a refused identity, the agreement run): a function that returns (listening line,
+    the rig file at its port with SYNC every ``SYNC_S``). The server starts in the
+    background meanwhile — its start (seconds of imports) overlaps what a test computes
+    before it needs the node (the embedded twin's run: nothing is timed then)."""
+    import threading
+
+    got: list = []
+
+    def start() -> None:
+        try:
+            got.append(_serve("--seconds", "600"))
+        except BaseException as e:  # handed to the test that asks for the session
+            got.append(e)
+
+    thread = threading.Thread(target=start, daemon=True)
+    thread.start()
+    folder = tmp_path_factory.mktemp("served")
+
+    def session() -> tuple[dict, Path]:
+        thread.join(timeout=120)
+        assert got, "bench twin serve did not start in 120 s"
+        if isinstance(got[0], BaseException):
+            raise got[0]
+        _, doc = got[0]
+        return doc, _rig(folder, doc, sync_ms=SYNC_S * 1e3)
+
     try:
-        yield doc, _rig(tmp_path_factory.mktemp("served"), doc, sync_ms=SYNC_S * 1e3)
+        yield session
     finally:
-        stop(server)
+        thread.join(timeout=120)
+        if got and not isinstance(got[0], BaseException):
+            stop(got[0][0])
 
 
 def _step_t90_over_the_bus(record_dir: str, sync_s: float) -> tuple[float, float]:
@@ -133,8 +158,9 @@ def _bode_over_the_bus(step, record_dir: str, sync_s: float) -> dict[str, float 
 def test_every_procedure_on_a_canopen_valve_agrees_with_the_embedded_twin(served, tmp_path):
     """Every procedure (tests/data/nidaq_acceptance.yaml: flow, pressure, leakage, step,
     frequency, threshold, flow_load, null_shift) through ``bench run --device canopen``
-    against the served valve and NI card, and on the embedded twin with the same rig
-    file (SYNC every 2 ms). The bounds:
+    against the served valve and NI card (rigs/canopen-example.yaml at the served port,
+    SYNC every 2 ms), and on the embedded twin with rigs/canopen-example.yaml (it has no
+    valve bus: its sensors are the rig file's, the SYNC period is the bus's only). The bounds:
 
     - untimed (flow at rated drop and its exponent at settled points, the null shift's
       limit): as the NI agreement test (tests/devices/test_nidaq.py), asserted always;
@@ -175,10 +201,10 @@ def test_every_procedure_on_a_canopen_valve_agrees_with_the_embedded_twin(served
     from devices.rigfile import load_rig
     from twin.catalogue import from_catalogue
 
-    doc, rig = served
     recipe = DATA / "nidaq_acceptance.yaml"
-    a = execute(with_rig(load_recipe(recipe), load_rig(rig)), "twin", out=tmp_path / "a")
+    a = execute(with_rig(load_recipe(recipe), load_rig(RIG)), "twin", out=tmp_path / "a")
     assert a.status == "passed", (a.reason, a.failed_checks)
+    doc, rig = served()
     with HostSteal() as host:
         code, b = _run(tmp_path, doc, recipe, rig=rig)
     frozen = host.frozen_ms
@@ -288,7 +314,7 @@ def test_a_part_whose_identity_differs_is_refused_before_anything_moves(served, 
         f"    recipe: {DATA / 'canopen_flow.yaml'}\n"
         "    canopen: {product_code: 0x12345678}\n"
     )
-    doc, rig = served
+    doc, rig = served()
     out = tmp_path / "runs"
     r = subprocess.run(
         [sys.executable, "-m", "bench.cli", "run", "--part", "EX40-1", "--parts", str(parts),
