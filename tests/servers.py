@@ -34,6 +34,38 @@ def spawn(*args: str, timeout: float = 60.0, stderr: Any = subprocess.DEVNULL) -
     return proc, doc
 
 
+class Starting:
+    """:func:`spawn` in a thread: the server's start (seconds of imports) overlaps what
+    the test computes meanwhile — only where nothing is timed then (an embedded twin's
+    reference run). Call it for (process, listening line): it waits for the start, and
+    raises what :func:`spawn` raised. :meth:`stop` ends a server that started."""
+
+    def __init__(self, *args: str, timeout: float = 60.0) -> None:
+        import threading
+
+        self._got: list[Any] = []
+        self._thread = threading.Thread(target=self._start, args=(args, timeout), daemon=True)
+        self._thread.start()
+
+    def _start(self, args: tuple[str, ...], timeout: float) -> None:
+        try:
+            self._got.append(spawn(*args, timeout=timeout))
+        except BaseException as e:  # handed to the caller
+            self._got.append(e)
+
+    def __call__(self) -> tuple:
+        self._thread.join(timeout=180)
+        assert self._got, "the server neither listened nor failed in 180 s"
+        if isinstance(self._got[0], BaseException):
+            raise self._got[0]
+        return self._got[0]
+
+    def stop(self) -> None:
+        self._thread.join(timeout=180)
+        if self._got and not isinstance(self._got[0], BaseException):
+            stop(self._got[0][0])
+
+
 def stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
     """End a server as Ctrl-C would (SIGTERM), and kill it if it does not end in time."""
     if proc.poll() is None:

@@ -16,18 +16,24 @@ import numpy as np
 import pytest
 import yaml
 from conftest import ROOT
-from servers import HostSteal, spawn, stop
+from servers import HostSteal, Starting, spawn, stop
 
 DATA = ROOT / "tests" / "data"
 RIG = ROOT / "rigs" / "canopen-example.yaml"
 
 
-def _serve(*extra: str):
-    server, doc = spawn(
-        "twin", "serve", "example-servo-40", "--protocol", "canopen", "--rig", str(RIG),
-        "--seconds", "240", *extra,
-    )  # fmt: skip
+_SERVE = (
+    "twin", "serve", "example-servo-40", "--protocol", "canopen", "--rig", str(RIG),
+)  # fmt: skip
+
+
+def _check(doc: dict) -> None:
     assert doc["daq"]["kind"] == "nidaqmx" and doc["daq"]["port"] > 0
+
+
+def _serve(*extra: str):
+    server, doc = spawn(*_SERVE, "--seconds", "240", *extra)
+    _check(doc)
     return server, doc
 
 
@@ -72,36 +78,20 @@ def served(tmp_path_factory):
     """One served session for the module's runs that leave the node as they found it
     (a refused identity, the agreement run): a function that returns (listening line,
     the rig file at its port with SYNC every ``SYNC_S``). The server starts in the
-    background meanwhile — its start (seconds of imports) overlaps what a test computes
-    before it needs the node (the embedded twin's run: nothing is timed then)."""
-    import threading
-
-    got: list = []
-
-    def start() -> None:
-        try:
-            got.append(_serve("--seconds", "600"))
-        except BaseException as e:  # handed to the test that asks for the session
-            got.append(e)
-
-    thread = threading.Thread(target=start, daemon=True)
-    thread.start()
+    background (servers.Starting) while a test computes what it needs before the node
+    (the embedded twin's run: nothing is timed then)."""
+    starting = Starting(*_SERVE, "--seconds", "600")
     folder = tmp_path_factory.mktemp("served")
 
     def session() -> tuple[dict, Path]:
-        thread.join(timeout=120)
-        assert got, "bench twin serve did not start in 120 s"
-        if isinstance(got[0], BaseException):
-            raise got[0]
-        _, doc = got[0]
+        _, doc = starting()
+        _check(doc)
         return doc, _rig(folder, doc, sync_ms=SYNC_S * 1e3)
 
     try:
         yield session
     finally:
-        thread.join(timeout=120)
-        if got and not isinstance(got[0], BaseException):
-            stop(got[0][0])
+        starting.stop()
 
 
 def _step_t90_over_the_bus(record_dir: str, sync_s: float) -> tuple[float, float]:

@@ -13,7 +13,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
-from servers import spawn
+from servers import Starting, spawn
 
 ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT / "tests" / "data"
@@ -115,7 +115,10 @@ def test_serve_refuses_a_non_loopback_address_without_allow_remote():
 
 def _serve(tmp_path, valve="example-servo-40", seconds=60):
     """``bench twin serve`` in its own process: (process, the port it bound)."""
-    server, doc = spawn("twin", "serve", valve, "--seconds", str(seconds))
+    return _served(*spawn("twin", "serve", valve, "--seconds", str(seconds)), valve)
+
+
+def _served(server, doc, valve="example-servo-40"):
     assert doc["valve"] == valve and doc["host"] == "127.0.0.1" and doc["channel"] == "can0"
     return server, doc["port"]
 
@@ -133,8 +136,14 @@ def test_every_procedure_in_hil_passes_and_agrees_with_the_embedded_twin(tmp_pat
     from bench.runner import execute
 
     recipe = load_recipe(DATA / "hil_acceptance.yaml")
-    a = execute(recipe, "twin", out=tmp_path / "a")
-    server, port = _serve(tmp_path, "example-servo-40", seconds=240)
+    # the server starts while the embedded twin runs (nothing is timed then)
+    starting = Starting("twin", "serve", "example-servo-40", "--seconds", "240")
+    try:
+        a = execute(recipe, "twin", out=tmp_path / "a")
+    except BaseException:
+        starting.stop()
+        raise
+    server, port = _served(*starting())
     try:
         b = execute(
             recipe,

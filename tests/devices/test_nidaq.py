@@ -22,7 +22,7 @@ from conftest import bench, wait_until
 from nidaqmx.constants import AcquisitionType
 from nidaqmx.stream_readers import AnalogMultiChannelReader
 from nidaqmx.stream_writers import AnalogMultiChannelWriter
-from servers import spawn
+from servers import Starting, spawn
 
 from core.signals import SignalRange
 from devices.base import Circuit, DeviceFault, FaultCode, record
@@ -289,11 +289,14 @@ def test_a_silent_device_is_a_device_fault_with_the_daqmx_code(dev, served):
 
 
 # ---- through the command line, the server in its own process -------------------------------------
+_SERVE_ARGS = ("twin", "serve", "example-servo-40", "--protocol", "nidaqmx", "--rig", str(RIG))
+
+
 def _serve(seconds: float = 120) -> tuple[subprocess.Popen, int]:
-    server, doc = spawn(
-        *("twin", "serve", "example-servo-40", "--protocol", "nidaqmx", "--rig", str(RIG)),
-        *("--seconds", str(seconds)),
-    )
+    return _served(*spawn(*_SERVE_ARGS, "--seconds", str(seconds)))
+
+
+def _served(server: subprocess.Popen, doc: dict) -> tuple[subprocess.Popen, int]:
     assert doc["protocol"] == "nidaqmx" and doc["device"] == "Dev1"
     assert doc["valve"] == "example-servo-40" and doc["host"] == "127.0.0.1"
     return server, doc["port"]
@@ -457,8 +460,14 @@ def test_every_procedure_on_the_served_ni_device_agrees_with_the_embedded_twin(t
     from bench.runner import execute
 
     recipe = DATA / "nidaq_acceptance.yaml"
-    a = execute(with_rig(load_recipe(recipe), load_rig(RIG)), "twin", out=tmp_path / "a")
-    server, port = _serve(240)
+    # the server starts while the embedded twin runs (nothing is timed then)
+    starting = Starting(*_SERVE_ARGS, "--seconds", "240")
+    try:
+        a = execute(with_rig(load_recipe(recipe), load_rig(RIG)), "twin", out=tmp_path / "a")
+    except BaseException:
+        starting.stop()
+        raise
+    server, port = _served(*starting())
     try:
         r = subprocess.run(
             _run(recipe, port, tmp_path / "b"),
