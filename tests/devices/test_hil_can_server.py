@@ -13,7 +13,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
-from servers import spawn
+from servers import Starting, spawn
 
 ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT / "tests" / "data"
@@ -115,7 +115,10 @@ def test_serve_refuses_a_non_loopback_address_without_allow_remote():
 
 def _serve(tmp_path, valve="example-servo-40", seconds=60):
     """``bench twin serve`` in its own process: (process, the port it bound)."""
-    server, doc = spawn("twin", "serve", valve, "--seconds", str(seconds))
+    return _served(*spawn("twin", "serve", valve, "--seconds", str(seconds)), valve)
+
+
+def _served(server, doc, valve="example-servo-40"):
     assert doc["valve"] == valve and doc["host"] == "127.0.0.1" and doc["channel"] == "can0"
     return server, doc["port"]
 
@@ -133,8 +136,14 @@ def test_every_procedure_in_hil_passes_and_agrees_with_the_embedded_twin(tmp_pat
     from bench.runner import execute
 
     recipe = load_recipe(DATA / "hil_acceptance.yaml")
-    a = execute(recipe, "twin", out=tmp_path / "a")
-    server, port = _serve(tmp_path, "example-servo-40", seconds=240)
+    # the server starts while the embedded twin runs (nothing is timed then)
+    starting = Starting("twin", "serve", "example-servo-40", "--seconds", "240")
+    try:
+        a = execute(recipe, "twin", out=tmp_path / "a")
+    except BaseException:
+        starting.stop()
+        raise
+    server, port = _served(*starting())
     try:
         b = execute(
             recipe,
@@ -194,7 +203,7 @@ def test_killing_the_server_mid_run_faults_to_safe_and_keeps_data(tmp_path):
 
     server, port = _serve(tmp_path)
     bench = subprocess.Popen(
-        _can_run(DATA / "can_flow.yaml", port, tmp_path),
+        _can_run(DATA / "can_kill.yaml", port, tmp_path),
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -246,24 +255,31 @@ def test_killing_the_server_mid_run_faults_to_safe_and_keeps_data(tmp_path):
 
 @pytest.mark.realtime
 @pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
-def test_a_stop_signal_ends_the_can_server_gracefully_with_its_stats(sig, tmp_path):
-    """A run through the bench's CAN driver, then SIGTERM or SIGINT: the server exits 0
-    within 5 s and writes its stats (frames, clients, the loop's lateness, wall time)."""
+def test_a_stop_signal_ends_the_can_server_gracefully_with_its_stats(
+    sig, tmp_path, realtime_process
+):
+    """An acquisition through the bench's CAN driver (over socketcand, in this process:
+    the whole run through ``bench run`` is the tests' above), then SIGTERM or SIGINT: the
+    server exits 0 within 5 s and writes its stats (frames, clients, the loop's lateness,
+    wall time)."""
     import signal
+
+    from devices.base import Circuit, record
+    from devices.can.driver import CanDaq
+    from devices.waveforms import triangle
 
     stats = tmp_path / "stats.json"
     server, doc = spawn(
         "twin", "serve", "example-servo-40", "--seconds", "120", "--stats", str(stats)
     )
     try:
-        r = subprocess.run(
-            _can_run(DATA / "hil_flow.yaml", doc["port"], tmp_path),
-            cwd=ROOT,
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
-        assert r.returncode == 0, r.stderr[-3000:]
+        dev = CanDaq("socketcand", "can0", {"host": "127.0.0.1", "port": doc["port"]})
+        try:
+            dev.open()
+            dev.configure(Circuit.FLOW, 70)
+            assert record(dev, triangle(0.5, 0.5), 1000.0).complete
+        finally:
+            dev.close()
         server.send_signal(getattr(signal, sig))
         assert server.wait(5) == 0
     finally:
