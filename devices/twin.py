@@ -99,6 +99,10 @@ class PacingStats:
         )
 
 
+#: rows of the paced loop kept for a fieldbus node's sampling (:attr:`TwinDevice.recent`)
+RECENT_ROWS = 4096
+
+
 class TwinDevice(BaseDevice):
     """The embedded twin as a rig. ``valve``: twin parameters; ``signal``: the valve's
     command signal range; ``faults``: injected faults (see :mod:`devices.faults`)."""
@@ -159,6 +163,10 @@ class TwinDevice(BaseDevice):
         #: called after each wake of the sample loop with the monotonic wall time the
         #: twin's state now belongs to (a fieldbus node samples its actual value then)
         self.after_wake: Callable[[float], None] | None = None
+        #: the paced sample loop's latest rows, for a fieldbus node that samples its
+        #: values at its SYNCs' instants between them: monotonic wall times [s], spool
+        #: (relative) and load pressure p_A − p_B [bar]; None until a paced block ran
+        self.recent: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._supply_pa = 0.0
         self._supply_target_pa = 0.0
         self._twin_clock = 0.0
@@ -415,9 +423,11 @@ class TwinDevice(BaseDevice):
 
     def set_valve_setpoint(self, u: float | None) -> None:
         """A digital valve's setpoint from its own bus (relative; None: back to the DAQ's
-        command output)."""
-        with self._lock:
-            self.valve_setpoint = None if u is None else float(np.clip(u, -1.0, 1.0))
+        command output). Not under the device's lock, which the sample loop holds while
+        it computes a block: a bus node that waited for it would handle the frames
+        after this one (the SYNC that dates the setpoint) a block late; one attribute
+        is written, and the loop reads it once per block."""
+        self.valve_setpoint = None if u is None else float(np.clip(u, -1.0, 1.0))
 
     def idle(self, duration_s: float, wake: threading.Event | None = None) -> None:
         """Let ``duration_s`` pass with the held command and supply (paced if real time);
@@ -602,6 +612,8 @@ class TwinDevice(BaseDevice):
                 self._twin_clock += count * dt_s
                 rows.append(np.column_stack([out, ps[sub - 1 :: sub]]))
                 self._trigger_due()
+            if paced and self.after_wake is not None:
+                self._keep_recent(wall0 + (j0 + done + np.arange(count)) * dt_s, out)
             hook = self.after_wake
             if hook is not None:
                 hook(due if paced else time.monotonic())
@@ -621,6 +633,19 @@ class TwinDevice(BaseDevice):
             if rows
             else (np.empty((0, m.NOUT + 1)))
         )
+
+    def _keep_recent(self, wall: np.ndarray, out: np.ndarray) -> None:
+        """The block's rows (at monotonic times ``wall``) after the previous block's, at
+        most :data:`RECENT_ROWS` of them: what a node samples between (:attr:`recent`)."""
+        y = out[:, m.OUT_COLUMNS.index("y")]
+        dp = (out[:, m.OUT_COLUMNS.index("p_a")] - out[:, m.OUT_COLUMNS.index("p_b")]) / BAR
+        old = self.recent
+        if old is not None and old[0].size and wall.size and old[0][-1] < wall[0]:
+            wall, y, dp = (
+                np.concatenate([a, b])[-RECENT_ROWS:]
+                for a, b in zip(old, (wall, y, dp), strict=True)
+            )
+        self.recent = (wall, y, dp)
 
     def _trigger_due(self) -> None:
         for f in self.faults.due(self._twin_clock):

@@ -78,6 +78,8 @@ class CanopenRig(BaseDevice):
     # ---- lifecycle -------------------------------------------------------------------------
     def open(self) -> None:
         """The valve first (EDS, identity: refused before anything moves), then the DAQ."""
+        import scipy.interpolate  # noqa: F401 - the spool's interpolation: loaded now, not mid-run
+
         self.valve.open()
         try:
             self.daq.open()
@@ -231,10 +233,32 @@ class CanopenRig(BaseDevice):
             data["command"] = cmd
             data["command_signal"] = np.asarray(self.signal.from_relative(cmd), float)
         if n_act:
-            ta = np.asarray(s.tpdo_s[:n_act])
-            data["spool"] = np.interp(t, ta, np.asarray(s.actual[:n_act], float)) / p.FULL_SCALE
+            data["spool"] = self._spool(t, np.asarray(s.tpdo_s[:n_act]), s.actual[:n_act])
         self._check_pressure(chunk, s)
         return dataclasses.replace(chunk, data=data)
+
+    @staticmethod
+    def _spool(t: np.ndarray, ta: np.ndarray, counts: list[int]) -> np.ndarray:
+        """The valve's actual value at the DAQ's instants ``t`` from its TPDOs (at
+        ``ta``): a monotone cubic (PCHIP) through the TPDOs around the chunk, which a
+        step does not overshoot and a sine of a few samples a period is not flattened by
+        (linear joins lose sinc²(f·T) of its amplitude, 9 % at 110 Hz on a 2 ms SYNC, the
+        more where the answers come unevenly); held before the first and after the last."""
+        from scipy.interpolate import PchipInterpolator
+
+        y = np.asarray(counts, float) / p.FULL_SCALE
+        lo = max(0, int(np.searchsorted(ta, t[0])) - 3)
+        hi = min(ta.size, int(np.searchsorted(ta, t[-1])) + 3)
+        ta, y = ta[lo:hi], y[lo:hi]
+        keep = np.concatenate([[True], np.diff(ta) > 0])  # equal times: the first
+        ta, y = ta[keep], y[keep]
+        if ta.size < 3:
+            joined: np.ndarray = np.interp(t, ta, y)
+            return joined
+        out: np.ndarray = PchipInterpolator(ta, y, extrapolate=False)(t)
+        out[t < ta[0]] = y[0]
+        out[t > ta[-1]] = y[-1]
+        return out
 
     @staticmethod
     def _check_pressure(chunk: Chunk, s: Any) -> None:

@@ -59,6 +59,7 @@ LIVE = {
     (p.CONTROL_WORD, 0),
     (p.ERROR_REGISTER, 0),
     (p.TIME_STAMP, 0),
+    (p.PRESSURE_ACTUAL, 1),
 }
 
 

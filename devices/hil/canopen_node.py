@@ -128,6 +128,8 @@ class Cia408Node:
         # the node held at that SYNC
         self._tpdo_due: list[tuple[float, Any, bytes]] = []
         self._last_wake = 0.0
+        self._last_apply = 0.0  # when the twin's command was last set (monotonic)
+        self._rpdo_applied: float | None = None  # an RPDO's, since the last SYNC
         device.valve_setpoint_at = self._setpoint_at
         device.after_wake = self._after_wake
         sensor = device.rig.sensors.get("spool")
@@ -288,10 +290,24 @@ class Cia408Node:
             return self.history[subindex - 1] if subindex <= len(self.history) else 0
         return None
 
-    def _read_actual(self) -> int:
-        """The twin's spool now, as INTEGER16 counts (the last one if it does not answer)."""
+    def _recent(self, at: float | None, column: int) -> float | None:
+        """The twin's value in ``column`` (1 spool, 2 load pressure [bar]) at monotonic
+        time ``at``, interpolated between the paced loop's rows; None where they do not
+        reach it (no DAQ server paces the twin: its state is now's)."""
+        recent = self.device.recent
+        if at is None or recent is None or not recent[0].size:
+            return None
+        wall = recent[0]
+        if not wall[0] <= at <= wall[-1]:
+            return None
+        return float(np.interp(at, wall, recent[column]))
+
+    def _read_actual(self, at: float | None = None) -> int:
+        """The twin's spool at ``at`` (monotonic; None or beyond the rows: now), as
+        INTEGER16 counts (the last one if it does not answer)."""
         try:
-            u = self.device.spool_position()
+            sampled = self._recent(at, 1)
+            u = self.device.spool_position() if sampled is None else sampled
             if self._noise_rms:  # the valve's own transducer's noise
                 u += float(self._rng.normal(0.0, self._noise_rms))
             self._actual = p.to_counts(u)
@@ -299,11 +315,13 @@ class Cia408Node:
             pass
         return self._actual
 
-    def _read_pressure(self) -> int:
-        """The twin's load pressure now, as 0x6381:01's counts (the last one if it does
-        not answer), with the valve's transducer's noise."""
+    def _read_pressure(self, at: float | None = None) -> int:
+        """The twin's load pressure at ``at`` (as :meth:`_read_actual`), as 0x6381:01's
+        counts (the last one if it does not answer), with the valve's transducer's
+        noise."""
         try:
-            bar = self.device.load_pressure_bar()
+            sampled = self._recent(at, 2)
+            bar = self.device.load_pressure_bar() if sampled is None else sampled
             if self._pressure_noise_bar:
                 bar += float(self._rng.normal(0.0, self._pressure_noise_bar))
             self._pressure = p.pressure_counts(bar)
@@ -418,7 +436,7 @@ class Cia408Node:
         try:
             u = self._command()
             with self._hist_lock:
-                now = time.monotonic()
+                now = self._last_apply = time.monotonic()
                 self._hist_t.append(now)
                 self._hist_u.append(u)
                 if len(self._hist_t) > 4096:  # keep 2 s and the value before them
@@ -496,6 +514,7 @@ class Cia408Node:
                     self._pending += values  # applied at the next SYNC
                 return
             self._write_all(values)
+            self._rpdo_applied = self._last_apply
 
         return handle
 
@@ -521,7 +540,12 @@ class Cia408Node:
         if self._pdo_dirty:
             self._configure_pdos()
         n = self.counters["sync"]
-        now = time.monotonic()
+        # the SYNC's instant: when the setpoint sent just before it was applied, if one
+        # was since the last SYNC (the master sends the two back to back; this thread
+        # may have waited for the interpreter between them, and the twin follows the
+        # setpoint from when it was applied), else now
+        applied, self._rpdo_applied = self._rpdo_applied, None
+        now = time.monotonic() if applied is None else applied
         with self._lock:  # the setpoint held at this SYNC: as received, applied
             held = bytes(self.node.get_data(p.SETPOINT, 1))
         advancing = now - self._last_wake < WAKE_GAP_S
@@ -553,15 +577,21 @@ class Cia408Node:
     def _transmit(self, pdo: Any, held: bytes | None = None, at: float | None = None) -> None:
         """Fill a TPDO from the object dictionary (read callbacks included) and send it;
         a mapped setpoint 0x6300:01 is ``held``, the one the node held at the SYNC the
-        TPDO answers (not a later one received while the TPDO waited for the twin), and a
+        TPDO answers (not a later one received while the TPDO waited for the twin), a
         mapped time stamp 0x1013 dates the sample: the node's clock at that SYNC
-        (``at``, monotonic; now for a TPDO of its event timer)."""
+        (``at``, monotonic; now for a TPDO of its event timer), and the actual value and
+        pressure are the twin's at that instant (between the paced loop's rows, which
+        run up to a block past it), not at the block's end."""
         with self._lock:
             for var in pdo.map:
                 if held is not None and (var.index, var.subindex) == (p.SETPOINT, 1):
                     var.set_data(held)
                 elif var.index == p.TIME_STAMP:
                     var.set_data(stamp_us(time.monotonic() if at is None else at))
+                elif (var.index, var.subindex) == (p.ACTUAL, 1):  # sampled at the SYNC
+                    var.set_data(var.od.encode_raw(self._read_actual(at)))
+                elif (var.index, var.subindex) == (p.PRESSURE_ACTUAL, 1):
+                    var.set_data(var.od.encode_raw(self._read_pressure(at)))
                 else:
                     var.set_data(self.node.get_data(var.index, var.subindex))
         pdo.transmit()
