@@ -14,7 +14,8 @@ valve_bus:
   channel: can0
   options: {host: 127.0.0.1, port: 29540, tcp_tune: true}
   node_id: 1
-  sync_period_ms: 10
+  sync_period_ms: 2         # 500 setpoints and actual values a second: 0.1 % stairs on a
+                            # 50 %/s sweep, the actual value sampled well above a 110 Hz f-90
   heartbeat_ms: 100
 daq: {kind: nidaqmx, device: Dev1}
 channels:

@@ -8,6 +8,7 @@ differs is refused before anything moves."""
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -41,8 +42,8 @@ def _rig(tmp_path: Path, doc: dict, sync_ms: float | None = None) -> Path:
     ``sync_ms``)."""
     text = RIG.read_text().replace("port: 29540", f"port: {doc['port']}")
     if sync_ms is not None:
-        assert "  sync_period_ms: 10\n" in text
-        text = text.replace("  sync_period_ms: 10\n", f"  sync_period_ms: {sync_ms:g}\n")
+        text, n = re.subn(r"(?m)^  sync_period_ms: [0-9.]+", f"  sync_period_ms: {sync_ms:g}", text)
+        assert n == 1, "the example rig states its SYNC period once"
     path = tmp_path / "rig.yaml"
     path.write_text(text)
     return path
@@ -65,7 +66,7 @@ def _events(record_dir: str) -> list[dict]:
 
 
 #: the setpoint stream's and SYNC's period of the agreement test's rig [s]: the driver's
-#: default (devices/canopen/driver.py); rigs/canopen-example.yaml's 10 ms samples the
+#: default (devices/canopen/driver.py); a 10 ms SYNC samples the
 #: spool at 100 Hz, below the 110 Hz the frequency response is to find (docstring below)
 SYNC_S = 0.002
 #: how far the valve's samples may be off the DAQ's on the bench's time base [s]
@@ -130,7 +131,7 @@ def test_every_procedure_on_a_canopen_valve_agrees_with_the_embedded_twin(served
       (0.2–7 ms apart in bursts at a 2 ms SYNC, the node's thread waiting for the
       interpreter beside the twin's sample loop): in six runs f_−90 read 97–113 Hz and
       f_−3dB 72–82 Hz against the embedded twin's 109.4 and 84.6, neither within the
-      bus bound of 3 %. At rigs/canopen-example.yaml's 10 ms the spool is sampled at
+      bus bound of 3 %. At a 10 ms SYNC the spool is sampled at
       100 Hz, below the 110 Hz of f_−90: not measurable there at all;
     - threshold: each within two of the staircase's 0.01 % increments of the twin's true
       threshold (its hard play): the kink fit reads a noisy staircase's onset to one
