@@ -167,6 +167,9 @@ class TwinDevice(BaseDevice):
         #: values at its SYNCs' instants between them: monotonic wall times [s], spool
         #: (relative) and load pressure p_A − p_B [bar]; None until a paced block ran
         self.recent: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        #: how long after its samples are due the paced loop computes a block while a bus
+        #: node feeds the twin its setpoints (``valve_setpoint_at``) [s]
+        self.bus_holdback_s = 0.0
         self._supply_pa = 0.0
         self._supply_target_pa = 0.0
         self._twin_clock = 0.0
@@ -260,6 +263,10 @@ class TwinDevice(BaseDevice):
         self._stop.clear()
         self._is_safe = False
         dt_s = 1.0 / sample_rate_hz
+        # a bus node's setpoints reach the twin when its thread gets to them, up to a few
+        # ms late: the paced loop then computes each block that much after its samples
+        # are due, so that every setpoint is in the history by then (bus_holdback_s)
+        hold = self.bus_holdback_s if self.pacing == "realtime" and self.valve_setpoint_at else 0.0
         n_total = sample_count(waveform.duration_s, sample_rate_hz)
         per_chunk = max(1, round(self.chunk_s * sample_rate_hz))
         late: list[float] = []
@@ -270,7 +277,7 @@ class TwinDevice(BaseDevice):
         while j < n_total and not self._stop.is_set():
             size = per_chunk
             if paced:  # behind the clock (the process was not run): catch up in one block
-                behind = math.floor((time.monotonic() - wall0) * sample_rate_hz) + 1 - j
+                behind = math.floor((time.monotonic() - hold - wall0) * sample_rate_hz) + 1 - j
                 size = min(max(size, behind), max(per_chunk, round(CATCH_UP_S * sample_rate_hz)))
             jb = min(n_total, j + size)
             t = np.arange(j, jb) * dt_s
@@ -283,6 +290,7 @@ class TwinDevice(BaseDevice):
                 wall0,
                 load=load.render if load else None,
                 lead_s=LEAD_S if paced else 0.0,
+                holdback_s=hold,
             )
             data = self._channels(rows, waveform.render(t))
             if paced:  # computed ahead: handed on once its last sample is due
@@ -539,6 +547,7 @@ class TwinDevice(BaseDevice):
         load: Callable[[np.ndarray], np.ndarray] | None = None,
         wake: threading.Event | None = None,
         lead_s: float = 0.0,
+        holdback_s: float = 0.0,
     ) -> np.ndarray:
         """Rows (twin outputs and the supply) for samples j0 … j0+n−1 of dt_s each; sample
         0 is the present state. The outputs are DACs: sample j's command (and load
@@ -567,7 +576,7 @@ class TwinDevice(BaseDevice):
             if fault_at is not None:
                 count = max(1, min(count, math.ceil((fault_at - self._twin_clock) / dt_s)))
             if paced:
-                due = wall0 + (j0 + done + count - 1) * dt_s - lead_s
+                due = wall0 + (j0 + done + count - 1) * dt_s - lead_s + holdback_s
                 now = time.monotonic()
                 if due > now:
                     if wake is None:
@@ -578,7 +587,7 @@ class TwinDevice(BaseDevice):
                 late.append(max(0.0, now - due))
                 # behind the clock: every sample due by now in one call of the kernel,
                 # not a wake's worth at a time (up to the next fault)
-                behind = math.floor((now - wall0) / dt_s) + 1 - (j0 + done)
+                behind = math.floor((now - holdback_s - wall0) / dt_s) + 1 - (j0 + done)
                 if behind > count and fault_at is None:
                     count = min(behind, n - done)
             # the samples held over this block: j0 − 1 + done … (their rows come one later)
@@ -615,8 +624,8 @@ class TwinDevice(BaseDevice):
             if paced and self.after_wake is not None:
                 self._keep_recent(wall0 + (j0 + done + np.arange(count)) * dt_s, out)
             hook = self.after_wake
-            if hook is not None:
-                hook(due if paced else time.monotonic())
+            if hook is not None:  # the wall time of the block's last row
+                hook(wall0 + (j0 + done + count - 1) * dt_s if paced else time.monotonic())
             done += count
             if not self._answering:
                 break

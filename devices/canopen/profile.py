@@ -265,7 +265,7 @@ def objects(identity: Identity, node_id_relative: bool = True) -> list[Entry | G
         Group(RESTORE, "Restore default parameters", 8,
               (_u8(RESTORE, 1),
                Entry(RESTORE, 1, "Restore all default parameters", UNSIGNED32, "rw", 1))),
-        Entry(TIME_STAMP, None, "High resolution time stamp", UNSIGNED32, "ro", 0, pdo=True),
+        Entry(TIME_STAMP, None, "High resolution time stamp", UNSIGNED32, "rw", 0, pdo=True),
         Entry(COB_ID_EMCY, None, "COB-ID EMCY", UNSIGNED32, "ro", f"{nid}0x80"),
         Entry(HEARTBEAT, None, "Producer heartbeat time", UNSIGNED16, "rw", HEARTBEAT_MS),
         Group(IDENTITY, "Identity object", 9, (
@@ -284,6 +284,8 @@ def objects(identity: Identity, node_id_relative: bool = True) -> list[Entry | G
         Group(RPDO1_MAP, "RPDO1 mapping parameter", 9, (
             _u8(RPDO1_MAP, 1, "rw"),
             Entry(RPDO1_MAP, 1, "Mapped object 1", UNSIGNED32, "rw", (SETPOINT << 16) | 0x0110),
+            # the master's time stamp of the setpoint (0x1013), where it sends one
+            Entry(RPDO1_MAP, 2, "Mapped object 2", UNSIGNED32, "rw", 0),
         )),
         Group(TPDO1_COMM, "TPDO1 communication parameter", 9, (
             _u8(TPDO1_COMM, 5),

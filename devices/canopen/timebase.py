@@ -73,15 +73,19 @@ class ValveClock:
 PAIR_LOOKAHEAD = 64
 
 
-def answered_sync(pending: deque[tuple[float, int]], held: int | None) -> tuple[float, int] | None:
+def answered_sync(
+    pending: deque[tuple[float, int, float]], held: int | None
+) -> tuple[tuple[float, int, float], int] | None:
     """The SYNC a TPDO answers, taken from ``pending`` (the SYNCs sent and not answered
-    yet, oldest first: their send time [s] and the setpoint sent with them [counts]):
+    yet, oldest first: their send time [s], the setpoint sent with them [counts] and
+    that setpoint's send time [s]):
     the oldest — the TPDOs answer the SYNCs in order — unless the setpoint the TPDO says
     the valve held (``held``; None: not mapped) is not that SYNC's but a later one's
     (within :data:`PAIR_LOOKAHEAD`): the answers to the SYNCs before it were lost (or
     never sent) and those SYNCs are dropped. A late answer is told from a lost one
     this way, which neither the valve's stamp (late is late) nor a count can do.
-    (SYNC, how many were dropped before it); None when nothing is pending."""
+    (the SYNC's entry, how many were dropped before it); None when nothing is
+    pending."""
     if not pending:
         return None
     dropped = 0
@@ -92,4 +96,4 @@ def answered_sync(pending: deque[tuple[float, int]], held: int | None) -> tuple[
                     pending.popleft()
                 dropped = j
                 break
-    return pending.popleft()[0], dropped
+    return pending.popleft(), dropped

@@ -264,10 +264,12 @@ class Cia408Valve:
         self._setpoint = 0.0
         self.held_note = ""  # why the TPDO does not carry the held setpoint, if it does not
         self.stamped = False  # the actual-value TPDO carries the valve's time stamp
+        self.stamps_setpoints = False  # the setpoint RPDO carries the bench's
         self.reports_pressure = False  # TPDO2 carries the valve's load pressure
         self._last_sync = 0.0
         # SYNCs sent whose TPDO has not come yet: when, and the setpoint sent with them
-        self._syncs: deque[tuple[float, int]] = deque()
+        self._syncs: deque[tuple[float, int, float]] = deque()
+        self._setpoint_sent = 0.0  # when the last setpoint's RPDO was sent (monotonic)
         self._opened = False
         self._enabled = False  # the device was stepped up: safe() steps it down
 
@@ -415,6 +417,12 @@ class Cia408Valve:
         rx = node.rpdo[1]
         rx.clear()
         rx.add_variable(p.SETPOINT, 1)
+        # the bench's time stamp on each setpoint, where the valve takes one (CiA 301's
+        # 0x1013 mapped into an RPDO: a time consumer): the valve can apply the setpoint
+        # when it was sent rather than when its firmware got to the frame
+        self.stamps_setpoints = self._mappable(p.TIME_STAMP, 0, writable=True)
+        if self.stamps_setpoints:
+            rx.add_variable(p.TIME_STAMP)
         rx.trans_type = 255
         rx.enabled = True
         held = self._mappable(p.SETPOINT, 1)
@@ -497,12 +505,13 @@ class Cia408Valve:
         except Exception:
             log.debug("stop_node_guarding", exc_info=True)
 
-    def _mappable(self, index: int, sub: int) -> bool:
-        """Whether the EDS lets ``index:sub`` be mapped into a PDO (its PDOMapping=1)."""
+    def _mappable(self, index: int, sub: int, writable: bool = False) -> bool:
+        """Whether the EDS lets ``index:sub`` be mapped into a PDO (its PDOMapping=1;
+        and written, for an RPDO)."""
         try:
             obj = self.node.object_dictionary[index]
             var = obj[sub] if hasattr(obj, "values") else obj
-            return bool(var.pdo_mappable)
+            return bool(var.pdo_mappable) and (not writable or bool(var.writable))
         except KeyError:
             return False
 
@@ -553,8 +562,13 @@ class Cia408Valve:
         """The setpoint RPDO (relative: ±1 is ±100 % of stroke), sent now."""
         with self._lock:
             self._setpoint = relative
-            self.node.rpdo[1][0].raw = p.to_counts(relative)
-            self.node.rpdo[1].transmit()
+            rx = self.node.rpdo[1]
+            rx[0].raw = p.to_counts(relative)
+            now = time.monotonic()
+            if self.stamps_setpoints:
+                rx[1].raw = int(now * 1e6) & 0xFFFFFFFF
+            rx.transmit()
+            self._setpoint_sent = now
 
     def sync(self) -> float:
         """One SYNC; its send time (monotonic). The TPDOs answer the SYNCs in order (one
@@ -565,7 +579,7 @@ class Cia408Valve:
         t = time.monotonic()
         self._last_sync = t
         with self._lock:
-            self._syncs.append((t, p.to_counts(self._setpoint)))
+            self._syncs.append((t, p.to_counts(self._setpoint), self._setpoint_sent))
             while len(self._syncs) > MAX_UNANSWERED:
                 self._syncs.popleft()
         self.network.sync.transmit()
@@ -646,16 +660,21 @@ class Cia408Valve:
         if self._stream_thread is not None:
             with self._lock:
                 pair = answered_sync(self._syncs, got.get((p.SETPOINT, 1)))
-            answers, dropped = pair if pair is not None else (self._last_sync, 0)
+            entry, dropped = pair if pair is not None else ((self._last_sync, 0, 0.0), 0)
+            answers, _, sent = entry
             s.unanswered += dropped
             sync_s = answers - t0
+            # the instant the valve's stamp is to be matched with: the SYNC's send; for a
+            # valve that takes the bench's stamp on each setpoint, its setpoint's send,
+            # which it dates its answer by (the bench's thread may pause between the two)
+            ref_s = sent - t0 if self.stamps_setpoints and sent else sync_s
             s.tpdo_sync_s.append(sync_s)
             s.tpdo_arrival_s.append(time.monotonic() - t0)
             if (p.SETPOINT, 1) in got:  # the setpoint held at the SYNC
                 s.held.append(got[(p.SETPOINT, 1)])
             stamp = got.get((p.TIME_STAMP, 0))
             if stamp is not None and s.clock is not None:
-                s.tpdo_s.append(s.clock.add(stamp, sync_s))
+                s.tpdo_s.append(s.clock.add(stamp, ref_s))
             else:
                 s.tpdo_s.append(sync_s)
             s.actual.append(actual)

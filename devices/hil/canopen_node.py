@@ -35,6 +35,7 @@ import numpy as np
 
 from ..base import DeviceFault
 from ..canopen import profile as p
+from ..canopen.timebase import ValveClock
 from ..twin import TwinDevice
 
 log = logging.getLogger(__name__)
@@ -52,6 +53,12 @@ HISTORY_S = 2.0
 SHARED_TICK_S = 5e-3
 #: the longest step the node's clock takes at once (a stalled process catches up) [s]
 MAX_STEP_S = 0.02
+#: how long after its samples are due the DAQ server's loop computes the twin while this
+#: node feeds it [s]: the node's thread handles a frame up to a few ms after it came
+#: (0.2–7 ms measured, in bursts, on 2 cores beside the twin and the NI server), and a
+#: setpoint the loop has computed past is applied late; the DAQ's samples and the TPDOs
+#: leave that much later, each on its own time base
+HOLDBACK_S = 0.008
 
 
 def stamp_us(t: float) -> bytes:
@@ -132,6 +139,11 @@ class Cia408Node:
         self._rpdo_applied: float | None = None  # an RPDO's, since the last SYNC
         device.valve_setpoint_at = self._setpoint_at
         device.after_wake = self._after_wake
+        if not own_clock:  # a DAQ server paces the twin: it waits for the bus's frames
+            device.bus_holdback_s = HOLDBACK_S
+        # the master's time stamp on its setpoints (0x1013 mapped into an RPDO), on this
+        # node's clock: when each setpoint was sent, not when this thread got to it
+        self._master = ValveClock()
         sensor = device.rig.sensors.get("spool")
         self._noise_rms = (
             float(sensor.noise_rms) if sensor is not None and device.rig.noise else 0.0
@@ -431,12 +443,17 @@ class Cia408Node:
             return 0.0
         return max(-1.0, min(1.0, (sp * num / (den or 1) + offset) / p.FULL_SCALE))
 
-    def _apply(self) -> None:
-        """The twin's spool command now (and in the history the twin reads it from)."""
+    def _apply(self, at: float | None = None) -> None:
+        """The twin's spool command from now (or from monotonic ``at``: when the master
+        sent the setpoint, by its time stamp; never before the history's last entry)
+        in the history the twin reads it from, and as its present command."""
         try:
             u = self._command()
             with self._hist_lock:
-                now = self._last_apply = time.monotonic()
+                now = time.monotonic() if at is None else min(at, time.monotonic())
+                if self._hist_t:
+                    now = max(now, self._hist_t[-1])
+                self._last_apply = now
                 self._hist_t.append(now)
                 self._hist_u.append(u)
                 if len(self._hist_t) > 4096:  # keep 2 s and the value before them
@@ -507,18 +524,21 @@ class Cia408Node:
                 return
             self.counters["rpdo"] += 1
             self._rpdo_seen[pdo.cob_id] = time.monotonic()
+            arrived = time.monotonic()
             pdo.data = bytearray(data)
             values = [(v.index, v.subindex, v.get_data()) for v in pdo.map]
+            stamps = [int(v.raw) for v in pdo.map if v.index == p.TIME_STAMP]
+            sent = self._master.add(stamps[0], arrived) if stamps else None
             if pdo.trans_type is not None and pdo.trans_type <= 240:
                 with self._lock:
                     self._pending += values  # applied at the next SYNC
                 return
-            self._write_all(values)
+            self._write_all(values, sent)
             self._rpdo_applied = self._last_apply
 
         return handle
 
-    def _write_all(self, values: list[tuple[int, int, bytes]]) -> None:
+    def _write_all(self, values: list[tuple[int, int, bytes]], at: float | None = None) -> None:
         from canopen.sdo import SdoAbortedError
 
         with self._lock:
@@ -527,7 +547,7 @@ class Cia408Node:
                     self.node.set_data(index, sub, data, check_writable=True)
                 except SdoAbortedError as e:
                     log.info("RPDO write 0x%04X:%d refused (0x%08X)", index, sub, e.code)
-            self._apply()
+            self._apply(at)
 
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if not self.operational:

@@ -68,13 +68,13 @@ def test_a_lost_answer_is_told_from_a_late_one_by_the_setpoint_held():
 
     from devices.canopen.timebase import answered_sync
 
-    pending = deque((k * PERIOD, 100 * k) for k in range(10))
+    pending = deque((k * PERIOD, 100 * k, k * PERIOD - 1e-4) for k in range(10))
     got = [answered_sync(pending, h) for h in (0, 100, 200, 400, 500)]
-    assert [round(g[0] / PERIOD) for g in got if g] == [0, 1, 2, 4, 5]
+    assert [round(g[0][0] / PERIOD) for g in got if g] == [0, 1, 2, 4, 5]
     assert [g[1] for g in got if g] == [0, 0, 0, 1, 0]
     # a valve that does not map its setpoint (None) and one holding a value never sent
-    assert answered_sync(pending, None) == (6 * PERIOD, 0)
-    assert answered_sync(pending, 12345) == (7 * PERIOD, 0)
-    held = deque([(0.0, 7), (PERIOD, 7), (2 * PERIOD, 7)])
-    assert [answered_sync(held, 7)[0] for _ in range(3)] == [0.0, PERIOD, 2 * PERIOD]
+    assert answered_sync(pending, None) == ((6 * PERIOD, 600, 6 * PERIOD - 1e-4), 0)
+    assert answered_sync(pending, 12345) == ((7 * PERIOD, 700, 7 * PERIOD - 1e-4), 0)
+    held = deque([(0.0, 7, 0.0), (PERIOD, 7, 0.0), (2 * PERIOD, 7, 0.0)])
+    assert [answered_sync(held, 7)[0][0] for _ in range(3)] == [0.0, PERIOD, 2 * PERIOD]
     assert answered_sync(held, 7) is None
