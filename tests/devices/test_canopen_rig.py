@@ -127,12 +127,12 @@ def test_every_procedure_on_a_canopen_valve_agrees_with_the_embedded_twin(served
       and the spool are both the valve's, on its own clock;
     - frequency: printed, not judged (docs/canopen.md, "Not done yet"). The Bode
       points are read from the valve's actual value against the setpoint it held, both
-      at the node's answers, which the served twin gives unevenly on this machine
-      (0.2–7 ms apart in bursts at a 2 ms SYNC, the node's thread waiting for the
-      interpreter beside the twin's sample loop): in six runs f_−90 read 97–113 Hz and
-      f_−3dB 72–82 Hz against the embedded twin's 109.4 and 84.6, neither within the
-      bus bound of 3 %. At a 10 ms SYNC the spool is sampled at
-      100 Hz, below the 110 Hz of f_−90: not measurable there at all;
+      at the node's answers 2 ms apart, joined by a monotone cubic that loses 0.23 dB of
+      a sine at 85 Hz (5 % of f_−3dB on this valve's slope) and more where the served
+      node answers unevenly: in four runs f_−3dB read 78.0–80.2 Hz against the
+      embedded twin's 84.7, f_−90 106.2–111.2 against 109.4 — f_−3dB outside the bus
+      bound of 3 %, f_−90 at its edge. At a 10 ms SYNC the spool is sampled at 100 Hz,
+      below the 110 Hz of f_−90: not measurable there at all;
     - threshold: each within two of the staircase's 0.01 % increments of the twin's true
       threshold (its hard play): the kink fit reads a noisy staircase's onset to one
       increment and the threshold is the next tested increment; the setpoint and the
