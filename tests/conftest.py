@@ -191,7 +191,7 @@ def _fresh_module_rng(request: pytest.FixtureRequest, monkeypatch: pytest.Monkey
 @pytest.fixture
 def realtime_process():
     """Both ends of a CAN bus in this process, as ``bench twin serve`` sets its own."""
-    from devices.hil.can_server import realtime_process as settings
+    from devices.hil.process import realtime_process as settings
 
     with settings():
         yield

@@ -26,7 +26,6 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from core.channels import Circuit
 
@@ -128,6 +127,8 @@ def identify(
     if not idx:
         twin = params(np.empty(0))
         return Identified(twin, {}, {}, {}, fun(np.empty(0)), counter["n"])
+    from scipy.optimize import least_squares  # 0.6 s to import: with the first fit
+
     sol = least_squares(
         fun,
         np.clip(x0[idx], LOWER[idx], UPPER[idx]),

@@ -12,7 +12,6 @@ import math
 from collections.abc import Callable
 
 import numpy as np
-from scipy.optimize import brentq
 
 from . import model as m
 from .phasors import first_crossing, harmonic, harmonics  # noqa: F401 (re-exported)
@@ -83,6 +82,8 @@ def find_frequency(
 ) -> float:
     """First frequency in [f_lo, f_hi] where ``fun`` changes sign from + to −, found on a
     log grid and refined by Brent's method; NaN if there is none."""
+    from scipy.optimize import brentq  # 0.6 s to import: not with every command's start
+
     grid = np.geomspace(f_lo, f_hi, points)
     prev_f, prev_v = grid[0], fun(grid[0])
     if prev_v <= 0:

@@ -9,7 +9,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
-from scipy.integrate import solve_ivp
 
 from core.channels import Circuit
 
@@ -367,6 +366,8 @@ def _integrate_hybrid(fun, ue, x0, t_eval, P, rtol, atol, method):
             events.append(event(lambda t, x, s=s: s * x[m.V] + eps_v, -1))
             kinds.append("y0")
         sel = t_eval[(t_eval > t0) & (t_eval <= t_end)]
+        from scipy.integrate import solve_ivp  # 0.7 s to import: the reference only
+
         sol = solve_ivp(
             fun,
             (t0, t_end),

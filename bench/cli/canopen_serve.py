@@ -21,8 +21,8 @@ def serve_canopen(args: argparse.Namespace, vf: Any, params: Any) -> int:
     and loop health at exit."""
     from core.signals import SignalRange
     from devices.canopen.profile import Identity
-    from devices.hil.can_server import realtime_process
     from devices.hil.canopen_server import CanopenHilServer
+    from devices.hil.process import realtime_process
     from devices.rigfile import load_rig, rig_path
 
     check_args(args)

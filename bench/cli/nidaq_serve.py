@@ -16,8 +16,8 @@ def serve_nidaqmx(args: argparse.Namespace, vf: Any, params: Any) -> int:
     ``--ui`` runs the twin console, ``--stats`` writes the RPCs and loop health at exit."""
     from core.signals import SignalRange
     from core.yamlspec import Problem, SpecError
-    from devices.hil.can_server import realtime_process
     from devices.hil.nidaq.server import NidaqHilServer
+    from devices.hil.process import realtime_process
     from devices.registry import kind
     from devices.rigfile import load_rig, rig_path
 

@@ -199,8 +199,8 @@ def _latency_test(
 ) -> int:
     """``--latency-test``: the sample loop at 1 kHz and 20 kHz, no client, and its figures."""
     from core.signals import SignalRange
-    from devices.hil.can_server import realtime_process
     from devices.hil.latency import latency_test
+    from devices.hil.process import realtime_process
 
     seconds = 3.0 if args.seconds is None else args.seconds
     if not args.json:
@@ -243,7 +243,8 @@ def _latency_test(
 def serve_socketcand(args: argparse.Namespace, vf: Any, params: Any) -> int:
     """``--protocol socketcand``: the twin as the rig's CAN DAQ over socketcand."""
     from core.signals import SignalRange
-    from devices.hil.can_server import HilServer, realtime_process
+    from devices.hil.can_server import HilServer
+    from devices.hil.process import realtime_process
 
     try:
         hil = HilServer(

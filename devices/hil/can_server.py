@@ -10,12 +10,8 @@ command line; the twin console (``--ui``) drives its ``daq``.
 from __future__ import annotations
 
 import dataclasses
-import gc
 import logging
-import sys
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from typing import Any
 
 from core.signals import SignalRange
@@ -30,23 +26,6 @@ log = logging.getLogger(__name__)
 
 #: the DAQ's acquisition chunks while served: 2 ms, so frames leave in small bursts
 SERVE_CHUNK_S = 0.002
-
-
-@contextmanager
-def realtime_process() -> Iterator[None]:
-    """Process-wide settings for serving the twin in real time, for entry points (``bench
-    twin serve``, tests that put both ends of a bus in one process); library code never
-    changes process state. The GIL is handed over every 0.5 ms instead of 5 ms, so the
-    status thread is never held up behind the measurement stream for long, and what
-    exists now is never scanned by the collector again (shorter pauses)."""
-    previous = sys.getswitchinterval()
-    sys.setswitchinterval(5e-4)
-    gc.freeze()
-    try:
-        yield
-    finally:
-        gc.unfreeze()
-        sys.setswitchinterval(previous)
 
 
 class HilServer:
