@@ -90,22 +90,13 @@ def serve_canopen(args: argparse.Namespace, vf: Any, params: Any) -> int:
                 soft_wrap=True,
             )
         try:
-            if args.ui:
-                from ..ui.twin_console import TwinConsole
-
-                console = TwinConsole(
-                    hil.console_view(daq),
-                    hil.server,
-                    title=f"twin console — {vf.id} as CiA 408 node {node_id} on {args.host}:{port}",
-                    seconds=args.seconds,
-                    stop=signals.stop,
-                )
-                console.run()
-                ended_by = signals.release(console.ended_by)
-            else:
-                ended_by = signals.wait(args.seconds)
-        except KeyboardInterrupt:
-            ended_by = "SIGINT"
+            ended_by = signals.serve(
+                args.ui,
+                hil.console_view(daq),
+                hil.server,
+                f"twin console — {vf.id} as CiA 408 node {node_id} on {args.host}:{port}",
+                args.seconds,
+            )
         finally:
             try:
                 hil.close()

@@ -45,6 +45,21 @@ class StopSignals:
             self.stop.wait(0.1 if left is None else min(0.1, left))
         return self.release(self.ended_by)
 
+    def serve(self, ui: bool, view: Any, server: Any, title: str, seconds: float | None) -> str:
+        """Serve until a stop signal, ``seconds`` or (with ``ui``) the twin console's
+        end — the console on ``view`` and ``server``, titled ``title`` — and say which
+        ended it ("SIGTERM", "SIGINT", "seconds", or the console's)."""
+        try:
+            if not ui:
+                return self.wait(seconds)
+            from ..ui.twin_console import TwinConsole
+
+            console = TwinConsole(view, server, title=title, seconds=seconds, stop=self.stop)
+            console.run()
+            return self.release(console.ended_by)
+        except KeyboardInterrupt:
+            return self.release("SIGINT")
+
     def release(self, ended_by: str) -> str:
         """From now on the stop signals are ignored; what ended the server: the signal
         that came (its name), else ``ended_by``."""

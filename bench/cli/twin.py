@@ -277,22 +277,13 @@ def serve_socketcand(args: argparse.Namespace, vf: Any, params: Any) -> int:
                 soft_wrap=True,
             )
         try:
-            if args.ui:
-                from ..ui.twin_console import TwinConsole
-
-                console = TwinConsole(
-                    hil.daq,
-                    hil.server,
-                    title=f"twin console — {vf.id} on {args.host}:{port}",
-                    seconds=args.seconds,
-                    stop=signals.stop,
-                )
-                console.run()
-                ended_by = signals.release(console.ended_by)
-            else:
-                ended_by = signals.wait(args.seconds)
-        except KeyboardInterrupt:
-            ended_by = "SIGINT"
+            ended_by = signals.serve(
+                args.ui,
+                hil.daq,
+                hil.server,
+                f"twin console — {vf.id} on {args.host}:{port}",
+                args.seconds,
+            )
         finally:
             try:
                 hil.close()  # tasks stopped, outputs safe, sockets closed
