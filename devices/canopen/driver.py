@@ -281,8 +281,8 @@ class CanopenRig(BaseDevice):
         return Sample(s.time, values)
 
     def health(self) -> Health:
-        """The DAQ's health with the valve's fault (``valve_<code>``) added; a silent valve
-        makes the heartbeat as old as its last heartbeat. Once the DAQ's acquisition has
+        """The DAQ's health with the valve's fault (``valve <code>: <reason>``) added; a
+        silent valve makes the heartbeat as old as its last heartbeat. Once the DAQ's acquisition has
         delivered its last samples and the chunks wait for the valve's TPDOs, the age is
         the younger of the DAQ's and the valve's heartbeat."""
         h = self.daq.health()
@@ -294,7 +294,9 @@ class CanopenRig(BaseDevice):
         age = h.heartbeat_age_s
         if fault.code is FaultCode.NO_ANSWER:
             age = max(age, min(self.valve.heartbeat_age_s(), 1e6))
-        return Health(age, (*h.faults, f"valve_{fault.code}"), h.state)
+        # the fault as the run's reason states it, whichever check sees it first (this
+        # one, or the acquisition's): its code and what the valve said
+        return Health(age, (*h.faults, f"valve {fault.code}: {fault.reason}"), h.state)
 
     def describe(self) -> dict[str, Any]:
         """The DAQ's description and the valve's (identity, snapshots, emergencies); once
