@@ -281,10 +281,10 @@ class CanopenRig(BaseDevice):
         return Sample(s.time, values)
 
     def health(self) -> Health:
-        """The DAQ's health with the valve's fault (``valve <code>: <reason>``) added; a
-        silent valve makes the heartbeat as old as its last heartbeat. Once the DAQ's acquisition has
-        delivered its last samples and the chunks wait for the valve's TPDOs, the age is
-        the younger of the DAQ's and the valve's heartbeat."""
+        """The DAQ's health with the valve's fault (``valve <code>: <reason>``) added;
+        a silent valve makes the heartbeat as old as its last heartbeat. Once the DAQ's
+        acquisition has delivered its last samples and the chunks wait for the valve's
+        TPDOs, the age is the younger of the DAQ's and the valve's heartbeat."""
         h = self.daq.health()
         if self._draining:  # the DAQ has delivered; the chunks wait for the valve's TPDOs
             h = Health(min(h.heartbeat_age_s, self.valve.heartbeat_age_s()), h.faults, h.state)
