@@ -118,3 +118,16 @@ class HostSteal:
     def __exit__(self, *exc: object) -> None:
         self._stop.set()
         self._thread.join(timeout=1.0)
+
+
+def canopen_master(doc: dict[str, Any]) -> tuple[Any, Any]:
+    """A ``canopen`` network on the bus a served CiA 408 node's listening line ``doc``
+    names, and the node from the EDS it names, once its heartbeat came: (network, node)."""
+    import canopen
+
+    net = canopen.Network()
+    net.connect(interface="socketcand", host=doc["host"], port=doc["port"], channel="can0")
+    node = canopen.RemoteNode(doc["node_id"], doc["eds"])
+    net.add_node(node)
+    node.nmt.wait_for_heartbeat(5)
+    return net, node

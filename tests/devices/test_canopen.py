@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import ROOT
-from servers import spawn, stop
+from servers import canopen_master, spawn, stop
 
 VALVE = "example-servo-40"
 
@@ -25,18 +25,6 @@ def _serve(*extra: str, seconds: float = 60):
         "twin", "serve", VALVE, "--protocol", "canopen", "--seconds", str(seconds), *extra
     )
     return server, doc
-
-
-def _client(doc):
-    """A ``canopen`` network on the served bus and the node from the EDS it names."""
-    import canopen
-
-    net = canopen.Network()
-    net.connect(interface="socketcand", host=doc["host"], port=doc["port"], channel="can0")
-    node = canopen.RemoteNode(doc["node_id"], doc["eds"])
-    net.add_node(node)
-    node.nmt.wait_for_heartbeat(5)
-    return net, node
 
 
 def _wait_emcy(node, code: int, timeout: float):
@@ -68,7 +56,7 @@ def test_listening_line_objects_and_abort():
         assert set(doc) >= {"listening", "protocol", "host", "port", "node_id", "eds"}
         assert doc["protocol"] == "canopen" and doc["host"] == "127.0.0.1"
         assert doc["node_id"] == 5 and Path(doc["eds"]).is_file()
-        net, node = _client(doc)
+        net, node = canopen_master(doc)
         try:
             assert int(node.sdo[0x1000].raw) & 0xFFFF == 408
             want = Identity.of(load_valve(VALVE), serial=4711)
@@ -120,7 +108,7 @@ def test_state_machine_setpoint_follows_offset_and_fault_reset():
     0x8250; R resets it to DISABLED and the device steps up to ACTIVE again."""
     server, doc = _serve()
     try:
-        net, node = _client(doc)
+        net, node = canopen_master(doc)
         try:
             assert _status(node) == 0  # not ready until D is written
             node.nmt.state = "PRE-OPERATIONAL"
@@ -176,7 +164,7 @@ def test_save_keeps_the_customer_parameters_over_a_reset():
 
     server, doc = _serve()
     try:
-        net, node = _client(doc)
+        net, node = canopen_master(doc)
         try:
             node.sdo[0x6324][1].raw = -200
             node.sdo[0x6322][1].raw = 3
@@ -254,7 +242,7 @@ def test_the_bench_driver_opens_checks_and_snapshots():
         assert d["parameters_before"]["0x1000:00"] & 0xFFFF == 408
         changes = {c["object"]: c for c in d["parameter_changes"]}
         assert changes["0x6324:01"]["before"] == 0 and changes["0x6324:01"]["after"] == 10
-        net, node = _client(doc)
+        net, node = canopen_master(doc)
         try:
             assert _status(node) & 0x7 == 0x1  # DISABLED
         finally:
@@ -321,7 +309,7 @@ def test_a_wrong_identity_is_refused_before_anything_moves():
         p = e.value.problems[0]
         assert p.file.endswith("moog-d661-20.yaml") and p.key == "valve"
         assert "product code" in p.message and VALVE in p.message
-        net, node = _client(doc)
+        net, node = canopen_master(doc)
         try:
             assert _status(node) == 0
         finally:

@@ -11,7 +11,7 @@ import time
 
 import pytest
 from conftest import ROOT
-from servers import spawn, stop
+from servers import canopen_master, spawn, stop
 
 VALVE = "example-servo-40"
 #: guard time and life time factor of these tests: a life time of 300 ms, as the
@@ -35,17 +35,6 @@ def _guarded(doc, guard_ms: int = GUARD_MS, factor: int = FACTOR):
         doc["node_id"], doc["eds"], load_valve(VALVE),
         heartbeat_ms=100, guard_ms=guard_ms, life_time_factor=factor,
     )  # fmt: skip
-
-
-def _client(doc):
-    import canopen
-
-    net = canopen.Network()
-    net.connect(interface="socketcand", host=doc["host"], port=doc["port"], channel="can0")
-    node = canopen.RemoteNode(doc["node_id"], doc["eds"])
-    net.add_node(node)
-    node.nmt.wait_for_heartbeat(5)
-    return net, node
 
 
 def _wait(predicate, timeout: float, step: float = 0.005) -> bool:
@@ -89,7 +78,7 @@ def test_a_guarded_valve_runs_and_closes_clean():
         finally:
             v.close()
         time.sleep(2 * LIFE_S)  # life guarding, were it on, would have faulted it
-        net, node = _client(doc)  # a heartbeat again (wait_for_heartbeat)
+        net, node = canopen_master(doc)  # a heartbeat again (wait_for_heartbeat)
         try:
             assert int(node.sdo[0x6041].raw) & 0xF == 0x1  # DISABLED, no fault bit
             assert int(node.sdo[0x100C].raw) == 0
@@ -136,7 +125,7 @@ def test_the_nodes_life_guarding_faults_it_when_the_master_stops():
     (life guarding) after its life time of 300 ms and goes FAULT, its spool to null."""
     server, doc = _serve()
     try:
-        net, node = _client(doc)
+        net, node = canopen_master(doc)
         answers: list[tuple[float, bytes]] = []
         net.subscribe(0x700 + doc["node_id"], lambda i, d, t: answers.append((t, bytes(d))))
         try:
