@@ -313,7 +313,8 @@ def _digital_valve(record: RunRecord) -> str:
 def _stream_rows(streams: Any) -> list[tuple[str, Any]]:
     """The run's setpoint and actual-value streams as the certificate states them: the
     time base the valve's samples were dated on, how late the valve took them behind
-    the SYNC (the worst acquisition's p99 and maximum), and the valve's own pressure
+    the SYNC (the worst acquisition's p99 and maximum), how many SYNCs it did not
+    answer (lost answers: gaps in the spool record), and the valve's own pressure
     transducer against the rig's p_A − p_B (mean ± standard deviation of the difference,
     its largest magnitude, the number of samples)."""
     if not isinstance(streams, dict) or not streams.get("acquisitions"):
@@ -327,6 +328,8 @@ def _stream_rows(streams: Any) -> list[tuple[str, Any]]:
                 f"{streams['valve_late_max_ms']:.1f} ms",
             )
         )
+    if "unanswered" in streams:  # each a sample of the spool the record joins over
+        rows.append(("SYNCs the valve left unanswered", streams["unanswered"]))
     pv = streams.get("valve_pressure_vs_rig")
     if isinstance(pv, dict) and pv.get("n"):
         rows.append(

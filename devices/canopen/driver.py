@@ -184,7 +184,8 @@ class CanopenRig(BaseDevice):
 
     def _tally(self, s: Any) -> None:
         """The run's streams so far, over every acquisition (the certificate's): how many,
-        the time base, the valve's worst lateness (p99 and max of an acquisition) and
+        the time base, the valve's worst lateness (p99 and max of an acquisition), the
+        SYNCs it left unanswered, the longest gap in the bench's setpoint stream and
         its pressure transducer against the rig's, pooled."""
         t = self.run_streams
         t["acquisitions"] = int(t.get("acquisitions", 0)) + 1
@@ -194,6 +195,12 @@ class CanopenRig(BaseDevice):
         if late:
             t["valve_late_p99_ms"] = max(float(t.get("valve_late_p99_ms", 0.0)), late["p99"])
             t["valve_late_max_ms"] = max(float(t.get("valve_late_max_ms", 0.0)), late["max"])
+        t["unanswered"] = int(t.get("unanswered", 0)) + int(summary["unanswered"])
+        stream = summary.get("setpoint_stream")
+        if stream:  # the bench's own pauses: the longest time between two setpoints
+            t["setpoint_max_gap_ms"] = max(
+                float(t.get("setpoint_max_gap_ms", 0.0)), stream["max_gap_ms"]
+            )
         self._pressure.merge(s.pressure_diff)
         if self._pressure.n:
             t["valve_pressure_vs_rig"] = self._pressure.summary()

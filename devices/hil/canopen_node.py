@@ -136,6 +136,10 @@ class Cia408Node:
         self._tpdo_due: list[tuple[float, Any, bytes]] = []
         self._last_wake = 0.0
         self._last_apply = 0.0  # when the twin's command was last set (monotonic)
+        #: how far the twin has read the command history (monotonic): a setpoint the node
+        #: gets to after that is applied from there, and its answers say so
+        self._read_to = 0.0
+        self.late = {"count": 0, "max_s": 0.0}  # setpoints applied after their send
         self._rpdo_applied: float | None = None  # an RPDO's, since the last SYNC
         device.valve_setpoint_at = self._setpoint_at
         device.after_wake = self._after_wake
@@ -451,6 +455,13 @@ class Cia408Node:
             u = self._command()
             with self._hist_lock:
                 now = time.monotonic() if at is None else min(at, time.monotonic())
+                if now < self._read_to:
+                    # the twin has already computed past the send: the valve takes the
+                    # setpoint when it can, and dates it (its SYNC answer) then — a late
+                    # setpoint is never dated where it did not act
+                    self.late["count"] += 1
+                    self.late["max_s"] = max(self.late["max_s"], self._read_to - now)
+                    now = self._read_to
                 if self._hist_t:
                     now = max(now, self._hist_t[-1])
                 self._last_apply = now
@@ -466,6 +477,8 @@ class Cia408Node:
     def _setpoint_at(self, wall: np.ndarray) -> np.ndarray:
         """The spool command in force at each monotonic time of ``wall``."""
         with self._hist_lock:
+            if wall.size:
+                self._read_to = max(self._read_to, float(wall[-1]))
             if not self._hist_t:
                 return np.zeros_like(wall)
             t = np.asarray(self._hist_t)
@@ -698,5 +711,7 @@ class Cia408Node:
             "state": str(self.state),
             "nmt": self.node.nmt.state,
             "frames_sent": self.bus.sent,
+            "late_setpoints": self.late["count"],
+            "late_setpoint_max_ms": round(self.late["max_s"] * 1e3, 3),
             **self.counters,
         }

@@ -131,9 +131,11 @@ def test_the_valves_pressure_transducer_and_timing_are_stated(tmp_path):
         "time_base": "the valve's time stamp 0x1013",
         "valve_late_p99_ms": 4.46,
         "valve_late_max_ms": 12.71,
+        "unanswered": 3,
         "valve_pressure_vs_rig": s,
     }
     sec = _section(_render(tmp_path, device))
     assert "the valve&#x27;s time stamp 0x1013" in sec
     assert "4.5 / 12.7 ms" in sec
+    assert "<td>SYNCs the valve left unanswered</td><td>3</td>" in sec
     assert f"{s['mean_bar']:+.2f} ± {s['sd_bar']:.2f} bar" in sec and "1000 samples" in sec

@@ -217,8 +217,10 @@ def test_every_procedure_on_a_canopen_valve_agrees_with_the_embedded_twin(served
         # the timed bounds assume neither process stops for 100 ms; the host took a CPU
         # away that long during the run (its steal counter): the figures cannot be judged
         pytest.skip(f"the host froze a CPU for {frozen:.0f} ms during the run: {off}")
-    assert not off, (off, f"host steal at most {frozen:.0f} ms at once")
     events = _events(b["record_dir"])
+    # on failure, what the bench knew of the valve's streams (lateness, lost answers)
+    streams = events[-1]["device"]["canopen"].get("streams")
+    assert not off, (off, f"host steal at most {frozen:.0f} ms at once", streams)
     started = next(e for e in events if e["kind"] == "run_started")
     assert started["device"]["canopen"]["identity"]["name"] == "example-servo-40"
     after = events[-1]["device"]["canopen"]

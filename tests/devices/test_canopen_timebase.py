@@ -4,6 +4,8 @@ the two clocks, and unwraps the 32-bit microsecond stamp."""
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -78,3 +80,49 @@ def test_a_lost_answer_is_told_from_a_late_one_by_the_setpoint_held():
     held = deque([(0.0, 7, 0.0), (PERIOD, 7, 0.0), (2 * PERIOD, 7, 0.0)])
     assert [answered_sync(held, 7)[0][0] for _ in range(3)] == [0.0, PERIOD, 2 * PERIOD]
     assert answered_sync(held, 7) is None
+
+
+def test_a_setpoint_the_twin_has_computed_past_is_dated_where_it_acted():
+    """The served node applies each setpoint from the master's send (its time stamp),
+    into the history the twin's loop reads the command from. One the node's thread gets
+    to after the loop has read past that instant (a stall of the node's thread longer
+    than the loop's holdback) cannot act there any more: it acts from where the loop
+    has read to, and the SYNC answer that reports it held is dated there too — a late
+    setpoint is never dated where the spool did not follow it."""
+    from core.signals import SignalRange
+    from devices.canopen import profile as p
+    from devices.hil.canopen_server import CanopenHilServer
+    from twin.catalogue import from_catalogue
+    from twin.valvefile import load_valve
+
+    valve = "example-servo-40"
+    vf = load_valve(valve)
+    hil = CanopenHilServer(
+        from_catalogue(valve), SignalRange.from_dict(vf.signal), p.Identity.of(vf),
+        manufacturer=vf.manufacturer, model=vf.model, port=0,
+    )  # fmt: skip
+    try:
+        node = hil.node
+        node.state = p.State.ACTIVE
+
+        def setpoint(counts: int) -> None:  # into the object dictionary, not applied yet
+            node.node.data_store.setdefault(p.SETPOINT, {})[1] = counts.to_bytes(
+                2, "little", signed=True
+            )
+
+        setpoint(8192)
+        t0 = time.monotonic() - 1.0  # a second ago: the node never dates into its future
+        node._apply(at=t0)  # on time: the history's first entry, from its send
+        assert node._setpoint_at(np.array([t0 - 1e-3, t0]))[1] == pytest.approx(0.5)
+        read = node._setpoint_at(t0 + np.arange(11) * 1e-3)  # the loop reads to t0 + 10 ms
+        assert read[-1] == pytest.approx(0.5)
+        setpoint(-8192)
+        node._apply(at=t0 + 4e-3)  # sent at t0 + 4 ms, got to after the loop read on
+        assert node._last_apply == pytest.approx(t0 + 10e-3)  # its SYNC's instant
+        assert node.late == {"count": 1, "max_s": pytest.approx(6e-3)}
+        # what the loop read stays true: the new setpoint from where the loop had read to
+        assert node._setpoint_at(np.array([t0 + 5e-3, t0 + 9.9e-3]))[1] == pytest.approx(0.5)
+        assert node._setpoint_at(np.array([t0 + 10e-3]))[0] == pytest.approx(-0.5)
+        assert node.stats()["late_setpoints"] == 1
+    finally:
+        hil.close()
