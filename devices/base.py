@@ -129,6 +129,10 @@ class Chunk:
     t: np.ndarray
     data: dict[str, np.ndarray]
     absent: frozenset[str] = frozenset()
+    #: a device's own samples of a channel at its own instants, (times [s] on the
+    #: chunk's time base, values), where ``data`` interpolates them onto the DAQ's: a
+    #: digital valve's actual value at its time stamps. Each belongs to one chunk
+    native: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return int(self.t.size)
@@ -152,6 +156,9 @@ class Recording:
     circuit: str = ""
     supply_pressure_bar: float = float("nan")
     complete: bool = True
+    #: the device's own samples of a channel at its own instants (:attr:`Chunk.native`),
+    #: for an evaluation that reads them without the interpolation ``data`` holds
+    native: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.data[name]
@@ -341,6 +348,22 @@ def record(
     return c.recording(device.describe(), circuit, supply_pressure_bar)
 
 
+def join_native(
+    parts: dict[str, list[tuple[np.ndarray, np.ndarray]]],
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Each channel's native samples of successive chunks as one (times, values) pair,
+    in time order (a device's own clock may date one a hair before the last)."""
+    out = {}
+    for name, chunks in parts.items():
+        if not chunks:
+            continue
+        t = np.concatenate([np.asarray(t, float) for t, _ in chunks])
+        v = np.concatenate([np.asarray(v, float) for _, v in chunks])
+        order = np.argsort(t, kind="stable")
+        out[name] = (t[order], v[order])
+    return out
+
+
 class Collector:
     """Chunks of one acquisition → a :class:`Recording`, copied into arrays allocated
     once for the whole waveform (its sample count is known before it runs), so an
@@ -356,6 +379,7 @@ class Collector:
         self.n = 0
         self.t = np.empty(self.expected)
         self.data: dict[str, np.ndarray] = {}
+        self.native: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
 
     def add(self, chunk: Chunk) -> None:
         m = min(len(chunk), self.expected - self.n)  # a device never sends more, but
@@ -366,6 +390,8 @@ class Collector:
         self.t[self.n : self.n + m] = chunk.t[:m]
         for name, arr in self.data.items():
             arr[self.n : self.n + m] = chunk.data[name][:m]
+        for name, samples in chunk.native.items():
+            self.native.setdefault(name, []).append(samples)
         self.n += m
 
     def recording(
@@ -385,4 +411,5 @@ class Collector:
             circuit=str(circuit),
             supply_pressure_bar=supply_pressure_bar,
             complete=n == self.expected,
+            native=join_native(self.native),
         )

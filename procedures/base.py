@@ -605,6 +605,29 @@ def has_command_dac(rec: Recording) -> bool:
     return not (isinstance(rec.device, dict) and rec.device.get("command_dac", True) is False)
 
 
+def held_edge(rec: Recording, hold_s: float) -> Callable[[np.ndarray, float], float]:
+    """For a digital valve (no DAC: the recorded command is the setpoint it held, from
+    the instant it held it): the edge of a level planned at ``planned_s`` is the first
+    sample at or after it where the recorded command has moved past half the way to
+    the new level (its value half a hold, ``hold_s``, after the plan) — when the valve
+    took the step, a SYNC period or more after the plan (the planned instant where it
+    never does, or past the end)."""
+    u = np.asarray(rec["command"], float)
+
+    def edge(t: np.ndarray, planned_s: float) -> float:
+        k0 = int(np.searchsorted(t, planned_s * (1 - 1e-9) - 1e-12))
+        if k0 == 0 or k0 >= t.size:
+            return float(planned_s)
+        before = u[k0 - 1]
+        after = u[min(t.size - 1, int(np.searchsorted(t, planned_s + 0.5 * hold_s)))]
+        if not abs(after - before) > 0:
+            return float(planned_s)
+        moved = np.flatnonzero(np.abs(u[k0:] - before) > 0.5 * abs(after - before))
+        return float(t[k0 + moved[0]]) if moved.size else float(planned_s)
+
+    return edge
+
+
 def dac_delay_s(rec: Recording) -> float:
     """The command DAC's delay [s]: each sample is held for a sample period T, so a
     slowly varying command reaches the valve T/2 late (the hold's half-sample delay).

@@ -12,7 +12,11 @@ direction in the same staircase (no reversal), up to ``sensitivity_max_pct``.
 Sampled at 2 kHz by default: near the onset a step changes the output by a few
 thousandths of stroke, and the mean of its samples is what sees it. Evaluation, per
 staircase, on the output (spool by default, or flow): the mean output of
-each step (its last 2/3) against the hold before the staircase. Near its onset the
+each step (its last 2/3) against the hold before the staircase — from the step's
+planned instant on a DAC-driven valve; on a digital valve from where it took the step on
+its recorded command (a SYNC period or more later: its bus, ``procedures.base.held_edge``)
+until that command moves on, on the valve's own samples of its spool where it sent them
+(``Recording.native``). Near its onset the
 response grows from zero faster than linearly (a valve's play gives way gradually: on the
 twin's smooth play the slope starts at a third of the gain), so neither the first step
 whose change clears the noise (that is one or two steps late) nor a straight line through
@@ -51,6 +55,8 @@ from .base import (
     RecordedStep,
     Result,
     ValveInfo,
+    has_command_dac,
+    held_edge,
     output_param,
     rate_param,
     with_defaults,
@@ -233,7 +239,14 @@ class Threshold(Procedure):
         step, res_pct = p["step_s"], p["resolution_pct"]
         t = 0.0
         found: dict[str, list[tuple[float, float]]] = {"reversal": [], "onward": []}
-        windows = Windows(rec.t, y)
+        # a digital valve takes each increment a SYNC period or more after the plan (its
+        # recorded command says where): its steps are read from there, and on its
+        # spool's own samples where it sent them (each window's count is then that of
+        # its independent samples, not of the DAQ's interpolated between them)
+        edge = None if has_command_dac(rec) else held_edge(rec, step)
+        native = rec.native.get(p["output"]) if edge is not None else None
+        windows = Windows(rec.t, y) if native is None else Windows(*native)
+        command = np.asarray(rec["command"], dtype=float)
         for name, _, reversal, deltas in self.staircases(p):
             n0, y0, var0 = windows.stats(
                 t + APPROACH_S + BASELINE_S / 3, t + APPROACH_S + BASELINE_S
@@ -243,7 +256,11 @@ class Threshold(Procedure):
             t += APPROACH_S + BASELINE_S
             starts = t + np.arange(len(deltas)) * step
             t += len(deltas) * step
-            n, mean, var = windows.stats(starts + step / 3, starts + step)
+            ends = starts + step
+            if edge is not None:  # each step from where it was taken until it moves on
+                starts = np.array([edge(rec.t, s) for s in starts])
+                ends = held_until(rec.t, command, starts + step / 3, starts + step)
+            n, mean, var = windows.stats(starts + step / 3, ends)
             enough = n >= 2
             ch = np.where(enough, mean - y0, math.nan)
             sigmas = np.where(enough, np.sqrt(var / np.maximum(n, 1) + var0), math.nan)
@@ -293,6 +310,21 @@ class Threshold(Procedure):
 
 
 PROCEDURE = Threshold()
+
+
+def held_until(t: np.ndarray, u: np.ndarray, t0: np.ndarray, t1: np.ndarray) -> np.ndarray:
+    """For each window from ``t0``: the first instant after it where the held command
+    ``u`` moves off the value it has at ``t0`` (the setpoint of the next step, even a
+    part-way one a stream's SYNC caught mid-transition), at most ``t1``."""
+    out = np.array(t1, dtype=float)
+    for i, (a, b) in enumerate(zip(t0, t1, strict=True)):
+        j0, j1 = np.searchsorted(t, [a, b])
+        if j0 >= min(j1, t.size):
+            continue
+        moved = np.flatnonzero(u[j0:j1] != u[j0])
+        if moved.size:
+            out[i] = t[j0 + moved[0]]
+    return out
 
 
 def onset_of(deltas: np.ndarray, change: np.ndarray, sigma: np.ndarray) -> float | None:

@@ -165,6 +165,9 @@ class PartialStream:
         self.n = 0
         self.buf: list[Any] = []
         self.absent: set[str] = set()  # channels the device did not sample
+        # the device's own samples (Chunk.native): held until the file is finished (a
+        # digital valve's 500 a second; the partial stream keeps the DAQ's rows only)
+        self.native: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
         self.flushed = time.monotonic()
         self.file: BinaryIO = open(partial, "wb")
         try:  # the header first, so that even an empty partial says what it is
@@ -177,6 +180,8 @@ class PartialStream:
     def add(self, chunk: Any) -> None:
         self.buf.append(chunk)
         self.absent |= getattr(chunk, "absent", frozenset())
+        for name, samples in getattr(chunk, "native", {}).items():
+            self.native.setdefault(name, []).append(samples)
         if time.monotonic() - self.flushed >= FLUSH_S:
             self.write()
 
@@ -207,7 +212,10 @@ class PartialStream:
         attrs = {**self.attrs, "complete": complete, "samples": int(cols["t"].size)}
         if self.absent:
             attrs["not_sampled"] = sorted(self.absent)
-        write_bytes_atomic(target, hdf5_image(cols, self.units, strict(attrs)))
+        from devices.base import join_native
+
+        native = join_native(self.native)
+        write_bytes_atomic(target, hdf5_image(cols, self.units, strict(attrs), native))
         self.partial.unlink(missing_ok=True)
 
     def close(self) -> None:
@@ -217,14 +225,20 @@ class PartialStream:
 
 # ---- completed acquisitions -----------------------------------------------------------
 def hdf5_image(
-    columns: dict[str, np.ndarray], units: dict[str, str], attrs: dict[str, Any]
+    columns: dict[str, np.ndarray],
+    units: dict[str, str],
+    attrs: dict[str, Any],
+    native: dict[str, tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> memoryview:
     """One acquisition as the bytes of an HDF5 file, built in memory.
 
     ``t`` [s] is a dimension scale and every channel is attached to it; each dataset
     has a ``units`` attribute; ``attrs`` go on the file (run id, serial, valve,
     procedure, acquisition, sample rate, recipe hash...); a channel the DAQ did not
-    sample (``attrs["not_sampled"]``, all NaN) says so in its ``long_name``."""
+    sample (``attrs["not_sampled"]``, all NaN) says so in its ``long_name``. ``native``:
+    a device's own samples of a channel at its own instants (a digital valve's actual
+    value at its time stamps), in the group ``native/<channel>`` as ``t`` [s, on the
+    acquisition's time base] and ``value``, beside the channel it was interpolated into."""
     buf = io.BytesIO()
     import h5py  # loads with the first curve, not with the index
 
@@ -244,4 +258,11 @@ def hdf5_image(
             if name in attrs.get("not_sampled", ()):
                 ds.attrs["long_name"] = f"{name}: not sampled in this acquisition (NaN)"
             ds.dims[0].attach_scale(t)
+        for name, (tn, vn) in (native or {}).items():
+            g = f.create_group(f"native/{name}")
+            g.attrs["long_name"] = f"{name}: the device's own samples, at its own instants"
+            g.create_dataset("t", data=np.asarray(tn, float), dtype="f8").attrs["units"] = "s"
+            g.create_dataset("value", data=np.asarray(vn, float), dtype="f8").attrs["units"] = (
+                units.get(name, "")
+            )
     return buf.getbuffer()

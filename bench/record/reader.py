@@ -211,13 +211,32 @@ class Acquisition:
             import h5py  # loads with the first curve, not with the index
 
             with h5py.File(self.path, "r") as f:
-                names = ["t", *(k for k in f if k != "t")]
+                names = ["t", *(k for k in f if k != "t" and isinstance(f[k], h5py.Dataset))]
                 cols = {k: f[k][()] for k in names}
                 units = {k: str(f[k].attrs.get("units", "")) for k in names}
                 attrs = {k: _attr(v) for k, v in f.attrs.items()}
         except (OSError, KeyError) as e:
             raise RecordError(self.path, f"is not a readable HDF5 acquisition ({e})") from None
         return cols, units, attrs
+
+    def native(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """The device's own samples per channel (group ``native``: a digital valve's
+        actual value at its time stamps), as (times [s], values); empty where the
+        device delivered none. RecordError if damaged."""
+        try:
+            import h5py
+
+            with h5py.File(self.path, "r") as f:
+                group = f.get("native")
+                if not isinstance(group, h5py.Group):
+                    return {}
+                return {
+                    k: (np.asarray(g["t"][()], float), np.asarray(g["value"][()], float))
+                    for k, g in group.items()
+                    if isinstance(g, h5py.Group) and "t" in g and "value" in g
+                }
+        except (OSError, KeyError) as e:
+            raise RecordError(self.path, f"is not a readable HDF5 acquisition ({e})") from None
 
     def recording(
         self, sample_rate_hz: float | None = None, device: dict[str, Any] | None = None
@@ -254,6 +273,7 @@ class Acquisition:
             circuit=str(attrs.get("circuit", "")),
             supply_pressure_bar=float(supply) if isinstance(supply, int | float) else math.nan,
             complete=self.complete,
+            native=self.native(),
         )
 
 

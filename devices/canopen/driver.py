@@ -213,8 +213,10 @@ class CanopenRig(BaseDevice):
     def _merge(self, chunk: Chunk, s: Any, wait: bool) -> Chunk:
         """The chunk with ``command`` the setpoint the valve held (from each TPDO's time
         on) and ``spool`` the actual value, interpolated between the TPDOs' times — the
-        valve's own time stamps where it sends them, else the SYNCs they answer. A chunk
-        waits (up to :data:`COVER_WAIT_S`) for the TPDOs that cover it."""
+        valve's own time stamps where it sends them, else the SYNCs they answer — and
+        the actual values themselves at those times (``native["spool"]``: the TPDOs
+        after the previous chunk's last sample, up to this one's). A chunk waits (up
+        to :data:`COVER_WAIT_S`) for the TPDOs that cover it."""
         t = chunk.t
         if not len(t):
             return chunk
@@ -239,10 +241,21 @@ class CanopenRig(BaseDevice):
         if cmd is not None:
             data["command"] = cmd
             data["command_signal"] = np.asarray(self.signal.from_relative(cmd), float)
+        native = dict(chunk.native)
         if n_act:
-            data["spool"] = self._spool(t, np.asarray(s.tpdo_s[:n_act]), s.actual[:n_act])
+            ta = np.asarray(s.tpdo_s[:n_act])
+            data["spool"] = self._spool(t, ta, s.actual[:n_act])
+            # the valve's own samples up to the chunk's last instant, each with one chunk
+            k0 = min(s.native_from, n_act)
+            k1 = max(k0, k0 + int(np.searchsorted(ta[k0:], t[-1], side="right")))
+            mine = ta[k0:k1] >= 0.0  # none before the acquisition's first sample (t = 0)
+            native["spool"] = (
+                ta[k0:k1][mine],
+                np.asarray(s.actual[k0:k1], float)[mine] / p.FULL_SCALE,
+            )
+            s.native_from = k1
         self._check_pressure(chunk, s)
-        return dataclasses.replace(chunk, data=data)
+        return dataclasses.replace(chunk, data=data, native=native)
 
     @staticmethod
     def _spool(t: np.ndarray, ta: np.ndarray, counts: list[int]) -> np.ndarray:

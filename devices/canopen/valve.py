@@ -129,6 +129,8 @@ class Streams:
     clock: ValveClock | None = None  # None: the TPDO carries no time stamp
     #: SYNCs whose answer never came (a TPDO answering a later one, by its setpoint)
     unanswered: int = 0
+    #: the first TPDO not yet handed on with a chunk as a native sample
+    native_from: int = 0
     #: the valve's own load pressure (0x6381:01, TPDO2) where it reports one: when [s
     #: from the start] and how much [bar]; and its comparison with the rig's p_A − p_B
     pressure_s: list[float] = field(default_factory=list)

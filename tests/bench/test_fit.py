@@ -15,6 +15,10 @@ from conftest import ROOT, bench
 from twin.catalogue import from_catalogue
 from twin.valvefile import load_valve
 
+#: one worker builds the fitted servovalve (servo_fit, a module fixture of about a
+#: minute) once; spread over two workers, each built it
+pytestmark = pytest.mark.xdist_group("fit")
+
 #: away from example-servo-40's catalogue twin in every fitted parameter
 WORN_SERVO = yaml.safe_load((ROOT / "tests" / "data" / "worn_servo.yaml").read_text())
 PROP_RECIPE = """\

@@ -292,3 +292,45 @@ def test_a_damaged_record_is_one_record_error(tmp_path, file, content, problem):
         r = RunRecord.open(folder)
         r.as_dict()
     assert problem in str(e.value) and file in str(e.value)
+
+
+def test_a_devices_own_samples_go_into_the_acquisition_file_and_back(tmp_path):
+    """A digital valve's actual value at its own time stamps (Chunk.native) rides with
+    the chunks into the acquisition's HDF5 file (group native/spool: t and value, its
+    units) and comes back with the recording, each sample once, beside the channels the
+    DAQ sampled; an acquisition without any has no such group and reads as before."""
+    import h5py
+    import numpy as np
+
+    from bench.record.format import PartialStream
+    from bench.record.reader import Acquisition
+    from core.channels import CHANNELS, UNITS
+    from devices.base import Chunk
+
+    def chunk(j0: int, native: bool) -> Chunk:
+        t = (j0 + np.arange(50)) / 1000.0
+        data = {name: np.full(50, float(j0)) for name in CHANNELS}
+        ta = np.arange(t[0], t[-1] + 1e-3, 0.002) + 3e-4  # the valve's, every 2 ms
+        ta = ta[ta <= t[-1]]
+        return Chunk(j0, t, data, native={"spool": (ta, -ta)} if native else {})
+
+    for native in (True, False):
+        target = tmp_path / f"01-frequency-00{int(native)}.h5"
+        partial = target.with_name(target.name + ".partial")
+        stream = PartialStream(partial, {"sample_rate_hz": 1000.0}, dict(UNITS))
+        for j0 in (0, 50, 100):
+            stream.add(chunk(j0, native))
+        stream.finish(target, complete=True)
+        rec = Acquisition(target, 0, 0, "frequency", True).recording()
+        assert rec.t.size == 150 and set(CHANNELS) <= set(rec.data)
+        if native:
+            tn, vn = rec.native["spool"]
+            assert np.all(np.diff(tn) > 0) and tn.size == 75  # three chunks of 25
+            assert np.array_equal(vn, -tn)
+            with h5py.File(target) as f:
+                assert f["native/spool/value"].attrs["units"] == "rel"
+                assert f["native/spool/t"].attrs["units"] == "s"
+        else:
+            assert rec.native == {}
+            with h5py.File(target) as f:
+                assert "native" not in f

@@ -27,6 +27,10 @@ def test_every_option_has_help():
     assert list(_options_without_help(build_parser(), "bench")) == []
 
 
+#: one worker makes the module's run (one_run) once; spread over two workers, each made it
+pytestmark = pytest.mark.xdist_group("screens")
+
+
 @pytest.fixture(scope="module")
 def one_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("runs")

@@ -18,6 +18,11 @@ from bench.spc import capability
 RUNS = (("SN-A", 1.2), ("SN-A", 0.3), ("SN-B", 0.5), ("SN-C", 0.1), ("SN-D", -0.4))
 
 
+#: one worker builds the five runs (runs, a module fixture of about 25 s) once; spread
+#: over two workers, each built it
+pytestmark = pytest.mark.xdist_group("spc")
+
+
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("spc")

@@ -486,3 +486,43 @@ def test_a_rig_programs_supply_pressure_controller_closes_its_loop_through_the_t
         q_expect = 0.2 * 40 * np.sqrt(target / 70)
         assert np.mean(q_log[-200:]) == pytest.approx(q_expect, rel=0.25)
     assert srv.rig.engine is None  # the AI stopped: the timing engine is free
+
+
+def test_a_manifold_switched_while_the_supply_settles_acts_before_the_next_task(served):
+    """Rig software raises the supply (AO1), switches the manifold to the blocked circuit
+    (DO) while the twin still ramps and settles the supply, and starts an acquisition
+    at once: the acquisition's samples are the blocked circuit's — no flow through the
+    meter, A and B apart — as a rig's solenoid valves switch when their lines are
+    written. (The served twin used to take the new lines up only once it had settled
+    the supply and after the task had run: a whole acquisition in the last circuit.)"""
+    _, ch = served
+    with (
+        task(ch, "lines") as lines,
+        task(ch, "cmd") as cmd,
+        task(ch, "sp") as sp,
+        task(ch, "ai") as ai,
+    ):
+        lines.do_channels.add_do_chan(
+            "Dev1/port0/line0:4", line_grouping=LineGrouping.CHAN_PER_LINE
+        )
+        cmd.ao_channels.add_ao_voltage_chan("Dev1/ao0", min_val=-10, max_val=10)
+        sp.ao_channels.add_ao_voltage_chan("Dev1/ao1", min_val=0, max_val=10)
+        sp.write(70 / 40.0)  # 0–10 V = 0–400 bar
+        lines.write([True, False, False, False, True])  # flow circuit, supply on
+        cmd.write(2.0)  # 20 %: about 8 l/min through the meter
+        time.sleep(1.5)  # settled at 70 bar
+        sp.write(100 / 40.0)  # the twin now ramps the supply and waits for it to settle
+        lines.write([False, True, False, False, True])  # blocked, while it does
+        ai.ai_channels.add_ai_voltage_chan("Dev1/ai1")  # flow: ±10 V = ±100 l/min
+        pressure_chan(ai, "Dev1/ai2")
+        pressure_chan(ai, "Dev1/ai3")
+        ai.timing.cfg_samp_clk_timing(1000, sample_mode=AcquisitionType.FINITE, samps_per_chan=200)
+        ai.start()
+        flow_v, ia, ib = (np.asarray(x) for x in ai.read(200, timeout=10.0))
+        cmd.write(0.0)
+        lines.write([False] * 5)
+    flow = flow_v[100:] * 10.0  # the last 100 ms: past the meter's lag
+    # blocked: no flow through the meter (its noise is 0.02 l/min rms); the 20 % command
+    # opens P to A, so A and B stand tens of bar apart
+    assert abs(float(np.mean(flow))) < 0.2, float(np.mean(flow))
+    assert float(np.mean(bar(ia) - bar(ib))) > 20.0

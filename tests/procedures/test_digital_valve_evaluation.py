@@ -84,6 +84,52 @@ def test_a_digital_valves_frequency_response_has_no_dac_hold_divided_out():
     assert res.characteristics["f_minus90deg_hz_a5"] == pytest.approx(fn, rel=0.01)
 
 
+def test_a_digital_valves_own_samples_give_its_frequency_response():
+    """A second-order valve (f_n 110 Hz, ξ 0.88) that takes its setpoint in SYNC stairs
+    every 2.13 ms (no multiple of the DAQ's period: the stairs' edges fall anywhere
+    between its samples, as a valve's own clock's do) and samples its spool at each
+    SYNC. Those samples are the step-invariant discrete system H_d's output (scipy's
+    zero-order-hold discretisation, an independent reference): the sine fitted through
+    them where they were taken is A·H_d(e^{jωT}) to 10⁻⁶ (the start's transient has
+    decayed by e^-30 when the fit begins), and the response is that over the recorded
+    command's fundamental. The spool channel the DAQ recorded joins the samples with
+    straight lines, which lose about sinc²(fT) of the amplitude (3 % at 85 Hz), and is
+    not what is read."""
+    from procedures.frequency import _native_output, periods_for, response
+    from twin.phasors import harmonics
+
+    fn, xi, sync = 110.0, 0.88, 0.00213
+    wn = 2 * np.pi * fn
+    num, den, *_ = signal.cont2discrete(([wn * wn], [1.0, 2 * xi * wn, wn * wn]), sync)
+    b, a_ = np.squeeze(num), np.asarray(den)
+    plan = frequency.plan({"amplitudes_pct": [5], "f_start_hz": 20, "f_stop_hz": 150}, INFO, 70)
+    for action in plan.actions[::3]:
+        f = action.waveform.frequency_hz
+        amp = action.waveform.amplitude
+        k = np.arange(int(action.waveform.duration_s / sync) + 1)
+        stairs = amp * np.sin(2 * np.pi * f * k * sync)  # held from k·T on
+        y = signal.lfilter(b, a_, stairs)  # the valve's samples at each SYNC, from rest
+
+        def held(t, u, stairs=stairs):
+            return stairs[np.clip(np.floor(t / sync).astype(int), 0, stairs.size - 1)]
+
+        def joined(t, u, y=y, k=k):
+            return np.interp(t, k * sync, y)
+
+        rec = _digital(rec_from(action, command=held, spool=joined))
+        rec.native = {"spool": (k * sync, y)}
+        z = np.exp(1j * 2 * np.pi * f * sync)
+        h_d = np.polyval(b, z) / np.polyval(a_, z)
+        start = periods_for(f)[0] / f
+        assert _native_output(rec, "spool", start, f) == pytest.approx(amp * h_d, rel=1e-6)
+        sel = rec.t >= start - 1e-12
+        command = harmonics(rec.t[sel], rec["command"][sel][:, None], f)[0]
+        assert response(rec, "spool") == pytest.approx(amp * h_d / command, rel=1e-9)
+        if f > 60:  # without them: the straight lines' loss
+            rec.native = {}
+            assert abs(response(rec, "spool")) < 0.99 * abs(amp * h_d / command), f
+
+
 def _sweep(stalls_s: tuple[float, ...], stall_s: float = 0.12):
     """A flow sweep's recording whose command is a 10 ms staircase of a ±100 % triangle
     (4 s per ramp), held over each stall and caught up at once after it; the flow
@@ -125,3 +171,63 @@ def test_the_stalls_jumps_are_left_out_of_the_static_curve():
     res = flow.evaluate([stalled], plan, INFO)
     assert "left out (not quasi-static)" in res.notes["hysteresis_pct"]
     assert res.characteristics["hysteresis_pct"] == pytest.approx(ref, abs=0.05)
+
+
+def _play(u: np.ndarray, width: float) -> np.ndarray:
+    """A play (backlash) of ``width`` on ``u``: the output follows the input only once the
+    input has crossed the play since its last reversal (starting centred)."""
+    y = np.empty_like(u)
+    pos = float(u[0])
+    for i, x in enumerate(u):
+        pos = min(max(pos, x - width / 2), x + width / 2)
+        y[i] = pos
+    return y
+
+
+def test_a_threshold_is_read_from_where_a_digital_valve_took_each_increment():
+    """A valve with a play of 0.05 % of signal that takes every increment of its
+    staircase 12 ms after the plan (a 10 ms SYNC and its bus) and follows its held
+    setpoint with a 2 ms lag: after a reversal, the increment that moves it is the play's
+    0.05 % (to the 0.01 % staircase's resolution), and each increment's change is the
+    part past the play. Read from the plan instead, each 30 ms step's window (its last
+    20 ms) holds up to 4 ms of the previous increment's output, which flattens the
+    changes and reads the threshold an increment late. The stream's 2 ms SYNC samples
+    the plan's 1 ms transitions: a level may start with a part-way setpoint, which ends
+    the previous step's window (``held_until``)."""
+    width, late, tau = 0.0005, 0.012, 0.002
+    threshold = PROCEDURES["threshold"]
+    params = {"resolution_pct": 0.01, "max_step_pct": 0.2, "sensitivity_max_pct": 0.05}
+    plan = threshold.plan(params, INFO, 70)
+    a = plan.actions[0]
+
+    def held(t, u):  # the planned command, taken 12 ms late, held in 2 ms SYNC stairs
+        sync = 0.002
+        k = np.clip(np.searchsorted(t, np.floor((t - late) / sync) * sync), 0, t.size - 1)
+        return np.where(t >= late, u[k], u[0])
+
+    def spool(t, u):
+        y = _play(held(t, u), width)
+        alpha = 1 - math.exp(-(t[1] - t[0]) / tau)
+        return signal.lfilter([alpha], [1, alpha - 1], y, zi=[y[0] * (1 - alpha)])[0]
+
+    res = threshold.evaluate([_digital(rec_from(a, command=held, spool=spool))], plan, INFO)
+    assert res.characteristics["threshold_pct"] == pytest.approx(100 * width)
+    assert res.characteristics["response_sensitivity_pct"] == pytest.approx(0.01)
+    # each increment's change past the play, to its lag's remnant 10 ms (5 τ) into the
+    # window: e^-5 = 0.7 % of the 0.01 % increment
+    for name in ("reversal down", "reversal up"):
+        c = res.curves[name]
+        expected = np.maximum(0.0, c["delta_pct"] / 100 - width)
+        assert np.allclose(c["change"], expected, atol=1e-6), (name, c["change"] - expected)
+    # the valve's own samples of its spool, every 2 ms, read instead of the DAQ's: the
+    # same figures (the spool is settled over each window)
+    sampled = _digital(rec_from(a, command=held, spool=spool))
+    every = round(0.002 * a.sample_rate_hz)
+    sampled.native = {"spool": (sampled.t[::every], sampled["spool"][::every])}
+    own = threshold.evaluate([sampled], plan, INFO)
+    for name in ("threshold_pct", "response_sensitivity_pct"):
+        assert own.characteristics[name] == pytest.approx(res.characteristics[name]), name
+    # the same recording read from the planned instants, as a DAC-driven valve's: one
+    # increment late
+    dac = threshold.evaluate([rec_from(a, command=held, spool=spool)], plan, INFO)
+    assert dac.characteristics["threshold_pct"] == pytest.approx(100 * width + 0.01)

@@ -255,6 +255,12 @@ class TwinRig:
                 with self._lock:
                     acq, self._pending = self._pending, None
                     self.acquisition = acq
+                if acq is not None or self.engine is not None:
+                    # an output written while this thread settled the last change (the
+                    # manifold's DO after the supply's AO) acts before the task runs,
+                    # as a rig's valves switch when written: the task's samples are the
+                    # new circuit's, not the last one's
+                    self.retarget()
                 if acq is not None:
                     try:
                         self._acquire(acq)
