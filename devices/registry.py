@@ -122,7 +122,10 @@ class DeviceKind:
     ``transfer_column``: the title of ``bench validate``'s column of each step's block
     transfer time, for a kind that buffers and transfers after. ``server``: its HiL
     server, if the twin can play it. ``valve_bus``: the valve is on its own fieldbus (the
-    rig file's ``valve_bus:``) and the sensors on the rig file's DAQ, of any kind."""
+    rig file's ``valve_bus:``) and the sensors on the rig file's DAQ, of any kind.
+    ``paced_here``: the bench paces the device from a thread of its own process (a
+    fieldbus valve's setpoint stream and SYNC), so a run takes the real-time process
+    settings (:func:`devices.hil.process.realtime_process`)."""
 
     name: str
     summary: str
@@ -136,6 +139,7 @@ class DeviceKind:
     transfer_column: str | None = None
     server: HilServer | None = None
     valve_bus: bool = False
+    paced_here: bool = False
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -247,6 +251,7 @@ KINDS: dict[str, DeviceKind] = {
             builder="devices.canopen.driver:build",
             needs_rig=True,
             valve_bus=True,
+            paced_here=True,
             server=HilServer("canopen", "bench.cli.canopen_serve:serve_canopen"),
         ),
     )

@@ -389,41 +389,18 @@ def response(rec: Recording, channel: str) -> complex:
     """Output/command phasor ratio over the measured periods of one sine recording, for
     the command the valve got: the sine's samples (the command channel) held for a sample
     period by the DAC, whose hold (:func:`zero_order_hold` at the recording's rate) is
-    divided out — the valve's own response, whatever the rate. A digital valve's: its
-    recorded command is the setpoint it held (nothing divided out) and its output,
-    where it sent its own samples, their least-squares sine (:func:`_native_output`).
-    Sampled at its SYNC period T, such a valve's spool answers its setpoint's stairs
-    as the step-invariant discrete system H_d(e^{jωT}) does, the stairs' images
-    aliased onto ω included: the ratio read is H_d/(sinc(fT)·e^{−jπfT}) (docs/
-    definitions.md, "Frequency response of a digital valve")."""
+    divided out — the valve's own response, whatever the rate. A digital valve's
+    recorded command is the setpoint it held: nothing is divided out. Its spool is
+    read on the DAQ's samples (the valve's own samples joined by a monotone cubic), not
+    fitted through its own samples (``Recording.native``): a SYNC stream that comes
+    unevenly (a bench thread's pauses: answers 0.1–8 ms apart on a 2 ms period) leaks
+    the response to the stairs' images into a sine fitted through a few dozen uneven
+    samples, which read f−3dB 16–33 % high where the cubic read it 9–10 % low."""
     f = rec.waveform["frequency_hz"]
     settle, _ = periods_for(f)
     sel = rec.t >= settle / f - 1e-12
     t = rec.t[sel]
     out, command = harmonics(t, np.column_stack([rec[channel][sel], rec["command"][sel]]), f)
-    if not has_command_dac(rec):
-        # a digital valve's recorded command is what it held: no DAC's hold to divide
-        # out; its spool is its own samples, fitted where it took them
-        native = _native_output(rec, channel, settle / f, f)
-        return complex((out if native is None else native) / command)
-    return complex(out / (command * zero_order_hold(f, rec.sample_rate_hz)))
-
-
-#: the fewest native samples a phasor is fitted to (4 per period over 2 periods)
-MIN_NATIVE = 8
-
-
-def _native_output(rec: Recording, channel: str, from_s: float, f: float) -> complex | None:
-    """The phasor at ``f`` of the device's own samples of ``channel`` (a digital valve's
-    actual value at its time stamps, :attr:`Recording.native`) from ``from_s`` to the
-    recording's end: the least-squares sine through them where they were taken, not
-    through the interpolation between them on the DAQ's samples, which loses
-    amplitude between its knots (a cubic's 0.23 dB at 85 Hz on 2 ms answers). None
-    without them."""
-    if channel not in rec.native or not rec.t.size:
-        return None
-    tn, yn = rec.native[channel]
-    keep = (tn >= from_s - 1e-12) & (tn <= rec.t[-1]) & np.isfinite(yn)
-    if int(keep.sum()) < MIN_NATIVE:
-        return None
-    return complex(harmonics(tn[keep], yn[keep][:, None], f)[0])
+    # a digital valve's recorded command is what it held: no DAC's hold to divide out
+    hold = zero_order_hold(f, rec.sample_rate_hz) if has_command_dac(rec) else 1.0
+    return complex(out / (command * hold))

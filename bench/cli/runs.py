@@ -228,14 +228,23 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from ..console import ConsoleView, checks_table
-    from ..record import runs_dir
-    from ..runner import execute
-
     recipe = load(args)
     run_meta(args)  # a bad --order/--stage before the twin is built
     if not kind(args.device).real_rig:  # the embedded twin: its kernels compiled first
         prepare_twin(err if args.json else out)
+    if kind(args.device).paced_here:  # its stream's thread keeps time in this process
+        from devices.hil.process import realtime_process
+
+        with realtime_process():
+            return _run(args, recipe)
+    return _run(args, recipe)
+
+
+def _run(args: argparse.Namespace, recipe: Any) -> int:
+    from ..console import ConsoleView, checks_table
+    from ..record import runs_dir
+    from ..runner import execute
+
     use_ui = args.ui if args.ui is not None else (sys.stdout.isatty() and not args.json)
     if use_ui:
         if args.json:

@@ -1,6 +1,8 @@
-"""Process-wide settings of a served twin's process (entry points only: library code
-never changes process state). A module of its own: a server that speaks no CAN does
-not import python-can (and the MF4 reader it loads, over a second) for them."""
+"""Process-wide settings of a process that keeps time in its own threads: a served
+twin's, and a bench run that paces its device itself (a fieldbus valve's setpoint
+stream and SYNC; ``DeviceKind.paced_here``). Entry points only: library code never
+changes process state. A module of its own: a server that speaks no CAN does not import
+python-can (and the MF4 reader it loads, over a second) for them."""
 
 from __future__ import annotations
 
@@ -15,8 +17,10 @@ def realtime_process() -> Iterator[None]:
     """Process-wide settings for serving the twin in real time, for entry points (``bench
     twin serve``, tests that put both ends of a bus in one process); library code never
     changes process state. The GIL is handed over every 0.5 ms instead of 5 ms, so the
-    status thread is never held up behind the measurement stream for long, and what
-    exists now is never scanned by the collector again (shorter pauses)."""
+    status thread is never held up behind the measurement stream for long (a bench's
+    SYNC thread behind its evaluation: its SYNCs came in bunches, 0.1–10 ms apart on a
+    2 ms period), and what exists now is never scanned by the collector again (shorter
+    pauses)."""
     previous = sys.getswitchinterval()
     sys.setswitchinterval(5e-4)
     gc.freeze()

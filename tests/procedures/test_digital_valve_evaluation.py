@@ -84,52 +84,6 @@ def test_a_digital_valves_frequency_response_has_no_dac_hold_divided_out():
     assert res.characteristics["f_minus90deg_hz_a5"] == pytest.approx(fn, rel=0.01)
 
 
-def test_a_digital_valves_own_samples_give_its_frequency_response():
-    """A second-order valve (f_n 110 Hz, ξ 0.88) that takes its setpoint in SYNC stairs
-    every 2.13 ms (no multiple of the DAQ's period: the stairs' edges fall anywhere
-    between its samples, as a valve's own clock's do) and samples its spool at each
-    SYNC. Those samples are the step-invariant discrete system H_d's output (scipy's
-    zero-order-hold discretisation, an independent reference): the sine fitted through
-    them where they were taken is A·H_d(e^{jωT}) to 10⁻⁶ (the start's transient has
-    decayed by e^-30 when the fit begins), and the response is that over the recorded
-    command's fundamental. The spool channel the DAQ recorded joins the samples with
-    straight lines, which lose about sinc²(fT) of the amplitude (3 % at 85 Hz), and is
-    not what is read."""
-    from procedures.frequency import _native_output, periods_for, response
-    from twin.phasors import harmonics
-
-    fn, xi, sync = 110.0, 0.88, 0.00213
-    wn = 2 * np.pi * fn
-    num, den, *_ = signal.cont2discrete(([wn * wn], [1.0, 2 * xi * wn, wn * wn]), sync)
-    b, a_ = np.squeeze(num), np.asarray(den)
-    plan = frequency.plan({"amplitudes_pct": [5], "f_start_hz": 20, "f_stop_hz": 150}, INFO, 70)
-    for action in plan.actions[::3]:
-        f = action.waveform.frequency_hz
-        amp = action.waveform.amplitude
-        k = np.arange(int(action.waveform.duration_s / sync) + 1)
-        stairs = amp * np.sin(2 * np.pi * f * k * sync)  # held from k·T on
-        y = signal.lfilter(b, a_, stairs)  # the valve's samples at each SYNC, from rest
-
-        def held(t, u, stairs=stairs):
-            return stairs[np.clip(np.floor(t / sync).astype(int), 0, stairs.size - 1)]
-
-        def joined(t, u, y=y, k=k):
-            return np.interp(t, k * sync, y)
-
-        rec = _digital(rec_from(action, command=held, spool=joined))
-        rec.native = {"spool": (k * sync, y)}
-        z = np.exp(1j * 2 * np.pi * f * sync)
-        h_d = np.polyval(b, z) / np.polyval(a_, z)
-        start = periods_for(f)[0] / f
-        assert _native_output(rec, "spool", start, f) == pytest.approx(amp * h_d, rel=1e-6)
-        sel = rec.t >= start - 1e-12
-        command = harmonics(rec.t[sel], rec["command"][sel][:, None], f)[0]
-        assert response(rec, "spool") == pytest.approx(amp * h_d / command, rel=1e-9)
-        if f > 60:  # without them: the straight lines' loss
-            rec.native = {}
-            assert abs(response(rec, "spool")) < 0.99 * abs(amp * h_d / command), f
-
-
 def _sweep(stalls_s: tuple[float, ...], stall_s: float = 0.12):
     """A flow sweep's recording whose command is a 10 ms staircase of a ±100 % triangle
     (4 s per ramp), held over each stall and caught up at once after it; the flow
