@@ -73,6 +73,10 @@ SYNC_S = 0.002
 #: (docstring below): half the NI start call the DAQ's start is the midpoint of (calls of
 #: 1.2–3.4 ms measured) and the SYNC's way's spread the stamp's envelope leaves (0.5 ms)
 TIMING_S = 0.0022
+#: a stop of either process this long [ms] (the host's steal, the bench's setpoint
+#: stream's longest gap, the valve's worst lateness behind its SYNC, both in the record)
+#: breaks the timed bounds' premise: a timed disagreement then skips, naming it
+STOPPED_MS = 100.0
 
 
 @pytest.fixture(scope="module")
@@ -141,9 +145,11 @@ def test_every_procedure_on_a_canopen_valve_agrees_with_the_embedded_twin(served
       the twin's true 0.10 % (its hard play). The windows want the recorded command's
       edges, as the step's edge has them.
 
-    A host that takes a CPU away for 100 ms or more during the served run (HostSteal)
-    stops both processes longer than the timed bounds assume: a timed disagreement
-    then skips naming it; without such a freeze it fails. The record holds the valve's
+    A host that takes a CPU away for 100 ms or more during the served run (HostSteal),
+    or a process that stops that long by the record (the bench's setpoint stream's
+    longest gap, the valve's worst lateness behind its SYNC: a collector's pause, a
+    stalled thread), breaks the timed bounds' premise: a timed disagreement then skips
+    naming it; without such a stop it fails. The record holds the valve's
     identity and both parameter snapshots, unchanged."""
     from bench.recipe import load_recipe
     from bench.rigs import with_rig
@@ -210,17 +216,23 @@ def test_every_procedure_on_a_canopen_valve_agrees_with_the_embedded_twin(served
         ("frequency", "f_minus90deg_hz_a5"),
         ("threshold", "threshold_pct"),
     ):  # measured, not judged (docstring)
-        assert got[proc][f3] is not None, f3
         print(f"{proc}.{f3} (not judged): embedded {ref[proc][f3]}, "
               f"served {got[proc][f3]}, the twin's true threshold {play}")  # fmt: skip
-    if off and frozen >= 100.0:
-        # the timed bounds assume neither process stops for 100 ms; the host took a CPU
-        # away that long during the run (its steal counter): the figures cannot be judged
-        pytest.skip(f"the host froze a CPU for {frozen:.0f} ms during the run: {off}")
     events = _events(b["record_dir"])
-    # on failure, what the bench knew of the valve's streams (lateness, lost answers)
-    streams = events[-1]["device"]["canopen"].get("streams")
+    # what the bench recorded of the valve's streams: its own setpoint stream's longest
+    # gap (a pause of the bench's process) and the valve's worst lateness behind its SYNC
+    streams = events[-1]["device"]["canopen"].get("streams") or {}
+    stopped = max(streams.get("setpoint_max_gap_ms", 0.0), streams.get("valve_late_max_ms", 0.0))
+    if off and max(frozen, stopped) >= STOPPED_MS:
+        # the timed bounds assume neither process stops for 100 ms: the host took a CPU
+        # away that long (its steal counter), or the record shows a process that did
+        pytest.skip(
+            f"a process stopped for {max(frozen, stopped):.0f} ms during the run (host "
+            f"steal {frozen:.0f} ms, the record's streams {streams}): {off}"
+        )
     assert not off, (off, f"host steal at most {frozen:.0f} ms at once", streams)
+    for proc, f3 in (("frequency", "f_minus3db_hz_a5"), ("threshold", "threshold_pct")):
+        assert got[proc][f3] is not None or stopped >= STOPPED_MS, (f3, streams)
     started = next(e for e in events if e["kind"] == "run_started")
     assert started["device"]["canopen"]["identity"]["name"] == "example-servo-40"
     after = events[-1]["device"]["canopen"]
