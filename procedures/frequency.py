@@ -393,9 +393,9 @@ def response(rec: Recording, channel: str) -> complex:
     recorded command is the setpoint it held: nothing is divided out. Its spool is
     read on the DAQ's samples (the valve's own samples joined by a monotone cubic), not
     fitted through its own samples (``Recording.native``): a SYNC stream that comes
-    unevenly (a bench thread's pauses: answers 0.1–8 ms apart on a 2 ms period) leaks
+    unevenly (a bench thread's pauses: answers 0.1–10 ms apart on a 2 ms period) leaks
     the response to the stairs' images into a sine fitted through a few dozen uneven
-    samples, which read f−3dB 16–33 % high where the cubic read it 9–10 % low."""
+    samples, which read f−3dB 16–33 % high where the cubic read it 9–11 % low."""
     f = rec.waveform["frequency_hz"]
     settle, _ = periods_for(f)
     sel = rec.t >= settle / f - 1e-12

@@ -131,19 +131,16 @@ def test_every_procedure_on_a_canopen_valve_agrees_with_the_embedded_twin(served
       and the spool are both the valve's, on its own clock;
     - frequency: printed, not judged (docs/canopen.md, "Not done yet"). The Bode
       points are read from the valve's actual value against the setpoint it held, both
-      at the node's answers 2 ms apart, joined by a monotone cubic that loses 0.23 dB of
-      a sine at 85 Hz (5 % of f_−3dB on this valve's slope) and more where the served
-      node answers unevenly: in four runs f_−3dB read 78.0–80.2 Hz against the
-      embedded twin's 84.7, f_−90 106.2–111.2 against 109.4 — f_−3dB outside the bus
-      bound of 3 %, f_−90 at its edge. At a 10 ms SYNC the spool is sampled at 100 Hz,
-      below the 110 Hz of f_−90: not measurable there at all;
-    - threshold: printed, not judged (docs/canopen.md, "Not done yet"). Its evaluation
-      averages each 20 ms increment's output from a third of the way into the planned
-      increment; a digital valve takes each increment 2–4 ms after the plan (the stream's
-      period and its thread) and the spool then moves for a few ms more, so part of the
-      window is the response: read 0.08–0.095 % in seven runs and 0.05 % once, against
-      the twin's true 0.10 % (its hard play). The windows want the recorded command's
-      edges, as the step's edge has them.
+      at the node's answers, which come as unevenly as the bench's SYNCs (its stream
+      thread is held up by the process's other work: 0.1–10 ms apart on a 2 ms
+      period), joined by a monotone cubic: f_−3dB read 70–80 Hz against the embedded
+      twin's 84.7 (once 116), f_−90 73–134 against 109.4. At a 10 ms SYNC the spool is
+      sampled at 100 Hz, below the 110 Hz of f_−90: not measurable there at all;
+    - threshold: printed, not judged (docs/canopen.md, "Not done yet"). Its windows
+      start where the valve took each increment and end where its command moves on, on
+      the valve's own samples (six or seven in a window, where the DAQ has 27): read
+      0.075–0.12 % in five runs against the embedded twin's 0.115 % and the twin's true
+      0.10 % (its hard play); a bound for that scatter is not derived yet.
 
     A host that takes a CPU away for 100 ms or more during the served run (HostSteal),
     or a process that stops that long by the record (the bench's setpoint stream's
