@@ -13,6 +13,8 @@ the supply valve port0/line4."""
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import grpc
@@ -415,6 +417,27 @@ def test_what_the_device_lacks_is_the_daqmx_error_of_a_device_without_it(served)
 
 
 # ---- a small rig-software loop -------------------------------------------------------------
+@contextmanager
+def rig_tasks(
+    channel: grpc.Channel,
+) -> Iterator[tuple[nidaqmx.Task, nidaqmx.Task, nidaqmx.Task, nidaqmx.Task]]:
+    """What rig software opens: the manifold's and supply's lines (port0/line0:4, one
+    channel each), the valve command (AO0, ±10 V), the supply setpoint (AO1, 0–10 V)
+    and an AI task with no channel yet; closed on leaving."""
+    with (
+        task(channel, "lines") as lines,
+        task(channel, "cmd") as cmd,
+        task(channel, "sp") as sp,
+        task(channel, "ai") as ai,
+    ):
+        lines.do_channels.add_do_chan(
+            "Dev1/port0/line0:4", line_grouping=LineGrouping.CHAN_PER_LINE
+        )
+        cmd.ao_channels.add_ao_voltage_chan("Dev1/ao0", min_val=-10, max_val=10)
+        sp.ao_channels.add_ao_voltage_chan("Dev1/ao1", min_val=0, max_val=10)
+        yield lines, cmd, sp, ai
+
+
 def test_a_rig_programs_supply_pressure_controller_closes_its_loop_through_the_twin(served):
     """What rig software does: the manifold and supply valve on DO, the valve command on
     demand (AO0), p_P and the flow acquired continuously (AI4, AI1), and a PI controller
@@ -422,17 +445,7 @@ def test_a_rig_programs_supply_pressure_controller_closes_its_loop_through_the_t
     draws flow."""
     srv, ch = served
     rate, period = 1000.0, 0.02
-    with (
-        task(ch, "lines") as lines,
-        task(ch, "cmd") as cmd,
-        task(ch, "sp") as sp,
-        task(ch, "ai") as ai,
-    ):
-        lines.do_channels.add_do_chan(
-            "Dev1/port0/line0:4", line_grouping=LineGrouping.CHAN_PER_LINE
-        )
-        cmd.ao_channels.add_ao_voltage_chan("Dev1/ao0", min_val=-10, max_val=10)
-        sp.ao_channels.add_ao_voltage_chan("Dev1/ao1", min_val=0, max_val=10)
+    with rig_tasks(ch) as (lines, cmd, sp, ai):
         cmd.write(0.0)
         sp.write(0.0)
         lines.write([True, False, False, False, True])  # flow circuit, supply on
@@ -496,17 +509,7 @@ def test_a_manifold_switched_while_the_supply_settles_acts_before_the_next_task(
     written. (The served twin used to take the new lines up only once it had settled
     the supply and after the task had run: a whole acquisition in the last circuit.)"""
     _, ch = served
-    with (
-        task(ch, "lines") as lines,
-        task(ch, "cmd") as cmd,
-        task(ch, "sp") as sp,
-        task(ch, "ai") as ai,
-    ):
-        lines.do_channels.add_do_chan(
-            "Dev1/port0/line0:4", line_grouping=LineGrouping.CHAN_PER_LINE
-        )
-        cmd.ao_channels.add_ao_voltage_chan("Dev1/ao0", min_val=-10, max_val=10)
-        sp.ao_channels.add_ao_voltage_chan("Dev1/ao1", min_val=0, max_val=10)
+    with rig_tasks(ch) as (lines, cmd, sp, ai):
         sp.write(70 / 40.0)  # 0–10 V = 0–400 bar
         lines.write([True, False, False, False, True])  # flow circuit, supply on
         cmd.write(2.0)  # 20 %: about 8 l/min through the meter
