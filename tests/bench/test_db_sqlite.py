@@ -34,6 +34,11 @@ CREATE INDEX checks_by_name ON checks (characteristic, time);
 """
 
 
+#: one worker makes the two benches' three runs (two_benches) once; spread over two
+#: workers, each made it
+pytestmark = pytest.mark.xdist_group("db_sqlite")
+
+
 @pytest.fixture(scope="module")
 def two_benches(tmp_path_factory):
     """Two benches (two runs folders, two names) writing one SQLite results database:

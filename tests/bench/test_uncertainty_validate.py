@@ -19,6 +19,10 @@ def test_tolerance_from_the_significant_digits_of_u():
     assert tolerance(0.158, 2) == 0.005
 
 
+#: one worker makes the short flow run (flow_run) once; spread over two workers, each made it
+pytestmark = pytest.mark.xdist_group("uncertainty_validate")
+
+
 @pytest.fixture(scope="module")
 def flow_run(tmp_path_factory):
     """A short flow run on the twin: its runs folder and run id."""
