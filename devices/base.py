@@ -390,8 +390,10 @@ class Collector:
         self.t[self.n : self.n + m] = chunk.t[:m]
         for name, arr in self.data.items():
             arr[self.n : self.n + m] = chunk.data[name][:m]
-        for name, samples in chunk.native.items():
-            self.native.setdefault(name, []).append(samples)
+        last = chunk.t[m - 1]
+        for name, (tn, vn) in chunk.native.items():  # none past the samples kept
+            keep = np.asarray(tn) <= last
+            self.native.setdefault(name, []).append((np.asarray(tn)[keep], np.asarray(vn)[keep]))
         self.n += m
 
     def recording(

@@ -609,9 +609,10 @@ def held_edge(rec: Recording, hold_s: float) -> Callable[[np.ndarray, float], fl
     """For a digital valve (no DAC: the recorded command is the setpoint it held, from
     the instant it held it): the edge of a level planned at ``planned_s`` is the first
     sample at or after it where the recorded command has moved past half the way to
-    the new level (its value half a hold, ``hold_s``, after the plan) — when the valve
-    took the step, a SYNC period or more after the plan (the planned instant where it
-    never does, or past the end)."""
+    the new level (its value 0.9 of a hold, ``hold_s``, after the plan: the level's own
+    for a valve up to 0.9 of a hold late) — when the valve took the step, a SYNC period
+    or more after the plan (the planned instant where it never does, or past the
+    end)."""
     u = np.asarray(rec["command"], float)
 
     def edge(t: np.ndarray, planned_s: float) -> float:
@@ -619,7 +620,7 @@ def held_edge(rec: Recording, hold_s: float) -> Callable[[np.ndarray, float], fl
         if k0 == 0 or k0 >= t.size:
             return float(planned_s)
         before = u[k0 - 1]
-        after = u[min(t.size - 1, int(np.searchsorted(t, planned_s + 0.5 * hold_s)))]
+        after = u[min(t.size - 1, int(np.searchsorted(t, planned_s + 0.9 * hold_s)))]
         if not abs(after - before) > 0:
             return float(planned_s)
         moved = np.flatnonzero(np.abs(u[k0:] - before) > 0.5 * abs(after - before))

@@ -36,7 +36,14 @@ import numpy as np
 
 from core.sensors import Accuracy
 
-from .uncertainty import COVERAGE, METHOD, NOISE_BIAS, Evaluations, StepUncertainty
+from .uncertainty import (
+    COVERAGE,
+    METHOD,
+    NOISE_BIAS,
+    Evaluations,
+    StepUncertainty,
+    perturbed_native,
+)
 
 log = logging.getLogger(__name__)
 
@@ -86,7 +93,8 @@ class _Trials:
                     if s > 0:
                         y = y + g.normal(0.0, s, x.size)
                     data[c] = y
-                recs.append(dataclasses.replace(r, data=data))
+                native = perturbed_native(r.native, drawn, noise, g)
+                recs.append(dataclasses.replace(r, data=data, native=native))
             try:
                 got = proc.evaluate(recs, self.step.plan, self.step.valve).characteristics
             except Exception:

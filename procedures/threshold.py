@@ -16,7 +16,7 @@ each step (its last 2/3) against the hold before the staircase — from the step
 planned instant on a DAC-driven valve; on a digital valve from where it took the step on
 its recorded command (a SYNC period or more later: its bus, ``procedures.base.held_edge``)
 until that command moves on, on the valve's own samples of its spool where it sent them
-(``Recording.native``). Near its onset the
+(``Recording.native``) where they come three or more a window, else on the DAQ's. Near its onset the
 response grows from zero faster than linearly (a valve's play gives way gradually: on the
 twin's smooth play the slope starts at a third of the gain), so neither the first step
 whose change clears the noise (that is one or two steps late) nor a straight line through
@@ -245,6 +245,8 @@ class Threshold(Procedure):
         # its independent samples, not of the DAQ's interpolated between them)
         edge = None if has_command_dac(rec) else held_edge(rec, step)
         native = rec.native.get(p["output"]) if edge is not None else None
+        if native is not None and not dense(native[0], step):
+            native = None  # too few of its own samples a window: the DAQ's, joined
         windows = Windows(rec.t, y) if native is None else Windows(*native)
         command = np.asarray(rec["command"], dtype=float)
         for name, _, reversal, deltas in self.staircases(p):
@@ -310,6 +312,12 @@ class Threshold(Procedure):
 
 
 PROCEDURE = Threshold()
+
+
+def dense(t: np.ndarray, step_s: float) -> bool:
+    """Whether samples at ``t`` come often enough to average a step's window (its last
+    2/3 of ``step_s``) over three or more: their median spacing at most 2/9 of a step."""
+    return bool(t.size >= 2 and np.median(np.diff(t)) <= step_s * 2 / 9)
 
 
 def held_until(t: np.ndarray, u: np.ndarray, t0: np.ndarray, t1: np.ndarray) -> np.ndarray:

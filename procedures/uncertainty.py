@@ -270,21 +270,50 @@ def run_jobs(
 
 
 def shifted(rec: Recording, channel: str, gain: float, offset: float) -> Recording:
-    """The recording with ``channel`` read as ``x·(1 + gain) + offset``."""
+    """The recording with ``channel`` read as ``x·(1 + gain) + offset`` (its device's own
+    samples of it, :attr:`Recording.native`, too)."""
     if channel not in rec.data:
         return rec
     x = np.asarray(rec.data[channel], dtype=float)
-    return dataclasses.replace(rec, data={**rec.data, channel: x * (1.0 + gain) + offset})
+    return dataclasses.replace(
+        rec,
+        data={**rec.data, channel: x * (1.0 + gain) + offset},
+        native=perturbed_native(rec.native, {channel: (gain, offset)}),
+    )
 
 
 def noisy(rec: Recording, noise: Mapping[str, float], rng: np.random.Generator) -> Recording:
     """The recording with fresh white noise of standard deviation ``noise[c]`` added to
-    each channel c (drawn in the order of ``noise``)."""
+    each channel c (drawn in the order of ``noise``), then to the device's own samples
+    of it (:attr:`Recording.native`)."""
     data = dict(rec.data)
     for c, s in noise.items():
         if s > 0 and c in data:
             data[c] = np.asarray(data[c], dtype=float) + s * rng.standard_normal(len(rec))
-    return dataclasses.replace(rec, data=data)
+    return dataclasses.replace(rec, data=data, native=perturbed_native(rec.native, {}, noise, rng))
+
+
+def perturbed_native(
+    native: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    errors: Mapping[str, tuple[float, float]],
+    noise: Mapping[str, float] | None = None,
+    rng: np.random.Generator | None = None,
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """A device's own samples per channel (a digital valve's spool at its time stamps)
+    read as its transducer's channel is in a re-evaluation: ``x·(1 + gain) + offset``
+    by ``errors[c]``, plus fresh white noise of ``noise[c]`` from ``rng`` (drawn in the
+    order of the channels' names), so an evaluation that reads them sees the errors
+    its DAQ channel gets."""
+    out = dict(native)
+    for c in sorted(native):
+        t, v = native[c]
+        gain, offset = errors.get(c, (0.0, 0.0))
+        y = np.asarray(v, dtype=float) * (1.0 + gain) + offset
+        s = (noise or {}).get(c, 0.0)
+        if s > 0 and rng is not None:
+            y = y + s * rng.standard_normal(y.size)
+        out[c] = (t, y)
+    return out
 
 
 def _number(v: Any) -> float:

@@ -230,13 +230,24 @@ class Acquisition:
                 group = f.get("native")
                 if not isinstance(group, h5py.Group):
                     return {}
-                return {
+                raw = {
                     k: (np.asarray(g["t"][()], float), np.asarray(g["value"][()], float))
                     for k, g in group.items()
-                    if isinstance(g, h5py.Group) and "t" in g and "value" in g
+                    if isinstance(g, h5py.Group)
+                    and isinstance(g.get("t"), h5py.Dataset)
+                    and isinstance(g.get("value"), h5py.Dataset)
                 }
-        except (OSError, KeyError) as e:
+        except (OSError, KeyError, TypeError, ValueError) as e:
             raise RecordError(self.path, f"is not a readable HDF5 acquisition ({e})") from None
+        out = {}
+        for k, (t, v) in raw.items():
+            if t.ndim != 1 or t.shape != v.shape:
+                raise RecordError(
+                    self.path, f"native/{k}: t and value differ in shape ({t.shape}, {v.shape})"
+                )
+            order = np.argsort(t, kind="stable")  # in time order, as an evaluation reads them
+            out[k] = (t[order], v[order])
+        return out
 
     def recording(
         self, sample_rate_hz: float | None = None, device: dict[str, Any] | None = None

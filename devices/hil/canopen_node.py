@@ -477,8 +477,9 @@ class Cia408Node:
     def _setpoint_at(self, wall: np.ndarray) -> np.ndarray:
         """The spool command in force at each monotonic time of ``wall``."""
         with self._hist_lock:
-            if wall.size:
-                self._read_to = max(self._read_to, float(wall[-1]))
+            if wall.size:  # the block's end: its last fine step runs one step past
+                last = float(wall[-1]) + (float(wall[-1] - wall[-2]) if wall.size > 1 else 0.0)
+                self._read_to = max(self._read_to, last)
             if not self._hist_t:
                 return np.zeros_like(wall)
             t = np.asarray(self._hist_t)

@@ -114,15 +114,17 @@ def test_a_setpoint_the_twin_has_computed_past_is_dated_where_it_acted():
         t0 = time.monotonic() - 1.0  # a second ago: the node never dates into its future
         node._apply(at=t0)  # on time: the history's first entry, from its send
         assert node._setpoint_at(np.array([t0 - 1e-3, t0]))[1] == pytest.approx(0.5)
-        read = node._setpoint_at(t0 + np.arange(11) * 1e-3)  # the loop reads to t0 + 10 ms
+        # the loop reads 1 ms fine steps from t0 to t0 + 10 ms: it has computed to t0 + 11 ms
+        read = node._setpoint_at(t0 + np.arange(11) * 1e-3)
         assert read[-1] == pytest.approx(0.5)
         setpoint(-8192)
         node._apply(at=t0 + 4e-3)  # sent at t0 + 4 ms, got to after the loop read on
-        assert node._last_apply == pytest.approx(t0 + 10e-3)  # its SYNC's instant
-        assert node.late == {"count": 1, "max_s": pytest.approx(6e-3)}
+        assert node._last_apply == pytest.approx(t0 + 11e-3)  # its SYNC's instant
+        assert node.late == {"count": 1, "max_s": pytest.approx(7e-3)}
         # what the loop read stays true: the new setpoint from where the loop had read to
-        assert node._setpoint_at(np.array([t0 + 5e-3, t0 + 9.9e-3]))[1] == pytest.approx(0.5)
-        assert node._setpoint_at(np.array([t0 + 10e-3]))[0] == pytest.approx(-0.5)
+        at = node._last_apply
+        assert node._setpoint_at(np.array([t0 + 5e-3, at - 1e-6]))[1] == pytest.approx(0.5)
+        assert node._setpoint_at(np.array([at]))[0] == pytest.approx(-0.5)
         assert node.stats()["late_setpoints"] == 1
     finally:
         hil.close()

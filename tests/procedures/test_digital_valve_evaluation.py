@@ -185,3 +185,23 @@ def test_a_threshold_is_read_from_where_a_digital_valve_took_each_increment():
     # increment late
     dac = threshold.evaluate([rec_from(a, command=held, spool=spool)], plan, INFO)
     assert dac.characteristics["threshold_pct"] == pytest.approx(100 * width + 0.01)
+
+
+def test_the_uncertainty_reevaluates_the_valves_own_samples_with_its_channels_errors():
+    """The uncertainty's re-evaluations read a channel with its transducer's error and
+    fresh noise: the valve's own samples of that channel (``Recording.native``, which
+    the threshold reads) get the same, or a digital valve's threshold would show no
+    spool term in its budget."""
+    from procedures.uncertainty import noisy, shifted
+
+    plan = PROCEDURES["threshold"].plan({}, INFO, 70)
+    rec = _digital(rec_from(plan.actions[0]))
+    tn = rec.t[::4]
+    rec.native = {"spool": (tn, np.full(tn.size, 0.1))}
+    moved = shifted(rec, "spool", 0.01, 0.002)
+    assert np.allclose(moved.native["spool"][1], 0.1 * 1.01 + 0.002)
+    assert moved.native["spool"][0] is tn
+    drawn = noisy(rec, {"spool": 1e-3}, np.random.default_rng(3))
+    dev = drawn.native["spool"][1] - 0.1
+    assert dev.size == tn.size and 0.8e-3 < float(np.std(dev)) < 1.2e-3  # fresh, of s
+    assert np.array_equal(rec.native["spool"][1], np.full(tn.size, 0.1))  # not in place

@@ -120,8 +120,10 @@ class TwinRig:
         return self._held(w)
 
     def retarget(self) -> None:
-        """While the engine streams: take up a manifold, supply or tank change at once
-        (the supply ramps in the samples that follow), without waiting to settle."""
+        """While the engine streams, and before a task runs: take up a manifold, supply
+        or tank change at once (the supply ramps in the samples that follow), without
+        waiting to settle — an output written while this thread settled the last change
+        acts before the task's first sample."""
         want = self._wanted()
         if want != self._applied:
             self._applied = want
@@ -255,14 +257,9 @@ class TwinRig:
                 with self._lock:
                     acq, self._pending = self._pending, None
                     self.acquisition = acq
-                if acq is not None or self.engine is not None:
-                    # an output written while this thread settled the last change (the
-                    # manifold's DO after the supply's AO) acts before the task runs,
-                    # as a rig's valves switch when written: the task's samples are the
-                    # new circuit's, not the last one's
-                    self.retarget()
                 if acq is not None:
                     try:
+                        self.retarget()  # what the outputs ask for since (docstring)
                         self._acquire(acq)
                     finally:
                         with self._lock:
@@ -291,6 +288,10 @@ class TwinRig:
         self.state = "streaming"
         produced = 0
         try:
+            # an output written while this thread settled the last change (the manifold's
+            # DO after the supply's AO) acts before the task runs, as a rig's valves
+            # switch when written: the task's samples are the new circuit's
+            self.retarget()
             if not engine.stop.is_set():
                 produced = engine.run()
                 if produced:
