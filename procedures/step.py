@@ -267,16 +267,35 @@ class Step(PerAmplitude):
         names = [q.key for q in self.quantities_at(pct)]
         for amp, rec in zip(plan.params["amplitudes_pct"], recordings, strict=True):
             y = rec[channel]
-            edge = dac_edge if has_command_dac(rec) else held_edge(rec, hold)
-            edges = [
-                edge_figures(rec.t, y, edge(rec.t, k * hold), hold, pct)
-                for k in range(1, len(LEVELS))
-            ]
+            digital = not has_command_dac(rec)
+            edge = held_edge(rec, hold) if digital else dac_edge
+            # each level from its edge to the next level's: a digital valve takes each
+            # one late by its own amount, so a level's end is where it took the next
+            taken = [edge(rec.t, k * hold) for k in range(1, len(LEVELS))]
+            ends = [*taken[1:], taken[-1] + hold]
+            edges, unknown = [], []
+            for k, (t_edge, t_end) in enumerate(zip(taken, ends, strict=True), start=1):
+                span = min(hold, t_end - t_edge)
+                if digital and moved_before(rec.t, y, t_edge, span):
+                    edges.append(dict.fromkeys((response_key(pct), *QUANTITIES[1:]), np.nan))
+                    unknown.append(k)
+                else:
+                    edges.append(edge_figures(rec.t, y, t_edge, span, pct, before_s=0.2 * hold))
             out_of_null = [edges[k - 1] for k in OUT_OF_NULL]
             if not math.isclose(pct, RESPONSE_PCT):
                 res.notes[response_key(pct) + amp_suffix(amp)] = (
                     f"read at {pct:g} % of the change (response_pct)"
                 )
+            left = [k for k in unknown if k in OUT_OF_NULL]
+            if left:
+                note = (
+                    f"{len(left)} of the {len(OUT_OF_NULL)} steps out of null left out: the "
+                    "valve's first answer holding the new setpoint showed its spool moving "
+                    "already (answers before it missed: the step's instant is not known)"
+                )
+                for q in names:
+                    key = q + amp_suffix(amp)
+                    res.notes[key] = "; ".join(x for x in (res.notes.get(key), note) if x)
             for q in names:
                 vals = [e[q] for e in out_of_null if np.isfinite(e[q])]
                 res.set(
@@ -341,13 +360,43 @@ def dac_edge(t: np.ndarray, planned_s: float) -> float:
     return float(t[k]) if k < t.size else float(planned_s)
 
 
+#: a digital valve's edge whose output has moved this share of the step's change by the
+#: edge (its first answer holding the new setpoint) is one whose instant is not known
+EDGE_MOVED = 0.02
+
+
+def moved_before(t: np.ndarray, y: np.ndarray, t_edge: float, hold_s: float) -> bool:
+    """Whether ``y`` had already moved :data:`EDGE_MOVED` of the step's change from the
+    level before (its mean over the fifth of a hold before the edge) by the last sample
+    before the edge of a digital valve (its first answer holding the new setpoint: the
+    spool there is the one joined to that answer's), the change read to
+    the level held ``hold_s`` from the edge: then the valve took the step between that
+    answer and the one before, which were more than a SYNC period apart (a lost or late
+    SYNC), and the step's instant — t<p>'s origin — is unknown."""
+    prev = (t >= t_edge - 0.2 * hold_s) & (t < t_edge - 0.02 * hold_s)
+    tail = (t >= t_edge + 0.7 * hold_s) & (t < t_edge + hold_s)
+    at = int(np.searchsorted(t, t_edge)) - 1  # the last sample before the answer
+    if prev.sum() < 2 or tail.sum() < 2 or not 0 <= at < t.size:
+        return False
+    y0, y1 = float(np.mean(y[prev])), float(np.mean(y[tail]))
+    return abs(float(y[at]) - y0) > EDGE_MOVED * abs(y1 - y0)
+
+
 def edge_figures(
-    t: np.ndarray, y: np.ndarray, t_edge: float, hold_s: float, response_pct: float = RESPONSE_PCT
+    t: np.ndarray,
+    y: np.ndarray,
+    t_edge: float,
+    hold_s: float,
+    response_pct: float = RESPONSE_PCT,
+    before_s: float | None = None,
 ) -> dict[str, float]:
     """t<p>/t100/overshoot/settling of the edge at ``t_edge`` (NaN where undefined), the
-    step response time read at ``response_pct`` % of the change."""
+    step response time read at ``response_pct`` % of the change: the level before is
+    the mean over ``before_s`` (a fifth of ``hold_s`` unless given) before the edge, the
+    new level the mean over the last 30 % of the ``hold_s`` the level lasts."""
     key = response_key(response_pct)
-    prev = (t >= t_edge - 0.2 * hold_s) & (t < t_edge)
+    before = 0.2 * hold_s if before_s is None else before_s
+    prev = (t >= t_edge - before) & (t < t_edge)
     seg = (t >= t_edge) & (t < t_edge + hold_s)
     tail = (t >= t_edge + 0.7 * hold_s) & (t < t_edge + hold_s)
     nan = {q: np.nan for q in (key, *QUANTITIES[1:])}

@@ -205,3 +205,54 @@ def test_the_uncertainty_reevaluates_the_valves_own_samples_with_its_channels_er
     dev = drawn.native["spool"][1] - 0.1
     assert dev.size == tn.size and 0.8e-3 < float(np.std(dev)) < 1.2e-3  # fresh, of s
     assert np.array_equal(rec.native["spool"][1], np.full(tn.size, 0.1))  # not in place
+
+
+def _late_steps(lateness_s, reported_after_s=()):
+    """A ±50 % step recording of a digital valve that takes level k ``lateness_s[k-1]``
+    after the plan and follows as a 4 ms first-order lag; its recorded command reports
+    level k ``reported_after_s[k-1]`` later still (an answer lost at the edge)."""
+    tau = 0.004
+    plan = step.plan({"amplitudes_pct": [50]}, INFO, 70)
+    a = plan.actions[0]
+    hold = plan.params["hold_s"]
+    levels = [0.5 * v for v in LEVELS]
+    took = [k * hold + lateness_s[k - 1] for k in range(1, len(levels))]
+    seen = [
+        t + (reported_after_s[k] if k < len(reported_after_s) else 0.0) for k, t in enumerate(took)
+    ]
+
+    def held(t, u):
+        k = np.searchsorted(np.asarray(seen), t, side="right")
+        return np.asarray(levels)[k]
+
+    def out(t, u):
+        y = np.zeros_like(t)
+        for k in range(1, len(levels)):
+            sel = t >= took[k - 1]
+            y[sel] += (levels[k] - levels[k - 1]) * (1 - np.exp(-(t[sel] - took[k - 1]) / tau))
+        return y
+
+    rec = _digital(rec_from(a, command=held, spool=out))
+    return step.evaluate([rec], plan, INFO), tau
+
+
+def test_a_level_a_digital_valve_took_late_ends_where_it_took_the_next():
+    """Levels taken 3–15.5 ms late, each by its own amount (a stalled stream): each edge's
+    new level is read up to where the valve took the next one, so the edge taken 15.5 ms
+    late is not read into the next level's return (its change was read 2/3 of the step's,
+    and t90 short, when the level was taken to end a hold after its own edge)."""
+    res, tau = _late_steps([0.003, 0.003, 0.0155, 0.0016, 0.0034, 0.0005])
+    assert res.characteristics["t90_ms_a50"] == pytest.approx(tau * math.log(10) * 1e3, abs=0.1)
+    assert "t90_ms_a50" not in res.notes
+
+
+def test_a_step_whose_first_answer_shows_the_spool_moving_is_left_out():
+    """The answer before the one that first holds the new setpoint was lost: the valve took
+    the step up to a SYNC period before that answer, whose spool has moved already (6 %
+    of the step, 1 ms into a 4 ms lag). Such an edge's instant is not known: it is left
+    out, the other step out of null gives t90, and the note says one of two was."""
+    res, tau = _late_steps([0.00305] * 6, reported_after_s=[0, 0, 0, 0, 0.001, 0])
+    assert res.characteristics["t90_ms_a50"] == pytest.approx(tau * math.log(10) * 1e3, abs=0.1)
+    assert res.notes["t90_ms_a50"].startswith("1 of the 2 steps out of null left out")
+    both, _ = _late_steps([0.00305] * 6, reported_after_s=[0, 0, 0.001, 0, 0.001, 0])
+    assert both.characteristics["t90_ms_a50"] is None  # none known: not measured
