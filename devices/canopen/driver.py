@@ -138,6 +138,9 @@ class CanopenRig(BaseDevice):
     ) -> Iterator[Chunk]:
         self._stop.clear()
         self._ran = True
+        from devices.hil.process import before_timed_stream
+
+        before_timed_stream()  # no full collection inside the stream (a paced run's)
         streams = self.valve.new_stream()
         started = threading.Event()
 

@@ -11,6 +11,9 @@ import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+#: whether an entry point made this process real-time (:func:`realtime_process`)
+_active = False
+
 
 @contextmanager
 def realtime_process() -> Iterator[None]:
@@ -21,11 +24,27 @@ def realtime_process() -> Iterator[None]:
     SYNC thread behind its evaluation: its SYNCs came in bunches, 0.1–10 ms apart on a
     2 ms period), and what exists now is never scanned by the collector again (shorter
     pauses)."""
-    previous = sys.getswitchinterval()
+    global _active
+    previous, was = sys.getswitchinterval(), _active
     sys.setswitchinterval(5e-4)
     gc.freeze()
+    _active = True
     try:
         yield
     finally:
+        _active = was
         gc.unfreeze()
         sys.setswitchinterval(previous)
+
+
+def before_timed_stream() -> None:
+    """A thread of this process is about to keep time (a fieldbus valve's setpoint
+    stream and SYNC): in a process its entry point made real-time
+    (:func:`realtime_process`), the garbage so far is collected and what is left frozen,
+    so that no full collection falls inside the stream — on a bench run's heap, grown
+    by the modules its device imported after the entry point froze it, a full
+    collection took 87–175 ms and held the stream's SYNCs that long. Elsewhere it does
+    nothing: library code asks, the entry point decides."""
+    if _active:
+        gc.collect()
+        gc.freeze()
