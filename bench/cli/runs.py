@@ -235,7 +235,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     if kind(args.device).paced_here:  # its stream's thread keeps time in this process
         from devices.hil.process import realtime_process
 
-        with realtime_process():
+        # the heap frozen before each timed stream, the GIL's switch interval left as it
+        # is: at 0.5 ms the bench's own threads read a digital valve's t90 up to 1.2 ms
+        # long (3 of 6 runs out of bound, none of 5 without)
+        with realtime_process(switch_interval_s=None):
             return _run(args, recipe)
     return _run(args, recipe)
 

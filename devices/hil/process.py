@@ -16,17 +16,19 @@ _active = False
 
 
 @contextmanager
-def realtime_process() -> Iterator[None]:
+def realtime_process(switch_interval_s: float | None = 5e-4) -> Iterator[None]:
     """Process-wide settings for serving the twin in real time, for entry points (``bench
-    twin serve``, tests that put both ends of a bus in one process); library code never
-    changes process state. The GIL is handed over every 0.5 ms instead of 5 ms, so the
-    status thread is never held up behind the measurement stream for long (a bench's
-    SYNC thread behind its evaluation: its SYNCs came in bunches, 0.1–10 ms apart on a
-    2 ms period), and what exists now is never scanned by the collector again (shorter
-    pauses)."""
+    twin serve``, tests that put both ends of a bus in one process, ``bench run`` on a
+    kind that paces its device itself); library code never changes process state. The
+    GIL is handed over every ``switch_interval_s`` (0.5 ms; None: as it is, 5 ms)
+    instead of 5 ms, so the status thread is never held up behind the measurement stream
+    for long; what exists now is never scanned by the collector again (shorter pauses),
+    and :func:`before_timed_stream` collects and freezes again before each timed
+    stream."""
     global _active
     previous, was = sys.getswitchinterval(), _active
-    sys.setswitchinterval(5e-4)
+    if switch_interval_s is not None:
+        sys.setswitchinterval(switch_interval_s)
     gc.freeze()
     _active = True
     try:
