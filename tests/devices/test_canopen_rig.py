@@ -133,8 +133,8 @@ def test_every_procedure_on_a_canopen_valve_agrees_with_the_embedded_twin(served
       points are read from the valve's actual value against the setpoint it held, both
       at the node's answers, which come as unevenly as the bench's SYNCs (its stream
       thread is held up by the process's other work: 0.1–10 ms apart on a 2 ms
-      period), joined by a monotone cubic: f_−3dB read 70–80 Hz against the embedded
-      twin's 84.7 (once 116), f_−90 73–134 against 109.4. At a 10 ms SYNC the spool is
+      period), joined by a monotone cubic: f_−3dB read 66–95 Hz against the embedded
+      twin's 84.7 (once 116), f_−90 73–194 against 109.4. At a 10 ms SYNC the spool is
       sampled at 100 Hz, below the 110 Hz of f_−90: not measurable there at all;
     - threshold: printed, not judged (docs/canopen.md, "Not done yet"). Its windows
       start where the valve took each increment and end where its command moves on, on
