@@ -207,21 +207,6 @@ class Acquisition:
 
     def read(self) -> tuple[dict[str, np.ndarray], dict[str, str], dict[str, Any]]:
         """(columns with ``t`` first, units, file attributes); RecordError if damaged."""
-        cols, units, attrs, _ = self._contents(with_native=False)
-        return cols, units, attrs
-
-    def _contents(
-        self, with_native: bool
-    ) -> tuple[
-        dict[str, np.ndarray],
-        dict[str, str],
-        dict[str, Any],
-        dict[str, tuple[np.ndarray, np.ndarray]],
-    ]:
-        """:meth:`read`'s and, ``with_native``, the device's own samples per channel
-        (group ``native``: a digital valve's actual value at its time stamps) as
-        (times [s], values) in time order — empty where the device delivered none — from
-        one opening of the file; RecordError if damaged."""
         try:
             import h5py  # loads with the first curve, not with the index
 
@@ -230,29 +215,39 @@ class Acquisition:
                 cols = {k: f[k][()] for k in names}
                 units = {k: str(f[k].attrs.get("units", "")) for k in names}
                 attrs = {k: _attr(v) for k, v in f.attrs.items()}
-                group = f.get("native") if with_native else None
-                raw = (
-                    {
-                        k: (np.asarray(g["t"][()], float), np.asarray(g["value"][()], float))
-                        for k, g in group.items()
-                        if isinstance(g, h5py.Group)
-                        and isinstance(g.get("t"), h5py.Dataset)
-                        and isinstance(g.get("value"), h5py.Dataset)
-                    }
-                    if isinstance(group, h5py.Group)
-                    else {}
-                )
+        except (OSError, KeyError) as e:
+            raise RecordError(self.path, f"is not a readable HDF5 acquisition ({e})") from None
+        return cols, units, attrs
+
+    def native(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """The device's own samples per channel (group ``native``: a digital valve's
+        actual value at its time stamps), as (times [s], values); empty where the
+        device delivered none. RecordError if damaged."""
+        try:
+            import h5py
+
+            with h5py.File(self.path, "r") as f:
+                group = f.get("native")
+                if not isinstance(group, h5py.Group):
+                    return {}
+                raw = {
+                    k: (np.asarray(g["t"][()], float), np.asarray(g["value"][()], float))
+                    for k, g in group.items()
+                    if isinstance(g, h5py.Group)
+                    and isinstance(g.get("t"), h5py.Dataset)
+                    and isinstance(g.get("value"), h5py.Dataset)
+                }
         except (OSError, KeyError, TypeError, ValueError) as e:
             raise RecordError(self.path, f"is not a readable HDF5 acquisition ({e})") from None
-        native = {}
+        out = {}
         for k, (t, v) in raw.items():
             if t.ndim != 1 or t.shape != v.shape:
                 raise RecordError(
                     self.path, f"native/{k}: t and value differ in shape ({t.shape}, {v.shape})"
                 )
             order = np.argsort(t, kind="stable")  # in time order, as an evaluation reads them
-            native[k] = (t[order], v[order])
-        return cols, units, attrs, native
+            out[k] = (t[order], v[order])
+        return out
 
     def recording(
         self, sample_rate_hz: float | None = None, device: dict[str, Any] | None = None
@@ -267,7 +262,7 @@ class Acquisition:
         damaged or without a rate."""
         from devices.base import Recording
 
-        cols, units, attrs, native = self._contents(with_native=True)
+        cols, units, attrs = self.read()
         wave = attrs.get("waveform", {})
         if isinstance(wave, str):
             try:
@@ -289,7 +284,7 @@ class Acquisition:
             circuit=str(attrs.get("circuit", "")),
             supply_pressure_bar=float(supply) if isinstance(supply, int | float) else math.nan,
             complete=self.complete,
-            native=native,
+            native=self.native(),
         )
 
 
