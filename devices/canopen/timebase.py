@@ -26,47 +26,91 @@ WINDOW_S = 2.0
 WRAP = 1 << 32
 
 
-class ValveClock:
-    """Maps a valve's 0x1013 stamps onto the stream's time base (module docstring)."""
+class LowerEnvelope:
+    """The minimum of ``d`` over a trailing window of ``window_s`` of ``x`` (a
+    monotonic deque: each :meth:`add` is O(1) amortised)."""
 
     def __init__(self, window_s: float = WINDOW_S) -> None:
         self.window_s = window_s
+        self._env: deque[tuple[float, float]] = deque()  # (x, d), d increasing
+        self.value = float("nan")
+
+    def add(self, x: float, d: float) -> float:
+        """The window's minimum with ``d`` (at ``x``) added."""
+        env = self._env
+        while env and env[-1][1] >= d:
+            env.pop()
+        env.append((x, d))
+        while env[0][0] < x - self.window_s:
+            env.popleft()
+        self.value = env[0][1]
+        return self.value
+
+
+class Stamps:
+    """A 0x1013 stamp (µs modulo 2³²) unwrapped into seconds of its clock."""
+
+    def __init__(self) -> None:
         self._last_raw: int | None = None
-        self._valve_us = 0  # the unwrapped stamp of the last TPDO [µs]
-        self._env: deque[tuple[float, float]] = deque()  # (s_k, d_k), d increasing
-        self.offset_s = float("nan")  # the present lower envelope of d [s]
-        self._last_t = float("-inf")
+        self._us = 0  # the unwrapped stamp of the last one [µs]
 
     def unwrap(self, raw: int) -> float:
-        """The stamp ``raw`` [µs mod 2³²] as seconds of the valve's clock, continuous
-        across the wrap (a stamp at most 35 min after the one before)."""
+        """The stamp ``raw`` [µs mod 2³²] as seconds of its clock, continuous across the
+        wrap (a stamp at most 35 min after the one before)."""
         raw = int(raw) % WRAP
         if self._last_raw is None:
-            self._valve_us = raw
+            self._us = raw
         else:
             step = (raw - self._last_raw) % WRAP
             if step >= WRAP // 2:  # earlier than the last: a reordered stamp
                 step -= WRAP
-            self._valve_us += step
+            self._us += step
         self._last_raw = raw
-        return self._valve_us / 1e6
+        return self._us / 1e6
+
+
+class ValveClock(Stamps):
+    """Maps a valve's 0x1013 stamps onto the stream's time base (module docstring)."""
+
+    def __init__(self, window_s: float = WINDOW_S) -> None:
+        super().__init__()
+        self._envelope = LowerEnvelope(window_s)
+        self._last_t = float("-inf")
+
+    @property
+    def offset_s(self) -> float:
+        """The present lower envelope of d [s] (NaN before the first stamp)."""
+        return self._envelope.value
 
     def add(self, raw: int, sync_s: float) -> float:
         """The time [s, the stream's] of a TPDO stamped ``raw`` answering the SYNC sent at
         ``sync_s``: the stamp less the lower envelope of the offset (module docstring)."""
         v = self.unwrap(raw)
-        d = v - sync_s
-        env = self._env
-        while env and env[-1][1] >= d:  # a monotonic deque: its head is the window's min
-            env.pop()
-        env.append((sync_s, d))
-        while env[0][0] < sync_s - self.window_s:
-            env.popleft()
-        self.offset_s = env[0][1]
+        offset = self._envelope.add(sync_s, v - sync_s)
         # never before the TPDO before it: the envelope rising as a low offset leaves the
         # window must not reorder samples
-        self._last_t = max(self._last_t, v - self.offset_s)
+        self._last_t = max(self._last_t, v - offset)
         return self._last_t
+
+
+class MasterClock(Stamps):
+    """The master's 0x1013 stamps on a node's setpoints, on the node's clock: for the
+    frame stamped ``m_k`` [s, the master's clock] that the node got to at ``a_k`` [s,
+    its own], ``a_k − m_k`` is the clocks' offset plus the frame's way and any time
+    the node's thread was late; its lower envelope over :data:`WINDOW_S` is the offset
+    plus the shortest way, and the send is ``m_k`` plus that envelope — the instant the
+    frame could have been on the node at the earliest, whenever the node got to it.
+    (The valve's clock is the mirror image: its stamp comes after the bench's event.)"""
+
+    def __init__(self, window_s: float = WINDOW_S) -> None:
+        super().__init__()
+        self._envelope = LowerEnvelope(window_s)
+
+    def add(self, raw: int, arrived_s: float) -> float:
+        """The node's time [s] of the send of a frame stamped ``raw`` that it got to at
+        ``arrived_s`` (module docstring of :class:`MasterClock`)."""
+        m = self.unwrap(raw)
+        return m + self._envelope.add(arrived_s, arrived_s - m)
 
 
 #: how far ahead of the oldest unanswered SYNC a TPDO's setpoint is looked for [SYNCs]

@@ -35,7 +35,7 @@ import numpy as np
 
 from ..base import DeviceFault
 from ..canopen import profile as p
-from ..canopen.timebase import ValveClock
+from ..canopen.timebase import MasterClock
 from ..twin import TwinDevice
 
 log = logging.getLogger(__name__)
@@ -141,13 +141,14 @@ class Cia408Node:
         self._read_to = 0.0
         self.late = {"count": 0, "max_s": 0.0}  # setpoints applied after their send
         self._rpdo_applied: float | None = None  # an RPDO's, since the last SYNC
+        self._pdo_write = threading.local()  # .active: this thread writes a PDO's values
         device.valve_setpoint_at = self._setpoint_at
         device.after_wake = self._after_wake
         if not own_clock:  # a DAQ server paces the twin: it waits for the bus's frames
             device.bus_holdback_s = HOLDBACK_S
         # the master's time stamp on its setpoints (0x1013 mapped into an RPDO), on this
         # node's clock: when each setpoint was sent, not when this thread got to it
-        self._master = ValveClock()
+        self._master = MasterClock()
         sensor = device.rig.sensors.get("spool")
         self._noise_rms = (
             float(sensor.noise_rms) if sensor is not None and device.rig.noise else 0.0
@@ -387,7 +388,12 @@ class Cia408Node:
         if index in (p.SETPOINT, p.GAIN, p.ZERO_OFFSET):
             with self._lock:  # LocalNode stores after the callbacks: store it first
                 self.node.data_store.setdefault(index, {})[subindex] = bytes(data)
-                self._apply()
+                if not getattr(self._pdo_write, "active", False):
+                    # an SDO write acts now; a PDO's values act together, from its
+                    # time (_write_all): applied here too, the command would enter the
+                    # history at this thread's time, and the PDO's own time (the
+                    # master's stamp) would then fall before it, and be lost
+                    self._apply()
 
     # ---- the device state machine ---------------------------------------------------------
     @property
@@ -553,14 +559,21 @@ class Cia408Node:
         return handle
 
     def _write_all(self, values: list[tuple[int, int, bytes]], at: float | None = None) -> None:
+        """A PDO's values into the object dictionary (each checked as an SDO write
+        would be), then the twin's command from ``at`` (monotonic; None: now) — once,
+        for all of them."""
         from canopen.sdo import SdoAbortedError
 
         with self._lock:
-            for index, sub, data in values:
-                try:
-                    self.node.set_data(index, sub, data, check_writable=True)
-                except SdoAbortedError as e:
-                    log.info("RPDO write 0x%04X:%d refused (0x%08X)", index, sub, e.code)
+            self._pdo_write.active = True
+            try:
+                for index, sub, data in values:
+                    try:
+                        self.node.set_data(index, sub, data, check_writable=True)
+                    except SdoAbortedError as e:
+                        log.info("RPDO write 0x%04X:%d refused (0x%08X)", index, sub, e.code)
+            finally:
+                self._pdo_write.active = False
             self._apply(at)
 
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:

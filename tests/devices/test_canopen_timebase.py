@@ -9,13 +9,31 @@ import time
 import numpy as np
 import pytest
 
-from devices.canopen.timebase import WRAP, ValveClock
+from devices.canopen import profile as p
+from devices.canopen.timebase import WRAP, MasterClock, ValveClock
 
 PERIOD = 0.01  # the SYNC period of rigs/canopen-example.yaml [s]
 
 
 def _stamp(v_s: float) -> int:
     return round(v_s * 1e6) % WRAP
+
+
+def _node():
+    """The served twin's CiA 408 node, ACTIVE (no client): (node, close)."""
+    from core.signals import SignalRange
+    from devices.hil.canopen_server import CanopenHilServer
+    from twin.catalogue import from_catalogue
+    from twin.valvefile import load_valve
+
+    valve = "example-servo-40"
+    vf = load_valve(valve)
+    hil = CanopenHilServer(
+        from_catalogue(valve), SignalRange.from_dict(vf.signal), p.Identity.of(vf),
+        manufacturer=vf.manufacturer, model=vf.model, port=0,
+    )  # fmt: skip
+    hil.node.state = p.State.ACTIVE
+    return hil.node, hil.close
 
 
 def test_a_stall_of_the_valve_dates_its_samples_when_it_took_them():
@@ -37,6 +55,50 @@ def test_a_stall_of_the_valve_dates_its_samples_when_it_took_them():
     assert got == pytest.approx(taken - 0.3e-3, abs=0.31e-3)
     assert got[100:110].min() > sync[109]  # not the SYNCs' times: the valve's
     assert clock.offset_s == pytest.approx(offset + 0.3e-3, abs=0.05e-3)
+
+
+def test_a_stall_of_the_node_dates_the_masters_setpoints_when_they_were_sent():
+    """The mirror image, on the node (MasterClock): setpoints stamped by the master every
+    2 ms, its clock 77.7 s behind the node's, the way 0.3–0.6 ms. The node's thread
+    stalls 30 ms from setpoint 100 and gets to setpoints 100–114 at its end, all at
+    once. Each send is dated on the node's clock within the way's spread of when it was
+    sent — the stalled ones too, and the ones after, for the window's 2 s. (An envelope
+    taken the valve's way round, of the stamp less the arrival, dated every setpoint
+    by the worst lateness of its window: 30 ms late for 2 s after the stall.)"""
+    rng = np.random.default_rng(2)
+    clock = MasterClock()
+    offset = 77.7
+    n = 1500
+    sent = np.arange(n) * 2e-3
+    arrived = sent + rng.uniform(0.3e-3, 0.6e-3, n)
+    arrived[100:115] = sent[100] + 30e-3  # the node's thread resumes 30 ms later
+    got = np.array([clock.add(_stamp(m - offset), a) for m, a in zip(sent, arrived, strict=True)])
+    # the envelope is the shortest way seen in the window: within its spread (0.3 ms),
+    # plus the stamp's rounding to 1 µs
+    assert got == pytest.approx(sent + 0.3e-3, abs=0.3e-3 + 2e-6)
+
+
+def test_a_setpoint_from_an_rpdo_acts_from_the_masters_stamp():
+    """A setpoint RPDO's values act once, from the master's send (its stamp, on the
+    node's clock), not from when the node's thread got to the frame: the value written
+    into 0x6300:01 by the RPDO is not applied at the write as well (an SDO write is,
+    now), which would put the command into the history before the stamp's instant —
+    and the stamp's instant, behind it, would be lost."""
+    node, close = _node()
+    try:
+
+        def rpdo(counts: int, at: float) -> None:
+            node._write_all([(p.SETPOINT, 1, counts.to_bytes(2, "little", signed=True))], at)
+
+        sent = time.monotonic() - 5e-3  # the thread got to the frame 5 ms after its send
+        rpdo(0, sent - 2e-3)  # the one before, 2 ms earlier
+        rpdo(8192, sent)
+        assert node._last_apply == pytest.approx(sent)
+        before, after = node._setpoint_at(np.array([sent - 1e-4, sent]))
+        assert (before, after) == (pytest.approx(0.0), pytest.approx(0.5))
+        assert node.late["count"] == 0
+    finally:
+        close()
 
 
 def test_the_envelope_follows_a_drift_of_the_clocks():
@@ -89,21 +151,8 @@ def test_a_setpoint_the_twin_has_computed_past_is_dated_where_it_acted():
     than the loop's holdback) cannot act there any more: it acts from where the loop
     has read to, and the SYNC answer that reports it held is dated there too — a late
     setpoint is never dated where the spool did not follow it."""
-    from core.signals import SignalRange
-    from devices.canopen import profile as p
-    from devices.hil.canopen_server import CanopenHilServer
-    from twin.catalogue import from_catalogue
-    from twin.valvefile import load_valve
-
-    valve = "example-servo-40"
-    vf = load_valve(valve)
-    hil = CanopenHilServer(
-        from_catalogue(valve), SignalRange.from_dict(vf.signal), p.Identity.of(vf),
-        manufacturer=vf.manufacturer, model=vf.model, port=0,
-    )  # fmt: skip
+    node, close = _node()
     try:
-        node = hil.node
-        node.state = p.State.ACTIVE
 
         def setpoint(counts: int) -> None:  # into the object dictionary, not applied yet
             node.node.data_store.setdefault(p.SETPOINT, {})[1] = counts.to_bytes(
@@ -127,4 +176,4 @@ def test_a_setpoint_the_twin_has_computed_past_is_dated_where_it_acted():
         assert node._setpoint_at(np.array([at]))[0] == pytest.approx(-0.5)
         assert node.stats()["late_setpoints"] == 1
     finally:
-        hil.close()
+        close()
