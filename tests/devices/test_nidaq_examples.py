@@ -135,11 +135,15 @@ def test_non_regenerating_ao_takes_each_sample_once_and_underflows_as_daqmx(serv
         # the output holds the last sample generated: 1.5 V
         assert srv.rig.ao["Dev1/ao0"] == pytest.approx(1.5)
         # a writer far ahead of the clock: the buffer (200) and the device's AO FIFO
-        # (8191 samples) full, the next write cannot be taken by its timeout
+        # (8191 samples) full, the next write cannot be taken by its timeout. At 100 Hz
+        # the generation frees a sample of the buffer every 10 ms: the space read just
+        # after the refused write is still short of a block unless this process stops
+        # for up to 2 s in between (at 1 kHz a 0.2 s stall of a loaded host freed it)
+        ao.timing.cfg_samp_clk_timing(100.0, sample_mode=AcquisitionType.CONTINUOUS)
         ao.write(np.zeros(200))
         ao.start()
         with pytest.raises(nidaqmx.DaqError) as e:
-            for _ in range(60):  # 12 000 samples: 12 s at 1 kHz, written in far less
+            for _ in range(60):  # 12 000 samples: 120 s at 100 Hz, written in far less
                 ao.write(np.zeros(200), timeout=0.0)
         assert e.value.error_code == -200292
         assert ao.out_stream.space_avail < 200
