@@ -169,12 +169,19 @@ class PartialStream:
         # digital valve's 500 a second; the partial stream keeps the DAQ's rows only)
         self.native: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
         self.flushed = time.monotonic()
-        self.file: BinaryIO = open(partial, "wb")
-        try:  # the header first, so that even an empty partial says what it is
+        # the header first, into a file of another name moved into place: a partial
+        # file, even an empty one, always says what it is (a process killed between
+        # creating the file and writing its header had left one empty); the open file
+        # is the moved one, which the rows are appended to
+        fresh = partial.with_name(partial.name + ".new")
+        self.file: BinaryIO = open(fresh, "wb")
+        try:
             self.file.write((dumps(strict({"columns": self.columns, **attrs})) + "\n").encode())
             self.file.flush()
+            os.replace(fresh, partial)
         except OSError as e:
             self.file.close()
+            fresh.unlink(missing_ok=True)
             raise OSError(e.errno, e.strerror, str(partial)) from e
 
     def add(self, chunk: Any) -> None:
