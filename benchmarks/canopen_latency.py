@@ -115,6 +115,9 @@ def main() -> int:
             start = int(tx[0].raw) / p.FULL_SCALE
             rx[0].raw = p.to_counts(target)
             t0 = time.monotonic()
+            stamps = [v for v in rx.map if v.index == p.TIME_STAMP]
+            for v in stamps:  # the master's stamp, as the bench's driver sends it
+                v.raw = int(t0 * 1e6) & 0xFFFFFFFF
             rx.transmit()
             while time.monotonic() - t0 < 1.0:
                 net.sync.transmit()

@@ -30,6 +30,15 @@ last 30 % of this hold, change = final − initial:
 
 The characteristics ``…_a<A>`` are the mean of the two steps out of null (0 → +A after
 −A, and 0 → −A after +A); every edge is kept in the curves.
+
+A digital valve (no command DAC: the recorded command is the setpoint it held, from
+the instant it held it) is read from where it took each level (:func:`held_edge`), each
+level ending where it took the next. Its output is its own samples, one per SYNC,
+joined by a monotone cubic onto the DAQ's instants; a crossing read where two of those
+samples either side of it are more than :data:`GAP_FACTOR` × their median spacing
+apart (answers missing: a pause of the SYNC stream) is not known to the join's
+accuracy, and that step's figure is left out with a note, as is a step whose first
+answer already shows the spool moving (:func:`moved_before`).
 """
 
 from __future__ import annotations
@@ -273,15 +282,34 @@ class Step(PerAmplitude):
             # one late by its own amount, so a level's end is where it took the next
             taken = [edge(rec.t, k * hold) for k in range(1, len(LEVELS))]
             ends = [*taken[1:], taken[-1] + hold]
+            # a digital valve's own samples of the output: a crossing is read on the
+            # cubic joining them, which is only as good as the two either side of it
+            native = rec.native.get(channel) if digital else None
             edges, unknown = [], []
+            gapped: dict[str, list[float]] = {}
             for k, (t_edge, t_end) in enumerate(zip(taken, ends, strict=True), start=1):
                 span = min(hold, t_end - t_edge)
                 if digital and moved_before(rec.t, y, t_edge, span):
                     edges.append(dict.fromkeys((response_key(pct), *QUANTITIES[1:]), np.nan))
                     unknown.append(k)
-                else:
-                    edges.append(edge_figures(rec.t, y, t_edge, span, pct, before_s=0.2 * hold))
+                    continue
+                e = edge_figures(rec.t, y, t_edge, span, pct, before_s=0.2 * hold)
+                if native is not None and k in OUT_OF_NULL:
+                    for q, gap in crossings_across_gaps(native[0], t_edge, e).items():
+                        e[q] = np.nan
+                        gapped.setdefault(q, []).append(gap)
+                edges.append(e)
             out_of_null = [edges[k - 1] for k in OUT_OF_NULL]
+            for q, gaps in gapped.items():
+                key = q + amp_suffix(amp)
+                note = (
+                    f"{len(gaps)} of the {len(OUT_OF_NULL)} steps out of null left out: the "
+                    f"valve's samples either side of the crossing were "
+                    f"{', '.join(f'{g * 1e3:.1f}' for g in gaps)} ms apart, more than "
+                    f"{GAP_FACTOR:g} × their median spacing (the crossing is not known to "
+                    "the joining cubic's 0.17 ms there)"
+                )
+                res.notes[key] = "; ".join(x for x in (res.notes.get(key), note) if x)
             if not math.isclose(pct, RESPONSE_PCT):
                 res.notes[response_key(pct) + amp_suffix(amp)] = (
                     f"read at {pct:g} % of the change (response_pct)"
@@ -358,6 +386,34 @@ def dac_edge(t: np.ndarray, planned_s: float) -> float:
     or past the recording's end."""
     k = int(np.searchsorted(t, planned_s * (1 - 1e-9) - 1e-12))
     return float(t[k]) if k < t.size else float(planned_s)
+
+
+#: a digital valve's crossing is read where its own samples either side of it are at
+#: most this many times their median spacing apart: on the twin's 7 ms rise sampled
+#: 2 ms apart with the gaps of an uneven SYNC stream (9000 draws), the monotone cubic
+#: joining the samples read t90 within 0.17 ms of the continuous crossing for brackets
+#: up to 1.25 spacings, 0.31 ms up to 1.5 and 0.56 ms up to 2 (tests/procedures/
+#: test_digital_valve_evaluation.py, ``test_the_gap_factor_bounds_the_joined_crossings_error``)
+GAP_FACTOR = 1.25
+
+
+def crossings_across_gaps(
+    tn: np.ndarray, t_edge: float, figures: Mapping[str, float]
+) -> dict[str, float]:
+    """The crossing times of an edge at ``t_edge`` (t<p>, t100, settling: ms from the
+    edge, in ``figures``) that fall between two of the valve's own samples (at ``tn``)
+    more than :data:`GAP_FACTOR` × their median spacing apart: {figure: the gap [s]}."""
+    out: dict[str, float] = {}
+    if tn.size < 3:
+        return out
+    limit = GAP_FACTOR * float(np.median(np.diff(tn)))
+    for q, v in figures.items():
+        if q == "overshoot_pct" or not np.isfinite(v):
+            continue
+        j = int(np.searchsorted(tn, t_edge + v * 1e-3))
+        if 0 < j < tn.size and tn[j] - tn[j - 1] > limit:
+            out[q] = float(tn[j] - tn[j - 1])
+    return out
 
 
 #: a digital valve's edge whose output has moved this share of the step's change by the

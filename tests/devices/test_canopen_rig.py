@@ -126,9 +126,11 @@ def test_every_procedure_on_a_canopen_valve_agrees_with_the_embedded_twin(served
       embedded twin's: the edge is where the valve took the step (the recorded
       command's), known to one DAQ sample (0.1 ms at 10 kHz), and the spool is the
       valve's actual value at its answers, 2 ms apart, joined by a monotone cubic
-      (devices/canopen/driver.py, ``_spool``), which follows the 7 ms rise to about
-      0.1 ms at the 90 % crossing. The setpoint's transport delay drops out: the edge
-      and the spool are both the valve's, on its own clock;
+      (devices/canopen/driver.py, ``_spool``), which follows the 7 ms rise to 0.17 ms
+      at the 90 % crossing where the answers either side of it are at most 1.25 × their
+      median spacing apart (a step whose crossing falls in a wider gap is left out:
+      procedures/step.py, ``GAP_FACTOR``). The setpoint's transport delay drops out: the
+      edge and the spool are both the valve's, on its own clock;
     - frequency: printed, not judged (docs/canopen.md, "Not done yet"). The Bode
       points are read from the valve's actual value against the setpoint it held, both
       at the node's answers, which come as unevenly as the bench's SYNCs (its stream

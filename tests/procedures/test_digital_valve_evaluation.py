@@ -16,7 +16,9 @@ from scipy import signal
 
 from procedures import PROCEDURES
 from procedures.base import ValveInfo, chain_lag_s, quasi_static
-from procedures.step import LEVELS
+from procedures.step import LEVELS, OUT_OF_NULL
+
+OUT_OF_NULL_UP = OUT_OF_NULL[0]  # the edge 0 → +A
 
 flow, frequency, step = (PROCEDURES[n] for n in ("flow", "frequency", "step"))
 INFO = ValveInfo(
@@ -256,3 +258,103 @@ def test_a_step_whose_first_answer_shows_the_spool_moving_is_left_out():
     assert res.notes["t90_ms_a50"].startswith("1 of the 2 steps out of null left out")
     both, _ = _late_steps([0.00305] * 6, reported_after_s=[0, 0, 0.001, 0, 0.001, 0])
     assert both.characteristics["t90_ms_a50"] is None  # none known: not measured
+
+
+def _answered(rec, times):
+    """``rec`` as a digital valve's: its spool sampled at ``times`` (its answers), the
+    DAQ's spool the driver's monotone cubic joining them (devices/canopen/driver.py)."""
+    from devices.canopen.driver import CanopenRig
+
+    own = np.interp(times, rec.t, rec["spool"])
+    rec.native = {"spool": (times, own)}
+    counts = np.round(own * 16384).astype(int)  # the TPDO's INTEGER16, 100 % = 16384
+    rec.data["spool"] = CanopenRig._spool(rec.t, times, list(counts))
+    return rec
+
+
+def test_a_crossing_across_a_gap_in_the_valves_samples_is_left_out():
+    """The valve's answers every 2 ms, but none for 6 ms across the 90 % crossing of the
+    step 0 → +A (its bench's SYNC stream paused): the cubic joining the samples either
+    side does not know that crossing to its stated 0.17 ms, so the edge's t90 is left
+    out, named in a note, and t90 is the other step's, which the 2 ms answers give to
+    0.1 ms of τ·ln 10."""
+    tau = 0.004
+    plan = step.plan({"amplitudes_pct": [50]}, INFO, 70)
+    a = plan.actions[0]
+    hold = plan.params["hold_s"]
+    levels = [0.5 * v for v in LEVELS]
+    took = [k * hold for k in range(1, len(levels))]
+
+    def held(t, u):
+        return np.asarray(levels)[np.searchsorted(np.asarray(took), t, side="right")]
+
+    def out(t, u):
+        y = np.zeros_like(t)
+        for k in range(1, len(levels)):
+            sel = t >= took[k - 1]
+            y[sel] += (levels[k] - levels[k - 1]) * (1 - np.exp(-(t[sel] - took[k - 1]) / tau))
+        return y
+
+    # every 2 ms, and at each instant the valve took a level: the answer to the SYNC
+    # after a setpoint is dated where the valve applied it (docs/canopen.md, "Timing")
+    times = np.union1d(np.arange(0.0, len(levels) * hold, 0.002) + 0.0007, took)
+    t90 = tau * math.log(10)
+    up = OUT_OF_NULL_UP * hold + t90  # the crossing of the step 0 → +A
+    gap = (times > up - 0.003) & (times < up + 0.001)  # two answers lost
+    rec = _answered(_digital(rec_from(a, command=held, spool=out)), times[~gap])
+    res = step.evaluate([rec], plan, INFO)
+    assert res.characteristics["t90_ms_a50"] == pytest.approx(t90 * 1e3, abs=0.1)
+    note = res.notes["t90_ms_a50"]
+    assert note.startswith("1 of the 2 steps out of null left out") and "6.0 ms apart" in note
+    edges = res.curves["a50"]["edges"]
+    assert np.isnan(edges[OUT_OF_NULL_UP - 1]["t90_ms"])
+    # the same answers without the gap: both steps, no note (how far off a crossing
+    # read across a gap can be: the next test's figures)
+    whole = step.evaluate(
+        [_answered(_digital(rec_from(a, command=held, spool=out)), times)], plan, INFO
+    )
+    assert whole.characteristics["t90_ms_a50"] == pytest.approx(t90 * 1e3, abs=0.1)
+    assert "t90_ms_a50" not in whole.notes
+
+
+def test_the_gap_factor_bounds_the_joined_crossings_error():
+    """The premise of ``GAP_FACTOR``: the twin's own 100 % step response (its full model,
+    tests' catalogue valve), sampled as a stream of answers 0.6–4.2 ms apart (2 ms
+    nominal, with the gaps of an uneven SYNC stream), joined by the driver's monotone
+    cubic, with an answer at the edge (the node dates the answer after a setpoint where
+    it took it): wherever the samples either side of the 90 % crossing are at most 1.25
+    × their median spacing apart, t90 is read within 0.18 ms of the continuous
+    response's (the largest of 9000 such draws was 0.171 ms)."""
+    from scipy.interpolate import PchipInterpolator
+
+    from procedures.step import (
+        GAP_FACTOR,
+        OUT_OF_NULL,
+        TRUTH_HORIZON_S,
+        edge_figures,
+        realised_steps,
+    )
+    from twin.catalogue import from_catalogue
+
+    t, y = realised_steps(from_catalogue("example-servo-40"), 1.0, 210.0)[:2]
+    t_edge = OUT_OF_NULL[0] * TRUTH_HORIZON_S
+    sel = (t >= t_edge - 0.05) & (t < t_edge + 0.1)
+    t, y = t[sel] - t_edge, y[sel]
+    true = edge_figures(t, y, 0.0, 0.1)["t90_ms"]
+    grid = np.arange(-0.02, 0.1, 1e-4)  # a 10 kHz DAQ's instants
+    rng = np.random.default_rng(7)
+    errors, kept = [], 0
+    for _ in range(400):
+        gaps = rng.choice([1.0, 1.0, 1.0, 0.5, 1.5, 2.0], 120)  # in SYNC periods
+        spacing = 0.002 * gaps * rng.uniform(0.6, 1.4, 120)
+        ts = -0.05 + rng.uniform(0, 0.002) + np.cumsum(spacing)
+        ts = np.union1d(ts[ts < 0.1], [0.0])
+        joined = PchipInterpolator(ts, np.interp(ts, t, y), extrapolate=False)(grid)
+        ok = np.isfinite(joined)
+        got = edge_figures(grid[ok], joined[ok], 0.0, 0.1)["t90_ms"]
+        j = int(np.searchsorted(ts, got * 1e-3))
+        if ts[j] - ts[j - 1] <= GAP_FACTOR * float(np.median(np.diff(ts))):
+            kept += 1
+            errors.append(got - true)
+    assert kept > 100  # the bound is tested on enough crossings
+    assert np.abs(errors).max() < 0.18
