@@ -285,6 +285,9 @@ class Step(PerAmplitude):
             # a digital valve's own samples of the output: a crossing is read on the
             # cubic joining them, which is only as good as the two either side of it
             native = rec.native.get(channel) if digital else None
+            if native is not None and native[0].size < 3:
+                native = None
+            spacing = float(np.median(np.diff(native[0]))) if native is not None else 0.0
             edges, unknown = [], []
             gapped: dict[str, list[float]] = {}
             for k, (t_edge, t_end) in enumerate(zip(taken, ends, strict=True), start=1):
@@ -295,17 +298,20 @@ class Step(PerAmplitude):
                     continue
                 e = edge_figures(rec.t, y, t_edge, span, pct, before_s=0.2 * hold)
                 if native is not None and k in OUT_OF_NULL:
-                    for q, gap in crossings_across_gaps(native[0], t_edge, e).items():
+                    for q, gap in crossings_across_gaps(native[0], t_edge, e, spacing).items():
                         e[q] = np.nan
                         gapped.setdefault(q, []).append(gap)
                 edges.append(e)
             out_of_null = [edges[k - 1] for k in OUT_OF_NULL]
             for q, gaps in gapped.items():
                 key = q + amp_suffix(amp)
+                apart = ", ".join(
+                    f"{g * 1e3:.1f} ms apart" if math.isfinite(g) else "not on both sides"
+                    for g in gaps
+                )
                 note = (
                     f"{len(gaps)} of the {len(OUT_OF_NULL)} steps out of null left out: the "
-                    f"valve's samples either side of the crossing were "
-                    f"{', '.join(f'{g * 1e3:.1f}' for g in gaps)} ms apart, more than "
+                    f"valve's samples either side of the crossing were {apart}, more than "
                     f"{GAP_FACTOR:g} × their median spacing (the crossing is not known to "
                     "the joining cubic's 0.17 ms there)"
                 )
@@ -398,20 +404,25 @@ GAP_FACTOR = 1.25
 
 
 def crossings_across_gaps(
-    tn: np.ndarray, t_edge: float, figures: Mapping[str, float]
+    tn: np.ndarray, t_edge: float, figures: Mapping[str, float], spacing_s: float
 ) -> dict[str, float]:
     """The crossing times of an edge at ``t_edge`` (t<p>, t100, settling: ms from the
-    edge, in ``figures``) that fall between two of the valve's own samples (at ``tn``)
-    more than :data:`GAP_FACTOR` × their median spacing apart: {figure: the gap [s]}."""
+    edge, in ``figures``) that fall between two of the valve's own samples (at ``tn``,
+    ``spacing_s`` apart at the median) more than :data:`GAP_FACTOR` × that apart, or
+    outside them (where the join holds the first or last): {figure: the gap [s], inf
+    outside}."""
     out: dict[str, float] = {}
-    if tn.size < 3:
-        return out
-    limit = GAP_FACTOR * float(np.median(np.diff(tn)))
+    limit = GAP_FACTOR * spacing_s
     for q, v in figures.items():
         if q == "overshoot_pct" or not np.isfinite(v):
             continue
-        j = int(np.searchsorted(tn, t_edge + v * 1e-3))
-        if 0 < j < tn.size and tn[j] - tn[j - 1] > limit:
+        tc = t_edge + v * 1e-3
+        j = int(np.searchsorted(tn, tc, side="right"))  # tn[j - 1] <= tc < tn[j]
+        if j == 0 or j == tn.size:
+            if tn.size and tn[-1] == tc:  # on the last sample: known
+                continue
+            out[q] = math.inf
+        elif tn[j - 1] != tc and tn[j] - tn[j - 1] > limit:
             out[q] = float(tn[j] - tn[j - 1])
     return out
 

@@ -173,10 +173,11 @@ class PartialStream:
         # file, even an empty one, always says what it is (a process killed between
         # creating the file and writing its header had left one empty); the open file
         # is the moved one, which the rows are appended to
+        header = (dumps(strict({"columns": self.columns, **attrs})) + "\n").encode()
         fresh = partial.with_name(partial.name + ".new")
         self.file: BinaryIO = open(fresh, "wb")
         try:
-            self.file.write((dumps(strict({"columns": self.columns, **attrs})) + "\n").encode())
+            self.file.write(header)
             self.file.flush()
             os.replace(fresh, partial)
         except OSError as e:

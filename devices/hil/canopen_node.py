@@ -388,12 +388,7 @@ class Cia408Node:
         if index in (p.SETPOINT, p.GAIN, p.ZERO_OFFSET):
             with self._lock:  # LocalNode stores after the callbacks: store it first
                 self.node.data_store.setdefault(index, {})[subindex] = bytes(data)
-                if not getattr(self._pdo_write, "active", False):
-                    # an SDO write acts now; a PDO's values act together, from its
-                    # time (_write_all): applied here too, the command would enter the
-                    # history at this thread's time, and the PDO's own time (the
-                    # master's stamp) would then fall before it, and be lost
-                    self._apply()
+                self._apply()
 
     # ---- the device state machine ---------------------------------------------------------
     @property
@@ -456,7 +451,13 @@ class Cia408Node:
     def _apply(self, at: float | None = None) -> None:
         """The twin's spool command from now (or from monotonic ``at``: when the master
         sent the setpoint, by its time stamp; never before the history's last entry)
-        in the history the twin reads it from, and as its present command."""
+        in the history the twin reads it from, and as its present command. Inside a
+        PDO's writes (:meth:`_write_all`) nothing: its values act together, from its
+        time, once they are all in — applied at each write (the setpoint's, a control
+        word's state change), the command would enter the history at this thread's
+        time, the PDO's own time (the master's stamp) would fall before it, and be lost."""
+        if getattr(self._pdo_write, "active", False):
+            return
         try:
             u = self._command()
             with self._hist_lock:
@@ -572,9 +573,9 @@ class Cia408Node:
                         self.node.set_data(index, sub, data, check_writable=True)
                     except SdoAbortedError as e:
                         log.info("RPDO write 0x%04X:%d refused (0x%08X)", index, sub, e.code)
-            finally:
+            finally:  # what was written acts, whatever a later value's write raised
                 self._pdo_write.active = False
-            self._apply(at)
+                self._apply(at)
 
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if not self.operational:

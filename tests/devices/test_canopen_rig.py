@@ -229,6 +229,16 @@ def test_every_procedure_on_a_canopen_valve_agrees_with_the_embedded_twin(served
             f"a process stopped for {max(frozen, stopped):.0f} ms during the run (host "
             f"steal {frozen:.0f} ms, the record's streams {streams}): {off}"
         )
+    # a step the bench left out because the valve's answers had a gap at its crossing
+    # (procedures/step.py, GAP_FACTOR: about one crossing in eight on this 2 ms SYNC
+    # stream), on both steps out of null: t90 is not measured on this run, and says why
+    notes = {p["name"]: p.get("notes") or {} for p in b["procedures"]}
+    unmeasured = [
+        row for row in off
+        if row[3] is None and "median spacing" in notes.get(row[0], {}).get(row[1], "")
+    ]  # fmt: skip
+    if off and unmeasured == off:
+        pytest.skip(f"not measured on this run: {[notes[r[0]][r[1]] for r in unmeasured]}")
     assert not off, (off, f"host steal at most {frozen:.0f} ms at once", streams)
     for proc, f3 in (("frequency", "f_minus3db_hz_a5"), ("threshold", "threshold_pct")):
         assert got[proc][f3] is not None or stopped >= STOPPED_MS, (f3, streams)

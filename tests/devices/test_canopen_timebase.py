@@ -96,6 +96,20 @@ def test_a_setpoint_from_an_rpdo_acts_from_the_masters_stamp():
         assert node._last_apply == pytest.approx(sent)
         before, after = node._setpoint_at(np.array([sent - 1e-4, sent]))
         assert (before, after) == (pytest.approx(0.0), pytest.approx(0.5))
+        # an RPDO that maps the control word beside the setpoint (a common CiA 408
+        # layout): the state it holds set, the setpoint still acts from the stamp
+        active = (p.BIT_D | p.BIT_H | p.BIT_M).to_bytes(2, "little")
+        later = time.monotonic() - 3e-3
+        node._write_all(
+            [
+                (p.CONTROL_WORD, 0, active),
+                (p.SETPOINT, 1, (-8192).to_bytes(2, "little", signed=True)),
+            ],
+            later,
+        )
+        assert node.state is p.State.ACTIVE
+        assert node._last_apply == pytest.approx(later)
+        assert node._setpoint_at(np.array([later]))[0] == pytest.approx(-0.5)
         assert node.late["count"] == 0
     finally:
         close()
