@@ -133,16 +133,17 @@ def test_every_procedure_on_a_canopen_valve_agrees_with_the_embedded_twin(served
       edge and the spool are both the valve's, on its own clock;
     - frequency: printed, not judged (docs/canopen.md, "Not done yet"). The Bode
       points are read from the valve's actual value against the setpoint it held, both
-      at the node's answers, which come as unevenly as the bench's SYNCs (its stream
-      thread is held up by the process's other work: 0.1–10 ms apart on a 2 ms
-      period), joined by a monotone cubic: f_−3dB read 66–95 Hz against the embedded
-      twin's 84.7 (once 116), f_−90 73–194 against 109.4. At a 10 ms SYNC the spool is
-      sampled at 100 Hz, below the 110 Hz of f_−90: not measurable there at all;
+      at the node's answers, spaced as the bench's SYNCs (p90 2.2–2.4 ms, p99 4.7 ms on
+      2 ms), joined by a monotone cubic: f_−3dB read 79.8–80.6 Hz against the
+      embedded twin's 84.7 in five runs on an idle machine, f_−90 105.6–108.9 against
+      109.4. The staircase's image at f_s − f aliases onto f (±0.34 dB, ±2.2° at
+      106 Hz): a bound of about ±7 % and ±4 % follows, not asserted yet. At a 10 ms SYNC
+      the spool is sampled at 100 Hz, below the 110 Hz of f_−90: not measurable there;
     - threshold: printed, not judged (docs/canopen.md, "Not done yet"). Its windows
       start where the valve took each increment and end where its command moves on, on
       the valve's own samples (six or seven in a window, where the DAQ has 27): read
-      0.075–0.12 % in five runs against the embedded twin's 0.115 % and the twin's true
-      0.10 % (its hard play); a bound for that scatter is not derived yet.
+      0.075–0.095 % in six runs against the embedded twin's 0.115 % and the twin's
+      true 0.10 % (its hard play); a bound for that scatter is not derived yet.
 
     A host that takes a CPU away for 100 ms or more during the served run (HostSteal),
     or a process that stops that long by the record (the bench's setpoint stream's
