@@ -209,10 +209,11 @@ def test_the_uncertainty_reevaluates_the_valves_own_samples_with_its_channels_er
     assert np.array_equal(rec.native["spool"][1], np.full(tn.size, 0.1))  # not in place
 
 
-def _late_steps(lateness_s, reported_after_s=()):
-    """A ±50 % step recording of a digital valve that takes level k ``lateness_s[k-1]``
-    after the plan and follows as a 4 ms first-order lag; its recorded command reports
-    level k ``reported_after_s[k-1]`` later still (an answer lost at the edge)."""
+def _lagged_steps(lateness_s, reported_after_s=()):
+    """A ±50 % step plan and the signals of a digital valve that takes level k
+    ``lateness_s[k-1]`` after the plan and follows as a 4 ms first-order lag; its recorded
+    command reports level k ``reported_after_s[k-1]`` later still (an answer lost at the
+    edge): (plan, action, held command, spool, instants taken, τ)."""
     tau = 0.004
     plan = step.plan({"amplitudes_pct": [50]}, INFO, 70)
     a = plan.actions[0]
@@ -234,6 +235,12 @@ def _late_steps(lateness_s, reported_after_s=()):
             y[sel] += (levels[k] - levels[k - 1]) * (1 - np.exp(-(t[sel] - took[k - 1]) / tau))
         return y
 
+    return plan, a, held, out, took, tau
+
+
+def _late_steps(lateness_s, reported_after_s=()):
+    """:func:`_lagged_steps` recorded and evaluated: (result, τ)."""
+    plan, a, held, out, _, tau = _lagged_steps(lateness_s, reported_after_s)
     rec = _digital(rec_from(a, command=held, spool=out))
     return step.evaluate([rec], plan, INFO), tau
 
@@ -278,26 +285,12 @@ def test_a_crossing_across_a_gap_in_the_valves_samples_is_left_out():
     side does not know that crossing to its stated 0.17 ms, so the edge's t90 is left
     out, named in a note, and t90 is the other step's, which the 2 ms answers give to
     0.1 ms of τ·ln 10."""
-    tau = 0.004
-    plan = step.plan({"amplitudes_pct": [50]}, INFO, 70)
-    a = plan.actions[0]
+    plan, a, held, out, took, tau = _lagged_steps([0.0] * (len(LEVELS) - 1))
     hold = plan.params["hold_s"]
-    levels = [0.5 * v for v in LEVELS]
-    took = [k * hold for k in range(1, len(levels))]
-
-    def held(t, u):
-        return np.asarray(levels)[np.searchsorted(np.asarray(took), t, side="right")]
-
-    def out(t, u):
-        y = np.zeros_like(t)
-        for k in range(1, len(levels)):
-            sel = t >= took[k - 1]
-            y[sel] += (levels[k] - levels[k - 1]) * (1 - np.exp(-(t[sel] - took[k - 1]) / tau))
-        return y
 
     # every 2 ms, and at each instant the valve took a level: the answer to the SYNC
     # after a setpoint is dated where the valve applied it (docs/canopen.md, "Timing")
-    times = np.union1d(np.arange(0.0, len(levels) * hold, 0.002) + 0.0007, took)
+    times = np.union1d(np.arange(0.0, len(LEVELS) * hold, 0.002) + 0.0007, took)
     t90 = tau * math.log(10)
     up = OUT_OF_NULL_UP * hold + t90  # the crossing of the step 0 → +A
     gap = (times > up - 0.003) & (times < up + 0.001)  # two answers lost
