@@ -214,6 +214,8 @@ class Engine:
             return False
         last_t = (j1 - 1) / self.rate
         generated = int(own_index(task, self.rate, np.array([last_t]))[0]) + 1
+        if task.sample_mode == FINITE:  # a block past the end generates no more than asked
+            generated = min(generated, task.samps_per_chan)
         with task.cond:
             task.generated = max(task.generated, generated)
             task.cond.notify_all()
