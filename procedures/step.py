@@ -303,40 +303,44 @@ class Step(PerAmplitude):
                         gapped.setdefault(q, []).append(gap)
                 edges.append(e)
             out_of_null = [edges[k - 1] for k in OUT_OF_NULL]
+            # each figure's notes: the steps left out and why — the reason a figure no
+            # step gave is missing, the caveat of one that is not — after the percentage
+            # a response time was read at
+            notes: dict[str, list[str]] = {q: [] for q in names}
+            read_at: dict[str, list[str]] = {q: [] for q in names}
+            if not math.isclose(pct, RESPONSE_PCT):
+                read_at[response_key(pct)] = [f"read at {pct:g} % of the change (response_pct)"]
             for q, gaps in gapped.items():
-                key = q + amp_suffix(amp)
                 apart = ", ".join(
                     f"{g * 1e3:.1f} ms apart" if math.isfinite(g) else "not on both sides"
                     for g in gaps
                 )
-                note = (
+                notes[q].append(
                     f"{len(gaps)} of the {len(OUT_OF_NULL)} steps out of null left out: the "
                     f"valve's samples either side of the crossing were {apart}, more than "
                     f"{GAP_FACTOR:g} × their median spacing (the crossing is not known to "
                     "the joining cubic's 0.17 ms there)"
                 )
-                res.notes[key] = "; ".join(x for x in (res.notes.get(key), note) if x)
-            if not math.isclose(pct, RESPONSE_PCT):
-                res.notes[response_key(pct) + amp_suffix(amp)] = (
-                    f"read at {pct:g} % of the change (response_pct)"
-                )
             left = [k for k in unknown if k in OUT_OF_NULL]
             if left:
-                note = (
-                    f"{len(left)} of the {len(OUT_OF_NULL)} steps out of null left out: the "
-                    "valve's first answer holding the new setpoint showed its spool moving "
-                    "already (answers before it missed: the step's instant is not known)"
-                )
                 for q in names:
-                    key = q + amp_suffix(amp)
-                    res.notes[key] = "; ".join(x for x in (res.notes.get(key), note) if x)
+                    notes[q].append(
+                        f"{len(left)} of the {len(OUT_OF_NULL)} steps out of null left out: "
+                        "the valve's first answer holding the new setpoint showed its spool "
+                        "moving already (answers before it missed: the step's instant is not "
+                        "known)"
+                    )
             for q in names:
+                key = q + amp_suffix(amp)
                 vals = [e[q] for e in out_of_null if np.isfinite(e[q])]
-                res.set(
-                    q + amp_suffix(amp),
-                    float(np.mean(vals)) if vals else None,
-                    f"no measurable {channel} response to the ±{amp:g} % step",
-                )
+                if vals:
+                    res.set(key, float(np.mean(vals)))
+                else:
+                    why = f"no measurable {channel} response to the ±{amp:g} % step"
+                    notes[q] = notes[q] or [why]
+                    res.missing(key, why)
+                if read_at[q] + notes[q]:
+                    res.notes[key] = "; ".join(read_at[q] + notes[q])
             stride = max(1, len(rec) // 4000)
             res.curves[f"a{amp:g}"] = {
                 "t": rec.t[::stride],

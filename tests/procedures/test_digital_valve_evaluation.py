@@ -265,6 +265,7 @@ def test_a_step_whose_first_answer_shows_the_spool_moving_is_left_out():
     assert res.notes["t90_ms_a50"].startswith("1 of the 2 steps out of null left out")
     both, _ = _late_steps([0.00305] * 6, reported_after_s=[0, 0, 0.001, 0, 0.001, 0])
     assert both.characteristics["t90_ms_a50"] is None  # none known: not measured
+    assert both.notes["t90_ms_a50"].startswith("2 of the 2 steps out of null left out")
 
 
 def _answered(rec, times):
@@ -301,6 +302,15 @@ def test_a_crossing_across_a_gap_in_the_valves_samples_is_left_out():
     assert note.startswith("1 of the 2 steps out of null left out") and "6.0 ms apart" in note
     edges = res.curves["a50"]["edges"]
     assert np.isnan(edges[OUT_OF_NULL_UP - 1]["t90_ms"])
+    # the other step's crossing in a gap too: t90 not measured, and the note says why
+    # (what the CANopen agreement test skips on)
+    down = OUT_OF_NULL[1] * hold + t90
+    lost = gap | ((times > down - 0.003) & (times < down + 0.001))
+    rec = _answered(_digital(rec_from(a, command=held, spool=out)), times[~lost])
+    none = step.evaluate([rec], plan, INFO)
+    assert none.characteristics["t90_ms_a50"] is None
+    assert none.notes["t90_ms_a50"].startswith("2 of the 2 steps out of null left out")
+    assert "median spacing" in none.notes["t90_ms_a50"]
     # the same answers without the gap: both steps, no note (how far off a crossing
     # read across a gap can be: the next test's figures)
     whole = step.evaluate(
