@@ -28,10 +28,21 @@ to the lowest frequency's, phase unwrapped from the lowest frequency up.
 - ``f_minus90deg_hz_a<A>``: first frequency where the phase passes −90°, likewise.
 
 A crossing outside the swept range is "not reached" (None, with the range in the note).
+
+A digital valve (the recorded command is the setpoint it held, ``Recording.native`` its
+own samples): the spool's phasor is fitted through the valve's own samples where they
+were taken, the command's over the staircase it held (each setpoint from the instant it
+took it, not as the DAQ resampled it: a staircase read on a 1 kHz grid is half a DAQ
+sample late), both only where the valve held the sine (a pause of the setpoint stream
+and the spool's settling after it left out), and the bias the staircase's images and
+the uneven answers give that reading is replayed and divided out
+(:mod:`procedures.staircase`). A point above half the valve's sample rate, or with too
+few undisturbed samples, is not measured (its note says why), nor a figure that needs it.
 """
 
 from __future__ import annotations
 
+import cmath
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, ClassVar
@@ -42,7 +53,7 @@ from core.validate import Range
 from devices.base import Circuit, Recording
 from devices.waveforms import Sine
 
-from . import plots
+from . import plots, staircase
 from .analysis import crossing_log, crossing_log_spread, harmonics
 from .base import (
     AMPLITUDES,
@@ -272,22 +283,57 @@ class Frequency(PerAmplitude):
         res = Result(self.name)
         channel = plan.params["output"]
         n = int(plan.params["points"])
+        settle = staircase.settling_s(valve)
         for i, amp in enumerate(plan.params["amplitudes_pct"]):
             recs = recordings[i * n : (i + 1) * n]
             f = np.array([r.waveform["frequency_hz"] for r in recs])
-            h = np.array([response(r, channel) for r in recs])
             sfx = amp_suffix(amp)
-            if not np.all(np.isfinite(h)) or abs(h[0]) < 1e-3:
+            # a digital valve's point: its own samples (procedures/staircase.py), or why
+            # it is not measured; the curve goes up to the first that is not
+            points: list[staircase.Sampled | complex | str] = [
+                staircase.sampled(r, channel, settle)
+                if digital(r, channel)
+                else response(r, channel)
+                for r in recs
+            ]
+            cut = next((k for k, pt in enumerate(points) if isinstance(pt, str)), len(points))
+            own = [pt for pt in points[:cut] if isinstance(pt, staircase.Sampled)]
+            model = None
+            if own and len(own) == cut:
+                h, model = staircase.corrected(own)
+            else:
+                h = np.array([pt for pt in points[:cut] if isinstance(pt, complex)])
+            if not h.size or not np.isfinite(h[0]) or abs(h[0]) < 1e-3:
+                why = points[0] if isinstance(points[0], str) else f"no {channel} response"
                 for q in QUANTITIES:
-                    res.missing(q + sfx, f"no {channel} response at ±{amp:g} %")
+                    res.missing(q + sfx, f"{why} at ±{amp:g} %")
                 continue
+            f = f[:cut]
             mag_db = 20 * np.log10(np.abs(h) / abs(h[0]))
             phase = np.degrees(np.unwrap(np.angle(h)))
             phase -= 360 * round(phase[0] / 360)
             res.curves[f"a{amp:g}"] = {"f_hz": f, "magnitude_db": mag_db, "phase_deg": phase}
             span = f"not reached in {f[0]:.3g}–{f[-1]:.3g} Hz"
+            if cut < len(points):
+                span = (
+                    f"not reached up to {f[-1]:.3g} Hz; {recs[cut].waveform['frequency_hz']:.3g}"
+                    f" Hz not measured: {points[cut]}"
+                )
             res.set("f_minus3db_hz" + sfx, crossing_log(f, mag_db, -3.0), span)
             res.set("f_minus90deg_hz" + sfx, crossing_log(f, phase, -90.0), span)
+            if model is not None:
+                bias = np.array([pt.ratio() for pt in own]) / h
+                worst = int(np.argmax(np.abs(np.log(bias))))
+                for q in QUANTITIES:
+                    if res.characteristics.get(q + sfx) is not None:
+                        res.notes[q + sfx] = (
+                            f"read through the valve's own samples: the bias of its held "
+                            f"staircase's images and its uneven answers divided out (at most "
+                            f"{20 * math.log10(abs(bias[worst])):+.2f} dB, "
+                            f"{math.degrees(cmath.phase(bias[worst])):+.1f}° at "
+                            f"{f[worst]:.3g} Hz), replayed through a second-order fit "
+                            f"(f_n {model.fn_hz:.4g} Hz, ξ {model.xi:.3g})"
+                        )
             # the interpolation between the swept points: a rectangular ± its bound
             for name, y, level in (
                 ("f_minus3db_hz", mag_db, -3.0),
@@ -385,17 +431,19 @@ def zero_order_hold(f_hz: float, sample_rate_hz: float) -> complex:
     return complex(math.sin(x) / x * complex(math.cos(x), -math.sin(x))) if x else 1.0 + 0j
 
 
+def digital(rec: Recording, channel: str) -> bool:
+    """Whether the recording is a digital valve's with its own samples of ``channel``
+    (read by :mod:`procedures.staircase`)."""
+    return channel in rec.native and not has_command_dac(rec)
+
+
 def response(rec: Recording, channel: str) -> complex:
     """Output/command phasor ratio over the measured periods of one sine recording, for
     the command the valve got: the sine's samples (the command channel) held for a sample
     period by the DAC, whose hold (:func:`zero_order_hold` at the recording's rate) is
-    divided out — the valve's own response, whatever the rate. A digital valve's
-    recorded command is the setpoint it held: nothing is divided out. Its spool is
-    read on the DAQ's samples (the valve's own samples joined by a monotone cubic), not
-    fitted through its own samples (``Recording.native``): a SYNC stream that comes
-    unevenly (a bench thread's pauses: answers 0.1–10 ms apart on a 2 ms period) leaks
-    the response to the stairs' images into a sine fitted through a few dozen uneven
-    samples, which read f−3dB 16–33 % high where the cubic read it 9–11 % low."""
+    divided out — the valve's own response, whatever the rate. A recording whose
+    recorded command is the setpoint a valve held (no DAC): nothing is divided out —
+    a digital valve's with its own samples is :mod:`procedures.staircase`'s."""
     f = rec.waveform["frequency_hz"]
     settle, _ = periods_for(f)
     sel = rec.t >= settle / f - 1e-12

@@ -218,7 +218,9 @@ class CanopenRig(BaseDevice):
         on) and ``spool`` the actual value, interpolated between the TPDOs' times — the
         valve's own time stamps where it sends them, else the SYNCs they answer — and
         the actual values themselves at those times (``native["spool"]``: the TPDOs
-        after the previous chunk's last sample, up to this one's). A chunk waits (up
+        after the previous chunk's last sample, up to this one's; ``native["command"]``
+        the setpoint held at each, where the TPDO maps it, ``native["command_lag"]``
+        how late it was held, :meth:`_command_lag`). A chunk waits (up
         to :data:`COVER_WAIT_S`) for the TPDOs that cover it."""
         t = chunk.t
         if not len(t):
@@ -256,9 +258,32 @@ class CanopenRig(BaseDevice):
                 ta[k0:k1][mine],
                 np.asarray(s.actual[k0:k1], float)[mine] / p.FULL_SCALE,
             )
+            if n_held >= k1:  # and the setpoint it held at each of them, where it says
+                native["command"] = (
+                    ta[k0:k1][mine],
+                    np.asarray(s.held[k0:k1], float)[mine] / p.FULL_SCALE,
+                )
+            native["command_lag"] = (ta[k0:k1][mine], self._command_lag(s, k0, k1)[mine])
             s.native_from = k1
         self._check_pressure(chunk, s)
         return dataclasses.replace(chunk, data=data, native=native)
+
+    @staticmethod
+    def _command_lag(s: Any, k0: int, k1: int) -> np.ndarray:
+        """For TPDOs ``k0:k1``: how long [s] after the waveform's time its setpoint was
+        computed for the valve held it — the TPDO's time less the ``waveform_s`` of the
+        SYNC it answers (NaN where that SYNC is not in the stream's record). Constant on
+        a steady stream; it grows where the stream paused and caught up."""
+        answers = np.asarray(s.tpdo_sync_s[k0:k1], float)
+        n = min(len(s.sync_s), len(s.waveform_s))
+        sent = np.asarray(s.sync_s[:n], float)
+        j = np.clip(np.searchsorted(sent, answers), 0, max(0, n - 1))
+        lag = np.full(answers.size, np.nan)
+        if n:
+            found = np.abs(sent[j] - answers) < 1e-9
+            w = np.asarray(s.waveform_s[:n], float)[j]
+            lag[found] = (np.asarray(s.tpdo_s[k0:k1], float) - w)[found]
+        return lag
 
     @staticmethod
     def _spool(t: np.ndarray, ta: np.ndarray, counts: list[int]) -> np.ndarray:

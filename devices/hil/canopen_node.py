@@ -481,18 +481,39 @@ class Cia408Node:
         except Exception:
             log.exception("holding the twin's command")
 
-    def _setpoint_at(self, wall: np.ndarray) -> np.ndarray:
-        """The spool command in force at each monotonic time of ``wall``."""
+    def command_at(self, t: np.ndarray) -> np.ndarray:
+        """The spool command in force at each monotonic time of ``t``."""
         with self._hist_lock:
-            if wall.size:  # the block's end: its last fine step runs one step past
-                last = float(wall[-1]) + (float(wall[-1] - wall[-2]) if wall.size > 1 else 0.0)
-                self._read_to = max(self._read_to, last)
+            if not self._hist_t:
+                return np.zeros_like(t)
+            ht, hu = np.asarray(self._hist_t), np.asarray(self._hist_u)
+        k = np.searchsorted(ht, t, side="right") - 1
+        at: np.ndarray = np.where(k >= 0, hu[np.clip(k, 0, None)], hu[0])
+        return at
+
+    def _setpoint_at(self, wall: np.ndarray) -> np.ndarray:
+        """The spool command over each fine step of the twin's loop, the steps starting
+        at the monotonic times ``wall`` (evenly spaced; the last runs one step past, and
+        the loop has read the history to its end): the command's mean over each step,
+        so that a setpoint applied within a step acts from its instant to first order —
+        held from the step's start or from the next it would act up to a step early or
+        late, half a step late on average (0.05 ms at 10 kHz: 1° of phase at 58 Hz)."""
+        with self._hist_lock:
+            if not wall.size:
+                return np.zeros_like(wall)
+            h = float(wall[1] - wall[0]) if wall.size > 1 else 0.0
+            self._read_to = max(self._read_to, float(wall[-1]) + h)
             if not self._hist_t:
                 return np.zeros_like(wall)
-            t = np.asarray(self._hist_t)
-            u = np.asarray(self._hist_u)
-        k = np.searchsorted(t, wall, side="right") - 1
-        return np.where(k >= 0, u[np.clip(k, 0, None)], u[0])
+            t, u = np.asarray(self._hist_t), np.asarray(self._hist_u)
+        if h <= 0.0:
+            return self.command_at(wall)
+        # the command's integral from t[0] (u[0] before it), at the steps' edges
+        area = np.concatenate([[0.0], np.cumsum(u[:-1] * np.diff(t))])
+        edges = np.append(wall, wall[-1] + h)
+        k = np.clip(np.searchsorted(t, edges, side="right") - 1, 0, None)
+        mean: np.ndarray = np.diff(area[k] + u[k] * (edges - t[k])) / h
+        return mean
 
     def fault(self, reason: str, code: int) -> None:
         """Enter FAULT (spool to null) and send an emergency message with ``code``."""

@@ -13,6 +13,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 from conftest import ROOT
@@ -131,13 +132,22 @@ def test_every_procedure_on_a_canopen_valve_agrees_with_the_embedded_twin(served
       median spacing apart (a step whose crossing falls in a wider gap is left out:
       procedures/step.py, ``GAP_FACTOR``). The setpoint's transport delay drops out: the
       edge and the spool are both the valve's, on its own clock;
-    - frequency: printed, not judged (docs/canopen.md, "Not done yet"). The Bode
-      points are read from the valve's actual value against the setpoint it held, both
-      at the node's answers, spaced as the bench's SYNCs (p90 2.2–2.4 ms, p99 4.7 ms on
-      2 ms), joined by a monotone cubic: f_−3dB read 79.8–80.6 Hz against the
-      embedded twin's 84.7 in five runs on an idle machine, f_−90 105.6–108.9 against
-      109.4. The staircase's image at f_s − f aliases onto f (±0.34 dB, ±2.2° at
-      106 Hz): a bound of about ±7 % and ±4 % follows, not asserted yet. At a 10 ms SYNC
+    - frequency: f_−3dB and f_−90 within the range the embedded twin's own curve
+      allows a valve that holds each setpoint for a SYNC period and reports its spool
+      every SYNC, uncorrected (procedures/staircase.py, ``alias_bounds``: the spool's
+      response to the staircase's images at n·f_s ± f aliases onto f — ±0.42 dB and
+      ±2.8° at 106 Hz, ±20° at 195 Hz on 2 ms, which the 8-point grid's interpolation
+      turns into about −7/+8 % on f_−3dB and −5/+12 % on f_−90), widened by the NI
+      test's 1 % (the noise draws): the evaluation replays that bias through a
+      second-order fit and divides it out (tests/procedures/test_staircase.py checks
+      the correction to 1e-3 on a valve of second order), so a corrected figure stays
+      inside the effect's own size. The phasors are fitted through the valve's own
+      samples where it held the sine (a pause of the bench's setpoint stream and the
+      spool's settling after it left out, ``undisturbed``). Read −0.5 … +0.5 % off the
+      embedded twin's in three runs (−1.0 … −2.5 % uncorrected before the served
+      node took its setpoints within its fine steps). A sine whose stream was
+      disturbed at three quarters of its samples or more is not measured, nor a figure
+      that needs it: that skips, naming it, as an unmeasured t90. At a 10 ms SYNC
       the spool is sampled at 100 Hz, below the 110 Hz of f_−90: not measurable there;
     - threshold: printed, not judged (docs/canopen.md, "Not done yet"). Its windows
       start where the valve took each increment and end where its command moves on, on
@@ -155,6 +165,7 @@ def test_every_procedure_on_a_canopen_valve_agrees_with_the_embedded_twin(served
     from bench.rigs import with_rig
     from bench.runner import execute
     from devices.rigfile import load_rig
+    from procedures.staircase import alias_bounds
     from twin.catalogue import from_catalogue
 
     recipe = DATA / "nidaq_acceptance.yaml"
@@ -206,18 +217,24 @@ def test_every_procedure_on_a_canopen_valve_agrees_with_the_embedded_twin(served
     bounds = [(p, k, v, v - d, v + d) for p, k, v, d in rows]
     t90 = ref["step"]["t90_ms_a100"]
     bounds.append(("step", "t90_ms_a100", t90, 0.99 * t90 - 0.2, 1.01 * t90 + 0.2))
+    # the embedded twin's Bode curve as a valve on this SYNC may read it (docstring)
+    (curve,) = (s.curves["a5"] for s in a.steps if s.procedure == "frequency")
+    f_hz, mag_db, phase_deg = (
+        np.asarray(curve[k], float) for k in ("f_hz", "magnitude_db", "phase_deg")
+    )
+    for base, (lo, hi) in alias_bounds(f_hz, mag_db, phase_deg, 1 / SYNC_S).items():
+        key = f"{base}_a5"
+        assert lo is not None and hi is not None, (key, curve)
+        bounds.append(("frequency", key, ref["frequency"][key], 0.99 * lo, 1.01 * hi))
 
     table = [(p, k, ref[p].get(k), got[p].get(k), low, high) for p, k, _, low, high in bounds]
     off = [row for row in table if row[3] is None or not row[4] <= row[3] <= row[5]]
     print("\n".join(f"{p}.{k}: embedded {e}, served {s}, bound [{lo}, {hi}]"
                     for p, k, e, s, lo, hi in table))  # fmt: skip
-    for proc, f3 in (
-        ("frequency", "f_minus3db_hz_a5"),
-        ("frequency", "f_minus90deg_hz_a5"),
-        ("threshold", "threshold_pct"),
-    ):  # measured, not judged (docstring)
-        print(f"{proc}.{f3} (not judged): embedded {ref[proc][f3]}, "
-              f"served {got[proc][f3]}, the twin's true threshold {play}")  # fmt: skip
+    # measured, not judged (docstring)
+    th = ("threshold", "threshold_pct")
+    print(f"threshold.threshold_pct (not judged): embedded {ref[th[0]][th[1]]}, "
+          f"served {got[th[0]][th[1]]}, the twin's true threshold {play}")  # fmt: skip
     events = _events(b["record_dir"])
     # what the bench recorded of the valve's streams: its own setpoint stream's longest
     # gap (a pause of the bench's process) and the valve's worst lateness behind its SYNC
@@ -232,17 +249,20 @@ def test_every_procedure_on_a_canopen_valve_agrees_with_the_embedded_twin(served
         )
     # a step the bench left out because the valve's answers had a gap at its crossing
     # (procedures/step.py, GAP_FACTOR: about one crossing in eight on this 2 ms SYNC
-    # stream), on both steps out of null: t90 is not measured on this run, and says why
+    # stream), on both steps out of null: t90 is not measured on this run, and says
+    # why; likewise a sine the setpoint stream was disturbed on (procedures/frequency.py)
     notes = {p["name"]: p.get("notes") or {} for p in b["procedures"]}
     unmeasured = [
         row for row in off
-        if row[3] is None and "median spacing" in notes.get(row[0], {}).get(row[1], "")
+        if row[3] is None and any(
+            why in notes.get(row[0], {}).get(row[1], "")
+            for why in ("median spacing", "not measured")
+        )
     ]  # fmt: skip
     if off and unmeasured == off:
         pytest.skip(f"not measured on this run: {[notes[r[0]][r[1]] for r in unmeasured]}")
     assert not off, (off, f"host steal at most {frozen:.0f} ms at once", streams)
-    for proc, f3 in (("frequency", "f_minus3db_hz_a5"), ("threshold", "threshold_pct")):
-        assert got[proc][f3] is not None or stopped >= STOPPED_MS, (f3, streams)
+    assert got["threshold"]["threshold_pct"] is not None or stopped >= STOPPED_MS, streams
     started = next(e for e in events if e["kind"] == "run_started")
     assert started["device"]["canopen"]["identity"]["name"] == "example-servo-40"
     after = events[-1]["device"]["canopen"]

@@ -94,7 +94,7 @@ def test_a_setpoint_from_an_rpdo_acts_from_the_masters_stamp():
         rpdo(0, sent - 2e-3)  # the one before, 2 ms earlier
         rpdo(8192, sent)
         assert node._last_apply == pytest.approx(sent)
-        before, after = node._setpoint_at(np.array([sent - 1e-4, sent]))
+        before, after = node.command_at(np.array([sent - 1e-4, sent]))
         assert (before, after) == (pytest.approx(0.0), pytest.approx(0.5))
         # an RPDO that maps the control word beside the setpoint (a common CiA 408
         # layout): the state it holds set, the setpoint still acts from the stamp
@@ -109,7 +109,7 @@ def test_a_setpoint_from_an_rpdo_acts_from_the_masters_stamp():
         )
         assert node.state is p.State.ACTIVE
         assert node._last_apply == pytest.approx(later)
-        assert node._setpoint_at(np.array([later]))[0] == pytest.approx(-0.5)
+        assert node.command_at(np.array([later]))[0] == pytest.approx(-0.5)
         assert node.late["count"] == 0
     finally:
         close()
@@ -176,7 +176,7 @@ def test_a_setpoint_the_twin_has_computed_past_is_dated_where_it_acted():
         setpoint(8192)
         t0 = time.monotonic() - 1.0  # a second ago: the node never dates into its future
         node._apply(at=t0)  # on time: the history's first entry, from its send
-        assert node._setpoint_at(np.array([t0 - 1e-3, t0]))[1] == pytest.approx(0.5)
+        assert node.command_at(np.array([t0 - 1e-3, t0]))[1] == pytest.approx(0.5)
         # the loop reads 1 ms fine steps from t0 to t0 + 10 ms: it has computed to t0 + 11 ms
         read = node._setpoint_at(t0 + np.arange(11) * 1e-3)
         assert read[-1] == pytest.approx(0.5)
@@ -186,8 +186,32 @@ def test_a_setpoint_the_twin_has_computed_past_is_dated_where_it_acted():
         assert node.late == {"count": 1, "max_s": pytest.approx(7e-3)}
         # what the loop read stays true: the new setpoint from where the loop had read to
         at = node._last_apply
-        assert node._setpoint_at(np.array([t0 + 5e-3, at - 1e-6]))[1] == pytest.approx(0.5)
-        assert node._setpoint_at(np.array([at]))[0] == pytest.approx(-0.5)
+        assert node.command_at(np.array([t0 + 5e-3, at - 1e-6]))[1] == pytest.approx(0.5)
+        assert node.command_at(np.array([at]))[0] == pytest.approx(-0.5)
         assert node.stats()["late_setpoints"] == 1
+    finally:
+        close()
+
+
+def test_the_twins_fine_steps_take_a_setpoint_from_its_instant():
+    """The twin's loop reads the command over its fine steps (0.1 ms at 10 kHz): a
+    setpoint applied 30 µs into a step acts over the rest of it (the step's mean), not
+    from the next step on — held from a step's start, each setpoint would act half a
+    step late on average, a lag of 0.05 ms the served valve would have and the
+    embedded twin not (1° of phase at 58 Hz)."""
+    node, close = _node()
+    try:
+        def setpoint(counts: int, at: float) -> None:
+            node.node.data_store.setdefault(p.SETPOINT, {})[1] = counts.to_bytes(
+                2, "little", signed=True
+            )
+            node._apply(at=at)
+
+        t0 = time.monotonic() - 1.0
+        setpoint(0, t0 - 1e-3)
+        setpoint(8192, t0 + 0.13e-3)
+        steps = node._setpoint_at(t0 + np.arange(4) * 1e-4)
+        assert steps == pytest.approx([0.0, 0.5 * 0.7, 0.5, 0.5])
+        assert node.command_at(np.array([t0 + 0.12e-3, t0 + 0.14e-3])) == pytest.approx([0.0, 0.5])
     finally:
         close()
