@@ -271,7 +271,12 @@ class Threshold(Procedure):
                 sign = 1.0 if np.nansum(ch) >= 0 else -1.0
             ch = sign * ch
             onset = onset_of(deltas, ch, sigmas)
-            res.curves[name] = {"delta_pct": deltas, "change": ch, "onset_pct": onset}
+            res.curves[name] = {
+                "delta_pct": deltas,
+                "change": ch,
+                "sigma": sigmas,  # the change's standard deviation, of the windows' noise
+                "onset_pct": onset,
+            }
             if onset is not None:
                 tested = deltas[deltas >= onset - 1e-9]
                 if tested.size:

@@ -68,7 +68,7 @@ import numpy as np
 from core.sensors import Accuracy, Sensor
 from devices.base import Recording
 
-from .base import Plan, Procedure, ValveInfo
+from .base import Plan, Procedure, ValveInfo, has_command_dac
 
 log = logging.getLogger(__name__)
 
@@ -334,8 +334,19 @@ def prepared(
     read = set(proc.channels_read(plan.params))
     channels = sorted({c for r in recs for c in r.data} & read)
     errors = channel_errors(sensors, command, channels)
-    noise = [{c: noise_rms(r.data[c]) for c in sorted(r.data) if c in read} for r in recs]
+    noise = [
+        {c: noise_rms(r.data[c]) for c in sorted(r.data) if c in read and not digital_command(r, c)}
+        for r in recs
+    ]
     return Evaluations(proc.name, list(recs), plan, valve, noise), errors
+
+
+def digital_command(rec: Recording, channel: str) -> bool:
+    """Whether ``channel`` is a digital valve's command — the setpoint it held, a
+    number sent over its bus and reported back, without noise of its own: the residual
+    :func:`noise_rms` reads of its stairs is no noise, and noise drawn to it would move
+    the instants the valve took its setpoints (``procedures.base.held_edge``)."""
+    return channel in ("command", "command_signal") and not has_command_dac(rec)
 
 
 def step_uncertainty(

@@ -149,11 +149,12 @@ def test_every_procedure_on_a_canopen_valve_agrees_with_the_embedded_twin(served
       disturbed at three quarters of its samples or more is not measured, nor a figure
       that needs it: that skips, naming it, as an unmeasured t90. At a 10 ms SYNC
       the spool is sampled at 100 Hz, below the 110 Hz of f_−90: not measurable there;
-    - threshold: printed, not judged (docs/canopen.md, "Not done yet"). Its windows
-      start where the valve took each increment and end where its command moves on, on
-      the valve's own samples (six or seven in a window, where the DAQ has 27): read
-      0.075–0.095 % in six runs against the embedded twin's 0.115 % and the twin's
-      true 0.10 % (its hard play); a bound for that scatter is not derived yet.
+    - threshold: as the NI test judges it, by the recipe's limit (every check passes);
+      against the embedded twin printed, not judged (docs/canopen.md, "Not done yet").
+      Its windows start where the valve took each increment and end where its command
+      moves on, on the valve's own samples (six or seven in a window, where the DAQ has
+      27: each change scatters 2.2 × as much): read 0.065–0.105 % in seven runs against
+      the embedded twin's 0.115 % and the twin's true 0.10 % (its hard play).
 
     A host that takes a CPU away for 100 ms or more during the served run (HostSteal),
     or a process that stops that long by the record (the bench's setpoint stream's
@@ -262,7 +263,11 @@ def test_every_procedure_on_a_canopen_valve_agrees_with_the_embedded_twin(served
     if off and unmeasured == off:
         pytest.skip(f"not measured on this run: {[notes[r[0]][r[1]] for r in unmeasured]}")
     assert not off, (off, f"host steal at most {frozen:.0f} ms at once", streams)
-    assert got["threshold"]["threshold_pct"] is not None or stopped >= STOPPED_MS, streams
+    # and every check of the recipe passed, as on the NI card (threshold, null shift)
+    failed = [
+        (p["name"], c) for p in b["procedures"] for c in p.get("checks", []) if not c.get("passed")
+    ]
+    assert code == 0 and not failed, failed
     started = next(e for e in events if e["kind"] == "run_started")
     assert started["device"]["canopen"]["identity"]["name"] == "example-servo-40"
     after = events[-1]["device"]["canopen"]
