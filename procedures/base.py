@@ -102,23 +102,29 @@ class ValveInfo:
             return list(rows)
         return [r for r in rows if math.isclose(r["amplitude_pct"], amplitude_pct)]
 
-    def spool_lag_s(self) -> float:
-        """Small-signal lag of the spool behind its command [s], ``2ξ/ω_n`` of the
-        second-order term (its low-frequency phase delay), from the catalogue's
-        smallest-amplitude Bode figures (f_n = f_−90, ξ from f_−3dB/f_−90); 0 when the
-        catalogue gives none."""
+    def second_order(self) -> tuple[float, float] | None:
+        """(f_n [Hz], ξ) of the spool's second-order term from the catalogue's
+        smallest-amplitude Bode figures: f_n = f_−90, ξ from f_−3dB/f_−90 (0.7 without
+        an f_−3dB); None when the catalogue gives no f_−90."""
         from twin.catalogue import damping_from_ratio
 
         rows = sorted(self.bode(), key=lambda r: r["amplitude_pct"])
         if not rows or not rows[0].get("f_minus90deg_hz"):
-            return 0.0
+            return None
         f90 = float(rows[0]["f_minus90deg_hz"])
         f3 = rows[0].get("f_minus3db_hz")
         try:
             xi = damping_from_ratio(float(f3) / f90) if f3 else 0.7
         except ValueError:
             xi = 0.7
-        return 2 * xi / (2 * math.pi * f90)
+        return f90, xi
+
+    def spool_lag_s(self) -> float:
+        """Small-signal lag of the spool behind its command [s], ``2ξ/ω_n`` of the
+        second-order term (its low-frequency phase delay, :meth:`second_order`); 0 when
+        the catalogue gives none."""
+        term = self.second_order()
+        return 0.0 if term is None else 2 * term[1] / (2 * math.pi * term[0])
 
     def steps(self, amplitude_pct: float | None = None) -> list[dict[str, Any]]:
         rows = self.figures.get("step_response", []) or []

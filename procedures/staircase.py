@@ -60,20 +60,12 @@ CONVERGED = 1e-4
 
 def settling_s(valve: ValveInfo) -> float:
     """How long [s] the spool takes to settle after a disturbance of its command:
-    :data:`SETTLING_TIME_CONSTANTS` × 1/(ξ·ω_n) of the catalogue's smallest-amplitude
-    second-order term (f_n = f_−90, ξ from f_−3dB/f_−90, as
-    :meth:`ValveInfo.spool_lag_s`); :data:`SETTLING_S` without."""
-    from twin.catalogue import damping_from_ratio
-
-    rows = sorted(valve.bode(), key=lambda r: r["amplitude_pct"])
-    if not rows or not rows[0].get("f_minus90deg_hz"):
+    :data:`SETTLING_TIME_CONSTANTS` × 1/(ξ·ω_n) of the catalogue's second-order term
+    (:meth:`ValveInfo.second_order`); :data:`SETTLING_S` without."""
+    term = valve.second_order()
+    if term is None:
         return SETTLING_S
-    f90 = float(rows[0]["f_minus90deg_hz"])
-    f3 = rows[0].get("f_minus3db_hz")
-    try:
-        xi = damping_from_ratio(float(f3) / f90) if f3 else 0.7
-    except ValueError:
-        xi = 0.7
+    f90, xi = term
     return SETTLING_TIME_CONSTANTS / (xi * 2 * math.pi * f90)
 
 
