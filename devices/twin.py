@@ -599,7 +599,7 @@ class TwinDevice(BaseDevice):
                     u = np.repeat(np.clip(command(t_held), -1.0, 1.0), sub)
                 elif paced and self.valve_setpoint_at is not None:
                     # a digital valve: the spool follows its bus, each fine step the
-                    # setpoint the bus had at that step's start by the wall clock (a late
+                    # bus's setpoint over that step by the wall clock (its mean: a late
                     # loop still meets each setpoint when it arrived, not when it woke)
                     g0 = wall0 + (j0 - 1 + done) * dt_s
                     wall = g0 + np.arange(count * sub) * step

@@ -296,14 +296,27 @@ class Frequency(PerAmplitude):
                 else response(r, channel)
                 for r in recs
             ]
+            # a sweep a digital valve answered is read through its own samples at every
+            # point: one without them (no answers while it ran) is not measured either
+            if any(isinstance(pt, staircase.Sampled) for pt in points):
+                points = [
+                    pt if not isinstance(pt, complex) else "no samples of the valve's own"
+                    for pt in points
+                ]
             cut = next((k for k, pt in enumerate(points) if isinstance(pt, str)), len(points))
             own = [pt for pt in points[:cut] if isinstance(pt, staircase.Sampled)]
             model = None
-            if own and len(own) == cut:
+            if own:
                 h, model = staircase.corrected(own)
             else:
                 h = np.array([pt for pt in points[:cut] if isinstance(pt, complex)])
-            if not h.size or not np.isfinite(h[0]) or abs(h[0]) < 1e-3:
+            # the curve up to the first point not measured, or not finite
+            bad = np.flatnonzero(~np.isfinite(h))
+            if bad.size:
+                cut = int(bad[0])
+                points[cut] = points[cut] if isinstance(points[cut], str) else "not finite"
+                h, own = h[:cut], own[:cut]
+            if not h.size or abs(h[0]) < 1e-3:
                 why = points[0] if isinstance(points[0], str) else f"no {channel} response"
                 for q in QUANTITIES:
                     res.missing(q + sfx, f"{why} at ±{amp:g} %")
@@ -321,19 +334,26 @@ class Frequency(PerAmplitude):
                 )
             res.set("f_minus3db_hz" + sfx, crossing_log(f, mag_db, -3.0), span)
             res.set("f_minus90deg_hz" + sfx, crossing_log(f, phase, -90.0), span)
-            if model is not None:
-                bias = np.array([pt.ratio() for pt in own]) / h
-                worst = int(np.argmax(np.abs(np.log(bias))))
+            if own:
+                note = (
+                    "read through the valve's own samples; the bias of its held staircase's "
+                    "images and its uneven answers not corrected: no second-order fit of "
+                    "its curve"
+                )
+                if model is not None:
+                    bias = np.array([pt.ratio() for pt in own]) / h
+                    worst = int(np.argmax(np.abs(np.log(bias))))
+                    note = (
+                        f"read through the valve's own samples: the bias of its held "
+                        f"staircase's images and its uneven answers divided out (at most "
+                        f"{20 * math.log10(abs(bias[worst])):+.2f} dB, "
+                        f"{math.degrees(cmath.phase(bias[worst])):+.1f}° at "
+                        f"{f[worst]:.3g} Hz), replayed through a second-order fit "
+                        f"(f_n {model.fn_hz:.4g} Hz, ξ {model.xi:.3g})"
+                    )
                 for q in QUANTITIES:
                     if res.characteristics.get(q + sfx) is not None:
-                        res.notes[q + sfx] = (
-                            f"read through the valve's own samples: the bias of its held "
-                            f"staircase's images and its uneven answers divided out (at most "
-                            f"{20 * math.log10(abs(bias[worst])):+.2f} dB, "
-                            f"{math.degrees(cmath.phase(bias[worst])):+.1f}° at "
-                            f"{f[worst]:.3g} Hz), replayed through a second-order fit "
-                            f"(f_n {model.fn_hz:.4g} Hz, ξ {model.xi:.3g})"
-                        )
+                        res.notes[q + sfx] = note
             # the interpolation between the swept points: a rectangular ± its bound
             for name, y, level in (
                 ("f_minus3db_hz", mag_db, -3.0),

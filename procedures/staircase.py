@@ -85,14 +85,16 @@ def undisturbed(
     :data:`HELD_RESOLUTION` — by what its ``lag`` beyond the median lag moved it (how
     long after the waveform's time it was computed for the valve held it; NaN: not
     known, off; a steady delay is no disturbance), or without lags by its value (less
-    the median of those differences: an offset of the whole is none)."""
+    the median of those differences: an offset of the whole is none, a steady delay is
+    seen there)."""
     w = 2 * math.pi * float(waveform["frequency_hz"])
     amp = float(waveform["amplitude"])
     if lag is not None and np.shape(lag) == np.shape(t) and np.isfinite(lag).any():
         # what the setpoint's lag moved it by off the sine (free of the noise and the
         # offsets a re-evaluation adds to the held values)
-        late = np.asarray(lag, float) - np.nanmedian(lag)
-        d = amp * (np.sin(w * (t - late)) - np.sin(w * t))
+        steady = float(np.nanmedian(lag))
+        late = np.asarray(lag, float) - steady
+        d = amp * (np.sin(w * (t - steady - late)) - np.sin(w * (t - steady)))
     else:
         d = held - (float(waveform.get("offset", 0.0)) + amp * np.sin(w * t))
         d -= np.median(d)
@@ -115,11 +117,19 @@ class SecondOrder:
     delay_s: float
     gain: float
 
+    @property
+    def _xi(self) -> float:
+        """ξ as both :meth:`h` and :meth:`held` use it: kept 1e-3 off 1 (two distinct
+        poles for the modes of :meth:`held`; 0.1 % of ξ moves |H| by less than 1e-3)."""
+        if abs(self.xi - 1.0) > 1e-3:
+            return self.xi
+        return 1.0 - 1e-3 if self.xi < 1.0 else 1.0 + 1e-3
+
     def h(self, f_hz: np.ndarray | float) -> np.ndarray:
         """H(j2πf)."""
         s = 2j * math.pi * np.asarray(f_hz, float)
         wn = 2 * math.pi * self.fn_hz
-        out: np.ndarray = self.gain * wn**2 / (s**2 + 2 * self.xi * wn * s + wn**2)
+        out: np.ndarray = self.gain * wn**2 / (s**2 + 2 * self._xi * wn * s + wn**2)
         return out * np.exp(-s * self.delay_s)
 
     def held(self, t_steps: np.ndarray, u_steps: np.ndarray, t_out: np.ndarray) -> np.ndarray:
@@ -130,7 +140,7 @@ class SecondOrder:
         import cmath
 
         wn = 2 * math.pi * self.fn_hz
-        xi = self.xi if abs(self.xi - 1.0) > 1e-3 else 1.0 + 1e-3  # two distinct poles
+        xi = self._xi
         root = cmath.sqrt(xi * xi - 1.0)
         l1, l2 = -xi * wn + wn * root, -xi * wn - wn * root
         c = self.gain * wn**2 / (l1 - l2)  # y = c·(x1 − x2)
@@ -206,13 +216,16 @@ class Sampled:
     grid: np.ndarray
     grid_u: np.ndarray
 
+    def __post_init__(self) -> None:
+        (command,) = harmonics(self.grid, self.grid_u[:, None], self.f_hz)
+        self.command = complex(command)  # the kept staircase's phasor
+
     def ratio(self, y: np.ndarray | None = None) -> complex:
         """Output/command phasor ratio at ``f_hz``: the output fitted through the kept
         samples (``y``, else the recorded output), the command over the kept staircase."""
         y = self.y if y is None else y
         (out,) = harmonics(self.t[self.keep], np.asarray(y)[self.keep, None], self.f_hz)
-        (command,) = harmonics(self.grid, self.grid_u[:, None], self.f_hz)
-        return complex(out / command)
+        return complex(out) / self.command
 
     def bias(self, model: SecondOrder) -> complex:
         """What :meth:`ratio` reads of ``model`` over H(f) of it: the model driven by the
@@ -275,8 +288,8 @@ def corrected(points: Sequence[Sampled]) -> tuple[np.ndarray, SecondOrder | None
     h, model = read, None
     for _ in range(PASSES):
         fitted = fit_second_order(f, h)
-        if fitted is None:
-            return read, None
+        if fitted is None:  # the last pass's correction stands, or none
+            return (read, None) if model is None else (h, model)
         h = read / np.array([p.bias(fitted) for p in points])
         done = model is not None and (
             abs(fitted.fn_hz / model.fn_hz - 1) < CONVERGED

@@ -275,13 +275,15 @@ class CanopenRig(BaseDevice):
         SYNC it answers (NaN where that SYNC is not in the stream's record). Constant on
         a steady stream; it grows where the stream paused and caught up."""
         answers = np.asarray(s.tpdo_sync_s[k0:k1], float)
+        # TPDO k answers SYNC k or a later one (one answer a SYNC, in order): the SYNCs
+        # from k0 on, each recorded before it was sent
         n = min(len(s.sync_s), len(s.waveform_s))
-        sent = np.asarray(s.sync_s[:n], float)
-        j = np.clip(np.searchsorted(sent, answers), 0, max(0, n - 1))
+        sent = np.asarray(s.sync_s[min(k0, n) : n], float)
         lag = np.full(answers.size, np.nan)
-        if n:
+        if sent.size:
+            j = np.clip(np.searchsorted(sent, answers), 0, sent.size - 1)
             found = np.abs(sent[j] - answers) < 1e-9
-            w = np.asarray(s.waveform_s[:n], float)[j]
+            w = np.asarray(s.waveform_s[min(k0, n) : n], float)[j]
             lag[found] = (np.asarray(s.tpdo_s[k0:k1], float) - w)[found]
         return lag
 

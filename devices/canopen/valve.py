@@ -15,7 +15,7 @@ import logging
 import threading
 import time
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -572,18 +572,21 @@ class Cia408Valve:
             rx.transmit()
             self._setpoint_sent = now
 
-    def sync(self) -> float:
+    def sync(self, sending: Callable[[float], None] | None = None) -> float:
         """One SYNC; its send time (monotonic). The TPDOs answer the SYNCs in order (one
         TPDO1 per SYNC, transmission type 1), so each is paired with the oldest SYNC
         not answered yet — not with the latest one sent, which a late answer would
         make up to the node's lateness wrong — unless its setpoint held says it answers
-        a later one (:func:`~devices.canopen.timebase.answered_sync`)."""
+        a later one (:func:`~devices.canopen.timebase.answered_sync`). ``sending(t)``
+        is called with the send time before the SYNC goes out."""
         t = time.monotonic()
         self._last_sync = t
         with self._lock:
             self._syncs.append((t, p.to_counts(self._setpoint), self._setpoint_sent))
             while len(self._syncs) > MAX_UNANSWERED:
                 self._syncs.popleft()
+        if sending is not None:
+            sending(t)
         self.network.sync.transmit()
         return t
 
@@ -628,14 +631,18 @@ class Cia408Valve:
                     u = float(render(np.array([w]))[0])
                     self.write_setpoint(u)
                     t_sp = time.monotonic()
-                    ts = self.sync()
+
+                    def sent(ts: float, u: float = u, t_sp: float = t_sp, w: float = w) -> None:
+                        # recorded before the SYNC goes out: its answer may come first
+                        self.streams.sync_s.append(ts - t0)
+                        self.streams.setpoint.append(p.to_counts(u))
+                        self.streams.setpoint_s.append(t_sp - t0)
+                        self.streams.waveform_s.append(w)
+
+                    self.sync(sent)
                 except Exception as e:  # the bus gone: the heartbeat check reports it
                     log.warning("setpoint stream: %s", e)
                     return
-                self.streams.sync_s.append(ts - t0)
-                self.streams.setpoint.append(p.to_counts(u))
-                self.streams.setpoint_s.append(t_sp - t0)
-                self.streams.waveform_s.append(w)
                 k = max(k + 1, int((time.monotonic() - t0) / period))
 
         self._stream_t0 = t0

@@ -13,7 +13,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 import yaml
 from conftest import ROOT
@@ -132,23 +131,27 @@ def test_every_procedure_on_a_canopen_valve_agrees_with_the_embedded_twin(served
       median spacing apart (a step whose crossing falls in a wider gap is left out:
       procedures/step.py, ``GAP_FACTOR``). The setpoint's transport delay drops out: the
       edge and the spool are both the valve's, on its own clock;
-    - frequency: f_−3dB and f_−90 within the range the embedded twin's own curve
-      allows a valve that holds each setpoint for a SYNC period and reports its spool
-      every SYNC, uncorrected (procedures/staircase.py, ``alias_bounds``: the spool's
-      response to the staircase's images at n·f_s ± f aliases onto f — ±0.42 dB and
-      ±2.8° at 106 Hz, ±20° at 195 Hz on 2 ms, which the 8-point grid's interpolation
-      turns into about −7/+8 % on f_−3dB and −5/+12 % on f_−90), widened by the NI
-      test's 1 % (the noise draws): the evaluation replays that bias through a
-      second-order fit and divides it out (tests/procedures/test_staircase.py checks
-      the correction to 1e-3 on a valve of second order), so a corrected figure stays
-      inside the effect's own size. The phasors are fitted through the valve's own
-      samples where it held the sine (a pause of the bench's setpoint stream and the
-      spool's settling after it left out, ``undisturbed``). Read −0.5 … +0.5 % off the
-      embedded twin's in three runs (−1.0 … −2.5 % uncorrected before the served
-      node took its setpoints within its fine steps). A sine whose stream was
-      disturbed at three quarters of its samples or more is not measured, nor a figure
-      that needs it: that skips, naming it, as an unmeasured t90. At a 10 ms SYNC
-      the spool is sampled at 100 Hz, below the 110 Hz of f_−90: not measurable there;
+    - frequency: f_−3dB and f_−90 within 2.5 % of the embedded twin's: 1 % for the
+      noise draws (the NI test's bound) and 1.5 % for what the evaluation's correction
+      does not model. A valve that holds each setpoint for a SYNC period and reports
+      its spool every SYNC reads its response plus the alias of its answer to the
+      staircase's images (procedures/staircase.py, ``alias_share``: 4.9 % of the
+      reading at 106 Hz, 34 % at 195 Hz on 2 ms; uncorrected, the 8-point grid turns
+      that into −7/+8 % on f_−3dB, −5/+12 % on f_−90, ``alias_bounds``). The
+      evaluation replays that bias through a second-order fit and divides it out
+      (tests/procedures/test_staircase.py: to 1e-3 on a second-order valve); the twin's
+      input-side play, which the fit does not model, lowers its answer to the stairs:
+      a served run's staircases replayed through the twin's own spool and through its
+      linear second order gave 0.16 against 0.25 dB of bias at 106 Hz and 1.2 against
+      0.9° — 0.09 dB, 1.1 % on f_−3dB by the curve's slope there, and 0.3°, 0.5 % on
+      f_−90. The phasors are fitted through the valve's own samples where it held the
+      sine (a pause of the bench's setpoint stream and the spool's settling after it
+      left out, ``undisturbed``). Read −0.5 … +0.5 % off the embedded twin's in four
+      runs (−1.0 … −2.5 % on f_−90 before the served node took its setpoints within
+      its fine steps). A sine whose stream was disturbed at three quarters of its
+      samples or more is not measured, nor a figure that needs it: that skips, naming
+      it, as an unmeasured t90. At a 10 ms SYNC the spool is sampled at 100 Hz, below
+      the 110 Hz of f_−90: not measurable there;
     - threshold: as the NI test judges it, by the recipe's limit (every check passes);
       against the embedded twin printed, not judged (docs/canopen.md, "Not done yet").
       Its windows start where the valve took each increment and end where its command
@@ -166,7 +169,6 @@ def test_every_procedure_on_a_canopen_valve_agrees_with_the_embedded_twin(served
     from bench.rigs import with_rig
     from bench.runner import execute
     from devices.rigfile import load_rig
-    from procedures.staircase import alias_bounds
     from twin.catalogue import from_catalogue
 
     recipe = DATA / "nidaq_acceptance.yaml"
@@ -218,15 +220,9 @@ def test_every_procedure_on_a_canopen_valve_agrees_with_the_embedded_twin(served
     bounds = [(p, k, v, v - d, v + d) for p, k, v, d in rows]
     t90 = ref["step"]["t90_ms_a100"]
     bounds.append(("step", "t90_ms_a100", t90, 0.99 * t90 - 0.2, 1.01 * t90 + 0.2))
-    # the embedded twin's Bode curve as a valve on this SYNC may read it (docstring)
-    (curve,) = (s.curves["a5"] for s in a.steps if s.procedure == "frequency")
-    f_hz, mag_db, phase_deg = (
-        np.asarray(curve[k], float) for k in ("f_hz", "magnitude_db", "phase_deg")
-    )
-    for base, (lo, hi) in alias_bounds(f_hz, mag_db, phase_deg, 1 / SYNC_S).items():
-        key = f"{base}_a5"
-        assert lo is not None and hi is not None, (key, curve)
-        bounds.append(("frequency", key, ref["frequency"][key], 0.99 * lo, 1.01 * hi))
+    for key in ("f_minus3db_hz_a5", "f_minus90deg_hz_a5"):  # noise and play (docstring)
+        f = ref["frequency"][key]
+        bounds.append(("frequency", key, f, 0.975 * f, 1.025 * f))
 
     table = [(p, k, ref[p].get(k), got[p].get(k), low, high) for p, k, _, low, high in bounds]
     off = [row for row in table if row[3] is None or not row[4] <= row[3] <= row[5]]
@@ -251,13 +247,13 @@ def test_every_procedure_on_a_canopen_valve_agrees_with_the_embedded_twin(served
     # a step the bench left out because the valve's answers had a gap at its crossing
     # (procedures/step.py, GAP_FACTOR: about one crossing in eight on this 2 ms SYNC
     # stream), on both steps out of null: t90 is not measured on this run, and says
-    # why; likewise a sine the setpoint stream was disturbed on (procedures/frequency.py)
+    # why; likewise a sine the setpoint stream was disturbed on (procedures/staircase.py)
     notes = {p["name"]: p.get("notes") or {} for p in b["procedures"]}
     unmeasured = [
         row for row in off
         if row[3] is None and any(
             why in notes.get(row[0], {}).get(row[1], "")
-            for why in ("median spacing", "not measured")
+            for why in ("median spacing", "held the sine undisturbed at")
         )
     ]  # fmt: skip
     if off and unmeasured == off:

@@ -201,6 +201,7 @@ def test_the_twins_fine_steps_take_a_setpoint_from_its_instant():
     embedded twin not (1° of phase at 58 Hz)."""
     node, close = _node()
     try:
+
         def setpoint(counts: int, at: float) -> None:
             node.node.data_store.setdefault(p.SETPOINT, {})[1] = counts.to_bytes(
                 2, "little", signed=True

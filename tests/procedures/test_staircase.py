@@ -145,7 +145,8 @@ def test_the_images_bias_is_within_the_bound_alias_share_states():
 def test_a_pause_and_its_settling_are_left_out_a_steady_delay_is_not():
     """A pause of 6 ms: the samples of its catch-up (lag above the median by more than
     the sine moves in 0.2 ms) and those within the settling after them are out, the
-    rest in; the same stream 1 ms late throughout is all in."""
+    rest in; the same stream 1 ms late throughout loses the same samples, and none
+    without the pause (a steady delay is no disturbance)."""
     f, amp = 31.0, 0.05
     ticks, un, lag = _stream(0.4, f, amp, pauses=(0.2,))
     tn = ticks * TICK
@@ -158,7 +159,15 @@ def test_a_pause_and_its_settling_are_left_out_a_steady_delay_is_not():
     assert out.min() == caught_up.min()
     assert out.max() <= caught_up.max() + settle and out.max() > caught_up.max() + settle - SYNC
     assert keep[tn < 0.2].all() and keep[tn > caught_up.max() + settle].all()
-    assert st.undisturbed(tn, un, wf, settle, np.full(tn.size, 1e-3)).all()
+    # the same stream held 1 ms late throughout (each setpoint taken 1 ms after its
+    # waveform time), pause and all: only the catch-up is out, as above
+    late = st.undisturbed(tn + 1e-3, un, wf, settle, lag + 1e-3)
+    assert (late == keep).all()
+    # and with no pause, all in — by its lags; by its values a steady delay shows
+    ticks, un, lag = _stream(0.4, f, amp)
+    tn = ticks * TICK
+    assert st.undisturbed(tn + 1e-3, un, wf, settle, lag + 1e-3).all()
+    assert not st.undisturbed(tn + 1e-3, un, wf, settle).all()
 
 
 def test_a_point_the_valves_samples_cannot_carry_is_not_measured_nor_a_figure_past_it():
