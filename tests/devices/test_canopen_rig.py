@@ -146,7 +146,7 @@ def test_every_procedure_on_a_canopen_valve_agrees_with_the_embedded_twin(served
       0.9° — 0.09 dB, 1.1 % on f_−3dB by the curve's slope there, and 0.3°, 0.5 % on
       f_−90. The phasors are fitted through the valve's own samples where it held the
       sine (a pause of the bench's setpoint stream and the spool's settling after it
-      left out, ``undisturbed``). Read −0.5 … +0.5 % off the embedded twin's in four
+      left out, ``undisturbed``). Read −0.7 … +0.5 % off the embedded twin's in eight
       runs (−1.0 … −2.5 % on f_−90 before the served node took its setpoints within
       its fine steps). A sine whose stream was disturbed at three quarters of its
       samples or more is not measured, nor a figure that needs it: that skips, naming
