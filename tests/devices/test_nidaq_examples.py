@@ -112,18 +112,21 @@ def test_continuous_ao_regenerates_its_buffer_and_the_spool_follows_it(served):
 def test_non_regenerating_ao_takes_each_sample_once_and_underflows_as_daqmx(served):
     """cont_gen_voltage_wfm_int_clk_non_regen: fed block by block; a write waits for
     space (−200292 at its timeout); when the program stops feeding, the generation stops
-    with −200290 and the output holds its last sample."""
+    with −200290 and the output holds its last sample. At 250 Hz the 200-sample buffer
+    holds 0.8 s: each write is back well before the generation has drained it unless
+    this process stops that long (at 1 kHz a 0.2 s stall of a loaded host underflowed
+    it, 401 samples due and 400 written)."""
     srv, ch = served
     with task(ch, "ao") as ao:
         ao.ao_channels.add_ao_voltage_chan("Dev1/ao0")
         ao.out_stream.regen_mode = RegenerationMode.DONT_ALLOW_REGENERATION
-        ao.timing.cfg_samp_clk_timing(1000.0, sample_mode=AcquisitionType.CONTINUOUS)
+        ao.timing.cfg_samp_clk_timing(250.0, sample_mode=AcquisitionType.CONTINUOUS)
         written = ao.write(np.zeros(200))  # the buffer: 200 samples
         ao.start()
         for level in (0.5, 1.0, 1.5):
             written += ao.write(np.full(200, level), timeout=3)
             assert ao.out_stream.total_samp_per_chan_generated <= written
-        # 800 written: the last block ends 0.8 s after the start; then it runs dry
+        # 800 written: the last block ends 3.2 s after the start; then it runs dry
         with pytest.raises(nidaqmx.DaqError) as e:
             ao.wait_until_done(timeout=5)
         assert e.value.error_code == -200290

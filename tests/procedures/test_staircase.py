@@ -1,8 +1,9 @@
 """A digital valve's frequency response (procedures/staircase.py) on synthetic valves
-whose answers come from an independent reference: a second-order spool simulated by
-scipy.signal.lsim on a 5 µs grid, driven by the staircase a CiA 408 valve holds (each
-setpoint from its SYNC, the bench's stream as devices/canopen/valve.py sends it:
-paused, then caught up at 1.25 periods a SYNC) and read at its SYNCs."""
+whose answers come from an independent reference: a second-order spool discretised
+exactly for a held input by scipy (cont2discrete, ZOH) on a 20 µs grid, driven by the
+staircase a CiA 408 valve holds (each setpoint from its SYNC, the bench's stream as
+devices/canopen/valve.py sends it: paused, then caught up at 1.25 periods a SYNC) and
+read at its SYNCs."""
 
 from __future__ import annotations
 
@@ -34,7 +35,17 @@ F3 = FN * math.sqrt(1 - 2 * XI**2 + math.sqrt((1 - 2 * XI**2) ** 2 + 1))
 
 
 #: the synthetic stream's clock tick and the reference's grid [s]: every instant on it
-TICK = 5e-6
+#: (SYNCs, pauses), so the reference's hold is exact at any tick
+TICK = 20e-6
+
+
+def _reference(u: np.ndarray, tick: float) -> np.ndarray:
+    """The valve's output at each tick for the input ``u`` held over each tick from
+    rest: the second order discretised exactly for a held input (scipy's ZOH
+    discretisation), filtered; y[k] is the state at tick k, before u[k] acts."""
+    num, den, _ = signal.cont2discrete((VALVE.num, VALVE.den), tick, method="zoh")
+    out: np.ndarray = signal.lfilter(np.ravel(num), den, u)
+    return out
 
 
 def _stream(duration_s: float, f: float, amp: float, pauses: tuple[float, ...] = ()):
@@ -64,7 +75,7 @@ def _recording(action, pauses=()):
     n = ticks[-1] + round(0.01 / TICK)
     k = np.searchsorted(ticks, np.arange(n), side="right") - 1
     ug = np.where(k >= 0, un[np.clip(k, 0, None)], 0.0)
-    _, yg, _ = signal.lsim(VALVE, ug, np.arange(n) * TICK, interp=False)
+    yg = _reference(ug, TICK)
     tn, yn = ticks * TICK, yg[ticks]  # at each SYNC: before its setpoint acts
     rec = rec_from(action)
     rec.data["command"] = ug[np.clip(np.round(rec.t / TICK).astype(int), 0, n - 1)]
@@ -81,8 +92,9 @@ def _plan():
 
 
 def test_the_replay_is_the_second_orders_exact_response_to_the_staircase():
-    """:meth:`SecondOrder.held` against scipy.signal.lsim of the same staircase on a
-    1 µs grid (its own discretisation: 1e-5 of the amplitude)."""
+    """:meth:`SecondOrder.held` against scipy's exact discretisation of the same
+    staircase on a 1 µs grid (both exact: to 1e-5 of the amplitude, rounding), and
+    against scipy.signal.lsim of it."""
     model = st.SecondOrder(FN, XI, 0.0003, 1.0)
     rng = np.random.default_rng(1)
     ticks = np.cumsum(rng.integers(1500, 3000, 300))  # µs: stairs 1.5–3 ms
@@ -90,9 +102,12 @@ def test_the_replay_is_the_second_orders_exact_response_to_the_staircase():
     grid = np.arange(ticks[-1] + 2000)
     k = np.searchsorted(ticks + 300, grid, side="right") - 1  # the delay: 300 µs
     ug = np.where(k >= 0, us[np.clip(k, 0, None)], 0.0)
-    _, yg, _ = signal.lsim(VALVE, ug, grid * 1e-6, interp=False)
     got = model.held(ticks * 1e-6, us, ticks * 1e-6)
-    assert np.max(np.abs(got - yg[ticks])) < 1e-5 * 0.05
+    assert np.max(np.abs(got - _reference(ug, 1e-6)[ticks])) < 1e-5 * 0.05
+    few = slice(0, 20000)  # lsim's Python loop: the first 20 ms of it
+    _, yl, _ = signal.lsim(VALVE, ug[few], grid[few] * 1e-6, interp=False)
+    inside = ticks[ticks < 20000]
+    assert np.max(np.abs(got[: inside.size] - yl[inside])) < 1e-5 * 0.05
 
 
 def _exact(f: np.ndarray) -> tuple[float | None, float | None]:
