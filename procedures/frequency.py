@@ -307,15 +307,16 @@ class Frequency(PerAmplitude):
             own = [pt for pt in points[:cut] if isinstance(pt, staircase.Sampled)]
             model = None
             if own:
-                h, model = staircase.corrected(own)
+                h, read, model = staircase.corrected(own)
             else:
                 h = np.array([pt for pt in points[:cut] if isinstance(pt, complex)])
+                read = h
             # the curve up to the first point not measured, or not finite
             bad = np.flatnonzero(~np.isfinite(h))
             if bad.size:
                 cut = int(bad[0])
                 points[cut] = points[cut] if isinstance(points[cut], str) else "not finite"
-                h, own = h[:cut], own[:cut]
+                h, read, own = h[:cut], read[:cut], own[:cut]
             if not h.size or abs(h[0]) < 1e-3:
                 why = points[0] if isinstance(points[0], str) else f"no {channel} response"
                 for q in QUANTITIES:
@@ -341,7 +342,7 @@ class Frequency(PerAmplitude):
                     "its curve"
                 )
                 if model is not None:
-                    bias = np.array([pt.ratio() for pt in own]) / h
+                    bias = read / h  # what the replay divided out
                     worst = int(np.argmax(np.abs(np.log(bias))))
                     note = (
                         f"read through the valve's own samples: the bias of its held "

@@ -277,19 +277,21 @@ def sampled(rec: Recording, channel: str, settle_s: float) -> Sampled | str:
     return Sampled(f, tn, yn, un, keep, grid[on], un[k[on]])
 
 
-def corrected(points: Sequence[Sampled]) -> tuple[np.ndarray, SecondOrder | None]:
+def corrected(
+    points: Sequence[Sampled],
+) -> tuple[np.ndarray, np.ndarray, SecondOrder | None]:
     """The points' ratios with the replayed bias (:meth:`Sampled.bias`) of a
     second-order fit of the corrected curve divided out: the fixed point h = read /
     bias(fit(h)), which a second-order valve's own curve is, found by passes (at most
-    :data:`PASSES`, until :data:`CONVERGED`); the ratios as read, and None, where no
-    fit is found."""
+    :data:`PASSES`, until :data:`CONVERGED`). (corrected, read, the fit); the ratios
+    as read for both, and None, where no fit is found."""
     f = np.array([p.f_hz for p in points])
     read = np.array([p.ratio() for p in points])
     h, model = read, None
     for _ in range(PASSES):
         fitted = fit_second_order(f, h)
         if fitted is None:  # the last pass's correction stands, or none
-            return (read, None) if model is None else (h, model)
+            return (read, read, None) if model is None else (h, read, model)
         h = read / np.array([p.bias(fitted) for p in points])
         done = model is not None and (
             abs(fitted.fn_hz / model.fn_hz - 1) < CONVERGED
@@ -298,7 +300,7 @@ def corrected(points: Sequence[Sampled]) -> tuple[np.ndarray, SecondOrder | None
         model = fitted
         if done:
             break
-    return h, model
+    return h, read, model
 
 
 def alias_share(

@@ -487,9 +487,7 @@ class Cia408Node:
             if not self._hist_t:
                 return np.zeros_like(t)
             ht, hu = np.asarray(self._hist_t), np.asarray(self._hist_u)
-        k = np.searchsorted(ht, t, side="right") - 1
-        at: np.ndarray = np.where(k >= 0, hu[np.clip(k, 0, None)], hu[0])
-        return at
+        return _in_force(ht, hu, t)
 
     def _setpoint_at(self, wall: np.ndarray) -> np.ndarray:
         """The spool command over each fine step of the twin's loop, the steps starting
@@ -507,7 +505,7 @@ class Cia408Node:
                 return np.zeros_like(wall)
             t, u = np.asarray(self._hist_t), np.asarray(self._hist_u)
         if h <= 0.0:
-            return self.command_at(wall)
+            return _in_force(t, u, wall)
         # the command's integral from t[0] (u[0] before it), at the steps' edges
         area = np.concatenate([[0.0], np.cumsum(u[:-1] * np.diff(t))])
         edges = np.append(wall, wall[-1] + h)
@@ -751,3 +749,11 @@ class Cia408Node:
             "late_setpoint_max_ms": round(self.late["max_s"] * 1e3, 3),
             **self.counters,
         }
+
+
+def _in_force(t: np.ndarray, u: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """The value of the history ``u`` (each from its time ``t``; ``u[0]`` before the
+    first) in force at each time of ``at``."""
+    k = np.searchsorted(t, at, side="right") - 1
+    held: np.ndarray = np.where(k >= 0, u[np.clip(k, 0, None)], u[0])
+    return held
